@@ -1,0 +1,1 @@
+"""Shared by all agents: parameter space, gait, kinematics, fitness, messages, keys, bus helpers."""

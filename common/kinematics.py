@@ -1,0 +1,79 @@
+"""Leg kinematics of DyRET's 3-DOF, variable-length legs (method.md), as pure functions.
+
+Angles in rad (coxa, femur, tibia); foot positions in mm in the leg's hip frame (x right, y forward,
+z up). The coxa abducts about the forward axis; femur and tibia pitch about the lateral axis. Front
+legs bend knee-back (tibia angle < 0), rear legs knee-forward (tibia angle > 0). The same formulas
+hold for the left and right legs: the sign of the coxa angle mirrors itself with x.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .geometry import COXA_TO_FEMUR_MM, LEGS, femur_mm, is_front, tibia_mm
+
+
+class UnreachableError(ValueError):
+    """A foot target the leg cannot reach; nothing must be sent to a servo."""
+
+
+def _check_leg(leg: str) -> None:
+    if leg not in LEGS:
+        raise ValueError(f"leg must be one of {', '.join(LEGS)}, got {leg!r}")
+
+
+def leg_fk(leg: str, angles, femur_length_mm: float, tibia_length_mm: float) -> np.ndarray:
+    """Foot position (mm, hip frame) for joint angles (rad) and extensions (mm)."""
+    _check_leg(leg)
+    t1, t2, t3 = (float(a) for a in angles)
+    lf, lt = femur_mm(femur_length_mm), tibia_mm(tibia_length_mm)
+    r = COXA_TO_FEMUR_MM + lf * np.cos(t2) + lt * np.cos(t2 + t3)
+    return np.array([-r * np.sin(t1), -(lf * np.sin(t2) + lt * np.sin(t2 + t3)), -r * np.cos(t1)])
+
+
+def leg_ik(leg: str, foot_mm, femur_length_mm: float, tibia_length_mm: float) -> np.ndarray:
+    """Joint angles (rad: coxa, femur, tibia) that put the foot at foot_mm (hip frame, mm).
+
+    Raises UnreachableError if the target is out of the leg's reach or not finite.
+    """
+    _check_leg(leg)
+    x, y, z = (float(c) for c in foot_mm)
+    if not np.isfinite([x, y, z]).all():
+        raise UnreachableError(f"{leg}: foot target {foot_mm!r} is not finite")
+    lf, lt = femur_mm(femur_length_mm), tibia_mm(tibia_length_mm)
+    t1 = np.arctan2(-x, -z)
+    r = np.hypot(x, z) - COXA_TO_FEMUR_MM
+    c3 = (r * r + y * y - lf * lf - lt * lt) / (2 * lf * lt)
+    if not -1.0 <= c3 <= 1.0:
+        raise UnreachableError(
+            f"{leg}: foot target ({x:.1f}, {y:.1f}, {z:.1f}) mm is out of reach for femur {lf:.0f} mm "
+            f"and tibia {lt:.0f} mm (distance {np.hypot(r, y):.1f} mm, reach "
+            f"{abs(lf - lt):.0f}-{lf + lt:.0f} mm)"
+        )
+    t3 = -np.arccos(c3) if is_front(leg) else np.arccos(c3)
+    t2 = np.arctan2(-y, r) - np.arctan2(lt * np.sin(t3), lf + lt * np.cos(t3))
+    return np.array([t1, t2, t3])
+
+
+def legs_ik(feet_mm, femur_length_mm: float, tibia_length_mm: float) -> np.ndarray:
+    """IK for the four legs at once: feet (4, 3) in the order FL, FR, BR, BL -> angles (4, 3).
+
+    Vectorised for the 50 Hz tick; raises UnreachableError naming the first unreachable leg.
+    """
+    f = np.asarray(feet_mm, dtype=float)
+    x, y, z = f[:, 0], f[:, 1], f[:, 2]
+    lf, lt = femur_mm(femur_length_mm), tibia_mm(tibia_length_mm)
+    t1 = np.arctan2(-x, -z)
+    r = np.hypot(x, z) - COXA_TO_FEMUR_MM
+    c3 = (r * r + y * y - lf * lf - lt * lt) / (2 * lf * lt)
+    bad = ~((c3 >= -1.0) & (c3 <= 1.0))  # also catches NaN
+    if bad.any():
+        i = int(np.argmax(bad))
+        leg_ik(LEGS[i], f[i], femur_length_mm, tibia_length_mm)  # raises with the full message
+        raise UnreachableError(f"{LEGS[i]}: foot target {f[i]} is out of reach")
+    t3 = np.arccos(c3) * _KNEE_SIGN
+    t2 = np.arctan2(-y, r) - np.arctan2(lt * np.sin(t3), lf + lt * np.cos(t3))
+    return np.stack([t1, t2, t3], axis=1)
+
+
+_KNEE_SIGN = np.array([-1.0 if is_front(leg) else 1.0 for leg in LEGS])

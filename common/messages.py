@@ -1,0 +1,371 @@
+"""Every message on the bus (bus.md) as a typed, validated msgspec struct, and its codec.
+
+Every message carries `schema` (name and version, e.g. "dyret.EvaluationRequest/v1"), the sender's
+id and a timestamp. The control plane is JSON (readable with any Zenoh tool); high-rate telemetry
+may use MessagePack. `decode` validates types, ranges and parameters, and turns every failure into
+a MessageError with a readable reason: nothing else escapes it.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated, Literal, TypeVar
+
+import msgspec
+from msgspec import Meta, Struct, field
+
+from .parameters import ParameterError, validate_parameters
+
+SCHEMA_VERSION = 1
+ENCODING_JSON = "application/json"
+ENCODING_MSGPACK = "application/msgpack"
+MAX_CONTROL_BYTES = 64 * 1024  # requests, commands, operator actions
+MAX_MESSAGE_BYTES = 16 * 1024 * 1024  # results with traces
+
+Slug = Annotated[str, Meta(pattern=r"^[a-z0-9][a-z0-9_-]{0,62}$", max_length=63)]
+Text = Annotated[str, Meta(max_length=2000)]
+Finite = Annotated[float, Meta(ge=-1e12, le=1e12)]
+Vec3 = Annotated[list[Finite], Meta(min_length=3, max_length=3)]
+Quat = Annotated[list[Finite], Meta(min_length=4, max_length=4)]
+Per12 = Annotated[list[Finite], Meta(min_length=12, max_length=12)]
+Per8 = Annotated[list[Finite], Meta(min_length=8, max_length=8)]
+ParameterDict = Annotated[dict[str, Finite], Meta(max_length=64)]
+Scalar = str | float | bool
+
+AgentKind = Literal["robot", "sim"]
+AgentStateName = Literal[
+    "idle", "reconfiguring", "posing", "ready_wait", "walking", "cooldown", "fault", "estopped"
+]
+EvalStatus = Literal["ok", "fallen", "invalid", "aborted"]
+RecordStatus = Literal["ok", "fallen", "invalid", "discarded", "retried", "aborted"]
+OperatorAction = Literal["pause", "resume", "retry", "discard", "abort", "ready", "status"]
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of the expected type; the text says why."""
+
+
+def _tag(class_name: str) -> str:
+    return f"dyret.{class_name}/v{SCHEMA_VERSION}"
+
+
+class Message(Struct, kw_only=True, forbid_unknown_fields=True, tag_field="schema", tag=_tag):
+    sender: Annotated[str, Meta(max_length=63)] = ""
+    stamp: float = field(default_factory=time.time)
+
+    def validate(self) -> None:
+        """Checks beyond types (ranges that depend on other fields); raise ValueError."""
+
+
+# --- agents --------------------------------------------------------------------------------
+class EvaluationLimits(Struct, kw_only=True, forbid_unknown_fields=True):
+    distance_m: Annotated[float, Meta(gt=0, le=100)] = 1.0
+    duration_s: Annotated[float, Meta(gt=0, le=600)] = 10.0
+
+
+class AgentInfo(Message, kw_only=True):
+    agent_id: Slug
+    kind: AgentKind
+    surface: str | None = None
+    parameter_space: str
+    parameters: list[dict[str, Scalar]] = []
+    limits: EvaluationLimits = field(default_factory=EvaluationLimits)
+    can_self_reset: bool = False
+    software_version: str = ""
+    surface_parameters: dict[str, Scalar] = {}
+
+
+class AgentState(Message, kw_only=True):
+    agent_id: Slug
+    state: AgentStateName
+    detail: Text = ""
+    eval_id: str | None = None
+
+
+# --- evaluations ---------------------------------------------------------------------------
+class EvaluationRequest(Message, kw_only=True):
+    eval_id: Slug
+    run_id: Slug
+    individual_id: Slug
+    parameters: ParameterDict
+    surface: str | None = None
+    limits: EvaluationLimits = field(default_factory=EvaluationLimits)
+    seed: Annotated[int, Meta(ge=0, le=2**63 - 1)] | None = None
+
+    def validate(self) -> None:
+        self.parameters = validate_parameters(self.parameters)
+
+
+class Traces(Struct, kw_only=True, forbid_unknown_fields=True):
+    """Raw signals of the walk window: AHRS at 100 Hz, motion capture at 100 Hz (SI units)."""
+
+    imu_t: list[float] = []
+    imu_quat: list[list[float]] = []  # w, x, y, z
+    imu_acc: list[list[float]] = []  # m/s^2, with gravity
+    imu_gyro: list[list[float]] = []  # rad/s
+    pose_t: list[float] = []
+    pose_pos: list[list[float]] = []  # m
+    pose_quat: list[list[float]] = []  # w, x, y, z
+
+
+class EvaluationProgress(Message, kw_only=True):
+    eval_id: Slug
+    phase: AgentStateName
+    elapsed_s: float = 0.0
+    distance_m: float = 0.0
+
+
+class EvaluationResult(Message, kw_only=True):
+    eval_id: Slug
+    run_id: Slug
+    individual_id: Slug
+    agent_id: Slug
+    agent_kind: AgentKind
+    surface: str | None = None
+    status: EvalStatus
+    speed_m_per_min: float
+    stability: float
+    duration_s: float
+    distance_m: float
+    reason: Text = ""
+    started_at: float = 0.0
+    compute_s: float = 0.0  # wall time the agent spent on it
+    parameters: ParameterDict = {}
+    surface_parameters: dict[str, Scalar] = {}
+    traces: Traces | None = None
+
+
+class SubmitReply(Message, kw_only=True):
+    eval_id: str
+    accepted: bool
+    state: Literal["accepted", "running", "done", "rejected"]
+    reason: Text = ""
+    result: EvaluationResult | None = None
+
+
+class ResultQuery(Message, kw_only=True):
+    """Payload of a query on eval/<id>/result: ask for the result, optionally acknowledge it."""
+
+    ack: bool = False
+
+
+class ResultReply(Message, kw_only=True):
+    eval_id: str
+    state: Literal["unknown", "accepted", "running", "done", "acknowledged"]
+    result: EvaluationResult | None = None
+
+
+# --- telemetry -----------------------------------------------------------------------------
+class JointTelemetry(Message, kw_only=True):
+    t: float
+    position: Per12  # rad
+    velocity: Per12  # rad/s
+    current: Per12  # A
+    temperature: Per12  # C
+    voltage: Per12  # V
+    goal: Per12  # rad
+
+
+class ImuTelemetry(Message, kw_only=True):
+    t: float
+    sample_time: float
+    quaternion: Quat  # w, x, y, z
+    rate_of_turn: Vec3  # rad/s
+    acceleration: Vec3  # m/s^2 with gravity
+
+
+class PoseTelemetry(Message, kw_only=True):
+    t: float
+    position: Vec3  # m, world
+    quaternion: Quat  # w, x, y, z
+    valid: bool = True
+
+
+class LegTelemetry(Message, kw_only=True):
+    t: float
+    lengths: Per8  # mm, actuator order FL_femur, FL_tibia, FR_femur, ...
+    status: Annotated[list[Annotated[int, Meta(ge=0, le=2)]], Meta(min_length=8, max_length=8)]
+
+
+class HealthTelemetry(Message, kw_only=True):
+    state: AgentStateName
+    max_temperature_c: float = 0.0
+    voltage_v: float = 0.0
+    faults: list[Text] = []
+    counters: dict[str, int] = {}
+
+
+# --- commands ------------------------------------------------------------------------------
+class GaitCommand(Message, kw_only=True):
+    """Walk with these parameters until stopped or the watchdog expires (renew within it)."""
+
+    parameters: ParameterDict
+    watchdog_s: Annotated[float, Meta(gt=0, le=10)] = 1.0
+
+    def validate(self) -> None:
+        self.parameters = validate_parameters(self.parameters)
+
+
+class MorphologyCommand(Message, kw_only=True):
+    femur_length: Annotated[float, Meta(ge=0, le=50)]
+    tibia_length: Annotated[float, Meta(ge=0, le=100)]
+
+
+class TorqueCommand(Message, kw_only=True):
+    enabled: bool
+
+
+class SimpleCommand(Message, kw_only=True):
+    """stop, estop, reset, reboot, ready: no arguments but a reason for the log."""
+
+    reason: Text = ""
+
+
+class CommandReply(Message, kw_only=True):
+    command: str
+    ok: bool
+    error: Text = ""
+    state: str = ""
+
+
+# --- runs ----------------------------------------------------------------------------------
+class RunStatus(Message, kw_only=True):
+    run_id: Slug
+    state: Literal["starting", "running", "paused", "waiting", "finished", "aborted"]
+    generation: int = 0
+    generations: int = 0
+    evaluations_done: int = 0
+    evaluations_planned: int = 0
+    hypervolume: float = 0.0
+    paused: bool = False
+    waiting_for: Text = ""
+    agents: list[str] = []
+
+
+class RunEvaluation(Message, kw_only=True):
+    run_id: Slug
+    eval_index: int
+    generation: int
+    individual_id: str
+    eval_id: str
+    agent_id: str
+    agent_kind: str
+    surface: str | None
+    status: RecordStatus
+    speed_m_per_min: float
+    stability: float
+    duration_s: float
+    parameters: ParameterDict
+    hypervolume: float = 0.0
+
+
+class FrontMember(Struct, kw_only=True, forbid_unknown_fields=True):
+    individual_id: str
+    speed_m_per_min: float
+    stability: float
+    parameters: ParameterDict
+
+
+class RunFront(Message, kw_only=True):
+    run_id: Slug
+    generation: int
+    hypervolume: float
+    members: list[FrontMember]
+
+
+class OperatorRequest(Message, kw_only=True):
+    action: OperatorAction
+    reason: Text = ""
+
+
+class OperatorReply(Message, kw_only=True):
+    action: str
+    ok: bool
+    error: Text = ""
+    status: RunStatus | None = None
+
+
+class ErrorReply(Message, kw_only=True):
+    error: Text
+    code: Literal["malformed", "out_of_range", "busy", "cooldown", "fault", "unknown", "denied", "internal"] = "malformed"
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    AgentInfo, AgentState, EvaluationRequest, EvaluationProgress, EvaluationResult, SubmitReply,
+    ResultQuery, ResultReply, JointTelemetry, ImuTelemetry, PoseTelemetry, LegTelemetry,
+    HealthTelemetry, GaitCommand, MorphologyCommand, TorqueCommand, SimpleCommand, CommandReply,
+    RunStatus, RunEvaluation, RunFront, OperatorRequest, OperatorReply, ErrorReply,
+)
+BINARY_TYPES = frozenset({JointTelemetry, ImuTelemetry, PoseTelemetry, LegTelemetry})
+
+class _Placeholder(Message, kw_only=True):
+    """Never sent: decoding into (T | _Placeholder) makes msgspec require the `schema` tag."""
+
+
+M = TypeVar("M", bound=Message)
+_json_encoder = msgspec.json.Encoder()
+_msgpack_encoder = msgspec.msgpack.Encoder()
+_json_decoders = {t: msgspec.json.Decoder(t | _Placeholder) for t in MESSAGE_TYPES}
+_msgpack_decoders = {t: msgspec.msgpack.Decoder(t | _Placeholder) for t in MESSAGE_TYPES}
+
+
+def schema_id(message_type: type[Message]) -> str:
+    return _tag(message_type.__name__)
+
+
+def encoding_for(message_type: type[Message]) -> str:
+    return ENCODING_MSGPACK if message_type in BINARY_TYPES else ENCODING_JSON
+
+
+def encode(message: Message) -> bytes:
+    """Bytes of a message in its type's encoding (see encoding_for)."""
+    if type(message) in BINARY_TYPES:
+        return _msgpack_encoder.encode(message)
+    return _json_encoder.encode(message)
+
+
+def decode(message_type: type[M], payload, encoding: str | None = None,
+           max_bytes: int = MAX_MESSAGE_BYTES) -> M:
+    """Decode and validate a payload (bytes, str or zenoh ZBytes) as message_type.
+
+    The encoding is taken from `encoding` when given (a zenoh Encoding or its string), else from
+    the type. Raises MessageError, and nothing else, for any bad input.
+    """
+    try:
+        if hasattr(payload, "to_bytes"):
+            payload = payload.to_bytes()
+        elif isinstance(payload, str):
+            payload = payload.encode()
+        elif not isinstance(payload, (bytes, bytearray, memoryview)):
+            raise MessageError(f"payload must be bytes, got {type(payload).__name__}")
+        if len(payload) > max_bytes:
+            raise MessageError(f"payload of {len(payload)} bytes exceeds the limit of {max_bytes} bytes")
+        if len(payload) == 0:
+            raise MessageError(f"empty payload; expected a {schema_id(message_type)} message")
+        enc = str(encoding) if encoding is not None else encoding_for(message_type)
+        decoders = _msgpack_decoders if enc.startswith(ENCODING_MSGPACK) else _json_decoders
+        message = decoders[message_type].decode(payload)
+        if not isinstance(message, message_type):
+            raise MessageError(f"expected a {schema_id(message_type)} message, got a placeholder")
+        message.validate()
+        return message
+    except MessageError:
+        raise
+    except (msgspec.ValidationError, msgspec.DecodeError) as e:
+        text = str(e)
+        if "schema" in text:
+            text += f" (expected schema {schema_id(message_type)!r})"
+        raise MessageError(f"invalid {message_type.__name__}: {text}") from None
+    except ParameterError as e:
+        raise MessageError(f"invalid {message_type.__name__}: {e}") from None
+    except Exception as e:  # noqa: BLE001 - the contract is that nothing else escapes
+        raise MessageError(f"invalid {message_type.__name__}: {type(e).__name__}: {e}") from None
+
+
+def json_schemas() -> dict[str, dict]:
+    """The JSON Schema of every message, keyed by message name."""
+    return {t.__name__: msgspec.json.schema(t) for t in MESSAGE_TYPES}
+
+
+def error_reply(error: str, code: str = "malformed", sender: str = "") -> bytes:
+    return encode(ErrorReply(error=error[:2000], code=code, sender=sender))
