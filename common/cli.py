@@ -16,6 +16,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "evolve": ("optimizer_agent.cli_evolve", "the main job: embedded simulation agents + NSGA-II, one process tree", "all"),
     "sim": ("sim_agent.cli", "run one simulation agent, or evaluate one individual locally", "sim"),
     "robot": ("robot_agent.cli", "run the robot agent on the tethered PC (or --emulate)", "robot"),
+    "emulate": ("robot_agent.cli_emulate", "serve every device emulator (servos, actuators, AHRS, mocap) for tests and rehearsal", "robot"),
     "optimize": ("optimizer_agent.cli_optimize", "run the optimizer against the agents on the bus", "optimizer"),
     "operator": ("optimizer_agent.cli_operator", "pause, resume, retry, discard, abort, ready, estop, status", "optimizer"),
     "view": ("viewer_agent.cli", "the rerun bridge: watch agents and runs live", "viewer"),
