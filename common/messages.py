@@ -369,3 +369,29 @@ def json_schemas() -> dict[str, dict]:
 
 def error_reply(error: str, code: str = "malformed", sender: str = "") -> bytes:
     return encode(ErrorReply(error=error[:2000], code=code, sender=sender))
+
+
+_union_decoders: dict[tuple, msgspec.json.Decoder] = {}
+
+
+def decode_one_of(message_types: tuple[type[Message], ...], payload, max_bytes: int = MAX_MESSAGE_BYTES) -> Message:
+    """Decode a JSON payload that may be any of message_types (told apart by `schema`)."""
+    try:
+        if hasattr(payload, "to_bytes"):
+            payload = payload.to_bytes()
+        if len(payload) > max_bytes:
+            raise MessageError(f"payload of {len(payload)} bytes exceeds the limit of {max_bytes} bytes")
+        dec = _union_decoders.get(message_types)
+        if dec is None:
+            import functools
+            import operator
+
+            dec = _union_decoders[message_types] = msgspec.json.Decoder(functools.reduce(operator.or_, message_types))
+        message = dec.decode(payload)
+        message.validate()
+        return message
+    except MessageError:
+        raise
+    except Exception as e:  # noqa: BLE001 - nothing but MessageError escapes
+        names = ", ".join(t.__name__ for t in message_types)
+        raise MessageError(f"not one of {names}: {e}") from None
