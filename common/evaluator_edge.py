@@ -47,3 +47,312 @@ class EvaluatorCore(Protocol):
 
     def close(self) -> None:
         """Stop everything safely (torque off / stop stepping)."""
+
+
+# --- the edge ------------------------------------------------------------------------------
+import logging  # noqa: E402
+import queue  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from collections import OrderedDict  # noqa: E402
+
+import zenoh  # noqa: E402
+
+from . import keys  # noqa: E402
+from .bus import put, query_payload, reply, reply_error  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+TELEMETRY_QUEUE = 2048
+KEEP_RESULTS = 256  # unacknowledged results kept; the oldest go first beyond this
+
+
+class EvaluatorEdge:
+    """The bus side of an evaluating agent (see the module docstring).
+
+    Evaluations run one at a time on a worker thread; a request that arrives while one runs is
+    rejected as busy (the optimizer keeps each agent busy by submitting the next one when the last
+    finishes). Telemetry from the core is queued (bounded, oldest dropped and counted) and published
+    by its own thread, so the core never waits for the network.
+    """
+
+    def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
+                 telemetry_queue: int = TELEMETRY_QUEUE):
+        self.session = session
+        self.core = core
+        self.agent_id = keys.check_slug(core.agent_id, "agent id")
+        self.state_period_s = state_period_s
+        self._lock = threading.Lock()
+        self._known: OrderedDict[str, str] = OrderedDict()  # eval_id -> accepted|running|done|acknowledged
+        self._results: OrderedDict[str, m.EvaluationResult] = OrderedDict()
+        self._current: m.EvaluationRequest | None = None
+        self._abort = threading.Event()
+        self._closing = threading.Event()
+        self._jobs: queue.Queue[m.EvaluationRequest | None] = queue.Queue()
+        self._telemetry: queue.Queue[tuple[str, m.Message]] = queue.Queue(maxsize=telemetry_queue)
+        self._state_event = threading.Event()
+        self.counters = {"telemetry_dropped": 0, "bad_requests": 0, "bad_commands": 0,
+                         "evaluations": 0, "evaluation_errors": 0}
+        self._entities: list = []
+        self._threads: list[threading.Thread] = []
+        self._publishers: dict[str, zenoh.Publisher] = {}
+
+    # --- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> "EvaluatorEdge":
+        s, aid = self.session, self.agent_id
+        for stream in keys.TELEMETRY_STREAMS:
+            self._publishers[stream] = s.declare_publisher(
+                keys.telemetry(aid, stream), congestion_control=zenoh.CongestionControl.DROP)
+        self._publishers["state"] = s.declare_publisher(keys.state(aid))
+        self._entities += [
+            s.declare_queryable(keys.info(aid), self._on_info),
+            s.declare_queryable(keys.state(aid), self._on_state_query),
+            s.declare_queryable(keys.eval_submit(aid), self._on_submit),
+            s.declare_queryable(f"{keys.agent(aid)}/eval/*/result", self._on_result_query),
+        ]
+        for name in keys.COMMANDS:
+            self._entities.append(s.declare_queryable(keys.command(aid, name), self._command_handler(name)))
+        # estop also as a plain put, so a bare `z_put` from any tool stops the robot.
+        self._entities.append(s.declare_subscriber(keys.command(aid, "estop"), self._on_estop_put))
+        self.core.attach(self._enqueue_telemetry, self._on_state_changed)
+        for target, name in ((self._work, "eval"), (self._publish_telemetry, "telemetry"),
+                             (self._publish_state, "state")):
+            t = threading.Thread(target=target, name=f"{aid}-{name}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        # The token last: an agent is announced only once it answers.
+        self._entities.append(s.liveliness().declare_token(keys.agent(aid)))
+        return self
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop: abort a running evaluation, stop the core safely, undeclare everything."""
+        if self._closing.is_set():
+            return
+        self._closing.set()
+        self._abort.set()
+        self._jobs.put(None)
+        self._state_event.set()
+        for t in self._threads:
+            t.join(timeout_s)
+        try:
+            self.core.close()
+        finally:
+            for e in reversed(self._entities):
+                try:
+                    e.undeclare()
+                except Exception:  # noqa: BLE001 - the session may already be closed
+                    pass
+            for p in self._publishers.values():
+                try:
+                    p.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # --- queryables ---------------------------------------------------------------------------
+    def _on_info(self, query: zenoh.Query) -> None:
+        try:
+            info = self.core.info()
+            info.sender = self.agent_id
+            reply(query, info)
+        except Exception as e:  # noqa: BLE001 - a handler must never die
+            reply_error(query, f"info failed: {e}", "internal", self.agent_id)
+
+    def _state_message(self) -> m.AgentState:
+        state, detail = self.core.state()
+        cur = self._current
+        return m.AgentState(sender=self.agent_id, agent_id=self.agent_id, state=state, detail=detail,
+                            eval_id=cur.eval_id if cur else None)
+
+    def _on_state_query(self, query: zenoh.Query) -> None:
+        try:
+            reply(query, self._state_message())
+        except Exception as e:  # noqa: BLE001
+            reply_error(query, f"state failed: {e}", "internal", self.agent_id)
+
+    def _on_submit(self, query: zenoh.Query) -> None:
+        try:
+            request = m.decode(m.EvaluationRequest, query_payload(query), max_bytes=m.MAX_CONTROL_BYTES)
+        except m.MessageError as e:
+            self.counters["bad_requests"] += 1
+            code = "out_of_range" if "outside its range" in str(e) else "malformed"
+            reply_error(query, str(e), code, self.agent_id)
+            return
+        try:
+            reply(query, self._submit(request))
+        except Exception as e:  # noqa: BLE001
+            log.exception("submit failed")
+            reply_error(query, f"submit failed: {e}", "internal", self.agent_id)
+
+    def _submit(self, request: m.EvaluationRequest) -> m.SubmitReply:
+        eid = request.eval_id
+        with self._lock:
+            known = self._known.get(eid)
+            if known is not None:  # idempotent: the same eval_id never runs twice
+                return m.SubmitReply(sender=self.agent_id, eval_id=eid, accepted=True,
+                                     state="done" if known in ("done", "acknowledged") else known,
+                                     reason="already known", result=self._results.get(eid))
+            if self._closing.is_set():
+                return self._rejected(eid, "agent is shutting down")
+            if self._current is not None:
+                return self._rejected(eid, f"busy with evaluation {self._current.eval_id}")
+            why = self.core.check_request(request)
+            if why:
+                return self._rejected(eid, why)
+            self._known[eid] = "accepted"
+            self._current = request
+            self._abort.clear()
+        self._jobs.put(request)
+        return m.SubmitReply(sender=self.agent_id, eval_id=eid, accepted=True, state="accepted")
+
+    def _rejected(self, eval_id: str, reason: str) -> m.SubmitReply:
+        return m.SubmitReply(sender=self.agent_id, eval_id=eval_id, accepted=False, state="rejected",
+                             reason=reason)
+
+    def _on_result_query(self, query: zenoh.Query) -> None:
+        parts = str(query.key_expr).split("/")
+        eid = parts[-2] if len(parts) >= 2 else ""
+        payload = query_payload(query)
+        ack = False
+        if payload:
+            try:
+                ack = m.decode(m.ResultQuery, payload, max_bytes=m.MAX_CONTROL_BYTES).ack
+            except m.MessageError as e:
+                reply_error(query, str(e), "malformed", self.agent_id)
+                return
+        with self._lock:
+            state = self._known.get(eid, "unknown")
+            result = self._results.get(eid)
+            if ack and state == "done":
+                self._results.pop(eid, None)
+                self._known[eid] = "acknowledged"
+        reply(query, m.ResultReply(sender=self.agent_id, eval_id=eid, state=state, result=result))
+
+    def _command_handler(self, name: str):
+        def handle(query: zenoh.Query) -> None:
+            payload = query_payload(query)
+            if len(payload) > m.MAX_CONTROL_BYTES:
+                self.counters["bad_commands"] += 1
+                reply_error(query, f"command payload of {len(payload)} bytes exceeds "
+                            f"{m.MAX_CONTROL_BYTES} bytes", "malformed", self.agent_id)
+                return
+            reply(query, self._command(name, payload))
+        return handle
+
+    def _command(self, name: str, payload: bytes) -> m.CommandReply:
+        if name in ("stop", "estop"):
+            self._abort.set()  # the walk in progress ends whatever the core replies
+        try:
+            answer = self.core.command(name, payload)
+        except Exception as e:  # noqa: BLE001 - the core promised not to raise; belt and braces
+            log.exception("command %s failed", name)
+            answer = m.CommandReply(command=name, ok=False, error=f"internal error: {e}")
+        if not answer.ok:
+            self.counters["bad_commands"] += 1
+        answer.sender = self.agent_id
+        self._state_event.set()
+        return answer
+
+    def _on_estop_put(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        if len(payload) > m.MAX_CONTROL_BYTES:
+            payload = b""
+        self._command("estop", payload)
+
+    # --- evaluation worker --------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            request = self._jobs.get()
+            if request is None:
+                return
+            self._run_one(request)
+
+    def _run_one(self, request: m.EvaluationRequest) -> None:
+        eid = request.eval_id
+        key = keys.eval_updates(self.agent_id, eid)
+        with self._lock:
+            self._known[eid] = "running"
+
+        def progress(phase: str, elapsed_s: float, distance_m: float) -> None:
+            try:
+                put(self.session, key, m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase,
+                                                            elapsed_s=elapsed_s, distance_m=distance_m))
+            except Exception:  # noqa: BLE001 - progress is best effort
+                log.debug("progress publish failed", exc_info=True)
+
+        started = time.time()
+        try:
+            result = self.core.evaluate(request, progress, self._abort.is_set)
+        except Exception as e:  # noqa: BLE001 - an evaluation error is a result, not a crash
+            log.exception("evaluation %s failed", eid)
+            self.counters["evaluation_errors"] += 1
+            info = self.core.info()
+            result = m.EvaluationResult(
+                eval_id=eid, run_id=request.run_id, individual_id=request.individual_id,
+                agent_id=self.agent_id, agent_kind=info.kind, surface=info.surface, status="invalid",
+                speed_m_per_min=0.0, stability=-1.0, duration_s=0.0, distance_m=0.0,
+                reason=f"agent error: {type(e).__name__}: {e}", started_at=started,
+                compute_s=time.time() - started, parameters=request.parameters)
+        result.sender = self.agent_id
+        with self._lock:
+            self._results[eid] = result
+            self._known[eid] = "done"
+            while len(self._results) > KEEP_RESULTS:
+                old, _ = self._results.popitem(last=False)
+                self._known[old] = "acknowledged"
+            self._current = None
+            self.counters["evaluations"] += 1
+        try:
+            put(self.session, key, result)
+        except Exception:  # noqa: BLE001 - the result stays queryable
+            log.warning("result publish failed for %s; it stays queryable", eid, exc_info=True)
+        self._state_event.set()
+
+    # --- telemetry and state ------------------------------------------------------------------
+    def _enqueue_telemetry(self, stream: str, message: m.Message) -> None:
+        try:
+            self._telemetry.put_nowait((stream, message))
+        except queue.Full:
+            self.counters["telemetry_dropped"] += 1
+
+    def _publish_telemetry(self) -> None:
+        while not self._closing.is_set():
+            try:
+                stream, message = self._telemetry.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            pub = self._publishers.get(stream)
+            if pub is None:
+                continue
+            message.sender = self.agent_id
+            try:
+                put(pub, message)
+            except Exception:  # noqa: BLE001 - telemetry is best effort
+                self.counters["telemetry_dropped"] += 1
+
+    def _on_state_changed(self, state: str, detail: str) -> None:
+        self._state_event.set()
+
+    def _publish_state(self) -> None:
+        last = None
+        next_periodic = 0.0
+        while True:
+            self._state_event.wait(self.state_period_s)
+            self._state_event.clear()
+            if self._closing.is_set():
+                return
+            try:
+                msg = self._state_message()
+                now = time.monotonic()
+                changed = (msg.state, msg.detail, msg.eval_id) != last
+                if changed or now >= next_periodic:
+                    put(self._publishers["state"], msg)
+                    last = (msg.state, msg.detail, msg.eval_id)
+                    next_periodic = now + self.state_period_s
+            except Exception:  # noqa: BLE001
+                log.debug("state publish failed", exc_info=True)
