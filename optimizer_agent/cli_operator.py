@@ -1,0 +1,90 @@
+"""Operator remote control of a run or an agent over the bus.
+
+Run actions go to the run's `operator` queryable: pause (no new evaluation starts), resume, retry
+(evaluate the last individual again), discard (drop the last evaluation; the individual is evaluated
+again and not penalised), abort (stop the run; it can be resumed), ready (the robot is back at the
+start), status. `estop` goes straight to an agent (--agent), as an express, highest-priority put
+and a query, and turns its torque off at once.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+EXAMPLES = """examples:
+  dyret operator status --run exp-a-1 --connect tcp/127.0.0.1:7447
+  dyret operator pause  --run exp-a-1 --connect tcp/127.0.0.1:7447
+  dyret operator ready  --run exp-a-1 --connect tcp/127.0.0.1:7447
+  dyret operator retry  --run exp-a-1 --reason "robot slipped at the start"
+  dyret operator estop  --agent dyret-robot --connect tcp/127.0.0.1:7447
+"""
+
+RUN_ACTIONS = ("pause", "resume", "retry", "discard", "abort", "ready", "status")
+
+
+def configure(parser):
+    from common.bus import add_bus_arguments
+
+    parser.add_argument("action", choices=RUN_ACTIONS + ("estop",), help="what to do")
+    parser.add_argument("--run", default=None, metavar="RUN_ID", help="the run (for run actions)")
+    parser.add_argument("--agent", default=None, metavar="AGENT_ID", help="the agent (for estop)")
+    parser.add_argument("--reason", default="", help="recorded with the action")
+    parser.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the answer")
+    parser.add_argument("--json", action="store_true", help="print the reply as JSON")
+    add_bus_arguments(parser)
+
+
+def run(args) -> int:
+    import msgspec
+    import zenoh
+
+    from common import keys
+    from common import messages as m
+    from common.bus import RemoteError, open_session, options_from_args, put, request
+
+    if args.action == "estop":
+        if not args.agent:
+            print("dyret operator estop needs --agent AGENT_ID (see `dyret status`)", file=sys.stderr)
+            return 2
+        target = keys.command(args.agent, "estop")
+    else:
+        if not args.run:
+            print(f"dyret operator {args.action} needs --run RUN_ID", file=sys.stderr)
+            return 2
+        target = keys.run_operator(args.run)
+    session = open_session(options_from_args(args))
+    try:
+        if args.action == "estop":
+            put(session, target, m.SimpleCommand(sender="operator", reason=args.reason),
+                priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            reply = request(session, target, m.SimpleCommand(sender="operator", reason=args.reason),
+                            m.CommandReply, args.timeout)
+            ok = reply.ok
+        else:
+            reply = request(session, target, m.OperatorRequest(sender="operator", action=args.action,
+                                                               reason=args.reason),
+                            m.OperatorReply, args.timeout)
+            ok = reply.ok
+    except TimeoutError as e:
+        print(f"no answer: {e}", file=sys.stderr)
+        return 1
+    except RemoteError as e:
+        print(f"refused: {e}", file=sys.stderr)
+        return 1
+    finally:
+        session.close()
+    if args.json:
+        print(msgspec.json.encode(reply).decode())
+    else:
+        if not ok:
+            print(f"{args.action} refused: {reply.error}", file=sys.stderr)
+        status = getattr(reply, "status", None)
+        if isinstance(status, m.RunStatus):
+            print(f"run {status.run_id}: {status.state}, generation {status.generation}/{status.generations}, "
+                  f"{status.evaluations_done}/{status.evaluations_planned} evaluations, "
+                  f"hypervolume {status.hypervolume:.3f}"
+                  + (f", waiting for {status.waiting_for}" if status.waiting_for else ""))
+        elif ok:
+            print(f"{args.action}: ok")
+    return 0 if ok else 1

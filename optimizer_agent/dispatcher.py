@@ -1,0 +1,341 @@
+"""The dispatcher: sends evaluations to the agents on the bus and collects their results.
+
+It finds agents by their liveliness tokens and `info`, keeps only those of the wanted kind and
+surface, keeps each one busy with one evaluation at a time, follows progress, and hands every
+result to the caller exactly once (the caller commits it, then the dispatcher acknowledges it to the
+agent). An evaluation whose simulation agent disappears is re-queued at once; with a robot agent it
+waits for the robot to come back and asks it for the result. Stuck evaluations time out.
+
+All zenoh callbacks only enqueue events; one loop thread (the caller's, in `run`) owns the state.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import zenoh
+
+from common import keys
+from common import messages as m
+from common.bus import RemoteError, request
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Job:
+    """One evaluation to run: the request (with its eval_id) and bookkeeping."""
+
+    request: m.EvaluationRequest
+    needs_ready: bool = False  # robot without self-reset: wait for the operator's ready
+    agent_id: str | None = None
+    submitted_at: float = 0.0
+    attempts: int = 0
+    phase: str = ""
+    last_progress: float = 0.0
+
+    @property
+    def eval_id(self) -> str:
+        return self.request.eval_id
+
+
+@dataclass
+class AgentEntry:
+    agent_id: str
+    info: m.AgentInfo
+    alive: bool = True
+    job: Job | None = None
+    state: str = "idle"
+    rejected_until: float = 0.0  # back off after a rejection (cooling down, fault)
+    last_reason: str = ""
+
+
+@dataclass
+class DispatchControl:
+    """What the operator can change while a batch runs (set from other threads)."""
+
+    paused: threading.Event = field(default_factory=threading.Event)
+    aborted: threading.Event = field(default_factory=threading.Event)
+    ready: threading.Event = field(default_factory=threading.Event)  # operator's `ready`
+    cancel: set = field(default_factory=set)  # eval_ids to stop and give back (retry/discard)
+    waiting_for: str = ""
+
+
+class Dispatcher:
+    def __init__(self, session: zenoh.Session, *, kind: str = "sim", surface: str | None = None,
+                 eval_timeout_s: float = 300.0, query_timeout_s: float = 5.0,
+                 on_status: Callable[[str], None] | None = None):
+        self.session = session
+        self.kind = kind
+        self.surface = surface
+        self.eval_timeout_s = eval_timeout_s
+        self.query_timeout_s = query_timeout_s
+        self.on_status = on_status or (lambda text: None)
+        self.agents: dict[str, AgentEntry] = {}
+        self.ignored: dict[str, str] = {}  # agent_id -> why it is not used
+        self._events: queue.Queue = queue.Queue()
+        self._entities: list = []
+        self.counters = {"requeued": 0, "timeouts": 0, "rejections": 0, "bad_messages": 0,
+                         "duplicate_results": 0}
+
+    # --- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> "Dispatcher":
+        self._entities.append(self.session.liveliness().declare_subscriber(
+            keys.AGENTS_ALL, self._on_liveliness, history=True))
+        self._entities.append(self.session.declare_subscriber(
+            f"{keys.PREFIX}/agents/*/eval/*", self._on_eval_update))
+        self._entities.append(self.session.declare_subscriber(keys.ALL_STATES, self._on_state))
+        return self
+
+    def close(self) -> None:
+        for e in self._entities:
+            try:
+                e.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        self._entities.clear()
+
+    # --- zenoh callbacks: enqueue only --------------------------------------------------------
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        aid = keys.agent_id_from_key(str(sample.key_expr))
+        if aid:
+            self._events.put(("up" if sample.kind == zenoh.SampleKind.PUT else "down", aid, None))
+
+    def _on_eval_update(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = m.decode_one_of((m.EvaluationProgress, m.EvaluationResult), sample.payload)
+        except m.MessageError:
+            self.counters["bad_messages"] += 1
+            return
+        self._events.put(("update", keys.agent_id_from_key(str(sample.key_expr)), msg))
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = m.decode(m.AgentState, sample.payload)
+        except m.MessageError:
+            self.counters["bad_messages"] += 1
+            return
+        self._events.put(("state", msg.agent_id, msg))
+
+    # --- the loop -----------------------------------------------------------------------------
+    def wait_for_agents(self, count: int = 1, timeout_s: float = 30.0) -> int:
+        """Process events until `count` usable agents are known (or the timeout); return how many."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._drain(0.1, [], lambda job, res: None)
+            if len(self.usable_agents()) >= count:
+                break
+        return len(self.usable_agents())
+
+    def usable_agents(self) -> list[AgentEntry]:
+        return [a for a in self.agents.values() if a.alive]
+
+    def run(self, jobs: list[Job], on_result: Callable[[Job, m.EvaluationResult], None],
+            control: DispatchControl | None = None) -> list[Job]:
+        """Run every job; call on_result(job, result) once per job, in completion order.
+
+        Returns the jobs not finished (empty unless the batch was aborted or a job was cancelled
+        by the operator; cancelled jobs are returned so the caller can re-plan them).
+        """
+        control = control or DispatchControl()
+        pending = list(jobs)
+        inflight: dict[str, Job] = {}
+        done: set[str] = set()
+        returned: list[Job] = []
+        while pending or inflight:
+            if control.aborted.is_set():
+                for job in inflight.values():
+                    self._stop(job)
+                return pending + list(inflight.values())
+            for eid in list(control.cancel):
+                control.cancel.discard(eid)
+                job = inflight.pop(eid, None)
+                if job is not None:
+                    self._stop(job)
+                    returned.append(job)
+            self._assign(pending, inflight, control)
+            self._drain(0.05, list(inflight.values()),
+                        lambda job, res: self._finish(job, res, inflight, done, on_result),
+                        pending=pending, inflight=inflight)
+            self._check_timeouts(pending, inflight)
+        return returned
+
+    def _finish(self, job, result, inflight, done, on_result) -> None:
+        if job.eval_id in done:
+            self.counters["duplicate_results"] += 1
+            return
+        on_result(job, result)  # the caller commits it before we let the agent forget it
+        done.add(job.eval_id)
+        inflight.pop(job.eval_id, None)
+        self._ack(job.agent_id, job.eval_id)
+        agent = self.agents.get(job.agent_id)
+        if agent is not None and agent.job is job:
+            agent.job = None
+
+    def _drain(self, timeout_s: float, inflight_jobs: list[Job], finish, pending=None, inflight=None) -> None:
+        try:
+            event = self._events.get(timeout=timeout_s)
+        except queue.Empty:
+            return
+        while True:
+            kind, aid, payload = event
+            if kind == "up":
+                self._agent_up(aid)
+            elif kind == "down":
+                self._agent_down(aid, pending, inflight)
+            elif kind == "state" and aid in self.agents:
+                self.agents[aid].state = payload.state
+            elif kind == "update":
+                job = next((j for j in inflight_jobs if j.eval_id == payload.eval_id), None)
+                if job is not None:
+                    if isinstance(payload, m.EvaluationResult):
+                        finish(job, payload)
+                    else:
+                        job.phase, job.last_progress = payload.phase, time.monotonic()
+            try:
+                event = self._events.get_nowait()
+            except queue.Empty:
+                return
+
+    # --- agents -------------------------------------------------------------------------------
+    def _agent_up(self, aid: str) -> None:
+        try:
+            info = request(self.session, keys.info(aid), None, m.AgentInfo, self.query_timeout_s)
+        except (RemoteError, TimeoutError, m.MessageError) as e:
+            self.ignored[aid] = f"no valid info: {e}"
+            return
+        if info.kind != self.kind:
+            self.ignored[aid] = f"kind {info.kind}, the run wants {self.kind}"
+            return
+        if self.surface and info.surface and info.surface != self.surface:
+            self.ignored[aid] = f"surface {info.surface}, the run wants {self.surface}"
+            return
+        entry = self.agents.get(aid)
+        if entry is None:
+            self.agents[aid] = AgentEntry(aid, info)
+            self.on_status(f"agent {aid} joined ({info.kind}, surface {info.surface})")
+        else:
+            entry.alive, entry.info = True, info
+            self.on_status(f"agent {aid} is back")
+            if entry.job is not None:  # a robot that returned: ask for the result it kept
+                self._recover(entry)
+
+    def _agent_down(self, aid: str, pending, inflight) -> None:
+        entry = self.agents.get(aid)
+        if entry is None:
+            return
+        entry.alive = False
+        self.on_status(f"agent {aid} left")
+        job = entry.job
+        if job is None or pending is None:
+            return
+        if entry.info.kind == "sim":  # re-queue at once on another agent, same eval_id
+            entry.job = None
+            inflight.pop(job.eval_id, None)
+            job.agent_id = None
+            pending.insert(0, job)
+            self.counters["requeued"] += 1
+            self.on_status(f"evaluation {job.eval_id} re-queued: agent {aid} disappeared")
+        # a robot keeps its job: we wait for it to come back
+
+    def _recover(self, entry: AgentEntry) -> None:
+        job = entry.job
+        try:
+            rep = request(self.session, keys.eval_result(entry.agent_id, job.eval_id), None,
+                          m.ResultReply, self.query_timeout_s)
+        except (RemoteError, TimeoutError, m.MessageError):
+            return
+        if rep.state == "done" and rep.result is not None:
+            self._events.put(("update", entry.agent_id, rep.result))
+        elif rep.state == "unknown":  # the agent restarted and forgot it: submit again
+            job.submitted_at = 0.0
+            self._submit(entry, job)
+
+    # --- submitting ---------------------------------------------------------------------------
+    def _assign(self, pending: list[Job], inflight: dict[str, Job], control: DispatchControl) -> None:
+        if control.paused.is_set():
+            control.waiting_for = "paused by the operator"
+            return
+        now = time.monotonic()
+        for agent in self.usable_agents():
+            if not pending:
+                break
+            if agent.job is not None or agent.rejected_until > now:
+                continue
+            job = pending[0]
+            if job.needs_ready and not agent.info.can_self_reset:
+                if not control.ready.is_set():
+                    control.waiting_for = (f"operator `ready` for {job.eval_id} on {agent.agent_id} "
+                                           f"(put the robot at the start)")
+                    continue
+                control.ready.clear()
+            control.waiting_for = ""
+            if self._submit(agent, job):
+                pending.pop(0)
+                inflight[job.eval_id] = job
+        if pending and not self.usable_agents():
+            control.waiting_for = f"an agent of kind {self.kind}" + (
+                f" on surface {self.surface}" if self.surface else "")
+
+    def _submit(self, agent: AgentEntry, job: Job) -> bool:
+        job.attempts += 1
+        try:
+            rep = request(self.session, keys.eval_submit(agent.agent_id), job.request, m.SubmitReply,
+                          self.query_timeout_s)
+        except (TimeoutError, RemoteError, m.MessageError) as e:
+            agent.rejected_until = time.monotonic() + 1.0
+            agent.last_reason = str(e)
+            self.counters["rejections"] += 1
+            log.warning("submit of %s to %s failed: %s", job.eval_id, agent.agent_id, e)
+            return False
+        if not rep.accepted:
+            agent.rejected_until = time.monotonic() + 1.0
+            agent.last_reason = rep.reason
+            self.counters["rejections"] += 1
+            self.on_status(f"{agent.agent_id} rejected {job.eval_id}: {rep.reason}")
+            return False
+        job.agent_id, job.submitted_at, job.last_progress = agent.agent_id, time.monotonic(), time.monotonic()
+        agent.job = job
+        if rep.state == "done" and rep.result is not None:  # it already ran (idempotent resubmit)
+            self._events.put(("update", agent.agent_id, rep.result))
+        return True
+
+    def _stop(self, job: Job) -> None:
+        if job.agent_id is None:
+            return
+        try:
+            request(self.session, keys.command(job.agent_id, "stop"), m.SimpleCommand(reason="operator"),
+                    m.CommandReply, self.query_timeout_s)
+        except (TimeoutError, RemoteError, m.MessageError):
+            pass
+        agent = self.agents.get(job.agent_id)
+        if agent is not None and agent.job is job:
+            agent.job = None
+        job.agent_id = None
+
+    def _ack(self, aid: str | None, eval_id: str) -> None:
+        if aid is None:
+            return
+        try:
+            request(self.session, keys.eval_result(aid, eval_id), m.ResultQuery(ack=True), m.ResultReply,
+                    self.query_timeout_s)
+        except (TimeoutError, RemoteError, m.MessageError):
+            log.info("could not acknowledge %s on %s (it keeps the result; harmless)", eval_id, aid)
+
+    def _check_timeouts(self, pending: list[Job], inflight: dict[str, Job]) -> None:
+        now = time.monotonic()
+        for job in list(inflight.values()):
+            agent = self.agents.get(job.agent_id) if job.agent_id else None
+            if agent is not None and not agent.alive:
+                continue  # robot away: waiting for it is the policy
+            if now - job.last_progress > self.eval_timeout_s:
+                self.counters["timeouts"] += 1
+                self.on_status(f"evaluation {job.eval_id} on {job.agent_id} timed out; re-queued")
+                self._stop(job)
+                inflight.pop(job.eval_id, None)
+                pending.insert(0, job)
