@@ -1,0 +1,321 @@
+"""NSGA-II of the DyRET method (method.md) on pymoo's ask/tell interface, with durable state.
+
+The method, as the paper and the original Sferes2 setup define it:
+- population 8, 32 generations including the random first one (256 evaluations);
+- no recombination; Gaussian mutation of every gene with sigma = 1/6 of the gene's range, a value
+  that leaves [0, 1] reflected back (x > 1 -> 2 - x, x < 0 -> -x) and then clipped as a safeguard;
+- binary tournament on non-domination rank, then crowding distance (then a coin flip);
+- parents and children merged and truncated by pymoo's rank-and-crowding survival;
+- both objectives (speed m/min, stability) MAXIMISED. pymoo minimises, so F = -objectives.
+
+`Evolution` is the only object the optimizer needs. It is deterministic for a seed, and its whole
+state (pymoo algorithm + its numpy Generator + the asked-but-not-told population) pickles into
+bytes, so a run killed after any generation and restored from `state_bytes()` continues exactly
+like the uninterrupted run (same final population, bit for bit). `tell` accepts the evaluations in
+any order (the dispatcher reorders them by leg length) and hands them to pymoo in the order they
+were asked, so the evaluation order never changes the evolution.
+
+No Zenoh, no SQLite here: the run store (store.py) persists the bytes.
+"""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import asdict, dataclass, fields
+from typing import Sequence
+
+import numpy as np
+from pymoo.algorithms.base.genetic import GeneticAlgorithm
+from pymoo.algorithms.moo.nsga2 import NSGA2, RankAndCrowding, binary_tournament
+from pymoo.algorithms.moo.nsga3 import NSGA3
+from pymoo.core.mutation import Mutation
+from pymoo.core.problem import Problem
+from pymoo.core.crossover import Crossover
+from pymoo.operators.sampling.rnd import FloatRandomSampling
+from pymoo.operators.selection.tournament import TournamentSelection
+from pymoo.termination.max_gen import MaximumGenerationTermination
+from pymoo.util.ref_dirs import get_reference_directions
+
+from common.parameters import N_PARAMETERS
+
+STATE_FORMAT = "dyret.evolution/v1"
+ALGORITHMS = ("nsga2", "nsga3", "random")
+
+
+class EvolutionError(RuntimeError):
+    """Misuse of the ask/tell protocol (tell without ask, unknown genomes, wrong sizes)."""
+
+
+@dataclass(frozen=True)
+class AlgorithmConfig:
+    """Every setting of the optimiser (defaults = the paper).
+
+    population: individuals per generation (and survivors kept).
+    generations: generations including the random first one; evaluations = population * generations.
+    sigma: standard deviation of the Gaussian mutation, in genome units (1 = the whole range).
+    seed: seed of the numpy Generator that drives sampling, selection and mutation.
+    algorithm: "nsga2" (the paper), "nsga3" (reference directions, same operators) or "random"
+        (every generation sampled uniformly, the best `population` kept by rank and crowding; a
+        baseline).
+    tournament: "rank_and_crowding" (method.md) or "dominance_and_crowding" (Sferes2's rule).
+    n_var: genes per genome (the 18 parameters).
+    """
+
+    population: int = 8
+    generations: int = 32
+    sigma: float = 1.0 / 6.0
+    seed: int = 0
+    algorithm: str = "nsga2"
+    tournament: str = "rank_and_crowding"
+    n_var: int = N_PARAMETERS
+
+    def __post_init__(self):
+        if not isinstance(self.population, int) or self.population < 2:
+            raise ValueError(f"population must be an integer >= 2, got {self.population!r}")
+        if not isinstance(self.generations, int) or self.generations < 1:
+            raise ValueError(f"generations must be an integer >= 1, got {self.generations!r}")
+        if not (0.0 < float(self.sigma) <= 1.0):
+            raise ValueError(f"sigma must be in (0, 1] (genome units), got {self.sigma!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
+        if self.tournament not in ("rank_and_crowding", "dominance_and_crowding"):
+            raise ValueError(
+                f"tournament must be rank_and_crowding or dominance_and_crowding, got {self.tournament!r}"
+            )
+        if not isinstance(self.n_var, int) or self.n_var < 1:
+            raise ValueError(f"n_var must be a positive integer, got {self.n_var!r}")
+
+    @property
+    def evaluations(self) -> int:
+        """Planned evaluations of a run (not counting retries)."""
+        return self.population * self.generations
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "AlgorithmConfig":
+        """Build from a dict (e.g. the run store's frozen JSON); unknown keys are an error."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown algorithm setting {unknown[0]!r}; settings: {', '.join(sorted(names))}")
+        return cls(**data)
+
+
+# --- mutation --------------------------------------------------------------------------------
+def reflect(x: np.ndarray) -> np.ndarray:
+    """Reflect values that left [0, 1] back inside (x > 1 -> 2 - x, x < 0 -> -x), then clip.
+
+    One reflection, as in Sferes2's evo_float; the clip catches the (6-sigma) double excursions.
+    """
+    x = np.asarray(x, dtype=float)
+    x = np.where(x > 1.0, 2.0 - x, x)
+    x = np.where(x < 0.0, -x, x)
+    return np.clip(x, 0.0, 1.0)
+
+
+def gaussian_reflect(X: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Mutate every gene of every row of X (genome units): reflect(X + N(0, sigma))."""
+    X = np.asarray(X, dtype=float)
+    return reflect(X + rng.normal(0.0, sigma, size=X.shape))
+
+
+class GaussianReflectMutation(Mutation):
+    """pymoo Mutation: every individual (prob 1), every gene, sigma in genome units."""
+
+    def __init__(self, sigma: float = 1.0 / 6.0):
+        super().__init__(prob=1.0)
+        self.sigma = float(sigma)
+
+    def _do(self, problem, X, *args, random_state=None, **kwargs):
+        return gaussian_reflect(X, self.sigma, random_state)
+
+
+class CopyParents(Crossover):
+    """No recombination: each child is a fresh copy of its one parent (then mutated).
+
+    pymoo's own NoCrossover hands back the parent Individual objects themselves, so the in-place
+    mutation would alter the survivors and duplicate elimination would reject every child; the
+    base Crossover with prob 0 copies X into new individuals instead.
+    """
+
+    def __init__(self):
+        super().__init__(n_parents=1, n_offsprings=1, prob=0.0)
+
+
+class RandomSearch(GeneticAlgorithm):
+    """Baseline: every generation is a fresh uniform sample; the best `pop_size` of everything
+    seen survive by rank and crowding."""
+
+    def __init__(self, **kwargs):
+        super().__init__(advance_after_initial_infill=True, **kwargs)
+
+    def _infill(self):
+        return self.initialization.do(
+            self.problem, self.n_offsprings, algorithm=self, random_state=self.random_state
+        )
+
+
+def build_algorithm(config: AlgorithmConfig):
+    """The configured pymoo algorithm, set up for the genome problem and seeded."""
+    # Objectives come from the robot or the simulation through tell; pymoo never evaluates.
+    problem = Problem(n_var=config.n_var, n_obj=2, xl=0.0, xu=1.0)
+    # output=None: no per-generation indicator computations (they cost milliseconds, P7).
+    common = dict(
+        pop_size=config.population,
+        crossover=CopyParents(),
+        mutation=GaussianReflectMutation(config.sigma),
+        eliminate_duplicates=True,
+        output=None,
+    )
+    if config.algorithm == "nsga2":
+        algorithm = NSGA2(
+            selection=TournamentSelection(func_comp=binary_tournament),
+            survival=RankAndCrowding(),
+            **common,
+        )
+        algorithm.tournament_type = (
+            "comp_by_rank_and_crowding" if config.tournament == "rank_and_crowding"
+            else "comp_by_dom_and_crowding"
+        )
+    elif config.algorithm == "nsga3":
+        ref_dirs = get_reference_directions("das-dennis", 2, n_partitions=config.population - 1)
+        algorithm = NSGA3(ref_dirs=ref_dirs, **common)
+    else:  # random
+        algorithm = RandomSearch(sampling=FloatRandomSampling(), survival=RankAndCrowding(), **common)
+    algorithm.setup(
+        problem,
+        termination=MaximumGenerationTermination(config.generations),
+        seed=config.seed,
+        verbose=False,
+    )
+    return algorithm
+
+
+# --- the evolution ---------------------------------------------------------------------------
+class Evolution:
+    """One run of the optimiser: ask a generation, tell its objectives, repeat until `done`.
+
+    generation: index of the generation being asked / evaluated (0 = the random first one);
+        equals the number of generations told so far.
+    done: every generation told.
+    ask() -> list of genomes (np.ndarray (n_var,) in [0, 1]); idempotent until tell.
+    tell(genomes, objectives): objectives[i] = (speed m/min, stability) of genomes[i], in any
+        order, exactly the asked genomes (matched bit for bit).
+    population() -> current survivors with their objectives.
+    state_bytes() / Evolution.from_state(bytes): the full state, including the asked population.
+    """
+
+    def __init__(self, config: AlgorithmConfig = AlgorithmConfig()):
+        self.config = config
+        self._algorithm = build_algorithm(config)
+        self.generation = 0
+        self._asked = None  # pymoo Population asked but not yet told
+
+    # -- protocol --
+    @property
+    def done(self) -> bool:
+        return self.generation >= self.config.generations
+
+    def ask(self) -> list[np.ndarray]:
+        """The genomes of the current generation, to evaluate (the same list until tell)."""
+        if self.done:
+            raise EvolutionError(f"the evolution is done ({self.config.generations} generations told)")
+        if self._asked is None:
+            pop = self._algorithm.ask()
+            if pop is None or len(pop) != self.config.population:
+                raise EvolutionError(
+                    f"the algorithm produced {0 if pop is None else len(pop)} individuals, "
+                    f"expected {self.config.population} (duplicate elimination exhausted?)"
+                )
+            self._asked = pop
+        return [x.copy() for x in self._asked.get("X")]
+
+    def asked(self) -> list[np.ndarray] | None:
+        """The asked-but-not-told genomes, or None."""
+        return None if self._asked is None else [x.copy() for x in self._asked.get("X")]
+
+    def adopt_asked(self, genomes: Sequence[np.ndarray]) -> None:
+        """Replace the pending asked genomes by stored ones (resume: the store is authoritative,
+        because evaluations of those genomes may already be recorded). Call ask() first."""
+        if self._asked is None:
+            self.ask()
+        X = np.asarray(genomes, dtype=float)
+        if X.shape != (self.config.population, self.config.n_var):
+            raise EvolutionError(f"adopt_asked: expected shape {(self.config.population, self.config.n_var)}, got {X.shape}")
+        self._asked.set("X", X.copy())
+
+    def tell(self, genomes: Sequence[np.ndarray], objectives: Sequence[Sequence[float]]) -> None:
+        """Give the objectives (speed m/min, stability; both maximised) of the asked generation."""
+        if self._asked is None:
+            raise EvolutionError("tell before ask")
+        X = self._asked.get("X")
+        G = np.asarray(genomes, dtype=float)
+        O = np.asarray(objectives, dtype=float)
+        n = len(X)
+        if G.shape != X.shape or O.shape != (n, 2):
+            raise EvolutionError(
+                f"tell: expected {n} genomes of {X.shape[1]} genes and {n} (speed, stability) pairs, "
+                f"got genomes {G.shape} and objectives {O.shape}"
+            )
+        if not np.isfinite(O).all():
+            raise EvolutionError("tell: objectives must be finite")
+        # Match each told genome to its asked row by exact bytes: order-free, bit-exact.
+        index = {X[i].tobytes(): i for i in range(n)}
+        F = np.full((n, 2), np.nan)
+        for g, o in zip(G, O):
+            i = index.get(g.tobytes())
+            if i is None or not np.isnan(F[i, 0]):
+                raise EvolutionError("tell: a genome was not asked in this generation, or told twice")
+            F[i] = -o  # pymoo minimises
+        self._asked.set("F", F)
+        self._algorithm.tell(infills=self._asked)
+        self._asked = None
+        self.generation += 1
+
+    def population(self) -> list[tuple[np.ndarray, tuple[float, float]]]:
+        """Current survivors: (genome, (speed m/min, stability)), in pymoo's population order."""
+        pop = self._algorithm.pop
+        if pop is None or self.generation == 0:
+            return []
+        return [(x.copy(), (float(-f[0]), float(-f[1]))) for x, f in zip(pop.get("X"), pop.get("F"))]
+
+    # -- durability --
+    def state_bytes(self) -> bytes:
+        """Pickle of the whole state: config, generation, pymoo algorithm with its Generator, and
+        the asked population (if any)."""
+        return pickle.dumps(
+            {
+                "format": STATE_FORMAT,
+                "config": self.config.to_dict(),
+                "generation": self.generation,
+                "algorithm": self._algorithm,
+                "asked": self._asked,
+            },
+            protocol=pickle.HIGHEST_PROTOCOL,
+        )
+
+    @classmethod
+    def from_state(cls, data: bytes) -> "Evolution":
+        """Restore an Evolution from state_bytes() (trusted input: it is our own run store)."""
+        state = pickle.loads(data)
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            raise EvolutionError(f"not a {STATE_FORMAT} state")
+        self = cls.__new__(cls)
+        self.config = AlgorithmConfig.from_dict(state["config"])
+        self.generation = int(state["generation"])
+        self._algorithm = state["algorithm"]
+        self._asked = state["asked"]
+        return self
+
+
+def run_synthetic(config: AlgorithmConfig, objective) -> Evolution:
+    """Run a whole evolution against objective(genome) -> (speed, stability) (tests, benchmarks)."""
+    ev = Evolution(config)
+    while not ev.done:
+        genomes = ev.ask()
+        ev.tell(genomes, [objective(g) for g in genomes])
+    return ev
