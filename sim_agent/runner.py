@@ -1,0 +1,281 @@
+"""One evaluation in simulation, with no bus: reset, settle, walk, score (method.md "One evaluation").
+
+The gait is open loop, so the whole 50 Hz control plan (foot targets -> legs_ik -> servo goals,
+rate-limited to the servos' no-load speed) is computed up front in a few vectorised numpy calls;
+an unreachable target makes the evaluation `invalid` before anything moves. The walk loop then only
+copies a row into `ctrl`, calls `mj_step(nstep=5)` twice (2 ms steps: 100 Hz samples, 50 Hz ticks)
+and copies the sensor row into a preallocated buffer, so Python adds a few percent to the physics.
+Noise and fitness are computed on the whole trace afterwards. Deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+import mujoco
+import numpy as np
+
+from common import geometry as geo
+from common.fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness
+from common.gait import Gait, gait_for
+from common.kinematics import UnreachableError, legs_ik
+from common.messages import EvaluationLimits, Traces
+
+from . import sensors
+from .model import MM, N_SENSORS, N_SERVOS, SENSOR_POS, TIMESTEP_S, SimModel
+
+CONTROL_HZ = 50.0
+STEPS_PER_SAMPLE = int(round(1.0 / (sensors.SAMPLE_HZ * TIMESTEP_S)))  # 5
+SAMPLES_PER_TICK = int(round(sensors.SAMPLE_HZ / CONTROL_HZ))  # 2
+TICK_S = 1.0 / CONTROL_HZ
+# Per-tick goal change limit (rad): the servos' no-load speed, MX-64 coxa, MX-106 femur/tibia.
+MAX_GOAL_STEP_RAD = np.array(
+    [(geo.MX64_NO_LOAD_SPEED_RAD_S if j == "coxa" else geo.MX106_NO_LOAD_SPEED_RAD_S) * TICK_S
+     for _ in geo.LEGS for j in geo.JOINTS]
+)
+
+TickFn = Callable[[mujoco.MjData, int, float], None]  # data, tick index, walk time s
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything about an evaluation that is not the individual, the surface or the limits."""
+
+    settle_s: float = 0.5  # standing in the start pose before the walk (s of simulated time)
+    noise: sensors.SensorNoise = field(default_factory=sensors.SensorNoise)
+    fitness: FitnessConfig = field(default_factory=FitnessConfig)
+    start_jitter_m: float = 0.02  # seeded placement error of the start position (uniform +-)
+    start_yaw_jitter_rad: float = 0.02  # seeded placement error of the heading (uniform +-)
+    drop_height_m: float = 0.001  # the robot is placed this far above the floor
+    telemetry_every: int = 5  # ticks between on_tick calls (5 = 10 Hz of simulated time)
+    stop_when_fallen: bool = True  # end the walk as soon as the body tilts past the fall limit
+
+    def __post_init__(self):
+        if self.settle_s < 0 or self.start_jitter_m < 0 or self.start_yaw_jitter_rad < 0:
+            raise ValueError("settle_s and the start jitters must be >= 0")
+        if self.telemetry_every < 1:
+            raise ValueError(f"telemetry_every must be >= 1 tick, got {self.telemetry_every}")
+
+
+@dataclass
+class Outcome:
+    """The result of one evaluation (fields as in messages.EvaluationResult)."""
+
+    status: str  # ok | fallen | invalid | aborted
+    speed_m_per_min: float
+    stability: float
+    distance_m: float
+    duration_s: float
+    reason: str = ""
+    traces: Traces | None = None
+    surface_parameters: dict = field(default_factory=dict)
+    stop: str = ""  # distance | duration | fallen | aborted | invalid
+    sim_steps: int = 0
+    wall_s: float = 0.0
+
+    def summary(self) -> dict:
+        return {
+            "status": self.status, "speed_m_per_min": self.speed_m_per_min, "stability": self.stability,
+            "duration_s": self.duration_s, "distance_m": self.distance_m, "reason": self.reason,
+            "stop": self.stop, "sim_steps": self.sim_steps, "wall_s": self.wall_s,
+        }
+
+
+# --- the control plan ------------------------------------------------------------------------
+def foot_plan(gait: Gait, times_s: np.ndarray) -> np.ndarray:
+    """Foot targets (n, 4, 3) mm at times_s: gait.foot_targets vectorised over time.
+
+    gait.to_hip_frame is affine per leg, so it is applied through its offset and unit responses,
+    computed by calling it; a spot check against gait.foot_targets guards this."""
+    n = len(times_s)
+    phases = gait.phases(times_s[:, None])  # (n, 4)
+    g = gait.foot_gait_coordinates(phases.ravel()).reshape(n, 4, 3)
+    offset = gait.to_hip_frame(np.zeros((4, 3)))
+    basis = np.stack([gait.to_hip_frame(np.eye(3)[[k] * 4]) - offset for k in range(3)])  # (3, 4, 3)
+    feet = offset[None] + np.einsum("nlk,klc->nlc", g, basis)
+    feet[:, :, :2] += np.array([gait.wag(t) for t in times_s])[:, None, :]
+    for k in (0, n // 2, n - 1):
+        if not np.allclose(feet[k], gait.foot_targets(float(times_s[k])), atol=1e-9):
+            return np.stack([gait.foot_targets(float(t)) for t in times_s])
+    return feet
+
+
+def angle_plan(feet: np.ndarray, femur_length: float, tibia_length: float) -> np.ndarray:
+    """Servo goals (n, 12) rad, JOINT_NAMES order, from foot targets (n, 4, 3); raises
+    UnreachableError (naming the leg) for any unreachable target.
+
+    legs_ik is elementwise over its (leg, xyz) array; laid out as (n, xyz, leg) it broadcasts over
+    time in one call. A spot check against the per-tick call guards this."""
+    try:
+        a = legs_ik(feet.transpose(0, 2, 1), femur_length, tibia_length)  # (n, 3, 4)
+        angles = a.transpose(0, 2, 1)
+        if angles.shape != feet.shape or not np.allclose(angles[-1], legs_ik(feet[-1], femur_length, tibia_length)):
+            raise ValueError("batched layout not supported")
+    except (UnreachableError, IndexError, ValueError):
+        angles = np.stack([legs_ik(f, femur_length, tibia_length) for f in feet])  # raises the real error
+    return angles.reshape(len(feet), N_SERVOS)
+
+
+def rate_limit(goals: np.ndarray, start: np.ndarray, max_step: np.ndarray = MAX_GOAL_STEP_RAD) -> np.ndarray:
+    """Goals (n, 12) limited so that no tick moves a servo faster than its no-load speed."""
+    steps = np.diff(np.vstack([start, goals]), axis=0)
+    if np.all(np.abs(steps) <= max_step):
+        return goals
+    out = np.empty_like(goals)
+    prev = start
+    for k in range(len(goals)):
+        prev = prev + np.clip(goals[k] - prev, -max_step, max_step)
+        out[k] = prev
+    return out
+
+
+def joint_goals(gait: Gait, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(start pose angles (12,), rate-limited goals (n_ticks, 12)) for a walk of duration_s."""
+    n_ticks = int(math.ceil(duration_s * CONTROL_HZ - 1e-9))
+    start = legs_ik(gait.start_pose(), gait.femur_length, gait.tibia_length).reshape(N_SERVOS)
+    times = np.arange(n_ticks) * TICK_S
+    goals = angle_plan(foot_plan(gait, times), gait.femur_length, gait.tibia_length)
+    return start, rate_limit(goals, start)
+
+
+# --- reset -----------------------------------------------------------------------------------
+def reset(sim: SimModel, data: mujoco.MjData, gait: Gait, start_angles: np.ndarray,
+          rng: np.random.Generator, config: RunConfig = RunConfig()) -> None:
+    """Place the robot standing in the start pose, feet just above the floor, with the individual's
+    leg lengths (fast reconfiguration: set directly, and held by the extension actuators)."""
+    mujoco.mj_resetData(sim.model, data)
+    ext = np.tile([gait.femur_length * MM, gait.tibia_length * MM], 4)
+    data.qpos[sim.ext_qpos] = ext
+    data.qpos[sim.servo_qpos] = start_angles
+    data.ctrl[:N_SERVOS] = start_angles
+    data.ctrl[N_SERVOS:] = ext
+    jx, jy = rng.uniform(-config.start_jitter_m, config.start_jitter_m, 2) if config.start_jitter_m else (0.0, 0.0)
+    yaw = rng.uniform(-config.start_yaw_jitter_rad, config.start_yaw_jitter_rad) if config.start_yaw_jitter_rad else 0.0
+    # Foot centres are at the gait's ground height below the hips; the floor is a foot radius lower.
+    height = -gait.ground_height_mm * MM + geo.FOOT_RADIUS_MM * MM + config.drop_height_m
+    data.qpos[0:3] = (jx, jy, height + _texture_clearance(sim, jx, jy))
+    data.qpos[3:7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+    mujoco.mj_forward(sim.model, data)
+
+
+def _texture_clearance(sim: SimModel, x: float, y: float) -> float:
+    """How far to lift the start so no foot starts inside a knot (m)."""
+    return float(sim.surface.knot_height_max) if sim.surface.knot_spacing > 0 else 0.0
+
+
+def foot_sinkage_m(sim: SimModel, data: mujoco.MjData) -> np.ndarray:
+    """Depth (m, > 0 = below) of each foot's lowest point under the floor plane z = 0, LEGS order."""
+    return -(data.site_xpos[sim.foot_sites, 2] - geo.FOOT_RADIUS_MM * MM)
+
+
+def stand(sim: SimModel, parameters: Mapping[str, float], seconds: float, seed: int = 0,
+          config: RunConfig = RunConfig()) -> mujoco.MjData:
+    """Reset into the start pose and hold it for `seconds` (no gait); returns the data."""
+    gait = gait_for(parameters)
+    data = mujoco.MjData(sim.model)
+    start = legs_ik(gait.start_pose(), gait.femur_length, gait.tibia_length).reshape(N_SERVOS)
+    reset(sim, data, gait, start, np.random.default_rng(seed), config)
+    mujoco.mj_step(sim.model, data, nstep=int(round(seconds / TIMESTEP_S)))
+    return data
+
+
+# --- the evaluation --------------------------------------------------------------------------
+def evaluate(
+    sim: SimModel,
+    parameters: Mapping[str, float],
+    *,
+    limits: EvaluationLimits | None = None,
+    seed: int = 0,
+    config: RunConfig = RunConfig(),
+    data: mujoco.MjData | None = None,
+    on_tick: TickFn | None = None,
+    should_abort: Callable[[], bool] | None = None,
+    progress: Callable[[str, float, float], None] | None = None,
+    with_traces: bool = True,
+) -> Outcome:
+    """Evaluate one individual on sim's surface: reset into the start pose, settle config.settle_s,
+    walk until limits.distance_m planar (m) or limits.duration_s (s), then score with
+    common.fitness. Raises common.parameters.ParameterError for invalid parameters; an unreachable
+    gait is an `invalid` Outcome. progress(phase, elapsed_s, distance_m) is called at phase changes
+    and about 4 times a second of wall time; should_abort() is polled every tick."""
+    wall0 = time.perf_counter()
+    limits = limits or EvaluationLimits()
+    gait = gait_for(parameters)  # validates, raises ParameterError naming the parameter
+    surface_parameters = sim.surface.parameters()
+    try:
+        start, goals = joint_goals(gait, limits.duration_s)
+    except UnreachableError as e:
+        return Outcome("invalid", 0.0, STABILITY_FLOOR, 0.0, 0.0, reason=f"unreachable gait: {e}",
+                       surface_parameters=surface_parameters, stop="invalid",
+                       wall_s=time.perf_counter() - wall0)
+
+    m = sim.model
+    d = data if data is not None else mujoco.MjData(m)
+    rng = np.random.default_rng(seed)
+    if progress:
+        progress("posing", 0.0, 0.0)
+    reset(sim, d, gait, start, rng, config)
+    settle_steps = int(round(config.settle_s / TIMESTEP_S))
+    if settle_steps:
+        mujoco.mj_step(m, d, nstep=settle_steps)
+    if progress:
+        progress("walking", 0.0, 0.0)
+
+    n_ticks = len(goals)
+    raw = np.empty((n_ticks * SAMPLES_PER_TICK + 1, N_SENSORS))
+    mujoco.mj_forward(m, d)  # sensors of the settled state = sample 0
+    raw[0] = d.sensordata
+    x0, y0 = raw[0, SENSOR_POS][:2]
+    dist2 = limits.distance_m ** 2
+    trunk_zz = sim.trunk_body * 9 + 8  # xmat[trunk] z-z: cos(tilt)
+    cos_fall = math.cos(math.radians(config.fitness.fall_tilt_deg))
+    xmat = d.xmat.reshape(-1)
+    ctrl = d.ctrl
+    sensordata = d.sensordata
+    telemetry_every = config.telemetry_every
+    next_progress = wall0 + 0.25
+    stop = "duration"
+    i = 0
+    for k in range(n_ticks):
+        ctrl[:N_SERVOS] = goals[k]
+        for _ in range(SAMPLES_PER_TICK):
+            mujoco.mj_step(m, d, nstep=STEPS_PER_SAMPLE)
+            i += 1
+            raw[i] = sensordata
+        px, py = raw[i, 10] - x0, raw[i, 11] - y0
+        if px * px + py * py >= dist2:
+            stop = "distance"
+            break
+        if xmat[trunk_zz] < cos_fall and config.stop_when_fallen:
+            stop = "fallen"
+            break
+        if on_tick is not None and k % telemetry_every == 0:
+            on_tick(d, k, i / sensors.SAMPLE_HZ)
+        if should_abort is not None and should_abort():
+            stop = "aborted"
+            break
+        if progress is not None and time.perf_counter() > next_progress:
+            next_progress += 0.25
+            progress("walking", i / sensors.SAMPLE_HZ, math.sqrt(px * px + py * py))
+    raw = raw[: i + 1]
+    sim_steps = settle_steps + i * STEPS_PER_SAMPLE
+
+    tr = sensors.make_traces(raw, config.noise, rng)
+    traces = None
+    if with_traces:
+        traces = Traces(imu_t=tr.imu_t.tolist(), imu_quat=tr.imu_quat.tolist(), imu_acc=tr.imu_acc.tolist(),
+                        imu_gyro=tr.imu_gyro.tolist(), pose_t=tr.pose_t.tolist(), pose_pos=tr.pose_pos.tolist(),
+                        pose_quat=tr.pose_quat.tolist())
+    if stop == "aborted":
+        return Outcome("aborted", 0.0, STABILITY_FLOOR, float(np.hypot(*(raw[-1, 10:12] - raw[0, 10:12]))),
+                       i / sensors.SAMPLE_HZ, reason="aborted by request", traces=traces,
+                       surface_parameters=surface_parameters, stop=stop, sim_steps=sim_steps,
+                       wall_s=time.perf_counter() - wall0)
+    fit = evaluate_fitness(tr.imu_t, tr.imu_acc, tr.imu_quat, tr.pose_t, tr.pose_pos, config.fitness)
+    return Outcome(fit.status, float(fit.speed_m_per_min), float(fit.stability), float(fit.distance_m),
+                   float(fit.duration_s),
+                   reason=fit.reason, traces=traces, surface_parameters=surface_parameters, stop=stop,
+                   sim_steps=sim_steps, wall_s=time.perf_counter() - wall0)
