@@ -1,0 +1,630 @@
+"""The run store: one SQLite database per run, RUN_DIR/run.sqlite, in WAL mode (issue 4, R1, R6).
+
+What it holds:
+- `meta`: run_id, schema version, created_at, state (running | finished | aborted) and the run's
+  frozen configuration (JSON; its "algorithm" key is an AlgorithmConfig dict);
+- `individuals`: every asked individual (individual_id, generation, index in the asked order,
+  genome as exact float64 bytes, parameters in physical units as JSON). The individuals of a
+  generation ARE its asked population, stored before any of them is evaluated;
+- `evaluations`: every evaluation attempt (eval_id unique, eval_index = order of planning across
+  the run, status pending | ok | fallen | invalid | discarded | retried | aborted, fitness, agent,
+  surface, timing, reason, surface parameters JSON, traces as zlib-compressed MessagePack);
+- `algorithm_state`: the pickled Evolution (algorithm + RNG) after each generation was told.
+
+Durability: every write is one explicit transaction (BEGIN IMMEDIATE ... COMMIT) with
+synchronous=FULL by default, so when a method returns, its data survives a SIGKILL of the process
+(and, with FULL, a power cut). An evaluation is therefore committed before the algorithm can use it.
+SQLite's journal makes a half-done write invisible: a killed writer leaves the store as it was
+after the last commit.
+
+Invariants the database itself enforces: eval_id and eval_index are unique; at most one counting
+result (ok, fallen, invalid) per individual, so an individual can never be scored twice; a final
+status is never overwritten. A finished run is read-only: it is never overwritten by accident.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+import sqlite3
+import time
+import zlib
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from common.fitness import hypervolume_2d, non_dominated
+from common.parameters import N_PARAMETERS, to_parameters
+
+SCHEMA_VERSION = 1
+DB_NAME = "run.sqlite"
+FINAL_STATUSES = ("ok", "fallen", "invalid", "discarded", "retried", "aborted")
+COUNTING_STATUSES = ("ok", "fallen", "invalid")  # results the algorithm uses
+STATUSES = ("pending",) + FINAL_STATUSES
+RUN_STATES = ("running", "finished", "aborted")
+_SLUG = re.compile(r"^[a-z0-9][a-z0-9_-]{0,49}$")
+
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS individuals (
+    individual_id TEXT PRIMARY KEY,
+    generation INTEGER NOT NULL,
+    idx INTEGER NOT NULL,
+    genome BLOB NOT NULL,
+    parameters TEXT NOT NULL,
+    UNIQUE (generation, idx)
+);
+CREATE TABLE IF NOT EXISTS evaluations (
+    eval_id TEXT PRIMARY KEY,
+    eval_index INTEGER NOT NULL UNIQUE,
+    individual_id TEXT NOT NULL REFERENCES individuals(individual_id),
+    generation INTEGER NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ({", ".join(repr(s) for s in STATUSES)})),
+    agent_id TEXT NOT NULL DEFAULT '',
+    agent_kind TEXT NOT NULL DEFAULT '',
+    surface TEXT,
+    speed_m_per_min REAL,
+    stability REAL,
+    duration_s REAL,
+    distance_m REAL,
+    reason TEXT NOT NULL DEFAULT '',
+    started_at REAL,
+    compute_s REAL,
+    surface_parameters TEXT,
+    traces BLOB,
+    planned_at REAL NOT NULL,
+    result_seq INTEGER UNIQUE,
+    replaces TEXT
+);
+CREATE INDEX IF NOT EXISTS evaluations_generation ON evaluations (generation, status);
+CREATE UNIQUE INDEX IF NOT EXISTS one_result_per_individual ON evaluations (individual_id)
+    WHERE status IN ('ok', 'fallen', 'invalid');
+CREATE TABLE IF NOT EXISTS algorithm_state (
+    generation INTEGER PRIMARY KEY,
+    state BLOB NOT NULL,
+    saved_at REAL NOT NULL
+);
+"""
+
+
+class RunStoreError(RuntimeError):
+    """A run store is missing, damaged, or used against its rules; the message says which."""
+
+
+class RunExistsError(RunStoreError):
+    """The directory already holds a run (resume it, or choose another directory)."""
+
+
+class RunFinishedError(RunStoreError):
+    """A write to a finished (or aborted) run: finished runs are never changed."""
+
+
+def new_run_id() -> str:
+    """A fresh run id (a bus slug): run-YYYYmmdd-HHMMSS-xxxx."""
+    return time.strftime("run-%Y%m%d-%H%M%S-", time.gmtime()) + secrets.token_hex(2)
+
+
+def individual_id_for(generation: int, index: int) -> str:
+    """The id of the index-th asked individual of a generation, e.g. g003-i05 (a bus slug)."""
+    return f"g{generation:03d}-i{index:02d}"
+
+
+# --- traces codec ----------------------------------------------------------------------------
+def _enc_hook(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot store {type(obj).__name__} in traces")
+
+
+def encode_traces(traces: Any) -> bytes | None:
+    """zlib(MessagePack(traces)); traces may be a msgspec Struct (common.messages.Traces), a dict
+    of lists or numpy arrays, or None."""
+    if traces is None:
+        return None
+    import msgspec
+
+    return zlib.compress(msgspec.msgpack.encode(traces, enc_hook=_enc_hook), 6)
+
+
+def decode_traces(blob: bytes | None) -> Any:
+    """The traces as plain data (dicts and lists), or None."""
+    if blob is None:
+        return None
+    import msgspec
+
+    return msgspec.msgpack.decode(zlib.decompress(blob))
+
+
+# --- the store -------------------------------------------------------------------------------
+class RunStore:
+    """A run's SQLite store. Create with `create`, reopen with `open`, or `open_or_create`."""
+
+    def __init__(self, run_dir: Path, conn: sqlite3.Connection, readonly: bool):
+        self.run_dir = Path(run_dir)
+        self.path = self.run_dir / DB_NAME
+        self._conn = conn
+        self.readonly = readonly
+        meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
+        if int(meta.get("schema_version", -1)) != SCHEMA_VERSION:
+            raise RunStoreError(
+                f"{self.path}: schema version {meta.get('schema_version')!r}, this dyret reads {SCHEMA_VERSION}"
+            )
+        self.run_id: str = meta["run_id"]
+        self.config: dict = json.loads(meta["config"])
+        self.created_at = float(meta["created_at"])
+        self.asked_mismatch = False  # set by restore_evolution
+
+    # -- opening --
+    @staticmethod
+    def _connect(path: Path, readonly: bool, synchronous: str) -> sqlite3.Connection:
+        if synchronous not in ("FULL", "NORMAL", "EXTRA"):
+            raise ValueError(f"synchronous must be FULL, NORMAL or EXTRA, got {synchronous!r}")
+        if readonly:
+            conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, isolation_level=None,
+                                   check_same_thread=False)
+        else:
+            # isolation_level=None: we issue BEGIN/COMMIT ourselves (explicit transactions).
+            conn = sqlite3.connect(path, isolation_level=None, timeout=10.0, check_same_thread=False)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute(f"PRAGMA synchronous={synchronous}")
+        conn.execute("PRAGMA foreign_keys=ON")
+        conn.row_factory = sqlite3.Row
+        return conn
+
+    @classmethod
+    def create(cls, run_dir, config: Mapping[str, Any], run_id: str | None = None,
+               synchronous: str = "FULL") -> "RunStore":
+        """Create a new run in run_dir (made if needed). Refuses a directory that holds a run.
+
+        config: the run's frozen configuration (JSON-serialisable); put the AlgorithmConfig dict
+        under "algorithm". run_id: a slug (lowercase letters, digits, - and _; <= 50 chars).
+        """
+        run_dir = Path(run_dir)
+        path = run_dir / DB_NAME
+        if path.exists():
+            raise RunExistsError(
+                f"{run_dir} already holds a run ({DB_NAME}); resume it, or choose another directory"
+            )
+        run_id = run_id or new_run_id()
+        if not _SLUG.match(run_id):
+            raise ValueError(f"run_id {run_id!r} must be lowercase letters, digits, - or _ (<= 50 chars)")
+        config_json = json.dumps(dict(config), sort_keys=True)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        # Build the database under a temporary name and rename it into place: a run.sqlite that
+        # exists is always a complete store, and two creators cannot both win (link fails).
+        tmp = run_dir / f".{DB_NAME}.{os.getpid()}.{secrets.token_hex(4)}"
+        conn = sqlite3.connect(tmp, isolation_level=None)
+        try:
+            conn.executescript(_SCHEMA)
+            conn.execute("BEGIN")
+            conn.executemany(
+                "INSERT INTO meta (key, value) VALUES (?, ?)",
+                [
+                    ("schema_version", str(SCHEMA_VERSION)),
+                    ("run_id", run_id),
+                    ("config", config_json),
+                    ("created_at", repr(time.time())),
+                    ("state", "running"),
+                ],
+            )
+            conn.execute("COMMIT")
+        finally:
+            conn.close()
+        try:
+            os.link(tmp, path)  # atomic, and fails if path exists
+        except FileExistsError:
+            raise RunExistsError(f"{run_dir} already holds a run ({DB_NAME})") from None
+        finally:
+            os.unlink(tmp)
+        _fsync_dir(run_dir)
+        return cls(run_dir, cls._connect(path, False, synchronous), readonly=False)
+
+    @classmethod
+    def open(cls, run_dir, readonly: bool = False, synchronous: str = "FULL") -> "RunStore":
+        """Open an existing run (to resume it, or readonly=True to analyse it)."""
+        run_dir = Path(run_dir)
+        path = run_dir / DB_NAME
+        if not path.exists():
+            raise RunStoreError(f"{run_dir} holds no run ({DB_NAME} not found)")
+        try:
+            conn = cls._connect(path, readonly, synchronous)
+            return cls(run_dir, conn, readonly)
+        except sqlite3.DatabaseError as e:
+            raise RunStoreError(f"{path}: not a readable run store ({e})") from None
+
+    @classmethod
+    def open_or_create(cls, run_dir, config: Mapping[str, Any], resume: bool,
+                       run_id: str | None = None, synchronous: str = "FULL") -> "RunStore":
+        """`--resume` opens the existing run (its frozen config wins; a finished run opens but
+        refuses writes); otherwise create a new run and refuse a directory that holds one."""
+        if resume:
+            return cls.open(run_dir, synchronous=synchronous)
+        return cls.create(run_dir, config, run_id=run_id, synchronous=synchronous)
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- transactions --
+    @contextmanager
+    def _tx(self):
+        """One durable write: BEGIN IMMEDIATE (takes the write lock up front) ... COMMIT."""
+        if self.readonly:
+            raise RunStoreError(f"{self.path} is open read-only")
+        c = self._conn
+        c.execute("BEGIN IMMEDIATE")
+        try:
+            state = c.execute("SELECT value FROM meta WHERE key='state'").fetchone()[0]
+            if state != "running":
+                raise RunFinishedError(f"run {self.run_id} is {state}; a {state} run is never changed")
+            yield c
+        except BaseException:
+            c.execute("ROLLBACK")
+            raise
+        else:
+            c.execute("COMMIT")
+
+    # -- run state --
+    @property
+    def state(self) -> str:
+        return self._conn.execute("SELECT value FROM meta WHERE key='state'").fetchone()[0]
+
+    @property
+    def finished(self) -> bool:
+        return self.state != "running"
+
+    def mark_finished(self, state: str = "finished") -> None:
+        """End the run (finished or aborted); from then on the store refuses writes."""
+        if state not in ("finished", "aborted"):
+            raise ValueError(f"state must be finished or aborted, got {state!r}")
+        with self._tx() as c:
+            c.execute("UPDATE meta SET value=? WHERE key='state'", (state,))
+            c.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('finished_at', ?)", (repr(time.time()),))
+
+    # -- individuals: the asked population --
+    def start_generation(self, generation: int, genomes: Sequence[Sequence[float]],
+                         order: Sequence[int] | None = None) -> list[str]:
+        """Store a generation's asked genomes (in asked order) and plan one evaluation each, in
+        `order` (indices into genomes; default asked order), in ONE transaction. Returns the
+        eval_ids in evaluation order. Idempotent for the same genomes (resume): returns the
+        existing planned eval_ids; different genomes for a stored generation are an error."""
+        X = np.asarray(genomes, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != N_PARAMETERS:
+            raise ValueError(f"genomes must be (n, {N_PARAMETERS}), got {X.shape}")
+        order = list(range(len(X))) if order is None else [int(i) for i in order]
+        if sorted(order) != list(range(len(X))):
+            raise ValueError(f"order must be a permutation of 0..{len(X) - 1}, got {order}")
+        stored = self.asked(generation)
+        if stored:
+            if len(stored) != len(X) or any(s.tobytes() != x.tobytes() for (_, s), x in zip(stored, X)):
+                raise RunStoreError(f"generation {generation} is stored with different genomes")
+            return [e["eval_id"] for e in self.evaluations(generation=generation)]
+        now = time.time()
+        with self._tx() as c:
+            ids = []
+            for i, x in enumerate(X):
+                iid = individual_id_for(generation, i)
+                c.execute(
+                    "INSERT INTO individuals (individual_id, generation, idx, genome, parameters) "
+                    "VALUES (?, ?, ?, ?, ?)",
+                    (iid, generation, i, x.tobytes(), json.dumps(to_parameters(x))),
+                )
+                ids.append(iid)
+            return [self._plan(c, generation, ids[i], now) for i in order]
+
+    def asked(self, generation: int) -> list[tuple[str, np.ndarray]]:
+        """[(individual_id, genome)] of a generation in asked order (empty if not stored)."""
+        rows = self._conn.execute(
+            "SELECT individual_id, genome FROM individuals WHERE generation=? ORDER BY idx", (generation,)
+        ).fetchall()
+        return [(r[0], np.frombuffer(r[1], dtype=np.float64).copy()) for r in rows]
+
+    def individual(self, individual_id: str) -> dict:
+        r = self._conn.execute("SELECT * FROM individuals WHERE individual_id=?", (individual_id,)).fetchone()
+        if r is None:
+            raise KeyError(f"no individual {individual_id!r} in run {self.run_id}")
+        return _individual_row(r)
+
+    def individuals(self, generation: int | None = None) -> list[dict]:
+        q, a = "SELECT * FROM individuals", ()
+        if generation is not None:
+            q, a = q + " WHERE generation=?", (generation,)
+        return [_individual_row(r) for r in self._conn.execute(q + " ORDER BY generation, idx", a)]
+
+    @property
+    def last_generation(self) -> int | None:
+        """The highest generation with a stored asked population, or None."""
+        return self._conn.execute("SELECT MAX(generation) FROM individuals").fetchone()[0]
+
+    # -- evaluations --
+    def _plan(self, c: sqlite3.Connection, generation: int, individual_id: str, now: float,
+              replaces: str | None = None) -> str:
+        index = c.execute("SELECT COALESCE(MAX(eval_index) + 1, 0) FROM evaluations").fetchone()[0]
+        eval_id = f"{self.run_id}-e{index:05d}"
+        c.execute(
+            "INSERT INTO evaluations (eval_id, eval_index, individual_id, generation, status, planned_at, replaces) "
+            "VALUES (?, ?, ?, ?, 'pending', ?, ?)",
+            (eval_id, index, individual_id, generation, now, replaces),
+        )
+        return eval_id
+
+    def plan_evaluation(self, individual_id: str) -> str:
+        """Plan one more evaluation (status pending) of a stored individual; returns its eval_id."""
+        ind = self.individual(individual_id)
+        with self._tx() as c:
+            return self._plan(c, ind["generation"], individual_id, time.time())
+
+    def assign(self, eval_id: str, agent_id: str, agent_kind: str, surface: str | None = None,
+               started_at: float | None = None) -> None:
+        """Note which agent a pending evaluation was submitted to (it stays pending)."""
+        with self._tx() as c:
+            n = c.execute(
+                "UPDATE evaluations SET agent_id=?, agent_kind=?, surface=?, started_at=? "
+                "WHERE eval_id=? AND status='pending'",
+                (agent_id, agent_kind, surface, started_at, eval_id),
+            ).rowcount
+            if n != 1:
+                raise RunStoreError(f"evaluation {eval_id} is not pending")
+
+    def record_result(
+        self,
+        eval_id: str,
+        *,
+        status: str,
+        speed_m_per_min: float,
+        stability: float,
+        duration_s: float = 0.0,
+        distance_m: float = 0.0,
+        reason: str = "",
+        agent_id: str = "",
+        agent_kind: str = "",
+        surface: str | None = None,
+        started_at: float | None = None,
+        compute_s: float = 0.0,
+        surface_parameters: Mapping[str, Any] | None = None,
+        traces: Any = None,
+    ) -> int:
+        """Commit the result of a pending evaluation (durable when this returns).
+
+        status: ok | fallen | invalid | aborted (the agent's verdict). speed in m/min, durations
+        in s, distance in m, started_at in Unix seconds. Returns the result's sequence number
+        (1, 2, ... in the order results were committed). Raises RunStoreError if the evaluation
+        is unknown or already final (a result is never recorded twice), or if its individual
+        already has a counting result.
+        """
+        if status not in ("ok", "fallen", "invalid", "aborted"):
+            raise ValueError(f"result status must be ok, fallen, invalid or aborted, got {status!r}")
+        blob = encode_traces(traces)  # outside the transaction: compression takes time
+        sp = json.dumps(dict(surface_parameters)) if surface_parameters else None
+        with self._tx() as c:
+            row = c.execute("SELECT status FROM evaluations WHERE eval_id=?", (eval_id,)).fetchone()
+            if row is None:
+                raise RunStoreError(f"no evaluation {eval_id} in run {self.run_id}")
+            if row[0] != "pending":
+                raise RunStoreError(f"evaluation {eval_id} is already {row[0]}; a result is recorded once")
+            seq = c.execute("SELECT COALESCE(MAX(result_seq) + 1, 1) FROM evaluations").fetchone()[0]
+            try:
+                c.execute(
+                    "UPDATE evaluations SET status=?, speed_m_per_min=?, stability=?, duration_s=?, "
+                    "distance_m=?, reason=?, agent_id=COALESCE(NULLIF(?, ''), agent_id), "
+                    "agent_kind=COALESCE(NULLIF(?, ''), agent_kind), surface=COALESCE(?, surface), "
+                    "started_at=COALESCE(?, started_at), compute_s=?, surface_parameters=?, traces=?, "
+                    "result_seq=? WHERE eval_id=?",
+                    (status, float(speed_m_per_min), float(stability), float(duration_s), float(distance_m),
+                     reason, agent_id, agent_kind, surface, started_at, float(compute_s), sp, blob, seq, eval_id),
+                )
+            except sqlite3.IntegrityError:
+                raise RunStoreError(f"the individual of {eval_id} already has a result") from None
+            return int(seq)
+
+    def _supersede(self, eval_id: str, status: str, reason: str, replan: bool) -> str | None:
+        with self._tx() as c:
+            row = c.execute("SELECT status, individual_id, generation FROM evaluations WHERE eval_id=?",
+                            (eval_id,)).fetchone()
+            if row is None:
+                raise RunStoreError(f"no evaluation {eval_id} in run {self.run_id}")
+            if row[0] in ("retried", "discarded", "aborted"):
+                raise RunStoreError(f"evaluation {eval_id} is already {row[0]}")
+            c.execute("UPDATE evaluations SET status=?, reason=? WHERE eval_id=?",
+                      (status, reason or row[0], eval_id))
+            if replan:
+                return self._plan(c, row[2], row[1], time.time(), replaces=eval_id)
+            return None
+
+    def mark_retried(self, eval_id: str, reason: str = "", replan: bool = True) -> str | None:
+        """Operator `retry`: this attempt no longer counts; plan a new one of the same individual
+        (returned eval_id) in the same transaction. The attempt's measured values are kept."""
+        return self._supersede(eval_id, "retried", reason or "operator retry", replan)
+
+    def mark_discarded(self, eval_id: str, reason: str = "", replan: bool = True) -> str | None:
+        """Operator `discard`: drop this attempt without penalising the individual; by default a
+        new attempt is planned, because the algorithm needs a result for every individual."""
+        return self._supersede(eval_id, "discarded", reason or "operator discard", replan)
+
+    def abort_pending(self, reason: str = "run aborted") -> int:
+        """Mark every pending evaluation aborted (run `abort`); returns how many."""
+        with self._tx() as c:
+            return c.execute("UPDATE evaluations SET status='aborted', reason=? WHERE status='pending'",
+                             (reason,)).rowcount
+
+    def evaluation(self, eval_id: str, with_traces: bool = False) -> dict:
+        r = self._conn.execute("SELECT * FROM evaluations WHERE eval_id=?", (eval_id,)).fetchone()
+        if r is None:
+            raise KeyError(f"no evaluation {eval_id!r} in run {self.run_id}")
+        return _evaluation_row(r, with_traces)
+
+    def evaluations(self, generation: int | None = None, statuses: Iterable[str] | None = None,
+                    with_traces: bool = False) -> list[dict]:
+        """Evaluation attempts in eval_index order, optionally of one generation / some statuses."""
+        q, a = "SELECT * FROM evaluations WHERE 1=1", []
+        if generation is not None:
+            q += " AND generation=?"
+            a.append(generation)
+        if statuses is not None:
+            st = list(statuses)
+            q += f" AND status IN ({','.join('?' * len(st))})"
+            a += st
+        return [_evaluation_row(r, with_traces) for r in self._conn.execute(q + " ORDER BY eval_index", a)]
+
+    def pending(self, generation: int | None = None) -> list[dict]:
+        """Planned evaluations without a result yet (to dispatch, or re-dispatch after a resume)."""
+        return self.evaluations(generation, statuses=("pending",))
+
+    def missing(self, generation: int) -> list[str]:
+        """individual_ids of a generation (asked order) that have no counting result yet."""
+        rows = self._conn.execute(
+            "SELECT i.individual_id FROM individuals i WHERE i.generation=? AND NOT EXISTS "
+            "(SELECT 1 FROM evaluations e WHERE e.individual_id=i.individual_id "
+            " AND e.status IN ('ok','fallen','invalid')) ORDER BY i.idx",
+            (generation,),
+        ).fetchall()
+        return [r[0] for r in rows]
+
+    def objectives(self, generation: int) -> tuple[list[np.ndarray], list[tuple[float, float]]]:
+        """(genomes, [(speed, stability)]) of a complete generation in asked order, for tell."""
+        missing = self.missing(generation)
+        if missing:
+            raise RunStoreError(f"generation {generation} lacks results for {', '.join(missing)}")
+        rows = self._conn.execute(
+            "SELECT i.genome, e.speed_m_per_min, e.stability FROM individuals i JOIN evaluations e "
+            "ON e.individual_id=i.individual_id AND e.status IN ('ok','fallen','invalid') "
+            "WHERE i.generation=? ORDER BY i.idx",
+            (generation,),
+        ).fetchall()
+        if not rows:
+            raise RunStoreError(f"generation {generation} is not stored")
+        return ([np.frombuffer(r[0], dtype=np.float64).copy() for r in rows],
+                [(float(r[1]), float(r[2])) for r in rows])
+
+    def counts(self) -> dict[str, int]:
+        """Evaluation attempts by status (every status present, zeros included)."""
+        out = {s: 0 for s in STATUSES}
+        for s, n in self._conn.execute("SELECT status, COUNT(*) FROM evaluations GROUP BY status"):
+            out[s] = n
+        return out
+
+    def traces(self, eval_id: str) -> Any:
+        r = self._conn.execute("SELECT traces FROM evaluations WHERE eval_id=?", (eval_id,)).fetchone()
+        if r is None:
+            raise KeyError(f"no evaluation {eval_id!r} in run {self.run_id}")
+        return decode_traces(r[0])
+
+    # -- algorithm state --
+    def save_state(self, generation: int, state: bytes) -> None:
+        """Store the Evolution state after `generation` was told (generation 0 = the first)."""
+        with self._tx() as c:
+            c.execute("INSERT OR REPLACE INTO algorithm_state (generation, state, saved_at) VALUES (?, ?, ?)",
+                      (generation, bytes(state), time.time()))
+
+    def latest_state(self) -> tuple[int, bytes] | None:
+        """(generation, state bytes) of the last told generation, or None before the first."""
+        r = self._conn.execute(
+            "SELECT generation, state FROM algorithm_state ORDER BY generation DESC LIMIT 1").fetchone()
+        return None if r is None else (int(r[0]), bytes(r[1]))
+
+    def restore_evolution(self):
+        """The Evolution to continue this run with (resume, R1).
+
+        From the last saved state (or a fresh one from config["algorithm"]); if the next
+        generation's asked genomes are stored, they are re-used: the regenerated ones are
+        compared bit for bit and, should they ever differ (another pymoo), the stored ones win,
+        because evaluations of them may already be recorded.
+        """
+        from .algorithm import AlgorithmConfig, Evolution
+
+        latest = self.latest_state()
+        if latest is None:
+            ev = Evolution(AlgorithmConfig.from_dict(self.config.get("algorithm", {})))
+        else:
+            ev = Evolution.from_state(latest[1])
+        if not ev.done:
+            stored = self.asked(ev.generation)
+            if stored:
+                fresh = ev.ask()
+                genomes = [g for _, g in stored]
+                self.asked_mismatch = not all(a.tobytes() == b.tobytes() for a, b in zip(fresh, genomes))
+                if self.asked_mismatch or len(fresh) != len(genomes):
+                    ev.adopt_asked(genomes)
+        return ev
+
+    # -- analysis --
+    def _counting(self) -> list[sqlite3.Row]:
+        return self._conn.execute(
+            "SELECT generation, speed_m_per_min, stability FROM evaluations "
+            "WHERE status IN ('ok','fallen','invalid') ORDER BY result_seq").fetchall()
+
+    def hypervolume_history(self) -> list[tuple[int, float]]:
+        """[(evaluations so far, hypervolume)] after every counting result, in commit order
+        (reference speed 0 m/min, stability -1)."""
+        out, front = [], np.zeros((0, 2))
+        for n, r in enumerate(self._counting(), start=1):
+            pts = np.vstack([front, [[r[1], r[2]]]])
+            front = pts[non_dominated(pts)]
+            out.append((n, hypervolume_2d(front)))
+        return out
+
+    def hypervolume_by_generation(self) -> list[tuple[int, float]]:
+        """[(generation, hypervolume of every counting result of generations <= it)]."""
+        rows = self._counting()
+        gens = sorted({r[0] for r in rows})
+        pts = np.array([[r[0], r[1], r[2]] for r in rows]).reshape(-1, 3)
+        return [(g, hypervolume_2d(pts[pts[:, 0] <= g][:, 1:])) for g in gens]
+
+    def best_front(self) -> list[dict]:
+        """The non-dominated counting evaluations of the run (speed desc), with parameters."""
+        rows = self.evaluations(statuses=COUNTING_STATUSES)
+        if not rows:
+            return []
+        pts = np.array([[e["speed_m_per_min"], e["stability"]] for e in rows])
+        front = [e for e, keep in zip(rows, non_dominated(pts)) if keep]
+        params = {i["individual_id"]: i["parameters"] for i in self.individuals()}
+        for e in front:
+            e["parameters"] = params[e["individual_id"]]
+        return sorted(front, key=lambda e: (-e["speed_m_per_min"], -e["stability"]))
+
+    def integrity_ok(self) -> bool:
+        return self._conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def _individual_row(r: sqlite3.Row) -> dict:
+    return {
+        "individual_id": r["individual_id"],
+        "generation": r["generation"],
+        "index": r["idx"],
+        "genome": np.frombuffer(r["genome"], dtype=np.float64).copy(),
+        "parameters": json.loads(r["parameters"]),
+    }
+
+
+def _evaluation_row(r: sqlite3.Row, with_traces: bool) -> dict:
+    d = {k: r[k] for k in r.keys() if k != "traces"}
+    d["surface_parameters"] = json.loads(d["surface_parameters"]) if d["surface_parameters"] else {}
+    d["has_traces"] = r["traces"] is not None
+    if with_traces:
+        d["traces"] = decode_traces(r["traces"])
+    return d
+
+
+def _fsync_dir(path: Path) -> None:
+    """Make a new directory entry (the renamed run.sqlite) durable."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
