@@ -1,0 +1,110 @@
+"""Export every evaluation attempt of a run as a table (product.md, "Export columns").
+
+The columns are a stable contract, in this order:
+run_id, eval_index, generation, individual_id, agent_id, agent_kind, surface, status,
+speed_m_per_min, stability, duration_s, started_at, then one column per parameter (canonical name,
+physical units: mm, gait cycles, fraction, Hz) in PARAMETER_NAMES order.
+
+Units: speed in m/min, duration in s, started_at in ISO 8601 UTC (empty while not started).
+Pending attempts (planned, no result yet) are not exported: `status` is always one of ok, fallen,
+invalid, discarded, retried, aborted. CSV by default; Parquet when the file name ends in .parquet
+(needs pyarrow).
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+from pathlib import Path
+
+from common.parameters import PARAMETER_NAMES
+
+from .store import FINAL_STATUSES, RunStore
+
+BASE_COLUMNS = (
+    "run_id", "eval_index", "generation", "individual_id", "agent_id", "agent_kind", "surface",
+    "status", "speed_m_per_min", "stability", "duration_s", "started_at",
+)
+COLUMNS = BASE_COLUMNS + PARAMETER_NAMES
+
+
+class ExportError(RuntimeError):
+    """The export cannot be written (format unavailable, bad path); the message says why."""
+
+
+def iso_utc(t: float | None) -> str:
+    """Unix seconds -> ISO 8601 UTC with milliseconds ('' for None)."""
+    if t is None:
+        return ""
+    return _dt.datetime.fromtimestamp(float(t), tz=_dt.timezone.utc).isoformat(timespec="milliseconds").replace(
+        "+00:00", "Z")
+
+
+def export_rows(store: RunStore) -> list[dict]:
+    """One dict per finished evaluation attempt (eval_index order), keys exactly COLUMNS."""
+    params = {i["individual_id"]: i["parameters"] for i in store.individuals()}
+    rows = []
+    for e in store.evaluations(statuses=FINAL_STATUSES):
+        row = {
+            "run_id": store.run_id,
+            "eval_index": e["eval_index"],
+            "generation": e["generation"],
+            "individual_id": e["individual_id"],
+            "agent_id": e["agent_id"],
+            "agent_kind": e["agent_kind"],
+            "surface": e["surface"] or "",
+            "status": e["status"],
+            "speed_m_per_min": e["speed_m_per_min"],
+            "stability": e["stability"],
+            "duration_s": e["duration_s"],
+            "started_at": iso_utc(e["started_at"]),
+        }
+        p = params[e["individual_id"]]
+        row.update({name: p[name] for name in PARAMETER_NAMES})
+        rows.append(row)
+    return rows
+
+
+def export_run(run_dir, out) -> int:
+    """Write the export of the run in run_dir to `out` (.csv or .parquet); returns the row count."""
+    out = Path(out)
+    with RunStore.open(run_dir, readonly=True) as store:
+        rows = export_rows(store)
+    if out.suffix.lower() == ".parquet":
+        _write_parquet(rows, out)
+    else:
+        _write_csv(rows, out)
+    return len(rows)
+
+
+def _write_csv_stream(rows: list[dict], f) -> None:
+    w = csv.DictWriter(f, fieldnames=COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        # repr keeps floats exact (round-trips), and an absent value is an empty cell.
+        w.writerow({k: ("" if v is None else repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+
+
+def _write_csv(rows: list[dict], out: Path) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")  # a reader never sees half a file
+    with open(tmp, "w", newline="") as f:
+        _write_csv_stream(rows, f)
+    tmp.replace(out)
+
+
+def _write_parquet(rows: list[dict], out: Path) -> None:
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise ExportError(
+            f"writing {out.name} needs pyarrow, which is not installed: pip install pyarrow "
+            "(or export to a .csv file)"
+        ) from None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    table = pa.Table.from_pylist(rows, schema=pa.schema(
+        [(c, pa.int64() if c in ("eval_index", "generation") else
+          pa.string() if c in ("run_id", "individual_id", "agent_id", "agent_kind", "surface", "status",
+                               "started_at") else pa.float64()) for c in COLUMNS]))
+    pq.write_table(table, out)

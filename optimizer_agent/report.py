@@ -1,0 +1,163 @@
+"""Figures and a Markdown summary of one or more runs (`dyret report`).
+
+- pareto.png: speed (m/min) vs stability of every counting evaluation (grey), each run's
+  non-dominated front highlighted in its own colour;
+- hypervolume.png: hypervolume of the non-dominated set so far against evaluations (reference
+  speed 0 m/min, stability -1), one line per run;
+- summary.md: runs, evaluations by status, best speed, best stability, final hypervolume, and the
+  key parameters of the front members.
+
+matplotlib runs on the Agg backend (no display needed) and is imported only when drawing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+from .store import COUNTING_STATUSES, STATUSES, RunStore
+
+KEY_PARAMETERS = ("frequency", "lift_duration", "ground_front_cranial", "ground_back_cranial",
+                  "femur_length", "tibia_length")
+
+
+@dataclass
+class RunData:
+    """What a report needs of one run (read once, store closed)."""
+
+    run_dir: Path
+    run_id: str
+    state: str
+    surface: str
+    counts: dict[str, int]
+    points: list[tuple[float, float]]  # (speed m/min, stability) of every counting evaluation
+    front: list[dict] = field(default_factory=list)  # store.best_front()
+    hypervolume: list[tuple[int, float]] = field(default_factory=list)  # (evaluations, hv)
+
+    @property
+    def final_hypervolume(self) -> float:
+        return self.hypervolume[-1][1] if self.hypervolume else 0.0
+
+
+def load_run(run_dir) -> RunData:
+    with RunStore.open(run_dir, readonly=True) as s:
+        evals = s.evaluations(statuses=COUNTING_STATUSES)
+        surfaces = sorted({e["surface"] for e in evals if e["surface"]})
+        return RunData(
+            run_dir=Path(run_dir),
+            run_id=s.run_id,
+            state=s.state,
+            surface=",".join(surfaces) or str(s.config.get("surface", "")),
+            counts=s.counts(),
+            points=[(e["speed_m_per_min"], e["stability"]) for e in evals],
+            front=s.best_front(),
+            hypervolume=s.hypervolume_history(),
+        )
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def pareto_figure(runs: Sequence[RunData], path) -> Path:
+    """Speed vs stability: all counting evaluations grey, each run's front in its colour."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=120)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, r in enumerate(runs):
+        if r.points:
+            xs, ys = zip(*r.points)
+            ax.scatter(xs, ys, s=10, color="0.75", label="all evaluations" if k == 0 else None, zorder=1)
+        if r.front:
+            fx = [e["speed_m_per_min"] for e in r.front]
+            fy = [e["stability"] for e in r.front]
+            c = colours[k % len(colours)]
+            ax.step(fx, fy, where="post", color=c, alpha=0.6, zorder=2)
+            ax.scatter(fx, fy, s=28, color=c, edgecolor="k", linewidth=0.5, zorder=3,
+                       label=f"{r.run_id} ({r.surface or '?'}) front")
+    ax.set_xlabel("speed (m/min)")
+    ax.set_ylabel("stability")
+    ax.set_title("Pareto front")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def hypervolume_figure(runs: Sequence[RunData], path) -> Path:
+    """Hypervolume of the non-dominated set so far against counting evaluations, per run."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=120)
+    for r in runs:
+        if r.hypervolume:
+            n, hv = zip(*r.hypervolume)
+            ax.plot(n, hv, label=f"{r.run_id} ({r.surface or '?'})")
+    ax.set_xlabel("evaluations")
+    ax.set_ylabel("hypervolume (ref. speed 0 m/min, stability -1)")
+    ax.set_title("Hypervolume")
+    ax.grid(alpha=0.3)
+    if runs:
+        ax.legend(fontsize="small")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def summary_markdown(runs: Sequence[RunData]) -> str:
+    """A short Markdown summary of the runs."""
+    lines = ["# DyRET run report", "", "| run | surface | state | " + " | ".join(STATUSES[1:]) +
+             " | pending | best speed (m/min) | best stability | final hypervolume |",
+             "|---|---|---|" + "---|" * (len(STATUSES) - 1) + "---|---|---|---|"]
+    for r in runs:
+        best_speed = max((p[0] for p in r.points), default=float("nan"))
+        best_stab = max((p[1] for p in r.points), default=float("nan"))
+        lines.append(
+            f"| {r.run_id} | {r.surface or '-'} | {r.state} | "
+            + " | ".join(str(r.counts.get(s, 0)) for s in STATUSES[1:])
+            + f" | {r.counts.get('pending', 0)} | {best_speed:.3f} | {best_stab:.4f} | {r.final_hypervolume:.4f} |"
+        )
+    for r in runs:
+        lines += ["", f"## Front of {r.run_id} ({len(r.front)} members)", "",
+                  "| individual | speed (m/min) | stability | " + " | ".join(KEY_PARAMETERS) + " |",
+                  "|---|---|---|" + "---|" * len(KEY_PARAMETERS)]
+        for e in r.front:
+            p = e["parameters"]
+            lines.append(f"| {e['individual_id']} | {e['speed_m_per_min']:.3f} | {e['stability']:.4f} | "
+                         + " | ".join(f"{p[k]:.3g}" for k in KEY_PARAMETERS) + " |")
+    lines += ["", "Units: frequency Hz, lift_duration fraction of the period, lengths mm.", ""]
+    return "\n".join(lines)
+
+
+@dataclass
+class Report:
+    out_dir: Path
+    pareto_png: Path
+    hypervolume_png: Path
+    summary_md: Path
+    summary: str
+
+
+def make_report(run_dirs: Sequence, out_dir=None) -> Report:
+    """Write pareto.png, hypervolume.png and summary.md for the runs into out_dir (default:
+    the first run's RUN_DIR/report/)."""
+    if not run_dirs:
+        raise ValueError("no run directories given")
+    runs = [load_run(d) for d in run_dirs]
+    out = Path(out_dir) if out_dir is not None else Path(run_dirs[0]) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summary_markdown(runs)
+    md = out / "summary.md"
+    md.write_text(summary)
+    return Report(out, pareto_figure(runs, out / "pareto.png"), hypervolume_figure(runs, out / "hypervolume.png"),
+                  md, summary)
