@@ -1,0 +1,234 @@
+"""The Zenoh edge of the viewer: subscribe to the bus, queue, log on one thread.
+
+    from viewer_agent.bridge import ViewerBridge
+    bridge = ViewerBridge(session, "run.rrd").start()   # or a RecordingStream, or a SinkSpec
+    ...
+    summary = bridge.close()                            # drains, flushes, returns the counters
+
+Zenoh callbacks only copy the sample (key, bytes, encoding) into a bounded queue and return, so a
+slow viewer never slows the publishers: when the queue is full the sample is dropped and counted.
+One logging thread drains the queue into ViewerCore and flushes batches to rerun.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+
+from common import keys
+from common import messages as m
+
+from .core import ViewerCore
+from .sinks import SinkSpec, open_recording
+
+log = logging.getLogger("dyret.viewer")
+
+EVAL_UPDATES_ALL = f"{keys.PREFIX}/agents/*/eval/*"
+_SAMPLE, _LIVELINESS, _INFO = 0, 1, 2
+
+
+class ViewerBridge:
+    """Watch every agent and run on a zenoh session and log them to rerun.
+
+    recording: a rerun.RecordingStream (not closed by the bridge), a SinkSpec, or a path to an
+    .rrd file (both opened, and closed by close()). decimate: keep 1 in N samples of the high-rate
+    streams (joints, imu, pose). queue_size: samples buffered between the zenoh threads and the
+    logging thread before dropping. flush_interval_s: how often batches go to rerun.
+    """
+
+    def __init__(self, session, recording, *, decimate: int = 1, queue_size: int = 100_000,
+                 flush_interval_s: float = 0.1, stats_interval_s: float = 1.0, blueprint: bool = True,
+                 query_info: bool = True, application_id: str = "dyret", recording_id: str | None = None,
+                 on_message=None):
+        from .blueprint import default_blueprint
+
+        self.session = session
+        self._blueprint = default_blueprint if blueprint else None
+        if isinstance(recording, (str, SinkSpec)):
+            spec = SinkSpec(save=recording) if isinstance(recording, str) else recording
+            self.recording = open_recording(spec, application_id=application_id, recording_id=recording_id,
+                                            blueprint=default_blueprint() if blueprint else None)
+            self._owns_recording = True
+        else:
+            self.recording = recording
+            self._owns_recording = False
+            if blueprint:
+                recording.send_blueprint(default_blueprint(), make_active=True, make_default=True)
+        self.core = ViewerCore(self.recording, decimate=decimate, on_message=on_message)
+        self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
+        self._dropped = 0
+        self._drop_lock = threading.Lock()
+        self._flush_interval = float(flush_interval_s)
+        self._stats_interval = float(stats_interval_s)
+        self._query_info = query_info
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._subscribers: list = []
+        self._closed = False
+        self._summary: dict | None = None
+        self._last_blueprint = 0.0
+
+    # --- lifecycle ------------------------------------------------------------------------
+    def start(self) -> "ViewerBridge":
+        if self._thread is not None:
+            return self
+        self._thread = threading.Thread(target=self._run, name="dyret-viewer", daemon=True)
+        self._thread.start()
+        s = self.session
+        for key in (keys.ALL_TELEMETRY, keys.ALL_STATES, EVAL_UPDATES_ALL, keys.RUNS_ALL):
+            self._subscribers.append(s.declare_subscriber(key, self._on_sample))
+        self._subscribers.append(
+            s.liveliness().declare_subscriber(keys.AGENTS_ALL, self._on_liveliness, history=True))
+        return self
+
+    def close(self, timeout_s: float = 10.0) -> dict:
+        """Stop listening, drain what was received, flush the recording; return the counters."""
+        if self._closed:
+            return self._summary or self.summary()
+        self._closed = True
+        for sub in self._subscribers:
+            try:
+                sub.undeclare()
+            except Exception:  # noqa: BLE001 - session may already be closed
+                pass
+        self._subscribers.clear()
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        summary = self.summary()
+        try:
+            self.core.log_stats()
+            self.core.log_event(
+                f"viewer stopped: {summary['received']} samples received, {summary['logged']} logged, "
+                f"{summary['dropped']} dropped (queue full), {summary['bad']} malformed, "
+                f"{summary['decimated']} decimated", level="WARN" if summary["dropped"] or summary["bad"] else "INFO")
+            self.recording.flush(timeout_sec=timeout_s)
+            if self._owns_recording:
+                self.recording.disconnect()
+        except Exception:  # noqa: BLE001
+            log.exception("viewer: flushing the recording failed")
+        if summary["dropped"]:
+            log.warning("viewer: dropped %d samples (the viewer fell behind the publishers)", summary["dropped"])
+        self._summary = summary
+        return summary
+
+    def __enter__(self) -> "ViewerBridge":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def dropped(self) -> int:
+        return self._dropped
+
+    def summary(self) -> dict:
+        self.core.dropped = self._dropped
+        s = self.core.summary()
+        s["queued"] = self._queue.qsize()
+        return s
+
+    # --- zenoh callbacks: copy and enqueue, nothing else -----------------------------------
+    def _enqueue(self, item) -> None:
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            with self._drop_lock:
+                self._dropped += 1
+
+    def _on_sample(self, sample) -> None:
+        try:
+            self._enqueue((_SAMPLE, str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
+        except Exception:  # noqa: BLE001 - never raise into zenoh
+            pass
+
+    def _on_liveliness(self, sample) -> None:
+        try:
+            import zenoh
+
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self._enqueue((_LIVELINESS, str(sample.key_expr), alive, time.time()))
+        except Exception:  # noqa: BLE001
+            pass
+
+    def _ask_info(self, agent_id: str) -> None:
+        def ask():
+            try:
+                for r in self.session.get(keys.info(agent_id), timeout=2.0):
+                    if r.ok is not None:
+                        info = m.decode(m.AgentInfo, r.ok.payload, str(r.ok.encoding))
+                        self._enqueue((_INFO, agent_id, info, time.time()))
+                        return
+            except Exception as e:  # noqa: BLE001 - info is a nicety
+                log.debug("viewer: no info from %s: %s", agent_id, e)
+
+        threading.Thread(target=ask, name=f"dyret-viewer-info-{agent_id}", daemon=True).start()
+
+    # --- the logging thread ---------------------------------------------------------------
+    def _process(self, item) -> None:
+        kind = item[0]
+        if kind == _SAMPLE:
+            self.core.handle(item[1], item[2], item[3])
+        elif kind == _LIVELINESS:
+            agent_id = keys.agent_id_from_key(item[1])
+            if agent_id is None or item[1].count("/") != 3:
+                return
+            self.core.agent_liveliness(agent_id, item[2], item[3])
+            if item[2] and self._query_info and not self._stop.is_set():
+                self._ask_info(agent_id)
+        elif kind == _INFO:
+            self.core.agent_info(item[2])
+
+    def _maybe_blueprint(self, force: bool = False) -> None:
+        if self._blueprint is None or not self.core.layout_changed:
+            return
+        now = time.monotonic()
+        if not force and now - self._last_blueprint < 2.0:
+            return
+        self._last_blueprint = now
+        self.core.layout_changed = False
+        try:
+            self.recording.send_blueprint(self._blueprint(self.core.agents, self.core.runs),
+                                          make_active=True, make_default=True)
+        except Exception:  # noqa: BLE001
+            log.exception("viewer: cannot send the blueprint")
+
+    def _run(self) -> None:
+        q = self._queue
+        last_flush = last_stats = time.monotonic()
+        while True:
+            stopping = self._stop.is_set()
+            try:
+                item = q.get(timeout=self._flush_interval / 2)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                try:
+                    self._process(item)
+                    for _ in range(10_000):  # drain a burst without waiting
+                        self._process(q.get_nowait())
+                except queue.Empty:
+                    pass
+                except Exception:  # noqa: BLE001 - the logging thread never dies
+                    log.exception("viewer: error in the logging thread")
+            now = time.monotonic()
+            if now - last_flush >= self._flush_interval or (stopping and item is None):
+                last_flush = now
+                try:
+                    self.core.flush()
+                    self._maybe_blueprint()
+                    if now - last_stats >= self._stats_interval:
+                        last_stats = now
+                        self.core.dropped = self._dropped
+                        self.core.log_stats()
+                except Exception:  # noqa: BLE001
+                    log.exception("viewer: error flushing to rerun")
+            if stopping and item is None and q.empty():
+                break
+        try:
+            self.core.flush()
+            self._maybe_blueprint(force=True)
+        except Exception:  # noqa: BLE001
+            log.exception("viewer: error flushing to rerun")

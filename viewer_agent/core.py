@@ -1,0 +1,541 @@
+"""The viewer's core: decoded bus messages in, rerun log calls out. No zenoh here.
+
+`ViewerCore.handle(key, payload, encoding)` routes one bus sample by its key (common.keys), decodes
+it with common.messages.decode and turns it into rerun data on entity paths that mirror the keys:
+
+    /agents/<agent_id>/joints/<joint>/{position,goal,current,temperature}     Scalars
+    /agents/<agent_id>/imu/{orientation,euler,rate_of_turn,acceleration}      Scalars (4/3 wide)
+    /agents/<agent_id>/pose/position                                         Scalars (3 wide)
+    /agents/<agent_id>/legs/<actuator>/{length,status}                       Scalars
+    /agents/<agent_id>/health/{max_temperature,voltage,counters/<name>}      Scalars
+    /agents/<agent_id>/health/faults                                         TextLog (on change)
+    /agents/<agent_id>/state                                                 TextLog (on change)
+    /agents/<agent_id>/events                                                TextLog (appear/leave, eval phases, results)
+    /agents/<agent_id>/alive                                                 Scalars 1/0 (liveliness)
+    /agents/<agent_id>/robot                                                 Transform3D (mocap pose, else AHRS)
+    /agents/<agent_id>/robot/{chassis,legs,feet,foot_targets,foot_paths}     Boxes3D, LineStrips3D, Points3D
+    /runs/<run_id>/status, /runs/<run_id>/events                             TextLog
+    /runs/<run_id>/hypervolume, /runs/<run_id>/generation                    Scalars
+    /runs/<run_id>/evaluations/{speed,stability}                             Scalars
+    /runs/<run_id>/evaluations                                               Points2D (every evaluation so far)
+    /runs/<run_id>/front                                                     Points2D per generation
+    /viewer/{received,logged,dropped,bad,decimated}, /viewer/events          the viewer's own counters
+
+Timelines: `wall` (sender's timestamp), `eval_time` (seconds since the agent's current evaluation
+started, on agent data while one runs), `eval_index` and `generation` (on run data).
+
+The 2-D front view plots x = speed (m/min), y = -stability (2-D views point y down, so better
+individuals are up and to the right); labels carry the raw values.
+
+High-rate signals are batched: rows accumulate per entity and go out with `send_columns` on
+`flush()` (a rerun call costs ~100 us, a row in a batch ~1 us), so the core sustains tens of
+thousands of messages per second. Low-rate events are logged at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import defaultdict
+from typing import Callable
+
+import numpy as np
+
+from common import geometry as geo
+from common import keys
+from common import messages as m
+
+from . import robot3d
+
+log = logging.getLogger("dyret.viewer")
+
+JOINT_SIGNALS = ("position", "goal", "current", "temperature")
+IMU_SIGNALS = ("orientation", "euler", "rate_of_turn", "acceleration")
+HIGH_RATE_STREAMS = frozenset({"joints", "imu", "pose"})
+POSE_FRESH_S = 1.0  # use the AHRS for the body pose only if no valid mocap pose this recent
+_PREFIX = keys.PREFIX.split("/")
+_STATE_LEVEL = {"fault": "ERROR", "estopped": "ERROR", "cooldown": "WARN"}
+_TELEMETRY_TYPES = {
+    "joints": m.JointTelemetry,
+    "imu": m.ImuTelemetry,
+    "pose": m.PoseTelemetry,
+    "legs": m.LegTelemetry,
+    "health": m.HealthTelemetry,
+}
+
+
+class _Pending:
+    """Rows waiting for one send_columns call: times and values."""
+
+    __slots__ = ("wall", "eval_t", "rows")
+
+    def __init__(self):
+        self.wall: list[float] = []
+        self.eval_t: list[float] = []
+        self.rows: list = []
+
+
+class _Agent:
+    def __init__(self, agent_id: str):
+        self.agent_id = agent_id
+        self.base = f"/agents/{agent_id}"
+        self.static_logged = False
+        self.state: tuple | None = None
+        self.faults: tuple | None = None
+        self.eval_id: str | None = None
+        self.eval_start: float | None = None
+        self.eval_phase: str | None = None
+        self.femur_ext = np.zeros(4)
+        self.tibia_ext = np.zeros(4)
+        self.last_pose_stamp = -1e18
+        self.decimation: dict[str, int] = defaultdict(int)
+        self.alive: bool | None = None
+        self.info: m.AgentInfo | None = None
+        self.joint_entities = tuple(
+            (sig, tuple(f"{self.base}/joints/{j}/{sig}" for j in geo.JOINT_NAMES)) for sig in JOINT_SIGNALS)
+
+
+class _Run:
+    def __init__(self, run_id: str):
+        self.run_id = run_id
+        self.base = f"/runs/{run_id}"
+        self.state: tuple | None = None
+        self.last_hv: tuple | None = None
+        self.eval_index = 0
+        self.generation = 0
+        self.points: list[tuple[float, float]] = []
+        self.labels: list[str] = []
+
+
+class ViewerCore:
+    """Turns bus messages into rerun data on one RecordingStream. Not thread-safe: one caller."""
+
+    def __init__(self, recording, *, decimate: int = 1,
+                 on_message: Callable[[str, m.Message], None] | None = None):
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = recording
+        self.decimate = max(1, int(decimate))
+        self.on_message = on_message  # hook after a message is handled (benchmarks, tests)
+        self.agents: dict[str, _Agent] = {}
+        self.runs: dict[str, _Run] = {}
+        self.counts: dict[str, int] = defaultdict(int)  # received, logged, bad, unknown, decimated
+        self.bad_by_key: dict[str, int] = defaultdict(int)
+        self.dropped = 0  # set by the edge (queue overflow)
+        self._pending: dict[tuple, _Pending] = {}
+        self._emitters: dict[tuple, Callable] = {}
+        self.layout_changed = False  # a new agent or run appeared since the last blueprint
+        self._bad_log_at = 0.0
+
+    # --- entry points ---------------------------------------------------------------------
+    def handle(self, key: str, payload, encoding: str | None = None) -> bool:
+        """Route and log one bus sample. Returns False (and counts it) if it was bad or unknown."""
+        self.counts["received"] += 1
+        parts = key.split("/")
+        try:
+            if parts[:2] != _PREFIX or len(parts) < 4:
+                return self._unknown(key)
+            if parts[2] == "agents":
+                agent_id = parts[3]
+                if len(parts) == 6 and parts[4] == "telemetry":
+                    return self._telemetry(agent_id, parts[5], key, payload, encoding)
+                if len(parts) == 5 and parts[4] == "state":
+                    msg = m.decode(m.AgentState, payload, encoding)
+                    self._state(self._agent(agent_id), msg)
+                    return self._done(key, msg)
+                if len(parts) == 6 and parts[4] == "eval" and parts[5] != "submit":
+                    return self._eval_update(agent_id, parts[5], key, payload, encoding)
+                return self._unknown(key)
+            if parts[2] == "runs" and len(parts) == 5:
+                run = parts[4]
+                if run == "status":
+                    msg = m.decode(m.RunStatus, payload, encoding)
+                    self._run_status(self._run(parts[3]), msg)
+                elif run == "evaluations":
+                    msg = m.decode(m.RunEvaluation, payload, encoding)
+                    self._run_evaluation(self._run(parts[3]), msg)
+                elif run == "front":
+                    msg = m.decode(m.RunFront, payload, encoding)
+                    self._run_front(self._run(parts[3]), msg)
+                else:
+                    return self._unknown(key)
+                return self._done(key, msg)
+            return self._unknown(key)
+        except m.MessageError as e:
+            return self._bad(key, str(e))
+        except Exception as e:  # noqa: BLE001 - a bad message must never stop the viewer
+            log.exception("viewer: error handling %s", key)
+            return self._bad(key, f"{type(e).__name__}: {e}")
+
+    def agent_liveliness(self, agent_id: str, alive: bool, stamp: float | None = None) -> None:
+        """An agent's liveliness token appeared (alive) or went away."""
+        try:
+            keys.check_slug(agent_id, "agent id")
+        except ValueError:
+            self.counts["bad"] += 1
+            return
+        a = self._agent(agent_id)
+        if a.alive == alive:
+            return
+        a.alive = alive
+        stamp = time.time() if stamp is None else stamp
+        self._ensure_static(a)
+        self._log_now(f"{a.base}/alive", self.rr.Scalars(1.0 if alive else 0.0), wall=stamp)
+        text = f"{agent_id} {'joined the bus' if alive else 'left the bus'}"
+        self._log_now(f"{a.base}/events", self.rr.TextLog(text, level="INFO" if alive else "WARN"), wall=stamp)
+        if not alive:
+            a.eval_id = a.eval_start = a.eval_phase = None
+
+    def agent_info(self, info: m.AgentInfo) -> None:
+        a = self._agent(info.agent_id)
+        a.info = info
+        text = (f"{info.agent_id}: {info.kind}, surface {info.surface or '-'}, parameter space "
+                f"{info.parameter_space}, software {info.software_version or '?'}")
+        self._log_now(f"{a.base}/events", self.rr.TextLog(text, level="INFO"), wall=info.stamp)
+
+    def flush(self) -> None:
+        """Send every pending batch (one send_columns per entity and timeline set)."""
+        rr = self.rr
+        pending, self._pending = self._pending, {}
+        for gkey, p in pending.items():
+            if not p.rows:
+                continue
+            idx = [rr.TimeColumn("wall", timestamp=np.asarray(p.wall))]
+            if gkey[-1]:
+                idx.append(rr.TimeColumn("eval_time", duration=np.asarray(p.eval_t)))
+            try:
+                self._emitters[gkey](idx, p.rows)
+                self.counts["rows"] += len(p.rows)
+            except Exception:  # noqa: BLE001 - keep going with the other entities
+                log.exception("viewer: cannot send %s", gkey[:2])
+
+    def log_stats(self, wall: float | None = None) -> None:
+        """Log the viewer's own counters under /viewer."""
+        wall = time.time() if wall is None else wall
+        for name in ("received", "logged", "bad", "decimated"):
+            self._log_now(f"/viewer/{name}", self.rr.Scalars(float(self.counts[name])), wall=wall)
+        self._log_now("/viewer/dropped", self.rr.Scalars(float(self.dropped)), wall=wall)
+
+    def log_event(self, text: str, level: str = "INFO") -> None:
+        self._log_now("/viewer/events", self.rr.TextLog(text, level=level), wall=time.time())
+
+    def summary(self) -> dict:
+        return {
+            "received": self.counts["received"],
+            "logged": self.counts["logged"],
+            "bad": self.counts["bad"],
+            "unknown": self.counts["unknown"],
+            "decimated": self.counts["decimated"],
+            "dropped": self.dropped,
+            "agents": sorted(self.agents),
+            "runs": sorted(self.runs),
+        }
+
+    # --- bookkeeping ----------------------------------------------------------------------
+    def _agent(self, agent_id: str) -> _Agent:
+        a = self.agents.get(agent_id)
+        if a is None:
+            keys.check_slug(agent_id, "agent id")
+            a = self.agents[agent_id] = _Agent(agent_id)
+            self.layout_changed = True
+        return a
+
+    def _run(self, run_id: str) -> _Run:
+        r = self.runs.get(run_id)
+        if r is None:
+            keys.check_slug(run_id, "run id")
+            r = self.runs[run_id] = _Run(run_id)
+            self.layout_changed = True
+        return r
+
+    def _done(self, key: str, msg: m.Message) -> bool:
+        self.counts["logged"] += 1
+        if self.on_message is not None:
+            self.on_message(key, msg)
+        return True
+
+    def _unknown(self, key: str) -> bool:
+        self.counts["unknown"] += 1
+        return False
+
+    def _bad(self, key: str, reason: str) -> bool:
+        self.counts["bad"] += 1
+        self.bad_by_key[key] += 1
+        now = time.monotonic()
+        if now - self._bad_log_at > 5.0:  # rate-limited: a flood of bad samples must not flood the log
+            self._bad_log_at = now
+            log.warning("viewer: skipped a malformed message on %s (%d so far): %s",
+                        key, self.counts["bad"], reason)
+        return False
+
+    def _log_now(self, entity: str, archetype, *, wall: float, static: bool = False, **times) -> None:
+        rec = self.rec
+        if not static:
+            rec.reset_time()
+            rec.set_time("wall", timestamp=wall)
+            for name, value in times.items():
+                if name == "eval_time":
+                    rec.set_time(name, duration=value)
+                else:
+                    rec.set_time(name, sequence=int(value))
+        rec.log(entity, archetype, static=static)
+
+    def _queue(self, kind: str, entity, a: _Agent | None, wall: float, row) -> None:
+        has_eval = a is not None and a.eval_start is not None
+        gkey = (kind, entity, has_eval)
+        p = self._pending.get(gkey)
+        if p is None:
+            p = self._pending[gkey] = _Pending()
+            if gkey not in self._emitters:
+                self._emitters[gkey] = getattr(self, f"_emit_{kind}")(entity)
+        p.wall.append(wall)
+        if has_eval:
+            p.eval_t.append(max(0.0, wall - a.eval_start))
+        p.rows.append(row)
+
+    # emitters: (index columns, rows) -> send_columns
+    def _emit_scalars(self, entity: str):
+        rr, rec = self.rr, self.rec
+
+        def emit(idx, rows):
+            rec.send_columns(entity, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(rows, dtype=float)))
+        return emit
+
+    def _emit_split(self, entities: tuple[str, ...]):
+        """Rows of N values -> N scalar entities (one per joint or actuator)."""
+        rr, rec = self.rr, self.rec
+
+        def emit(idx, rows):
+            arr = np.asarray(rows, dtype=float)
+            for j, entity in enumerate(entities):
+                rec.send_columns(entity, indexes=idx, columns=rr.Scalars.columns(scalars=arr[:, j]))
+        return emit
+
+    def _emit_transform(self, entity: str):
+        rr, rec = self.rr, self.rec
+
+        def emit(idx, rows):
+            arr = np.asarray(rows, dtype=float)
+            rec.send_columns(entity, indexes=idx, columns=rr.Transform3D.columns(
+                translation=arr[:, :3], quaternion=arr[:, 3:7]))
+        return emit
+
+    def _emit_legs(self, base: str):
+        rr, rec = self.rr, self.rec
+
+        def emit(idx, rows):
+            n = len(rows)
+            legs = np.asarray([r[0] for r in rows])  # (n, 4, 4, 3)
+            feet = legs[:, :, 3, :].reshape(n * 4, 3)
+            targets = np.asarray([r[1] for r in rows]).reshape(n * 4, 3)
+            rec.send_columns(f"{base}/legs", indexes=idx,
+                             columns=rr.LineStrips3D.columns(strips=list(legs.reshape(n * 4, 4, 3))).partition([4] * n))
+            rec.send_columns(f"{base}/feet", indexes=idx,
+                             columns=rr.Points3D.columns(positions=feet).partition([4] * n))
+            rec.send_columns(f"{base}/foot_targets", indexes=idx,
+                             columns=rr.Points3D.columns(positions=targets).partition([4] * n))
+        return emit
+
+    def _ensure_static(self, a: _Agent) -> None:
+        if a.static_logged:
+            return
+        a.static_logged = True
+        rr = self.rr
+        rec = self.rec
+        rec.log(a.base, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        half = np.array(geo.CHASSIS_SIZE_MM) / 2000.0
+        rec.log(f"{a.base}/robot/chassis", rr.Boxes3D(half_sizes=[half], colors=[(90, 110, 140)]), static=True)
+        rec.log(f"{a.base}/robot/legs", rr.LineStrips3D.from_fields(radii=0.008, colors=(230, 160, 40)), static=True)
+        rec.log(f"{a.base}/robot/feet", rr.Points3D.from_fields(radii=0.014, colors=(40, 40, 40)), static=True)
+        rec.log(f"{a.base}/robot/foot_targets", rr.Points3D.from_fields(radii=0.01, colors=(60, 200, 90)), static=True)
+        rec.log(f"{a.base}/imu/orientation", rr.SeriesLines(names=["x", "y", "z", "w"]), static=True)
+        rec.log(f"{a.base}/imu/euler", rr.SeriesLines(names=["roll", "pitch", "yaw"]), static=True)
+        rec.log(f"{a.base}/imu/rate_of_turn", rr.SeriesLines(names=["x", "y", "z"]), static=True)
+        rec.log(f"{a.base}/imu/acceleration", rr.SeriesLines(names=["x", "y", "z"]), static=True)
+        rec.log(f"{a.base}/pose/position", rr.SeriesLines(names=["x", "y", "z"]), static=True)
+
+    def _decimated(self, a: _Agent, stream: str) -> bool:
+        if self.decimate <= 1 or stream not in HIGH_RATE_STREAMS:
+            return False
+        n = a.decimation[stream]
+        a.decimation[stream] = n + 1
+        if n % self.decimate:
+            self.counts["decimated"] += 1
+            return True
+        return False
+
+    # --- agents ---------------------------------------------------------------------------
+    def _telemetry(self, agent_id: str, stream: str, key: str, payload, encoding) -> bool:
+        mtype = _TELEMETRY_TYPES.get(stream)
+        if mtype is None:
+            return self._unknown(key)
+        msg = m.decode(mtype, payload, encoding)
+        a = self._agent(agent_id)
+        if self._decimated(a, stream):
+            return True
+        self._ensure_static(a)
+        getattr(self, f"_{stream}")(a, msg)
+        return self._done(key, msg)
+
+    def _joints(self, a: _Agent, msg: m.JointTelemetry) -> None:
+        w = msg.stamp
+        for sig, entities in a.joint_entities:
+            self._queue("split", entities, a, w, getattr(msg, sig))
+        legs = robot3d.leg_polylines_m(msg.position, a.femur_ext, a.tibia_ext)
+        targets = robot3d.feet_m(msg.goal, a.femur_ext, a.tibia_ext)
+        self._queue("legs", f"{a.base}/robot", a, w, (legs, targets))
+
+    def _imu(self, a: _Agent, msg: m.ImuTelemetry) -> None:
+        base, w = a.base, msg.stamp
+        xyzw = robot3d.wxyz_to_xyzw(msg.quaternion)
+        for sig, row in (("orientation", xyzw), ("euler", robot3d.euler_deg(msg.quaternion)),
+                         ("rate_of_turn", msg.rate_of_turn), ("acceleration", msg.acceleration)):
+            self._queue("scalars", f"{base}/imu/{sig}", a, w, row)
+        if w - a.last_pose_stamp > POSE_FRESH_S:  # no motion capture: draw the AHRS orientation
+            h = robot3d.standing_height_m(float(a.femur_ext.mean()), float(a.tibia_ext.mean()))
+            self._body(a, w, [0.0, 0.0, h] + xyzw)
+
+    def _pose(self, a: _Agent, msg: m.PoseTelemetry) -> None:
+        base, w = a.base, msg.stamp
+        self._queue("scalars", f"{base}/pose/position", a, w, msg.position)
+        if msg.valid:
+            a.last_pose_stamp = w
+            self._body(a, w, list(msg.position) + robot3d.wxyz_to_xyzw(msg.quaternion))
+        else:
+            self.counts["invalid_pose"] += 1
+
+    def _body(self, a: _Agent, wall: float, row) -> None:
+        self._queue("transform", f"{a.base}/robot", a, wall, row)
+
+    def _legs(self, a: _Agent, msg: m.LegTelemetry) -> None:
+        lengths = np.asarray(msg.lengths, dtype=float).reshape(4, 2)
+        a.femur_ext, a.tibia_ext = lengths[:, 0].copy(), lengths[:, 1].copy()
+        for sig, values in (("length", msg.lengths), ("status", msg.status)):
+            entities = tuple(f"{a.base}/legs/{act}/{sig}" for act in geo.ACTUATOR_NAMES)
+            self._queue("split", entities, a, msg.stamp, values)
+
+    def _health(self, a: _Agent, msg: m.HealthTelemetry) -> None:
+        w = msg.stamp
+        t = self._eval_times(a, w)
+        rr = self.rr
+        self._log_now(f"{a.base}/health/max_temperature", rr.Scalars(msg.max_temperature_c), wall=w, **t)
+        self._log_now(f"{a.base}/health/voltage", rr.Scalars(msg.voltage_v), wall=w, **t)
+        for name, value in sorted(msg.counters.items())[:32]:
+            safe = "".join(c if c.isalnum() or c in "_-" else "_" for c in name)[:63] or "_"
+            self._log_now(f"{a.base}/health/counters/{safe}", rr.Scalars(float(value)), wall=w, **t)
+        faults = tuple(msg.faults)
+        if faults != a.faults:
+            if faults or a.faults:
+                text = ("faults: " + "; ".join(faults)) if faults else "faults cleared"
+                self._log_now(f"{a.base}/health/faults", rr.TextLog(text, level="ERROR" if faults else "INFO"),
+                              wall=w, **t)
+            a.faults = faults
+
+    def _eval_times(self, a: _Agent, wall: float) -> dict:
+        return {"eval_time": max(0.0, wall - a.eval_start)} if a.eval_start is not None else {}
+
+    def _state(self, a: _Agent, msg: m.AgentState) -> None:
+        self._ensure_static(a)
+        if msg.eval_id and msg.eval_id != a.eval_id:
+            a.eval_id, a.eval_start, a.eval_phase = msg.eval_id, msg.stamp, None
+        elif not msg.eval_id and msg.state in ("idle", "fault", "estopped") and a.eval_id:
+            a.eval_id = a.eval_start = a.eval_phase = None
+        cur = (msg.state, msg.detail, msg.eval_id)
+        if cur == a.state:
+            return
+        a.state = cur
+        text = msg.state + (f" ({msg.detail})" if msg.detail else "") + (f" eval {msg.eval_id}" if msg.eval_id else "")
+        self._log_now(f"{a.base}/state", self.rr.TextLog(text, level=_STATE_LEVEL.get(msg.state, "INFO")),
+                      wall=msg.stamp, **self._eval_times(a, msg.stamp))
+
+    def _eval_update(self, agent_id: str, eval_id: str, key: str, payload, encoding) -> bool:
+        try:
+            msg = m.decode(m.EvaluationProgress, payload, encoding)
+        except m.MessageError as first:
+            try:
+                msg = m.decode(m.EvaluationResult, payload, encoding)
+            except m.MessageError:
+                raise first from None
+        a = self._agent(agent_id)
+        self._ensure_static(a)
+        rr = self.rr
+        if isinstance(msg, m.EvaluationProgress):
+            if msg.eval_id != a.eval_id or a.eval_start is None:
+                a.eval_id, a.eval_start, a.eval_phase = msg.eval_id, msg.stamp - msg.elapsed_s, None
+            if msg.phase != a.eval_phase:
+                a.eval_phase = msg.phase
+                text = f"eval {msg.eval_id}: {msg.phase} (t={msg.elapsed_s:.2f} s, {msg.distance_m:.3f} m)"
+                self._log_now(f"{a.base}/events", rr.TextLog(text, level="INFO"), wall=msg.stamp,
+                              **self._eval_times(a, msg.stamp))
+        else:
+            text = (f"eval {msg.eval_id} ({msg.run_id}/{msg.individual_id}): {msg.status}, "
+                    f"{msg.speed_m_per_min:.3f} m/min, stability {msg.stability:.4f}, "
+                    f"{msg.distance_m:.3f} m in {msg.duration_s:.2f} s" + (f" - {msg.reason}" if msg.reason else ""))
+            self._log_now(f"{a.base}/events", rr.TextLog(text, level="INFO" if msg.status == "ok" else "WARN"),
+                          wall=msg.stamp, **self._eval_times(a, msg.stamp))
+            if msg.parameters:
+                try:
+                    paths = robot3d.foot_paths_m(msg.parameters)
+                    self._log_now(f"{a.base}/robot/foot_paths",
+                                  rr.LineStrips3D(paths, radii=0.003, colors=(120, 120, 255)), wall=msg.stamp)
+                except Exception as e:  # noqa: BLE001 - partial parameter sets: no path
+                    log.debug("viewer: no foot path for %s: %s", msg.eval_id, e)
+            if a.eval_id == msg.eval_id:
+                a.eval_id = a.eval_start = a.eval_phase = None
+        return self._done(key, msg)
+
+    # --- runs -----------------------------------------------------------------------------
+    def _run_times(self, r: _Run) -> dict:
+        return {"eval_index": r.eval_index, "generation": r.generation}
+
+    def _hypervolume(self, r: _Run, wall: float, hv: float) -> None:
+        cur = (r.eval_index, hv)
+        if r.last_hv is not None and r.last_hv[1] == hv:
+            return
+        r.last_hv = cur
+        self._log_now(f"{r.base}/hypervolume", self.rr.Scalars(hv), wall=wall, **self._run_times(r))
+
+    def _run_status(self, r: _Run, msg: m.RunStatus) -> None:
+        r.eval_index = max(r.eval_index, msg.evaluations_done)
+        r.generation = max(r.generation, msg.generation)
+        cur = (msg.state, msg.generation, msg.paused, msg.waiting_for)
+        if cur != r.state:
+            r.state = cur
+            text = (f"{msg.state}: generation {msg.generation}/{msg.generations}, evaluations "
+                    f"{msg.evaluations_done}/{msg.evaluations_planned}, hypervolume {msg.hypervolume:.4f}"
+                    + (" (paused)" if msg.paused else "") + (f", waiting for {msg.waiting_for}" if msg.waiting_for else ""))
+            level = "WARN" if msg.state in ("paused", "waiting", "aborted") else "INFO"
+            self._log_now(f"{r.base}/status", self.rr.TextLog(text, level=level), wall=msg.stamp, **self._run_times(r))
+            self._log_now(f"{r.base}/generation", self.rr.Scalars(float(msg.generation)), wall=msg.stamp,
+                          **self._run_times(r))
+        self._hypervolume(r, msg.stamp, msg.hypervolume)
+
+    def _run_evaluation(self, r: _Run, msg: m.RunEvaluation) -> None:
+        r.eval_index = max(r.eval_index, msg.eval_index)
+        rr = self.rr
+        t = {"eval_index": msg.eval_index, "generation": msg.generation}
+        self._log_now(f"{r.base}/evaluations/speed", rr.Scalars(msg.speed_m_per_min), wall=msg.stamp, **t)
+        self._log_now(f"{r.base}/evaluations/stability", rr.Scalars(msg.stability), wall=msg.stamp, **t)
+        if msg.status in ("ok", "fallen"):
+            r.points.append((msg.speed_m_per_min, -msg.stability))
+            r.labels.append(msg.individual_id)
+            self._log_now(f"{r.base}/evaluations", rr.Points2D(r.points, radii=0.02, colors=(150, 150, 150)),
+                          wall=msg.stamp, **t)
+        text = (f"#{msg.eval_index} gen {msg.generation} {msg.individual_id} on {msg.agent_id}: {msg.status}, "
+                f"{msg.speed_m_per_min:.3f} m/min, stability {msg.stability:.4f}")
+        self._log_now(f"{r.base}/events", rr.TextLog(text, level="INFO" if msg.status == "ok" else "WARN"),
+                      wall=msg.stamp, **t)
+
+    def _run_front(self, r: _Run, msg: m.RunFront) -> None:
+        r.generation = max(r.generation, msg.generation)
+        rr = self.rr
+        pts = [(f.speed_m_per_min, -f.stability) for f in msg.members]
+        labels = [f"{f.individual_id}: {f.speed_m_per_min:.2f} m/min, {f.stability:.3f}" for f in msg.members]
+        t = {"eval_index": r.eval_index, "generation": msg.generation}
+        self._log_now(f"{r.base}/front", rr.Points2D(pts, labels=labels, radii=0.04, colors=(230, 60, 60)),
+                      wall=msg.stamp, **t)
+        self._log_now(f"{r.base}/events", rr.TextLog(
+            f"generation {msg.generation}: front of {len(msg.members)}, hypervolume {msg.hypervolume:.4f}",
+            level="INFO"), wall=msg.stamp, **t)
+        self._hypervolume(r, msg.stamp, msg.hypervolume)
