@@ -109,7 +109,8 @@ class AlgorithmConfig:
 def reflect(x: np.ndarray) -> np.ndarray:
     """Reflect values that left [0, 1] back inside (x > 1 -> 2 - x, x < 0 -> -x), then clip.
 
-    One reflection, as in Sferes2's evo_float; the clip catches the (6-sigma) double excursions.
+    The two rules apply in sequence, as in Sferes2's evo_float (if f > 1: f = 2 - f; then if
+    f < 0: f = -f), and the clip catches what is still outside (a step of more than 6 sigma).
     """
     x = np.asarray(x, dtype=float)
     x = np.where(x > 1.0, 2.0 - x, x)
