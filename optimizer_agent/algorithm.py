@@ -27,7 +27,7 @@ from typing import Sequence
 import numpy as np
 from pymoo.algorithms.base.genetic import GeneticAlgorithm
 from pymoo.algorithms.moo.nsga2 import NSGA2, RankAndCrowding, binary_tournament
-from pymoo.algorithms.moo.nsga3 import NSGA3
+from pymoo.algorithms.moo.nsga3 import NSGA3, comp_by_cv_then_random
 from pymoo.core.mutation import Mutation
 from pymoo.core.problem import Problem
 from pymoo.core.crossover import Crossover
@@ -160,6 +160,12 @@ class RandomSearch(GeneticAlgorithm):
         )
 
 
+def cv_then_random(pop, P, random_state=None, **kwargs):
+    """NSGA-III's tournament (pymoo's comp_by_cv_then_random), as a plain module-level function:
+    pymoo's decorated one cannot be pickled, and the state must pickle."""
+    return comp_by_cv_then_random(pop, P, random_state=random_state, **kwargs)
+
+
 def build_algorithm(config: AlgorithmConfig):
     """The configured pymoo algorithm, set up for the genome problem and seeded."""
     # Objectives come from the robot or the simulation through tell; pymoo never evaluates.
@@ -184,7 +190,7 @@ def build_algorithm(config: AlgorithmConfig):
         )
     elif config.algorithm == "nsga3":
         ref_dirs = get_reference_directions("das-dennis", 2, n_partitions=config.population - 1)
-        algorithm = NSGA3(ref_dirs=ref_dirs, **common)
+        algorithm = NSGA3(ref_dirs=ref_dirs, selection=TournamentSelection(func_comp=cv_then_random), **common)
     else:  # random
         algorithm = RandomSearch(sampling=FloatRandomSampling(), survival=RankAndCrowding(), **common)
     algorithm.setup(
