@@ -32,7 +32,10 @@ MM = 1e-3
 # a ~200:1 gearbox, which also keeps the stiff servos stable at 2 ms.
 SERVO_KP_NM_PER_RAD = 40.0
 SERVO_ARMATURE = 0.01  # kg m^2
-SERVO_DAMPING = 0.05  # N m s / rad, gearbox friction
+# Gearbox friction only: the servos' speed limit is applied to the goals (runner.rate_limit, the
+# no-load speed), since joint damping of stall/no-load torque would also slow the unsaturated servo,
+# which the Dynamixel's own PID compensates.
+SERVO_DAMPING = 0.05  # N m s / rad
 # Leg-length actuators: lead screws, effectively rigid under the robot's weight.
 EXTENSION_KP_N_PER_M = 50000.0
 EXTENSION_FORCE_N = 400.0

@@ -120,15 +120,27 @@ def angle_plan(feet: np.ndarray, femur_length: float, tibia_length: float) -> np
 
 
 def rate_limit(goals: np.ndarray, start: np.ndarray, max_step: np.ndarray = MAX_GOAL_STEP_RAD) -> np.ndarray:
-    """Goals (n, 12) limited so that no tick moves a servo faster than its no-load speed."""
-    steps = np.diff(np.vstack([start, goals]), axis=0)
-    if np.all(np.abs(steps) <= max_step):
+    """Goals (n, 12) limited so that no tick moves a servo faster than its no-load speed.
+
+    Sequential only while a servo lags behind its goal; where the limited goals have caught up
+    they equal the plan until its next too-fast step, which is found vectorised."""
+    n = len(goals)
+    too_fast = np.any(np.abs(np.diff(np.vstack([start, goals]), axis=0)) > max_step, axis=1)
+    if not too_fast.any():
         return goals
-    out = np.empty_like(goals)
-    prev = start
-    for k in range(len(goals)):
+    out = goals.copy()
+    k = int(np.argmax(too_fast))
+    prev = out[k - 1] if k > 0 else start
+    while k < n:
         prev = prev + np.clip(goals[k] - prev, -max_step, max_step)
         out[k] = prev
+        k += 1
+        if np.array_equal(prev, goals[k - 1]):  # caught up: skip to the plan's next too-fast step
+            rest = too_fast[k:]
+            if not rest.any():
+                break
+            k += int(np.argmax(rest))
+            prev = out[k - 1]
     return out
 
 

@@ -1,0 +1,111 @@
+"""Benchmark of the simulation agent's evaluation core (issue 3). Last line:
+
+    overhead_ratio=<x> realtime_factor=<y> scaling=<z>
+
+P1 overhead_ratio: wall time of one evaluation (mid genome, surface A: plan, reset, settle, walk,
+   noise, fitness and traces included) / wall time of raw mj_step of the same model for the same
+   N steps from the same start state with the same servo goals (mj_step(nstep=settle), then one
+   mj_step(nstep=10) per 50 Hz goal: the physics the evaluation has to do). Target <= 1.10. For
+   reference it also prints raw mj_step(nstep=N) of the robot standing still (fewer impacts, so
+   cheaper physics than walking).
+P2 realtime_factor: simulated seconds per wall second of that evaluation on one core (target >= 50).
+P3 scaling: throughput of os.cpu_count() evaluating processes / (cpu_count x one process's
+   throughput) (target >= 0.9). Best of several repeats each, to shed noise from other load.
+
+Usage: python benchmarks/bench_sim.py [--surface A] [--repeats 5] [--evals 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import time
+
+
+def _one_eval(surface: str, seed: int):
+    from common.parameters import mid_parameters
+    from sim_agent import model, runner, surfaces
+
+    sim = model.build(surfaces.BUILTIN[surface])
+    return runner.evaluate(sim, mid_parameters(), seed=seed)
+
+
+def p1_p2(surface: str, repeats: int) -> tuple[float, float, float, float]:
+    import mujoco
+    import numpy as np
+
+    from common.gait import gait_for
+    from common.parameters import mid_parameters
+    from sim_agent import model, runner, surfaces
+
+    sim = model.build(surfaces.BUILTIN[surface])
+    _one_eval(surface, 0)  # warm up (caches, first-call costs)
+    best_eval, steps = float("inf"), 0
+    for r in range(repeats):
+        t = time.perf_counter()
+        out = _one_eval(surface, r)
+        best_eval = min(best_eval, time.perf_counter() - t)
+        steps = out.sim_steps
+    gait = gait_for(mid_parameters())
+    start, goals = runner.joint_goals(gait, 10.0)
+    settle = int(round(runner.RunConfig().settle_s / model.TIMESTEP_S))
+    per_tick = runner.STEPS_PER_SAMPLE * runner.SAMPLES_PER_TICK
+    n_ticks = (steps - settle) // per_tick
+    m, d = sim.model, mujoco.MjData(sim.model)
+    best_raw = best_stand = float("inf")
+    for r in range(repeats):
+        runner.reset(sim, d, gait, start, np.random.default_rng(r))
+        t = time.perf_counter()
+        mujoco.mj_step(m, d, nstep=settle)
+        for k in range(n_ticks):
+            d.ctrl[:12] = goals[k]
+            mujoco.mj_step(m, d, nstep=per_tick)
+        best_raw = min(best_raw, time.perf_counter() - t)
+        runner.reset(sim, d, gait, start, np.random.default_rng(r))
+        t = time.perf_counter()
+        mujoco.mj_step(m, d, nstep=steps)
+        best_stand = min(best_stand, time.perf_counter() - t)
+    print(f"raw mj_step of the robot standing for the same {steps} steps: {best_stand * 1e3:.1f} ms")
+    sim_s = steps * model.TIMESTEP_S
+    return best_eval / best_raw, sim_s / best_eval, best_eval, best_raw
+
+
+def _worker(args) -> float:
+    surface, n, seed0 = args
+    t = time.perf_counter()
+    for i in range(n):
+        _one_eval(surface, seed0 + i)
+    return time.perf_counter() - t
+
+
+def p3(surface: str, evals: int) -> float:
+    n = os.cpu_count() or 1
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(n) as pool:
+        pool.map(_worker, [(surface, 1, 0)] * n)  # warm up every process
+        t = time.perf_counter()
+        pool.map(_worker, [(surface, evals, 0)])
+        one = evals / (time.perf_counter() - t)
+        t = time.perf_counter()
+        pool.map(_worker, [(surface, evals, 100 * k) for k in range(n)])
+        many = n * evals / (time.perf_counter() - t)
+    return many / (n * one)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--surface", default="A")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--evals", type=int, default=6, help="evaluations per process for P3")
+    a = ap.parse_args()
+    ratio, rtf, t_eval, t_raw = p1_p2(a.surface, a.repeats)
+    print(f"P1: evaluation {t_eval * 1e3:.1f} ms vs raw mj_step {t_raw * 1e3:.1f} ms")
+    print(f"P2: {rtf:.0f}x real time on one core")
+    scaling = p3(a.surface, a.evals)
+    print(f"P3: {os.cpu_count()} processes at {scaling:.2f} of linear scaling")
+    print(f"overhead_ratio={ratio:.3f} realtime_factor={rtf:.1f} scaling={scaling:.2f}")
+
+
+if __name__ == "__main__":
+    main()
