@@ -13,7 +13,7 @@ COMMANDS = ("gait", "morphology", "stop", "estop", "reset", "reboot", "torque", 
 
 def check_slug(value: str, what: str = "id") -> str:
     """Ids in keys are slugs: lowercase letters, digits, '-' and '_', starting alphanumeric."""
-    if not isinstance(value, str) or not _SLUG.match(value):
+    if not isinstance(value, str) or not _SLUG.fullmatch(value):
         raise ValueError(
             f"{what} {value!r} is not a valid slug (lowercase letters, digits, '-' or '_', "
             f"1-63 characters, starting with a letter or digit)"

@@ -22,7 +22,8 @@ ENCODING_MSGPACK = "application/msgpack"
 MAX_CONTROL_BYTES = 64 * 1024  # requests, commands, operator actions
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024  # results with traces
 
-Slug = Annotated[str, Meta(pattern=r"^[a-z0-9][a-z0-9_-]{0,62}$", max_length=63)]
+# (?!\n): Python's `$` also matches before a final newline, which must not pass as a slug.
+Slug = Annotated[str, Meta(pattern=r"^[a-z0-9][a-z0-9_-]{0,62}(?!\n)$", max_length=63)]
 Text = Annotated[str, Meta(max_length=2000)]
 Finite = Annotated[float, Meta(ge=-1e12, le=1e12)]
 Vec3 = Annotated[list[Finite], Meta(min_length=3, max_length=3)]

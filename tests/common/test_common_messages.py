@@ -194,7 +194,7 @@ def test_wrong_types_missing_and_unknown_fields(mtype):
 
 def test_slugs_and_literals_validated():
     doc = as_doc(M.EvaluationRequest)
-    for bad in ("Has Space", "UPPER", "", "a/b", "*", "-lead", "x" * 64):
+    for bad in ("Has Space", "UPPER", "", "a/b", "*", "-lead", "x" * 64, "e-1\n"):
         assert_rejected(M.EvaluationRequest, as_payload(M.EvaluationRequest, {**doc, "eval_id": bad}))
     doc = as_doc(M.AgentState)
     assert_rejected(M.AgentState, as_payload(M.AgentState, {**doc, "state": "dancing"}), match="state")
