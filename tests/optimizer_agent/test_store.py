@@ -1,0 +1,171 @@
+"""The run store: creation rules, evaluation attempts, durability invariants, analysis helpers."""
+
+import sqlite3
+
+import numpy as np
+import pytest
+
+from common.fitness import hypervolume_2d
+from optimizer_agent.store import RunExistsError, RunFinishedError, RunStore, RunStoreError
+
+from .synthetic import config_dict, drive, objective
+
+
+def _genomes(n=8, seed=0):
+    return list(np.random.default_rng(seed).random((n, 18)))
+
+
+def _ok(store, eval_id, speed, stab, **kw):
+    return store.record_result(eval_id, status="ok", speed_m_per_min=speed, stability=stab, **kw)
+
+
+def test_create_refuses_a_directory_that_holds_a_run(tmp_path):
+    s = RunStore.create(tmp_path / "r", {"algorithm": {}}, run_id="r1")
+    assert s.run_id == "r1" and s.state == "running"
+    assert s._conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert s._conn.execute("PRAGMA synchronous").fetchone()[0] == 2  # FULL
+    s.close()
+    with pytest.raises(RunExistsError, match="resume"):
+        RunStore.create(tmp_path / "r", {})
+    with pytest.raises(RunExistsError):
+        RunStore.open_or_create(tmp_path / "r", {}, resume=False)
+    with pytest.raises(RunStoreError, match="holds no run"):
+        RunStore.open(tmp_path / "none")
+    with pytest.raises(ValueError, match="run_id"):
+        RunStore.create(tmp_path / "x", {}, run_id="Bad/Id")
+    with RunStore.open_or_create(tmp_path / "r", {}, resume=True) as s2:
+        assert s2.run_id == "r1"
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "run.sqlite").write_bytes(b"not a database" * 100)
+    with pytest.raises(RunStoreError, match="not a readable run store"):
+        RunStore.open(tmp_path / "junk")
+
+
+def test_a_finished_run_is_never_changed(tmp_path):
+    s = RunStore.create(tmp_path, {}, run_id="f")
+    ids = s.start_generation(0, _genomes())
+    s.mark_finished()
+    for write in (lambda: _ok(s, ids[0], 1.0, -0.5), lambda: s.save_state(0, b"x"),
+                  lambda: s.start_generation(1, _genomes()), lambda: s.mark_retried(ids[0])):
+        with pytest.raises(RunFinishedError, match="finished"):
+            write()
+    s.close()
+    ro = RunStore.open(tmp_path, readonly=True)
+    assert ro.finished and ro.counts()["pending"] == 8
+    with pytest.raises(RunStoreError, match="read-only"):
+        ro.abort_pending()
+
+
+def test_generation_planning_results_and_missing(tmp_path):
+    s = RunStore.create(tmp_path, {}, run_id="p")
+    G = _genomes()
+    order = [3, 1, 0, 2, 7, 6, 5, 4]
+    ids = s.start_generation(0, G, order)
+    assert ids == [f"p-e{i:05d}" for i in range(8)]
+    assert s.start_generation(0, G, order) == ids  # idempotent on resume
+    with pytest.raises(RunStoreError, match="different genomes"):
+        s.start_generation(0, _genomes(seed=1))
+    # eval k evaluates asked individual order[k]; genomes are stored bit for bit
+    assert [s.evaluation(e)["individual_id"] for e in ids] == [f"g000-i{i:02d}" for i in order]
+    assert all(a.tobytes() == b.tobytes() for (_, a), b in zip(s.asked(0), G))
+    assert s.individual("g000-i03")["parameters"]["tibia_length"] == pytest.approx(100 * G[3][17])
+    assert len(s.missing(0)) == 8 and len(s.pending(0)) == 8
+    seqs = [_ok(s, e, float(k), -0.1 * k, agent_id="sim-2", agent_kind="sim", surface="B",
+                traces={"imu_t": np.arange(5.0)}) for k, e in enumerate(ids[:5])]
+    assert seqs == [1, 2, 3, 4, 5]
+    assert s.missing(0) == ["g000-i04", "g000-i05", "g000-i06"]  # 3, 1, 0, 2, 7 are done
+    with pytest.raises(RunStoreError, match="lacks results"):
+        s.objectives(0)
+    with pytest.raises(RunStoreError, match="already ok"):
+        _ok(s, ids[0], 9.0, -0.9)  # never recorded twice
+    with pytest.raises(RunStoreError, match="no evaluation"):
+        _ok(s, "p-e99999", 1.0, -0.5)
+    with pytest.raises(ValueError):
+        s.record_result(ids[5], status="discarded", speed_m_per_min=0, stability=-1)
+    for k, e in enumerate(ids[5:], start=5):
+        s.record_result(e, status="fallen" if k == 7 else "ok", speed_m_per_min=float(k) if k < 7 else 0.0,
+                        stability=-0.1 * k if k < 7 else -1.0)
+    genomes, objs = s.objectives(0)
+    assert [g.tobytes() for g in genomes] == [g.tobytes() for g in G]  # asked order, not eval order
+    assert objs[3] == (0.0, -0.0) and objs[1] == (1.0, -0.1) and objs[7] == (4.0, -0.4)
+    assert objs[4] == (0.0, -1.0)  # the fallen one
+    e0 = s.evaluation(ids[0], with_traces=True)
+    assert e0["traces"] == {"imu_t": [0.0, 1.0, 2.0, 3.0, 4.0]} and e0["agent_id"] == "sim-2"
+    assert e0["surface"] == "B" and s.counts()["ok"] == 7 and s.counts()["fallen"] == 1
+
+
+def test_retry_and_discard_plan_a_new_attempt_and_the_old_one_stops_counting(tmp_path):
+    s = RunStore.create(tmp_path, {}, run_id="q")
+    ids = s.start_generation(0, _genomes())
+    _ok(s, ids[0], 3.0, -0.2)
+    again = s.mark_retried(ids[0], "robot slipped")
+    assert s.evaluation(ids[0])["status"] == "retried" and s.evaluation(again)["status"] == "pending"
+    assert s.evaluation(again)["replaces"] == ids[0] and s.evaluation(again)["eval_index"] == 8
+    assert s.evaluation(ids[0])["speed_m_per_min"] == 3.0  # the measured values are kept
+    assert "g000-i00" in s.missing(0)
+    third = s.mark_discarded(again, "operator mistake")
+    assert s.evaluation(again)["status"] == "discarded"
+    _ok(s, third, 4.0, -0.3)
+    assert "g000-i00" not in s.missing(0)
+    with pytest.raises(RunStoreError, match="already retried"):
+        s.mark_retried(ids[0])
+    assert s.mark_discarded(ids[1], replan=False) is None
+    assert s.abort_pending() == 6  # ids[2:] ; ids[1] was discarded without a new attempt
+    assert s.counts() == {"pending": 0, "ok": 1, "fallen": 0, "invalid": 0, "discarded": 2,
+                          "retried": 1, "aborted": 6}
+
+
+def test_the_database_refuses_a_second_counting_result_per_individual(tmp_path):
+    s = RunStore.create(tmp_path, {}, run_id="u")
+    ids = s.start_generation(0, _genomes())
+    extra = s.plan_evaluation("g000-i00")  # a second attempt, planned without retrying the first
+    _ok(s, ids[0], 1.0, -0.5)
+    with pytest.raises(RunStoreError, match="already has a result"):
+        _ok(s, extra, 2.0, -0.4)
+    assert s.evaluation(extra)["status"] == "pending"  # the failed write left nothing behind
+    with pytest.raises(sqlite3.IntegrityError):  # and even raw SQL cannot break the invariant
+        s._conn.execute("UPDATE evaluations SET status='ok' WHERE eval_id=?", (extra,))
+
+
+def test_full_run_history_front_and_restore(tmp_path):
+    s = RunStore.create(tmp_path, config_dict(seed=9), run_id="full")
+    ev = drive(s)
+    assert ev.done and s.finished and s.counts()["ok"] == 256
+    hv = s.hypervolume_history()
+    assert [n for n, _ in hv] == list(range(1, 257))
+    assert all(b >= a for (_, a), (_, b) in zip(hv, hv[1:]))  # never decreases
+    pts = np.array([(e["speed_m_per_min"], e["stability"]) for e in s.evaluations()])
+    assert hv[-1][1] == pytest.approx(hypervolume_2d(pts))
+    by_gen = s.hypervolume_by_generation()
+    assert [g for g, _ in by_gen] == list(range(32)) and by_gen[-1][1] == pytest.approx(hv[-1][1])
+    front = s.best_front()
+    assert front and all(set(e["parameters"]) >= {"femur_length", "frequency"} for e in front)
+    fp = np.array([(e["speed_m_per_min"], e["stability"]) for e in front])
+    assert hypervolume_2d(fp) == pytest.approx(hv[-1][1])
+    assert not any(((pts >= p).all(axis=1) & (pts > p).any(axis=1)).any() for p in fp)
+    # the survivors are among the evaluated individuals with their stored objectives
+    stored = {e["individual_id"]: (e["speed_m_per_min"], e["stability"]) for e in s.evaluations()}
+    genomes = {i["genome"].tobytes(): i["individual_id"] for i in s.individuals()}
+    for g, f in ev.population():
+        assert stored[genomes[g.tobytes()]] == f
+    s.close()
+    r = RunStore.open(tmp_path).restore_evolution()
+    assert r.done and [(g.tobytes(), f) for g, f in r.population()] == [(g.tobytes(), f) for g, f in ev.population()]
+
+
+def test_restore_reuses_the_stored_asked_population(tmp_path):
+    s = RunStore.create(tmp_path, config_dict(seed=4, generations=4), run_id="a")
+    drive(s, max_generations=2)
+    ev = s.restore_evolution()
+    asked = ev.ask()
+    s.start_generation(2, asked)
+    s.close()
+    s = RunStore.open(tmp_path)
+    ev = s.restore_evolution()
+    assert ev.generation == 2 and not s.asked_mismatch
+    assert [a.tobytes() for a in ev.asked()] == [a.tobytes() for a in asked]
+    # if the regenerated genomes ever differed, the stored ones would win
+    s._conn.execute("UPDATE individuals SET genome=? WHERE individual_id='g002-i00'",
+                    (np.full(18, 0.25).tobytes(),))
+    ev = s.restore_evolution()
+    assert s.asked_mismatch and (ev.asked()[0] == 0.25).all()
