@@ -52,7 +52,7 @@ N_SENSORS = 13
 
 
 def _f(*v: float) -> str:
-    return " ".join(f"{x:.6g}" for x in v)
+    return " ".join(f"{x:.12g}" for x in v)
 
 
 def _leg_xml(leg: str) -> str:

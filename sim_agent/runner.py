@@ -52,6 +52,7 @@ class RunConfig:
     drop_height_m: float = 0.001  # the robot is placed this far above the floor
     telemetry_every: int = 5  # ticks between on_tick calls (5 = 10 Hz of simulated time)
     stop_when_fallen: bool = True  # end the walk as soon as the body tilts past the fall limit
+    start_roll_rad: float = 0.0  # place the robot rolled by this much (tests, what-ifs: tipped over)
 
     def __post_init__(self):
         if self.settle_s < 0 or self.start_jitter_m < 0 or self.start_yaw_jitter_rad < 0:
@@ -169,7 +170,11 @@ def reset(sim: SimModel, data: mujoco.MjData, gait: Gait, start_angles: np.ndarr
     # Foot centres are at the gait's ground height below the hips; the floor is a foot radius lower.
     height = -gait.ground_height_mm * MM + geo.FOOT_RADIUS_MM * MM + config.drop_height_m
     data.qpos[0:3] = (jx, jy, height + _texture_clearance(sim, jx, jy))
-    data.qpos[3:7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+    quat = np.empty(4)
+    mujoco.mju_euler2Quat(quat, np.array([config.start_roll_rad, 0.0, yaw]), "xyz")
+    data.qpos[3:7] = quat
+    if config.start_roll_rad:  # tipped over: start high enough that nothing starts in the floor
+        data.qpos[2] += 0.5
     mujoco.mj_forward(sim.model, data)
 
 
@@ -179,14 +184,19 @@ def _texture_clearance(sim: SimModel, x: float, y: float) -> float:
 
 
 def foot_sinkage_m(sim: SimModel, data: mujoco.MjData) -> np.ndarray:
-    """Depth (m, > 0 = below) of each foot's lowest point under the floor plane z = 0, LEGS order."""
-    return -(data.site_xpos[sim.foot_sites, 2] - geo.FOOT_RADIUS_MM * MM)
+    """Deepest penetration (m, > 0) of each foot into the floor or a knot, LEGS order (0 = no contact)."""
+    out = np.zeros(len(sim.foot_geoms))
+    for c in data.contact[: data.ncon] if data.ncon else ():
+        for i, g in enumerate(sim.foot_geoms):
+            if g in (c.geom1, c.geom2):
+                out[i] = max(out[i], -c.dist)
+    return out
 
 
-def stand(sim: SimModel, parameters: Mapping[str, float], seconds: float, seed: int = 0,
+def stand(sim: SimModel, parameters: Mapping[str, float] | Gait, seconds: float, seed: int = 0,
           config: RunConfig = RunConfig()) -> mujoco.MjData:
     """Reset into the start pose and hold it for `seconds` (no gait); returns the data."""
-    gait = gait_for(parameters)
+    gait = parameters if isinstance(parameters, Gait) else gait_for(parameters)
     data = mujoco.MjData(sim.model)
     start = legs_ik(gait.start_pose(), gait.femur_length, gait.tibia_length).reshape(N_SERVOS)
     reset(sim, data, gait, start, np.random.default_rng(seed), config)
@@ -197,7 +207,7 @@ def stand(sim: SimModel, parameters: Mapping[str, float], seconds: float, seed: 
 # --- the evaluation --------------------------------------------------------------------------
 def evaluate(
     sim: SimModel,
-    parameters: Mapping[str, float],
+    parameters: Mapping[str, float] | Gait,
     *,
     limits: EvaluationLimits | None = None,
     seed: int = 0,
@@ -215,7 +225,8 @@ def evaluate(
     and about 4 times a second of wall time; should_abort() is polled every tick."""
     wall0 = time.perf_counter()
     limits = limits or EvaluationLimits()
-    gait = gait_for(parameters)  # validates, raises ParameterError naming the parameter
+    # gait_for validates and raises ParameterError naming the parameter.
+    gait = parameters if isinstance(parameters, Gait) else gait_for(parameters)
     surface_parameters = sim.surface.parameters()
     try:
         start, goals = joint_goals(gait, limits.duration_s)

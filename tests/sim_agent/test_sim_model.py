@@ -1,0 +1,91 @@
+"""The generated model: geometry from common, joint zero = common's FK, masses, standing still."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from common import geometry as geo
+from common.fitness import tilt_rad
+from common.gait import gait_for
+from common.kinematics import leg_fk, legs_ik
+from sim_agent import model, runner
+
+EXTREMES = {"short": (0.0, 0.0), "mid": (25.0, 50.0), "long": (50.0, 100.0)}
+
+
+def _feet_in_hip_frames(sim, d):
+    """Foot site positions (mm) in each leg's hip frame, for a trunk at the identity orientation."""
+    mujoco.mj_kinematics(sim.model, d)
+    return np.array([(d.site_xpos[sim.foot_sites[i]] - d.qpos[:3]) / model.MM - geo.HIP_POSITIONS_MM[leg]
+                     for i, leg in enumerate(geo.LEGS)])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_joint_zero_and_axes_match_common_fk(sims, seed):
+    sim = sims["A"]
+    rng = np.random.default_rng(seed)
+    angles = rng.uniform(-1.4, 1.4, 12)
+    ef, et = rng.uniform(0, 50), rng.uniform(0, 100)
+    d = mujoco.MjData(sim.model)
+    d.qpos[sim.servo_qpos] = angles
+    d.qpos[sim.ext_qpos] = np.tile([ef * model.MM, et * model.MM], 4)
+    feet = _feet_in_hip_frames(sim, d)
+    for i, leg in enumerate(geo.LEGS):
+        np.testing.assert_allclose(feet[i], leg_fk(leg, angles[3 * i:3 * i + 3], ef, et), atol=1e-6)
+
+
+@pytest.mark.parametrize("morph", EXTREMES.values(), ids=EXTREMES.keys())
+def test_ik_from_common_puts_the_simulated_feet_on_the_targets(sims, mid, morph):
+    sim = sims["A"]
+    gait = gait_for({**mid, "femur_length": morph[0], "tibia_length": morph[1]})
+    targets = gait.foot_targets(0.3)
+    d = mujoco.MjData(sim.model)
+    d.qpos[sim.servo_qpos] = legs_ik(targets, *morph).reshape(12)
+    d.qpos[sim.ext_qpos] = np.tile(np.array(morph) * model.MM, 4)
+    np.testing.assert_allclose(_feet_in_hip_frames(sim, d), targets, atol=1e-6)
+
+
+def test_model_facts(sims):
+    m = sims["A"].model
+    assert m.opt.timestep == pytest.approx(0.002)
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    assert m.opt.impratio == pytest.approx(10)
+    assert float(np.sum(m.body_mass)) == pytest.approx(geo.total_mass_kg(), abs=1e-9)
+    # Radians, not MJCF's default degrees: hinge ranges are +-pi/2.
+    hinge = m.jnt_type == mujoco.mjtJoint.mjJNT_HINGE
+    np.testing.assert_allclose(m.jnt_range[hinge], [[-geo.JOINT_LIMIT_RAD, geo.JOINT_LIMIT_RAD]] * 12)
+    floor = sims["A"].floor_geom
+    assert m.geom_priority[floor] == 1
+    foot = sims["A"].foot_geoms[0]
+    assert m.geom_size[foot, 0] == pytest.approx(geo.FOOT_RADIUS_MM * model.MM)
+    forces = m.actuator_forcerange[:12, 1]
+    assert forces[0] == pytest.approx(geo.MX64_STALL_TORQUE_NM)
+    assert forces[1] == pytest.approx(geo.MX106_STALL_TORQUE_NM)
+    assert list(m.sensor_type[:3]) == [mujoco.mjtSensor.mjSENS_ACCELEROMETER, mujoco.mjtSensor.mjSENS_GYRO,
+                                      mujoco.mjtSensor.mjSENS_FRAMEQUAT]
+
+
+@pytest.mark.parametrize("surface", "ABCD")
+@pytest.mark.parametrize("morph", EXTREMES.values(), ids=EXTREMES.keys())
+def test_stands_still_for_5_s_without_a_gait(sims, mid, surface, morph):
+    sim = sims[surface]
+    params = {**mid, "femur_length": morph[0], "tibia_length": morph[1]}
+    d0 = runner.stand(sim, params, 0.5)
+    d = runner.stand(sim, params, 5.0)
+    assert np.degrees(tilt_rad(d.qpos[3:7]))[0] < 3.0
+    assert np.linalg.norm(d.qpos[:2] - d0.qpos[:2]) < 0.01  # m, no creeping
+    assert abs(d.qpos[2] - d0.qpos[2]) < 0.005  # no slow sinking or bouncing
+    assert np.linalg.norm(d.qvel[:6]) < 0.02  # at rest
+    gait = gait_for(params)
+    # The body stands at the gait's ground height (less what the feet sink in).
+    assert d.qpos[2] == pytest.approx(-gait.ground_height_mm * model.MM + geo.FOOT_RADIUS_MM * model.MM, abs=0.03)
+
+
+def test_feet_sink_deeper_on_soft_surfaces(sims, mid):
+    sink = {s: runner.foot_sinkage_m(sims[s], runner.stand(sims[s], mid, 2.0)).mean() for s in "ABCD"}
+    for soft in "BD":
+        for hard in "AC":
+            assert sink[soft] > sink[hard] + 0.005, sink
+    assert 0.01 <= sink["B"] <= 0.03, sink  # sim.md: feet sink 1-3 cm
+    assert sink["A"] < 0.001, sink
