@@ -7,7 +7,7 @@ The position conversion (2048 ticks = 0 rad, 4096 ticks per revolution) lives he
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntFlag
 
 
@@ -84,7 +84,7 @@ MX2_REGISTERS: tuple[Register, ...] = (
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ServoModel:
     """One Dynamixel model: its number, name, register table, defaults and 12 V limits."""
 
@@ -95,20 +95,26 @@ class ServoModel:
     no_load_speed_rad_s: float
     stall_torque_nm: float
     stall_current_a: float
+    by_name: dict[str, Register] = field(init=False, repr=False, compare=False, hash=False)
+    by_address: dict[int, Register] = field(init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "by_name", {r.name: r for r in self.registers})
+        object.__setattr__(self, "by_address", {r.address: r for r in self.registers})
+
+    def __repr__(self) -> str:
+        return f"ServoModel({self.number}, {self.name!r})"
 
     def register(self, name: str) -> Register:
         """The register called `name`; KeyError names the model and the unknown name."""
         try:
-            return _BY_NAME[self.registers][name]
+            return self.by_name[name]
         except KeyError:
             raise KeyError(f"{self.name} has no register {name!r}") from None
 
     def register_at(self, address: int) -> Register | None:
-        return _BY_ADDRESS[self.registers].get(address)
+        return self.by_address.get(address)
 
-
-_BY_NAME: dict[tuple[Register, ...], dict[str, Register]] = {MX2_REGISTERS: {r.name: r for r in MX2_REGISTERS}}
-_BY_ADDRESS: dict[tuple[Register, ...], dict[int, Register]] = {MX2_REGISTERS: {r.address: r for r in MX2_REGISTERS}}
 
 _MX2_DEFAULTS = {
     "model_information": 0, "firmware_version": 45, "id": 1, "baud_rate": 1, "return_delay_time": 250,

@@ -89,6 +89,12 @@ class StillRobot:
         if dt <= 0:
             return
         self._t = now
+        # sub-steps of at most 5 ms keep the velocity meaningful after a long gap between reads
+        n = max(1, min(200, math.ceil(dt / 0.005)))
+        for _ in range(n):
+            self._step(dt / n)
+
+    def _step(self, dt: float) -> None:
         alpha = 1.0 - math.exp(-dt / SERVO_TIME_CONSTANT_S)
         for i in range(N_JOINTS):
             goal = self._goal[i]
