@@ -1,0 +1,333 @@
+"""One evolutionary run: the loop that joins the algorithm, the run store and the dispatcher.
+
+Per generation: ask (or re-use the stored asked population on resume), store it with its planned
+evaluations in leg-length order, dispatch what is still pending, commit each result as it arrives
+(before the algorithm can use it), tell, save the algorithm's state. A run killed at any point and
+resumed from its store loses nothing and evaluates nothing twice: every planned evaluation is either
+pending (dispatched again, with the same eval_id, which agents treat idempotently) or final.
+
+The operator acts through `operator_action` (from the run's `operator` queryable); the store is
+guarded by one lock because those actions arrive on zenoh's threads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import msgspec
+import numpy as np
+import zenoh
+
+from common import keys
+from common import messages as m
+from common.bus import RemoteError, put, request
+from common.fitness import hypervolume_2d, non_dominated
+
+from .dispatcher import DispatchControl, Dispatcher, Job
+from .ordering import order_genomes
+from .store import RunStore, RunStoreError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """How a run dispatches (the algorithm's settings live in AlgorithmConfig)."""
+
+    kind: str = "sim"  # robot | sim
+    surface: str | None = "A"
+    distance_m: float = 1.0
+    duration_s: float = 10.0
+    eval_timeout_s: float = 300.0  # no progress for this long: the evaluation is re-queued
+    agents_timeout_s: float | None = None  # give up if no agent appears (None: wait forever)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def evaluation_seed(run_seed: int, individual_id: str) -> int:
+    """The simulation seed of an individual: the same for every attempt and agent, so a resumed or
+    re-queued evaluation gives the same result."""
+    digest = hashlib.sha256(f"{run_seed}/{individual_id}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") & (2**63 - 1)
+
+
+class EvolutionRun:
+    def __init__(self, session: zenoh.Session, store: RunStore, settings: RunSettings,
+                 on_update: Callable[["EvolutionRun"], None] | None = None,
+                 on_message: Callable[[str], None] | None = None):
+        self.session = session
+        self.store = store
+        self.settings = settings
+        self.run_id = store.run_id
+        self.on_update = on_update or (lambda run: None)
+        self.on_message = on_message or (lambda text: log.info(text))
+        self._lock = threading.RLock()
+        self.control = DispatchControl()
+        self.dispatcher = Dispatcher(session, kind=settings.kind, surface=settings.surface,
+                                     eval_timeout_s=settings.eval_timeout_s, on_status=self.on_message)
+        self.evolution = None
+        self.state = "starting"
+        self._running: set[str] = set()  # eval_ids dispatched in the current batch
+        self._last_finished: str | None = None
+        self._status_stop = threading.Event()
+        self.optimizer_ms: list[float] = []  # ask + tell + store per generation (P7)
+        with self._lock:
+            self._hv_points = [(e["speed_m_per_min"], e["stability"])
+                               for e in store.evaluations(statuses=("ok", "fallen", "invalid"))]
+
+    # --- numbers for the progress display and the status message ---------------------------------
+    @property
+    def seed(self) -> int:
+        return int(self.store.config.get("algorithm", {}).get("seed", 0))
+
+    @property
+    def generations(self) -> int:
+        return int(self.store.config.get("algorithm", {}).get("generations", 32))
+
+    @property
+    def population(self) -> int:
+        return int(self.store.config.get("algorithm", {}).get("population", 8))
+
+    @property
+    def evaluations_done(self) -> int:
+        return len(self._hv_points)
+
+    @property
+    def hypervolume(self) -> float:
+        return hypervolume_2d(self._hv_points) if self._hv_points else 0.0
+
+    def status(self) -> m.RunStatus:
+        gen = self.evolution.generation if self.evolution is not None else 0
+        return m.RunStatus(
+            sender="optimizer", run_id=self.run_id, state=self.state,
+            generation=gen, generations=self.generations,
+            evaluations_done=self.evaluations_done,
+            evaluations_planned=self.population * self.generations,
+            hypervolume=self.hypervolume, paused=self.control.paused.is_set(),
+            waiting_for=self.control.waiting_for,
+            agents=sorted(a.agent_id for a in self.dispatcher.usable_agents()),
+        )
+
+    def _publish_status(self) -> None:
+        try:
+            put(self.session, keys.run_status(self.run_id), self.status())
+        except Exception:  # noqa: BLE001 - status is best effort
+            log.debug("status publish failed", exc_info=True)
+
+    def _status_loop(self) -> None:
+        while not self._status_stop.wait(1.0):
+            self._publish_status()
+            self.on_update(self)
+
+    # --- the loop --------------------------------------------------------------------------------
+    def execute(self) -> str:
+        """Run (or continue) the evolution to its end; returns finished | aborted."""
+        from .operator import OperatorService
+
+        if self.store.finished:
+            self.state = self.store.state
+            return self.state
+        self.dispatcher.start()
+        operator = OperatorService(self.session, self.run_id, self).start()
+        status_thread = threading.Thread(target=self._status_loop, name="run-status", daemon=True)
+        status_thread.start()
+        try:
+            self.state = "waiting"
+            self.control.waiting_for = f"agents of kind {self.settings.kind}"
+            n = self.dispatcher.wait_for_agents(1, self.settings.agents_timeout_s or 1e9)
+            if n == 0:
+                raise RuntimeError(
+                    f"no {self.settings.kind} agent on surface {self.settings.surface} appeared within "
+                    f"{self.settings.agents_timeout_s:.0f} s; start one (dyret sim / dyret robot) or check "
+                    f"--connect. Agents seen but not usable: {self.dispatcher.ignored or 'none'}")
+            self.control.waiting_for = ""
+            self.state = "running"
+            with self._lock:
+                t0 = time.perf_counter()
+                self.evolution = self.store.restore_evolution()
+                self.optimizer_ms.append((time.perf_counter() - t0) * 1e3)
+            while not self.evolution.done:
+                if not self._run_generation():
+                    self.state = "aborted"
+                    return self.state
+            with self._lock:
+                self.store.mark_finished()
+            self.state = "finished"
+            return self.state
+        finally:
+            self._status_stop.set()
+            status_thread.join(2.0)
+            self._publish_status()
+            self.on_update(self)
+            operator.close()
+            self.dispatcher.close()
+
+    def _current_morphology(self) -> tuple[float, float]:
+        done = self.store.evaluations(statuses=("ok", "fallen", "invalid"))
+        if not done:
+            return (0.0, 0.0)
+        last = max(done, key=lambda e: e["eval_index"])
+        p = self.store.individual(last["individual_id"])["parameters"]
+        return (p["femur_length"], p["tibia_length"])
+
+    def _run_generation(self) -> bool:
+        ev = self.evolution
+        g = ev.generation
+        with self._lock:
+            t0 = time.perf_counter()
+            genomes = ev.ask()
+            self.store.start_generation(g, genomes, order_genomes(genomes, self._current_morphology()))
+            ask_ms = (time.perf_counter() - t0) * 1e3
+        while True:
+            with self._lock:
+                for iid in self.store.missing(g):  # e.g. aborted attempts: plan them again
+                    if not any(e["individual_id"] == iid for e in self.store.pending(g)):
+                        self.store.plan_evaluation(iid)
+                pending = self.store.pending(g)
+            if not pending:
+                break
+            jobs = [self._job(e) for e in pending]
+            with self._lock:
+                self._running = {j.eval_id for j in jobs}
+            self.dispatcher.run(jobs, self._on_result, self.control)
+            with self._lock:
+                self._running = set()
+            if self.control.aborted.is_set():
+                with self._lock:
+                    self.store.abort_pending("operator abort")
+                return False
+        with self._lock:
+            t0 = time.perf_counter()
+            G, O = self.store.objectives(g)
+            ev.tell(G, O)
+            self.store.save_state(g, ev.state_bytes())
+            self.optimizer_ms.append(ask_ms + (time.perf_counter() - t0) * 1e3)
+        self._publish_front(g)
+        self.on_update(self)
+        return True
+
+    def _job(self, e: dict) -> Job:
+        ind = self.store.individual(e["individual_id"])
+        req = m.EvaluationRequest(
+            sender="optimizer", eval_id=e["eval_id"], run_id=self.run_id, individual_id=e["individual_id"],
+            parameters=ind["parameters"], surface=self.settings.surface,
+            limits=m.EvaluationLimits(distance_m=self.settings.distance_m, duration_s=self.settings.duration_s),
+            seed=evaluation_seed(self.seed, e["individual_id"]),
+        )
+        return Job(request=req)
+
+    def _on_result(self, job: Job, result: m.EvaluationResult) -> None:
+        traces = msgspec.to_builtins(result.traces) if result.traces is not None else None
+        with self._lock:
+            try:
+                self.store.record_result(
+                    job.eval_id, status=result.status, speed_m_per_min=result.speed_m_per_min,
+                    stability=result.stability, duration_s=result.duration_s, distance_m=result.distance_m,
+                    reason=result.reason, agent_id=result.agent_id, agent_kind=result.agent_kind,
+                    surface=result.surface, started_at=result.started_at, compute_s=result.compute_s,
+                    surface_parameters=result.surface_parameters, traces=traces)
+            except RunStoreError as e:  # superseded by the operator meanwhile: keep nothing
+                self.on_message(f"result of {job.eval_id} not used: {e}")
+                return
+            row = self.store.evaluation(job.eval_id)
+            if result.status in ("ok", "fallen", "invalid"):
+                self._hv_points.append((result.speed_m_per_min, result.stability))
+            self._last_finished = job.eval_id
+        self.on_message(f"{job.eval_id} on {result.agent_id}: {result.status}, "
+                        f"{result.speed_m_per_min:.2f} m/min, stability {result.stability:.3f}"
+                        + (f" ({result.reason})" if result.reason else ""))
+        try:
+            put(self.session, keys.run_evaluations(self.run_id), m.RunEvaluation(
+                sender="optimizer", run_id=self.run_id, eval_index=row["eval_index"],
+                generation=row["generation"], individual_id=job.request.individual_id, eval_id=job.eval_id,
+                agent_id=result.agent_id, agent_kind=result.agent_kind, surface=result.surface,
+                status=result.status, speed_m_per_min=result.speed_m_per_min, stability=result.stability,
+                duration_s=result.duration_s, parameters=job.request.parameters, hypervolume=self.hypervolume))
+        except Exception:  # noqa: BLE001
+            log.debug("evaluation publish failed", exc_info=True)
+        self.on_update(self)
+
+    def _publish_front(self, generation: int) -> None:
+        with self._lock:
+            rows = self.store.evaluations(statuses=("ok", "fallen", "invalid"))
+            params = {i["individual_id"]: i["parameters"] for i in self.store.individuals()}
+        if not rows:
+            return
+        pts = np.array([[r["speed_m_per_min"], r["stability"]] for r in rows])
+        members = [m.FrontMember(individual_id=r["individual_id"], speed_m_per_min=r["speed_m_per_min"],
+                                 stability=r["stability"], parameters=params[r["individual_id"]])
+                   for r, keep in zip(rows, non_dominated(pts)) if keep]
+        try:
+            put(self.session, keys.run_front(self.run_id), m.RunFront(
+                sender="optimizer", run_id=self.run_id, generation=generation,
+                hypervolume=hypervolume_2d(pts), members=members))
+        except Exception:  # noqa: BLE001
+            log.debug("front publish failed", exc_info=True)
+
+    # --- the operator ----------------------------------------------------------------------------
+    def operator_action(self, action: str, reason: str) -> str | None:
+        if action == "pause":
+            self.control.paused.set()
+            self.state = "paused"
+            self.on_message("paused by the operator: no new evaluation starts")
+        elif action == "resume":
+            self.control.paused.clear()
+            self.state = "running"
+            self.on_message("resumed by the operator")
+        elif action == "abort":
+            self.control.aborted.set()
+            self.on_message("aborted by the operator; resume later with --resume")
+        elif action == "ready":
+            self.control.ready.set()
+            self._forward_ready(reason)
+        elif action in ("retry", "discard"):
+            return self._redo(action, reason)
+        else:
+            return f"unknown action {action!r}"
+        self._publish_status()
+        return None
+
+    def _redo(self, action: str, reason: str) -> str | None:
+        """retry / discard the running evaluation if there is one, else the last finished one of
+        this generation; the individual gets a new attempt."""
+        with self._lock:
+            target = next(iter(sorted(self._running & {e["eval_id"] for e in self.store.pending()})), None)
+            running = target is not None
+            if target is None:
+                target = self._last_finished
+            if target is None:
+                return f"nothing to {action}: no evaluation has run yet in this session"
+            row = self.store.evaluation(target)
+            if self.evolution is not None and row["generation"] != self.evolution.generation:
+                return (f"nothing to {action}: the last evaluation ({target}) belongs to generation "
+                        f"{row['generation']}, which the algorithm has already used")
+            try:
+                mark = self.store.mark_retried if action == "retry" else self.store.mark_discarded
+                new_id = mark(target, reason)
+            except RunStoreError as e:
+                return str(e)
+            if running:
+                self.control.cancel.add(target)
+            self._last_finished = None
+            if not running:
+                self._hv_points = [(e["speed_m_per_min"], e["stability"])
+                                   for e in self.store.evaluations(statuses=("ok", "fallen", "invalid"))]
+        self.on_message(f"{action}: {target} {'stopped' if running else 'dropped'}; new attempt {new_id}")
+        return None
+
+    def _forward_ready(self, reason: str) -> None:
+        for agent in self.dispatcher.usable_agents():
+            if agent.info.kind == "robot":
+                try:
+                    request(self.session, keys.command(agent.agent_id, "ready"),
+                            m.SimpleCommand(sender="optimizer", reason=reason or "operator ready"),
+                            m.CommandReply, 2.0)
+                except (TimeoutError, RemoteError, m.MessageError) as e:
+                    self.on_message(f"ready not delivered to {agent.agent_id}: {e}")
