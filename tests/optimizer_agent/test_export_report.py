@@ -1,0 +1,115 @@
+"""`dyret export` (the column contract) and `dyret report` (PNGs and summary)."""
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from common.cli import main as dyret
+from common.parameters import PARAMETER_NAMES
+from optimizer_agent.export import COLUMNS, ExportError, export_run
+from optimizer_agent.store import RunStore
+
+from .synthetic import config_dict, drive
+
+CONTRACT = ("run_id, eval_index, generation, individual_id, agent_id, agent_kind, surface, status, "
+            "speed_m_per_min, stability, duration_s, started_at").split(", ")
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("runs") / "a1"
+    with RunStore.create(d, config_dict(seed=2, generations=3), run_id="a1") as s:
+        drive(s)
+    return d
+
+
+def test_every_attempt_is_exported_but_pending_ones_are_not(tmp_path):
+    from optimizer_agent.export import export_rows
+
+    with RunStore.create(tmp_path, {}, run_id="r") as s:
+        ids = s.start_generation(0, list(np.random.default_rng(0).random((8, 18))))
+        s.record_result(ids[0], status="ok", speed_m_per_min=2.0, stability=-0.2, started_at=0.0)
+        again = s.mark_retried(ids[0])
+        s.record_result(again, status="fallen", speed_m_per_min=0.0, stability=-1.0)
+        s.record_result(ids[1], status="ok", speed_m_per_min=1.0, stability=-0.1)
+        s.mark_discarded(ids[1])
+        rows = export_rows(s)
+    assert [(r["eval_index"], r["individual_id"], r["status"]) for r in rows] == [
+        (0, "g000-i00", "retried"), (1, "g000-i01", "discarded"), (8, "g000-i00", "fallen")]
+    assert rows[0]["started_at"] == "1970-01-01T00:00:00.000Z" and rows[2]["started_at"] == ""
+
+
+def test_columns_are_exactly_the_contract(run_dir, tmp_path, capsys):
+    assert list(COLUMNS) == CONTRACT + list(PARAMETER_NAMES)
+    out = tmp_path / "x.csv"
+    assert dyret(["export", str(run_dir), "--out", str(out)]) == 0
+    with open(out, newline="") as f:
+        rows = list(csv.DictReader(f))
+        header = rows and list(rows[0].keys())
+    assert header == CONTRACT + list(PARAMETER_NAMES)
+    assert len(rows) == 24 and [int(r["eval_index"]) for r in rows] == list(range(24))
+    with RunStore.open(run_dir, readonly=True) as s:
+        e = s.evaluations()[5]
+        ind = s.individual(e["individual_id"])
+    r = rows[5]
+    assert r["run_id"] == "a1" and r["individual_id"] == e["individual_id"] and r["status"] == "ok"
+    assert float(r["speed_m_per_min"]) == e["speed_m_per_min"]  # exact round trip
+    assert r["surface"] == "A" and r["agent_kind"] == "sim" and r["started_at"].endswith("Z")
+    for name in PARAMETER_NAMES:  # physical units, not genes
+        assert float(r[name]) == ind["parameters"][name]
+    assert float(r["tibia_length"]) == pytest.approx(100.0 * ind["genome"][-1])
+
+
+def test_export_to_stdout_default_path_and_errors(run_dir, tmp_path, capsys):
+    assert dyret(["export", str(run_dir), "--out", "-"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split(",") == list(COLUMNS) and len(lines) == 25
+    assert dyret(["export", str(tmp_path / "nothing")]) == 1
+    assert "holds no run" in capsys.readouterr().err
+
+
+def test_parquet_or_a_clear_error(run_dir, tmp_path):
+    out = tmp_path / "x.parquet"
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:
+        with pytest.raises(ExportError, match="pip install pyarrow"):
+            export_run(run_dir, out)
+        return
+    assert export_run(run_dir, out) == 24
+    t = pq.read_table(out)
+    assert t.column_names == list(COLUMNS) and t.num_rows == 24
+
+
+def test_report_writes_pngs_and_summary(run_dir, tmp_path, capsys):
+    other = tmp_path / "b1"
+    with RunStore.create(other, config_dict(seed=3, generations=2), run_id="b1") as s:
+        drive(s)
+    assert dyret(["report", str(run_dir)]) == 0
+    out = capsys.readouterr().out
+    for name in ("pareto.png", "hypervolume.png", "summary.md"):
+        assert (run_dir / "report" / name).stat().st_size > 1000 or name == "summary.md"
+    assert (run_dir / "report" / "pareto.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| a1 | A | finished | 24 |" in out and "## Front of a1" in out
+    with RunStore.open(run_dir, readonly=True) as s:
+        hv = s.hypervolume_history()[-1][1]
+        front = s.best_front()
+    assert f"{hv:.4f}" in out and len([l for l in out.splitlines() if l.startswith("| g0")]) == len(front)
+    figs = tmp_path / "figs"
+    assert dyret(["report", str(run_dir), str(other), "--out", str(figs)]) == 0
+    summary = (figs / "summary.md").read_text()
+    assert "| a1 |" in summary and "| b1 |" in summary
+    assert (figs / "hypervolume.png").exists() and (figs / "pareto.png").exists()
+    assert dyret(["report", str(tmp_path / "none")]) == 1
+
+
+def test_cli_modules_are_light_and_documented():
+    # --help works and neither pymoo nor matplotlib is imported for it
+    code = ("import sys; from common.cli import subcommand_parser\n"
+            "for n in ('export', 'report'):\n"
+            "    m, p = subcommand_parser(n); assert m.EXAMPLES and m.__doc__; p.format_help()\n"
+            "assert 'pymoo' not in sys.modules and 'matplotlib' not in sys.modules, sorted(sys.modules)")
+    subprocess.run([sys.executable, "-c", code], check=True)
