@@ -1,0 +1,125 @@
+"""SimCore (the EvaluatorCore of the simulation) directly and over a real Zenoh session on loopback."""
+
+import time
+
+import pytest
+
+from common import bus, keys
+from common import messages as m
+from sim_agent import runner
+from sim_agent.core import SimCore
+
+
+def _request(params, **kw):
+    return m.EvaluationRequest(eval_id=kw.pop("eval_id", "e1"), run_id="r1", individual_id="i1",
+                               parameters=params, **kw)
+
+
+@pytest.fixture()
+def core():
+    c = SimCore("sim-t", "A", config=runner.RunConfig(telemetry_every=10))
+    yield c
+    c.close()
+
+
+def test_info_and_state(core):
+    info = core.info()
+    assert info.kind == "sim" and info.surface == "A" and info.can_self_reset
+    assert info.surface_parameters["solref_timeconst"] == pytest.approx(0.005)
+    assert len(info.parameters) == 18
+    m.decode(m.AgentInfo, m.encode(info))  # valid on the wire
+    assert core.state() == ("idle", "")
+
+
+def test_evaluate_matches_the_local_runner_and_publishes_telemetry(core, mid, sims):
+    seen, states = [], []
+    core.attach(lambda stream, msg: seen.append((stream, msg)), lambda s, d: states.append(s))
+    phases = []
+    res = core.evaluate(_request(mid, seed=5, surface="A"), lambda p, e, d: phases.append(p), lambda: False)
+    local = runner.evaluate(sims["A"], mid, seed=5)
+    assert (res.status, res.speed_m_per_min, res.stability, res.duration_s) == \
+           (local.status, local.speed_m_per_min, local.stability, local.duration_s)
+    assert res.traces == local.traces and res.surface_parameters == local.surface_parameters
+    assert res.agent_kind == "sim" and res.surface == "A"
+    m.decode(m.EvaluationResult, m.encode(res))
+    streams = {s for s, _ in seen}
+    assert streams == {"joints", "imu", "pose", "legs"}
+    for stream, msg in seen[:8]:
+        m.decode(type(msg), m.encode(msg))
+    assert phases[0] == "posing" and "walking" in phases
+    assert states[-1] == "idle" and "walking" in states
+
+
+def test_check_request_rejects_another_surface_and_an_estop(core, mid):
+    why = core.check_request(_request(mid, surface="B"))
+    assert "surface" in why and "'A'" in why and "'B'" in why
+    assert core.check_request(_request(mid)) is None
+    assert core.command("estop", b"").ok
+    assert core.state()[0] == "estopped"
+    assert "reset" in core.check_request(_request(mid))
+    assert core.command("reset", m.encode(m.SimpleCommand(reason="test"))).ok
+    assert core.check_request(_request(mid)) is None
+    assert core.command("torque", m.encode(m.TorqueCommand(enabled=False))).ok
+    assert "torque" in core.check_request(_request(mid))
+
+
+def test_commands_reply_and_never_raise(core):
+    assert core.command("ready", b"").ok and core.command("reboot", b"").ok and core.command("stop", b"").ok
+    assert core.command("morphology", m.encode(m.MorphologyCommand(femur_length=10, tibia_length=20))).ok
+    gait = core.command("gait", m.encode(m.GaitCommand(parameters={})))
+    assert not gait.ok and gait.error  # invalid parameters named
+    bad = core.command("morphology", b'{"schema": "dyret.MorphologyCommand/v1", "femur_length": 99, "tibia_length": 0}')
+    assert not bad.ok and "femur_length" in bad.error
+    assert not core.command("torque", b"\xff\x00garbage").ok
+    assert not core.command("fly", b"").ok
+
+
+def test_stop_aborts_a_running_walk(core, mid):
+    def abort_soon():
+        core.command("stop", b"")
+        return False
+    res = core.evaluate(_request(mid), lambda *a: None, abort_soon)
+    assert res.status == "aborted"
+
+
+def test_evaluation_over_zenoh_on_loopback_equals_the_local_runner(mid, sims):
+    from common.evaluator_edge import EvaluatorEdge
+
+    port = bus.free_tcp_port()
+    agent_session = bus.open_session(bus.loopback_options(listen_port=port))
+    client = bus.open_session(bus.loopback_options(connect_ports=(port,)))
+    core = SimCore("sim-z", "A")
+    edge = EvaluatorEdge(agent_session, core).start()
+    try:
+        deadline = time.time() + 10
+        while True:  # wait until the peers see each other
+            try:
+                info = bus.request(client, keys.info("sim-z"), None, m.AgentInfo, timeout_s=1.0)
+                break
+            except TimeoutError:
+                assert time.time() < deadline
+        assert info.kind == "sim"
+        bad = _request(mid, eval_id="z0", surface="C")
+        rep = bus.request(client, keys.eval_submit("sim-z"), bad, m.SubmitReply)
+        assert not rep.accepted and "surface" in rep.reason
+        with pytest.raises(bus.RemoteError, match="frequency"):
+            bus.request(client, keys.eval_submit("sim-z"), _request({**mid, "frequency": 5.0}, eval_id="z9"),
+                        m.SubmitReply)
+        rep = bus.request(client, keys.eval_submit("sim-z"), _request(mid, eval_id="z1", seed=3), m.SubmitReply)
+        assert rep.accepted
+        deadline = time.time() + 20
+        while True:
+            rr = bus.request(client, keys.eval_result("sim-z", "z1"), m.ResultQuery(), m.ResultReply)
+            if rr.state == "done":
+                break
+            assert time.time() < deadline
+            time.sleep(0.05)
+        local = runner.evaluate(sims["A"], mid, seed=3)
+        r = rr.result
+        assert (r.status, r.speed_m_per_min, r.stability, r.distance_m) == \
+               (local.status, local.speed_m_per_min, local.stability, local.distance_m)
+        assert r.surface_parameters["name"] == "A"
+    finally:
+        edge.close()
+        client.close()
+        agent_session.close()
