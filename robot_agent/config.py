@@ -1,0 +1,93 @@
+"""The device part of robot.toml, loaded with tomllib; unknown or bad keys are refused by name.
+
+    [servos]      port = "/dev/dyretDynamixel", baudrate = 1000000
+    [actuators]   port = "/dev/dyretActuatorBoard", baudrate = 57600
+    [ahrs]        port = "/dev/dyretImu", baudrate = 115200, rate_hz = 100
+    [mocap]       source = "natnet" | "qualisys" | "zenoh" | "none", server = "udp/HOST:PORT",
+                  rigid_body_id = 1, zenoh_key = "..."
+Other top-level tables (agent, safety, gait, ...) belong to the robot agent and are left alone here.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, fields
+
+
+class ConfigError(ValueError):
+    """A bad robot.toml; the text names the key."""
+
+
+@dataclass
+class ServoConfig:
+    port: str = "/dev/dyretDynamixel"
+    baudrate: int = 1_000_000
+
+
+@dataclass
+class ActuatorConfig:
+    port: str = "/dev/dyretActuatorBoard"
+    baudrate: int = 57600
+
+
+@dataclass
+class AhrsConfig:
+    port: str = "/dev/dyretImu"
+    baudrate: int = 115200
+    rate_hz: int = 100
+
+
+@dataclass
+class MocapConfig:
+    source: str = "natnet"
+    server: str = "udp/127.0.0.1:1510"
+    rigid_body_id: int = 1
+    zenoh_key: str = ""
+
+
+@dataclass
+class DeviceConfig:
+    servos: ServoConfig = field(default_factory=ServoConfig)
+    actuators: ActuatorConfig = field(default_factory=ActuatorConfig)
+    ahrs: AhrsConfig = field(default_factory=AhrsConfig)
+    mocap: MocapConfig = field(default_factory=MocapConfig)
+
+
+DEVICE_TABLES = {"servos": ServoConfig, "actuators": ActuatorConfig, "ahrs": AhrsConfig, "mocap": MocapConfig}
+MOCAP_SOURCES = ("natnet", "qualisys", "zenoh", "none")
+
+
+def _section(name: str, cls, table) -> object:
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{name}] must be a table")
+    known = {f.name: f for f in fields(cls)}
+    for key, value in table.items():
+        if key not in known:
+            raise ConfigError(f"unknown key {name}.{key}; known: {', '.join(known)}")
+        expected = type(getattr(cls(), key))
+        if not isinstance(value, expected) or isinstance(value, bool) != (expected is bool):
+            raise ConfigError(f"{name}.{key} must be {expected.__name__}, got {value!r}")
+    return cls(**table)
+
+
+def load_device_config(path: str) -> DeviceConfig:
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except OSError as e:
+        raise ConfigError(f"cannot read {path}: {e}") from e
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path} is not valid TOML: {e}") from e
+    return device_config_from_dict(data)
+
+
+def device_config_from_dict(data: dict) -> DeviceConfig:
+    cfg = DeviceConfig(**{name: _section(name, cls, data[name]) for name, cls in DEVICE_TABLES.items() if name in data})
+    if cfg.mocap.source not in MOCAP_SOURCES:
+        raise ConfigError(f"mocap.source {cfg.mocap.source!r} is not one of {', '.join(MOCAP_SOURCES)}")
+    if cfg.ahrs.rate_hz <= 0 or 400 % cfg.ahrs.rate_hz:
+        raise ConfigError(f"ahrs.rate_hz {cfg.ahrs.rate_hz} must divide 400")
+    for name in ("servos", "actuators", "ahrs"):
+        if getattr(cfg, name).baudrate <= 0:
+            raise ConfigError(f"{name}.baudrate must be positive")
+    return cfg
