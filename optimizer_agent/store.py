@@ -297,8 +297,9 @@ class RunStore:
                          order: Sequence[int] | None = None) -> list[str]:
         """Store a generation's asked genomes (in asked order) and plan one evaluation each, in
         `order` (indices into genomes; default asked order), in ONE transaction. Returns the
-        eval_ids in evaluation order. Idempotent for the same genomes (resume): returns the
-        existing planned eval_ids; different genomes for a stored generation are an error."""
+        eval_ids in evaluation order. Idempotent for the same genomes (resume): plans nothing and
+        returns the generation's existing eval_ids (every attempt, eval_index order; use
+        pending(generation) for what is left to run); different genomes are an error."""
         X = np.asarray(genomes, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != N_PARAMETERS:
             raise ValueError(f"genomes must be (n, {N_PARAMETERS}), got {X.shape}")

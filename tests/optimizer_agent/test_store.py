@@ -169,3 +169,41 @@ def test_restore_reuses_the_stored_asked_population(tmp_path):
                     (np.full(18, 0.25).tobytes(),))
     ev = s.restore_evolution()
     assert s.asked_mismatch and (ev.asked()[0] == 0.25).all()
+
+
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+OPS = st.lists(st.tuples(st.sampled_from(["ok", "fallen", "retry", "discard", "plan"]),
+                         st.integers(0, 7)), max_size=40)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ops=OPS)
+def test_invariants_hold_under_any_operator_sequence(tmp_path_factory, ops):
+    s = RunStore.create(tmp_path_factory.mktemp("h"), {}, run_id="h")
+    s.start_generation(0, _genomes())
+    for op, k in ops:
+        iid = f"g000-i{k:02d}"
+        attempts = [e for e in s.evaluations() if e["individual_id"] == iid]
+        pending = [e for e in attempts if e["status"] == "pending"]
+        scored = [e for e in attempts if e["status"] in ("ok", "fallen")]
+        try:
+            if op in ("ok", "fallen") and pending:
+                s.record_result(pending[0]["eval_id"], status=op, speed_m_per_min=float(k), stability=-0.5)
+            elif op == "retry" and scored:
+                s.mark_retried(scored[0]["eval_id"])
+            elif op == "discard" and (pending or scored):
+                s.mark_discarded((pending or scored)[0]["eval_id"])
+            elif op == "plan":
+                s.plan_evaluation(iid)
+        except RunStoreError as e:  # only the one-result-per-individual rule may refuse
+            assert "already has a result" in str(e)
+    ev = s.evaluations()
+    counting = [e["individual_id"] for e in ev if e["status"] in ("ok", "fallen", "invalid")]
+    assert len(counting) == len(set(counting))
+    assert s.missing(0) == [f"g000-i{k:02d}" for k in range(8) if f"g000-i{k:02d}" not in counting]
+    assert [e["eval_index"] for e in ev] == list(range(len(ev)))
+    assert sorted(e["result_seq"] for e in ev if e["result_seq"]) == list(range(1, 1 + sum(
+        1 for e in ev if e["result_seq"])))
+    assert sum(s.counts().values()) == len(ev)
+    s.close()
