@@ -44,6 +44,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-noise", action="store_true", help="exact sensors (no AHRS/mocap noise)")
     parser.add_argument("--telemetry-every", type=int, default=5, metavar="TICKS",
                         help="agent mode: publish telemetry every N control ticks (50 Hz simulated)")
+    parser.add_argument("--reconfigure", choices=["fast", "slow"], default="fast",
+                        help="leg-length change: set at reset (fast) or driven at the actuators' ~1 mm/s "
+                             "from the previous lengths (slow; --evaluate starts from 0/0)")
     parser.add_argument("--view", action="store_true",
                         help="open the MuJoCo viewer and show the evaluation in real time (needs a display)")
     add_bus_arguments(parser)
@@ -89,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
     if args.telemetry_every < 1:
         return _fail(f"--telemetry-every must be >= 1, got {args.telemetry_every}")
     config = runner.RunConfig(noise=sensors.EXACT if args.no_noise else sensors.SensorNoise(),
-                              telemetry_every=1 if args.view else args.telemetry_every)
+                              telemetry_every=1 if args.view else args.telemetry_every,
+                              reconfigure=args.reconfigure)
 
     if args.evaluate is not None or args.view:
         try:

@@ -101,7 +101,7 @@ class SimCore:
                 self.sim, request.parameters, limits=request.limits, seed=seed, config=self.config,
                 data=self.data, on_tick=self._on_tick if self._telemetry else None,
                 should_abort=lambda: self._abort.is_set() or should_abort(), progress=phase,
-                with_traces=self.with_traces,
+                with_traces=self.with_traces, from_lengths_mm=self._morphology,
             )
         except ParameterError as e:
             outcome = runner.Outcome("invalid", 0.0, -1.0, 0.0, 0.0, reason=str(e),

@@ -53,10 +53,19 @@ class RunConfig:
     telemetry_every: int = 5  # ticks between on_tick calls (5 = 10 Hz of simulated time)
     stop_when_fallen: bool = True  # end the walk as soon as the body tilts past the fall limit
     start_roll_rad: float = 0.0  # place the robot rolled by this much (tests, what-ifs: tipped over)
+    # Leg-length change: "fast" sets the individual's lengths at reset (the simulation default);
+    # "slow" starts from the previous lengths and drives the extension actuators at the real
+    # actuators' speed (method.md: about 1 mm/s) while standing, then waits until within 1 mm.
+    reconfigure: str = "fast"
+    extension_speed_mm_s: float = 1.0
 
     def __post_init__(self):
         if self.settle_s < 0 or self.start_jitter_m < 0 or self.start_yaw_jitter_rad < 0:
             raise ValueError("settle_s and the start jitters must be >= 0")
+        if self.reconfigure not in ("fast", "slow"):
+            raise ValueError(f"reconfigure must be 'fast' or 'slow', got {self.reconfigure!r}")
+        if not self.extension_speed_mm_s > 0:
+            raise ValueError(f"extension_speed_mm_s must be > 0, got {self.extension_speed_mm_s}")
         if self.telemetry_every < 1:
             raise ValueError(f"telemetry_every must be >= 1 tick, got {self.telemetry_every}")
 
@@ -155,12 +164,22 @@ def joint_goals(gait: Gait, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 # --- reset -----------------------------------------------------------------------------------
+def standing_angles(gait: Gait, femur_length: float, tibia_length: float) -> np.ndarray:
+    """Servo angles (12,) of the gait's start pose for other leg lengths (mm), feet on their ground."""
+    feet = gait.start_pose()
+    feet[:, 2] = geo.ground_height_mm(femur_length, tibia_length)
+    return legs_ik(feet, femur_length, tibia_length).reshape(N_SERVOS)
+
+
 def reset(sim: SimModel, data: mujoco.MjData, gait: Gait, start_angles: np.ndarray,
-          rng: np.random.Generator, config: RunConfig = RunConfig()) -> None:
+          rng: np.random.Generator, config: RunConfig = RunConfig(),
+          lengths_mm: tuple[float, float] | None = None) -> None:
     """Place the robot standing in the start pose, feet just above the floor, with the individual's
-    leg lengths (fast reconfiguration: set directly, and held by the extension actuators)."""
+    leg lengths (fast reconfiguration: set directly, and held by the extension actuators), or
+    with lengths_mm = (femur, tibia) and start_angles to match (before a slow reconfiguration)."""
     mujoco.mj_resetData(sim.model, data)
-    ext = np.tile([gait.femur_length * MM, gait.tibia_length * MM], 4)
+    ef, et = lengths_mm if lengths_mm is not None else (gait.femur_length, gait.tibia_length)
+    ext = np.tile([ef * MM, et * MM], 4)
     data.qpos[sim.ext_qpos] = ext
     data.qpos[sim.servo_qpos] = start_angles
     data.ctrl[:N_SERVOS] = start_angles
@@ -168,7 +187,7 @@ def reset(sim: SimModel, data: mujoco.MjData, gait: Gait, start_angles: np.ndarr
     jx, jy = rng.uniform(-config.start_jitter_m, config.start_jitter_m, 2) if config.start_jitter_m else (0.0, 0.0)
     yaw = rng.uniform(-config.start_yaw_jitter_rad, config.start_yaw_jitter_rad) if config.start_yaw_jitter_rad else 0.0
     # Foot centres are at the gait's ground height below the hips; the floor is a foot radius lower.
-    height = -gait.ground_height_mm * MM + geo.FOOT_RADIUS_MM * MM + config.drop_height_m
+    height = -geo.ground_height_mm(ef, et) * MM + geo.FOOT_RADIUS_MM * MM + config.drop_height_m
     data.qpos[0:3] = (jx, jy, height + _texture_clearance(sim, jx, jy))
     quat = np.empty(4)
     mujoco.mju_euler2Quat(quat, np.array([config.start_roll_rad, 0.0, yaw]), "xyz")
@@ -204,6 +223,35 @@ def stand(sim: SimModel, parameters: Mapping[str, float] | Gait, seconds: float,
     return data
 
 
+def reconfigure_slowly(sim: SimModel, data: mujoco.MjData, gait: Gait, from_mm: tuple[float, float],
+                       config: RunConfig, should_abort: Callable[[], bool] | None = None) -> int:
+    """Drive the extensions from from_mm to the gait's lengths at config.extension_speed_mm_s while
+    standing (servo goals follow the start pose for the current lengths each tick), then wait until
+    every extension is within 1 mm. Returns the number of steps; stops early if should_abort()."""
+    m = sim.model
+    f0, t0 = from_mm
+    f1, t1 = gait.femur_length, gait.tibia_length
+    n = int(math.ceil(max(abs(f1 - f0), abs(t1 - t0)) / config.extension_speed_mm_s * CONTROL_HZ))
+    per_tick = STEPS_PER_SAMPLE * SAMPLES_PER_TICK
+    steps = 0
+    target = np.tile([f1 * MM, t1 * MM], 4)
+    for k in range(1, n + 1):
+        s = k / n
+        ef, et = f0 + (f1 - f0) * s, t0 + (t1 - t0) * s
+        data.ctrl[:N_SERVOS] = standing_angles(gait, ef, et)
+        data.ctrl[N_SERVOS:] = np.tile([ef * MM, et * MM], 4)
+        mujoco.mj_step(m, data, nstep=per_tick)
+        steps += per_tick
+        if should_abort is not None and k % 10 == 0 and should_abort():
+            return steps
+    for _ in range(250):  # at most 5 s more
+        if np.all(np.abs(data.qpos[sim.ext_qpos] - target) < 1.0 * MM):
+            break
+        mujoco.mj_step(m, data, nstep=per_tick)
+        steps += per_tick
+    return steps
+
+
 # --- the evaluation --------------------------------------------------------------------------
 def evaluate(
     sim: SimModel,
@@ -217,12 +265,14 @@ def evaluate(
     should_abort: Callable[[], bool] | None = None,
     progress: Callable[[str, float, float], None] | None = None,
     with_traces: bool = True,
+    from_lengths_mm: tuple[float, float] | None = None,
 ) -> Outcome:
     """Evaluate one individual on sim's surface: reset into the start pose, settle config.settle_s,
     walk until limits.distance_m planar (m) or limits.duration_s (s), then score with
     common.fitness. Raises common.parameters.ParameterError for invalid parameters; an unreachable
     gait is an `invalid` Outcome. progress(phase, elapsed_s, distance_m) is called at phase changes
-    and about 4 times a second of wall time; should_abort() is polled every tick."""
+    and about 4 times a second of wall time; should_abort() is polled every tick. With
+    config.reconfigure == "slow", the legs start at from_lengths_mm (femur, tibia; default 0, 0)."""
     wall0 = time.perf_counter()
     limits = limits or EvaluationLimits()
     # gait_for validates and raises ParameterError naming the parameter.
@@ -238,10 +288,20 @@ def evaluate(
     m = sim.model
     d = data if data is not None else mujoco.MjData(m)
     rng = np.random.default_rng(seed)
+    settle_steps = int(round(config.settle_s / TIMESTEP_S))
+    pre_steps = 0  # steps before the final settle (slow reconfiguration)
+    if config.reconfigure == "slow":
+        from_mm = from_lengths_mm if from_lengths_mm is not None else (0.0, 0.0)
+        if progress:
+            progress("reconfiguring", 0.0, 0.0)
+        reset(sim, d, gait, standing_angles(gait, *from_mm), rng, config, lengths_mm=from_mm)
+        mujoco.mj_step(m, d, nstep=settle_steps)
+        pre_steps = settle_steps + reconfigure_slowly(sim, d, gait, from_mm, config, should_abort)
+        d.ctrl[:N_SERVOS] = start
+    else:
+        reset(sim, d, gait, start, rng, config)
     if progress:
         progress("posing", 0.0, 0.0)
-    reset(sim, d, gait, start, rng, config)
-    settle_steps = int(round(config.settle_s / TIMESTEP_S))
     if settle_steps:
         mujoco.mj_step(m, d, nstep=settle_steps)
     if progress:
@@ -284,7 +344,7 @@ def evaluate(
             next_progress += 0.25
             progress("walking", i / sensors.SAMPLE_HZ, math.sqrt(px * px + py * py))
     raw = raw[: i + 1]
-    sim_steps = settle_steps + i * STEPS_PER_SAMPLE
+    sim_steps = pre_steps + settle_steps + i * STEPS_PER_SAMPLE
 
     tr = sensors.make_traces(raw, config.noise, rng)
     traces = None

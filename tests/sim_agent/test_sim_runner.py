@@ -124,3 +124,14 @@ def test_sensor_noise_is_seeded_and_configurable():
     assert 10 < len(drop.pose_t) < 45 and drop.pose_t[0] == 0 and drop.pose_t[-1] == a.pose_t[-1]
     with pytest.raises(ValueError, match="acc_std"):
         sensors.SensorNoise(acc_std=-1)
+
+
+def test_slow_reconfiguration_drives_the_extensions_then_walks(sims, mid):
+    cfg = runner.RunConfig(reconfigure="slow", extension_speed_mm_s=10.0)
+    seen = []
+    out = runner.evaluate(sims["A"], mid, seed=1, config=cfg, from_lengths_mm=(15.0, 30.0),
+                          progress=lambda p, e, d: seen.append(p))
+    fast = runner.evaluate(sims["A"], mid, seed=1)
+    assert seen[0] == "reconfiguring" and out.status == "ok"
+    assert out.sim_steps >= fast.sim_steps + 2.0 / 0.002  # >= 20 mm at 10 mm/s
+    assert out.speed_m_per_min == pytest.approx(fast.speed_m_per_min, rel=0.1)
