@@ -1,0 +1,147 @@
+"""The shared agent edge around a real SimCore over a real zenoh session pair on loopback."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from common import keys
+from common import messages as m
+from common.bus import request
+from common.evaluator_edge import EvaluatorEdge
+from common.parameters import mid_parameters
+
+from .conftest import wait_until
+
+pytest.importorskip("mujoco")
+from sim_agent import model, runner  # noqa: E402
+from sim_agent.core import SimCore  # noqa: E402
+from sim_agent.surfaces import get_surface  # noqa: E402
+
+
+@pytest.fixture
+def agent(bus):
+    core = SimCore("edge-sim", "A")
+    edge = EvaluatorEdge(bus.session, core).start()
+    client = bus.connect()
+    wait_until(lambda: list(client.liveliness().get(keys.agent("edge-sim"), timeout=1.0)))
+    yield edge, client
+    edge.close()
+
+
+def _request(eval_id: str, seed: int = 7, **kw) -> m.EvaluationRequest:
+    return m.EvaluationRequest(eval_id=eval_id, run_id="run-t", individual_id="g000-i00",
+                               parameters=mid_parameters(), surface="A", seed=seed, **kw)
+
+
+def _collect(client, eval_id: str, timeout_s: float = 60.0) -> m.EvaluationResult:
+    rep = wait_until(lambda: (r := request(client, keys.eval_result("edge-sim", eval_id), None,
+                                           m.ResultReply)).state == "done" and r, timeout_s, 0.1)
+    return rep.result
+
+
+def test_info_and_state_answer(agent):
+    _, client = agent
+    info = request(client, keys.info("edge-sim"), None, m.AgentInfo)
+    assert (info.kind, info.surface, info.can_self_reset) == ("sim", "A", True)
+    assert info.parameter_space.startswith("dyret-spline-18")
+    st = request(client, keys.state("edge-sim"), None, m.AgentState)
+    assert st.state == "idle" and st.agent_id == "edge-sim"
+
+
+def test_bus_result_equals_local_runner(agent):
+    _, client = agent
+    seen = []
+    sub = client.declare_subscriber(keys.eval_updates("edge-sim", "e-local-1"),
+                                    lambda s: seen.append(m.decode_one_of((m.EvaluationProgress, m.EvaluationResult),
+                                                                          s.payload)))
+    rep = request(client, keys.eval_submit("edge-sim"), _request("e-local-1"), m.SubmitReply)
+    assert rep.accepted and rep.state == "accepted"
+    result = _collect(client, "e-local-1")
+    local = runner.evaluate(model.build(get_surface("A")), mid_parameters(), seed=7)
+    assert result.status == local.status == "ok"
+    assert result.speed_m_per_min == pytest.approx(local.speed_m_per_min, rel=1e-9)
+    assert result.stability == pytest.approx(local.stability, rel=1e-9)
+    assert result.speed_m_per_min > 2.0  # the mid-range gait walks on the hard floor
+    assert result.traces is not None and len(result.traces.imu_t) > 50
+    wait_until(lambda: any(isinstance(x, m.EvaluationResult) for x in seen), 5.0)
+    assert any(isinstance(x, m.EvaluationProgress) and x.phase == "walking" for x in seen)
+    sub.undeclare()
+
+
+def test_same_eval_id_never_runs_twice(agent):
+    edge, client = agent
+    first = request(client, keys.eval_submit("edge-sim"), _request("e-idem"), m.SubmitReply)
+    assert first.accepted
+    again = request(client, keys.eval_submit("edge-sim"), _request("e-idem"), m.SubmitReply)
+    assert again.accepted and again.reason == "already known"
+    result = _collect(client, "e-idem")
+    third = request(client, keys.eval_submit("edge-sim"), _request("e-idem"), m.SubmitReply)
+    assert third.state == "done" and third.result.speed_m_per_min == result.speed_m_per_min
+    assert edge.counters["evaluations"] == 1
+
+
+def test_busy_agent_rejects_a_second_evaluation(agent):
+    _, client = agent
+    slow = _request("e-busy-1", limits=m.EvaluationLimits(distance_m=50, duration_s=60))
+    assert request(client, keys.eval_submit("edge-sim"), slow, m.SubmitReply).accepted
+    other = request(client, keys.eval_submit("edge-sim"), _request("e-busy-2"), m.SubmitReply)
+    assert not other.accepted and "busy" in other.reason
+    stop = request(client, keys.command("edge-sim", "stop"), m.SimpleCommand(), m.CommandReply)
+    assert stop.ok
+    result = _collect(client, "e-busy-1", 30.0)
+    assert result.status == "aborted"
+
+
+def test_results_are_kept_until_acknowledged(agent):
+    _, client = agent
+    request(client, keys.eval_submit("edge-sim"), _request("e-ack"), m.SubmitReply)
+    _collect(client, "e-ack")
+    key = keys.eval_result("edge-sim", "e-ack")
+    assert request(client, key, None, m.ResultReply).result is not None  # asking does not drop it
+    acked = request(client, key, m.ResultQuery(ack=True), m.ResultReply)
+    assert acked.state == "done" and acked.result is not None
+    after = request(client, key, None, m.ResultReply)
+    assert after.state == "acknowledged" and after.result is None
+
+
+@pytest.mark.parametrize("payload, fragment", [
+    (b"", "empty payload"),
+    (b"{not json", "malformed"),
+    (b'{"schema": "dyret.EvaluationRequest/v2"}', "EvaluationRequest/v1"),
+    (b"x" * (m.MAX_CONTROL_BYTES + 1), "exceeds the limit"),
+])
+def test_malformed_submissions_get_an_error_reply(agent, payload, fragment):
+    edge, client = agent
+    replies = list(client.get(keys.eval_submit("edge-sim"), payload=payload, timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    err = m.decode(m.ErrorReply, replies[0].err.payload)
+    assert fragment in err.error
+    assert edge.counters["evaluations"] == 0 and request(client, keys.state("edge-sim"), None, m.AgentState).state == "idle"
+
+
+def test_out_of_range_parameter_is_rejected_by_name(agent):
+    edge, client = agent
+    bad = m.encode(_request("e-range")).replace(b'"frequency":0.625', b'"frequency":3.0')
+    replies = list(client.get(keys.eval_submit("edge-sim"), payload=bad, timeout=5.0))
+    err = m.decode(m.ErrorReply, replies[0].err.payload)
+    assert "frequency" in err.error and "[0.25, 1.0]" in err.error and err.code == "out_of_range"
+    time.sleep(0.2)
+    assert edge.counters["evaluations"] == 0
+
+
+def test_wrong_surface_is_rejected_with_the_reason(agent):
+    _, client = agent
+    req = _request("e-surf")
+    req.surface = "B"
+    rep = request(client, keys.eval_submit("edge-sim"), req, m.SubmitReply)
+    assert not rep.accepted and "surface" in rep.reason
+
+
+def test_bad_command_payload_is_refused_not_fatal(agent):
+    _, client = agent
+    rep = request(client, keys.command("edge-sim", "morphology"), m.SimpleCommand(), m.CommandReply)
+    assert not rep.ok and rep.error
+    info = request(client, keys.info("edge-sim"), None, m.AgentInfo)  # still alive
+    assert info.agent_id == "edge-sim"
