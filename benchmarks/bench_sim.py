@@ -40,21 +40,18 @@ def p1_p2(surface: str, repeats: int) -> tuple[float, float, float, float]:
     from sim_agent import model, runner, surfaces
 
     sim = model.build(surfaces.BUILTIN[surface])
-    _one_eval(surface, 0)  # warm up (caches, first-call costs)
-    best_eval, steps = float("inf"), 0
-    for r in range(repeats):
-        t = time.perf_counter()
-        out = _one_eval(surface, r)
-        best_eval = min(best_eval, time.perf_counter() - t)
-        steps = out.sim_steps
+    steps = _one_eval(surface, 0).sim_steps  # also warms up caches and first-call costs
     gait = gait_for(mid_parameters())
     start, goals = runner.joint_goals(gait, 10.0)
     settle = int(round(runner.RunConfig().settle_s / model.TIMESTEP_S))
     per_tick = runner.STEPS_PER_SAMPLE * runner.SAMPLES_PER_TICK
     n_ticks = (steps - settle) // per_tick
     m, d = sim.model, mujoco.MjData(sim.model)
-    best_raw = best_stand = float("inf")
-    for r in range(repeats):
+    best_eval = best_raw = best_stand = float("inf")
+    for r in range(repeats):  # interleaved, so background load hits both sides alike
+        t = time.perf_counter()
+        _one_eval(surface, 0)
+        best_eval = min(best_eval, time.perf_counter() - t)
         runner.reset(sim, d, gait, start, np.random.default_rng(r))
         t = time.perf_counter()
         mujoco.mj_step(m, d, nstep=settle)
@@ -96,7 +93,7 @@ def p3(surface: str, evals: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--surface", default="A")
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--evals", type=int, default=6, help="evaluations per process for P3")
     a = ap.parse_args()
     ratio, rtf, t_eval, t_raw = p1_p2(a.surface, a.repeats)

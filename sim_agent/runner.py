@@ -188,7 +188,7 @@ def reset(sim: SimModel, data: mujoco.MjData, gait: Gait, start_angles: np.ndarr
     yaw = rng.uniform(-config.start_yaw_jitter_rad, config.start_yaw_jitter_rad) if config.start_yaw_jitter_rad else 0.0
     # Foot centres are at the gait's ground height below the hips; the floor is a foot radius lower.
     height = -geo.ground_height_mm(ef, et) * MM + geo.FOOT_RADIUS_MM * MM + config.drop_height_m
-    data.qpos[0:3] = (jx, jy, height + _texture_clearance(sim, jx, jy))
+    data.qpos[0:3] = (jx, jy, height + _texture_clearance(sim))
     quat = np.empty(4)
     mujoco.mju_euler2Quat(quat, np.array([config.start_roll_rad, 0.0, yaw]), "xyz")
     data.qpos[3:7] = quat
@@ -197,7 +197,7 @@ def reset(sim: SimModel, data: mujoco.MjData, gait: Gait, start_angles: np.ndarr
     mujoco.mj_forward(sim.model, data)
 
 
-def _texture_clearance(sim: SimModel, x: float, y: float) -> float:
+def _texture_clearance(sim: SimModel) -> float:
     """How far to lift the start so no foot starts inside a knot (m)."""
     return float(sim.surface.knot_height_max) if sim.surface.knot_spacing > 0 else 0.0
 
