@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 
 import serial
+import termios
 
 from common.geometry import FEMUR_EXTENSION_MAX_MM, TIBIA_EXTENSION_MAX_MM
 
@@ -59,7 +60,7 @@ class ActuatorBoard:
     def open(self) -> None:
         try:
             self._ser = serial.Serial(self.port_name, self.baudrate, timeout=0)
-        except (serial.SerialException, OSError) as e:
+        except (serial.SerialException, OSError, termios.error) as e:
             raise ActuatorBoardError(f"cannot open actuator board port {self.port_name}: {e}") from e
         self._reader = rs.FrameReader()
         self._command_id = self._state_id = None
@@ -84,7 +85,7 @@ class ActuatorBoard:
             raise ActuatorBoardError(f"actuator board port {self.port_name} is not open")
         try:
             self._ser.write(data)
-        except (serial.SerialException, OSError) as e:
+        except (serial.SerialException, OSError, termios.error) as e:
             self._lost(e)
 
     def _lost(self, e: Exception) -> None:
@@ -117,7 +118,7 @@ class ActuatorBoard:
                 return None
         try:
             data = self._ser.read(self._ser.in_waiting or 1)
-        except (serial.SerialException, OSError, TypeError) as e:
+        except (serial.SerialException, OSError, TypeError, termios.error) as e:
             try:
                 self._lost(e)
             except ActuatorBoardError:

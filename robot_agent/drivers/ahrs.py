@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 
 import serial
+import termios
 
 from robot_agent.protocols import xbus
 
@@ -61,7 +62,7 @@ class Ahrs:
         """Configure and start measuring; AhrsError names the step that failed."""
         try:
             self._ser = serial.Serial(self.port_name, self.baudrate, timeout=0)
-        except (serial.SerialException, OSError) as e:
+        except (serial.SerialException, OSError, termios.error) as e:
             raise AhrsError(f"cannot open AHRS port {self.port_name}: {e}") from e
         self._reader = xbus.FrameReader()
         self._last_counter = None
@@ -94,7 +95,7 @@ class Ahrs:
             raise AhrsError(f"AHRS port {self.port_name} is not open")
         try:
             data = self._ser.read(self._ser.in_waiting or 1)
-        except (serial.SerialException, OSError, TypeError) as e:
+        except (serial.SerialException, OSError, TypeError, termios.error) as e:
             self.counters.port_lost += 1
             self._ser = None
             raise AhrsError(f"AHRS port {self.port_name} lost: {e}") from e
@@ -109,7 +110,7 @@ class Ahrs:
         for _ in range(attempts):
             try:
                 self._ser.write(xbus.frame(mid, data))
-            except (serial.SerialException, OSError) as e:
+            except (serial.SerialException, OSError, termios.error) as e:
                 raise AhrsError(f"AHRS port {self.port_name}: write failed: {e}") from e
             deadline = time.monotonic() + timeout_s
             while time.monotonic() < deadline:

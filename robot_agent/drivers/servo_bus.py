@@ -21,6 +21,7 @@ from typing import Iterable, Mapping
 
 import dynamixel_sdk as sdk
 import serial
+import termios
 
 from common.geometry import SERVO_IDS
 
@@ -116,7 +117,7 @@ class ServoBus:
         port = sdk.PortHandler(self.port_name)
         try:
             ok = port.setBaudRate(self.baudrate)
-        except (serial.SerialException, OSError) as e:
+        except (serial.SerialException, OSError, termios.error) as e:
             raise ServoPortLost(f"cannot open servo port {self.port_name}: {e}") from e
         if not ok:
             raise ServoBusError(f"servo port {self.port_name}: baud rate {self.baudrate} is not supported by dynamixel-sdk")
@@ -176,7 +177,7 @@ class ServoBus:
         port = self._require_port()
         try:
             return fn(port, *args)
-        except (serial.SerialException, OSError, TypeError) as e:
+        except (serial.SerialException, OSError, TypeError, termios.error) as e:
             # TypeError: pyserial's read on a closed fd inside the SDK's loop
             self.counters.port_lost += 1
             self._port = None

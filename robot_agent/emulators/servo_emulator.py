@@ -377,6 +377,8 @@ class ServoBusEmulator:
             elif fault == "clear":
                 self.faults = ServoFaults()
                 for i in chosen:
+                    if self.servos[i].forced_temperature_c is not None:
+                        self.servos[i].temperature_c = AMBIENT_C + 5.0  # injected heat gone at once
                     self.servos[i].forced_temperature_c = None
                     self.servos[i].injected_errors = 0
                     self.servos[i].supply_v = 12.0
