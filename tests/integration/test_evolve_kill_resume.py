@@ -1,0 +1,90 @@
+"""R1: `dyret evolve` SIGKILLed at several points and resumed gives exactly the planned evaluations,
+none lost, none run twice, and the same final population as an uninterrupted run with the seed."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("pymoo")
+
+from optimizer_agent.algorithm import Evolution  # noqa: E402
+from optimizer_agent.store import RunStore  # noqa: E402
+
+ARGS = ["--population", "4", "--generations", "3", "--seed", "11", "--agents", "2", "--no-rrd",
+        "--no-report", "--agents-timeout", "60"]
+
+
+def _evolve(*extra):
+    return subprocess.Popen([sys.executable, "-m", "common.cli", "evolve", *ARGS, *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def _counting(run_dir) -> int:
+    try:
+        with RunStore.open(run_dir, readonly=True) as s:
+            c = s.counts()
+            return c["ok"] + c["fallen"] + c["invalid"]
+    except Exception:  # noqa: BLE001 - not created yet
+        return 0
+
+
+def _final_population(run_dir):
+    with RunStore.open(run_dir, readonly=True) as s:
+        ev = Evolution.from_state(s.latest_state()[1])
+        return sorted((g.tobytes(), o) for g, o in ev.population()), s.evaluations(), s.finished
+
+
+def test_sigkill_at_several_points_then_resume(tmp_path):
+    ref = tmp_path / "ref"
+    p = _evolve("--out", str(ref), "--run-id", "ref")
+    assert p.wait(180) == 0, p.stdout.read().decode()
+    ref_pop, ref_evals, ref_finished = _final_population(ref)
+    assert ref_finished and len(ref_evals) == 12
+
+    run = tmp_path / "killed"
+    p = _evolve("--out", str(run), "--run-id", "killed")
+    for kill_after in (2, 6, 9):  # mid generation 0, mid generation 1, mid generation 2
+        deadline = time.monotonic() + 120
+        while _counting(run) < kill_after and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.02)
+        assert p.poll() is None, "the run ended before it could be killed"
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(10)
+        assert _counting(run) < 12
+        p = _evolve("--resume", str(run))
+    assert p.wait(180) == 0, p.stdout.read().decode()
+
+    pop, evals, finished = _final_population(run)
+    assert finished
+    counting = [e for e in evals if e["status"] in ("ok", "fallen", "invalid")]
+    assert len(counting) == 12  # exactly the planned number
+    assert len({e["individual_id"] for e in counting}) == 12  # none scored twice
+    assert len({e["eval_id"] for e in evals}) == len(evals)
+    assert all(e["status"] != "pending" for e in evals)
+    assert [x[0] for x in pop] == [x[0] for x in ref_pop]  # the same final population, bit for bit
+    assert np.allclose([x[1] for x in pop], [x[1] for x in ref_pop])
+    by_id = {e["individual_id"]: (e["speed_m_per_min"], e["stability"]) for e in counting}
+    ref_by_id = {e["individual_id"]: (e["speed_m_per_min"], e["stability"]) for e in ref_evals}
+    assert by_id == ref_by_id  # simulated evaluations are deterministic per individual
+
+
+def test_finished_run_is_never_overwritten(tmp_path):
+    run = tmp_path / "done"
+    p = _evolve("--out", str(run), "--run-id", "done", "--generations", "1")
+    assert p.wait(180) == 0
+    before = (run / "run.sqlite").stat().st_mtime_ns
+    again = subprocess.run([sys.executable, "-m", "common.cli", "evolve", *ARGS, "--out", str(run)],
+                           capture_output=True, text=True, timeout=60)
+    assert again.returncode != 0 and "never overwrites" in (again.stdout + again.stderr)
+    resumed = subprocess.run([sys.executable, "-m", "common.cli", "evolve", "--resume", str(run)],
+                             capture_output=True, text=True, timeout=60)
+    assert resumed.returncode == 0 and "already finished" in resumed.stdout
+    assert (run / "run.sqlite").stat().st_mtime_ns == before
