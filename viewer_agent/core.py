@@ -67,12 +67,12 @@ _TELEMETRY_TYPES = {
 class _Pending:
     """Rows waiting for one send_columns call: times and values."""
 
-    __slots__ = ("wall", "eval_t", "rows")
+    __slots__ = ("wall", "rows", "agent")
 
-    def __init__(self):
+    def __init__(self, agent):
         self.wall: list[float] = []
-        self.eval_t: list[float] = []
         self.rows: list = []
+        self.agent = agent
 
 
 class _Agent:
@@ -82,9 +82,12 @@ class _Agent:
         self.static_logged = False
         self.state: tuple | None = None
         self.faults: tuple | None = None
-        self.eval_id: str | None = None
-        self.eval_start: float | None = None
+        self.eval_id: str | None = None  # the evaluation running now, if any
         self.eval_phase: str | None = None
+        # eval_id -> [start, end or None] (sender wall clock) of the last few evaluations: rows get
+        # their eval_time from these at flush, by timestamp, because zenoh delivers samples of
+        # different keys on different threads (a state change may arrive after the first samples).
+        self.evals: dict[str, list] = {}
         self.femur_ext = np.zeros(4)
         self.tibia_ext = np.zeros(4)
         self.last_pose_stamp = -1e18
@@ -93,6 +96,44 @@ class _Agent:
         self.info: m.AgentInfo | None = None
         self.joint_entities = tuple(
             (sig, tuple(f"{self.base}/joints/{j}/{sig}" for j in geo.JOINT_NAMES)) for sig in JOINT_SIGNALS)
+
+
+    def begin_eval(self, eval_id: str, start: float) -> None:
+        iv = self.evals.get(eval_id)
+        if iv is None:
+            for other_id, other in self.evals.items():
+                if other[1] is None and other_id != eval_id:
+                    other[1] = start
+            self.evals[eval_id] = [start, None]
+            while len(self.evals) > 8:
+                self.evals.pop(next(iter(self.evals)))
+        elif start < iv[0]:
+            iv[0] = start
+        if self.eval_id != eval_id:
+            self.eval_id, self.eval_phase = eval_id, None
+
+    def end_eval(self, eval_id: str | None, stamp: float) -> None:
+        iv = self.evals.get(eval_id) if eval_id else None
+        if iv is not None and iv[1] is None:
+            iv[1] = max(iv[0], stamp)
+        if self.eval_id == eval_id:
+            self.eval_id = self.eval_phase = None
+
+    def eval_time_at(self, wall: float) -> float | None:
+        for start, end in reversed(list(self.evals.values())):
+            if start <= wall and (end is None or wall <= end):
+                return wall - start
+        return None
+
+    def eval_times(self, walls: np.ndarray):
+        """(mask of rows inside an evaluation, seconds since its start) for sender timestamps."""
+        mask = np.zeros(len(walls), dtype=bool)
+        et = np.zeros(len(walls))
+        for start, end in self.evals.values():
+            inside = (walls >= start) & (walls <= (np.inf if end is None else end)) & ~mask
+            et[inside] = walls[inside] - start
+            mask |= inside
+        return mask, et
 
 
 class _Run:
@@ -185,7 +226,7 @@ class ViewerCore:
         text = f"{agent_id} {'joined the bus' if alive else 'left the bus'}"
         self._log_now(f"{a.base}/events", self.rr.TextLog(text, level="INFO" if alive else "WARN"), wall=stamp)
         if not alive:
-            a.eval_id = a.eval_start = a.eval_phase = None
+            a.end_eval(a.eval_id, stamp)
 
     def agent_info(self, info: m.AgentInfo) -> None:
         a = self._agent(info.agent_id)
@@ -201,14 +242,26 @@ class ViewerCore:
         for gkey, p in pending.items():
             if not p.rows:
                 continue
-            idx = [rr.TimeColumn("wall", timestamp=np.asarray(p.wall))]
-            if gkey[-1]:
-                idx.append(rr.TimeColumn("eval_time", duration=np.asarray(p.eval_t)))
-            try:
-                self._emitters[gkey](idx, p.rows)
-                self.counts["rows"] += len(p.rows)
-            except Exception:  # noqa: BLE001 - keep going with the other entities
-                log.exception("viewer: cannot send %s", gkey[:2])
+            walls = np.asarray(p.wall, dtype=float)
+            emit = self._emitters[gkey]
+            groups = [(None, walls, p.rows, None)]
+            if p.agent is not None and p.agent.evals:
+                mask, et = p.agent.eval_times(walls)
+                if mask.all():
+                    groups = [(None, walls, p.rows, et)]
+                elif mask.any():
+                    inside, outside = np.flatnonzero(mask), np.flatnonzero(~mask)
+                    groups = [(None, walls[inside], [p.rows[i] for i in inside], et[inside]),
+                              (None, walls[outside], [p.rows[i] for i in outside], None)]
+            for _, w, rows, et in groups:
+                idx = [rr.TimeColumn("wall", timestamp=w)]
+                if et is not None:
+                    idx.append(rr.TimeColumn("eval_time", duration=et))
+                try:
+                    emit(idx, rows)
+                    self.counts["rows"] += len(rows)
+                except Exception:  # noqa: BLE001 - keep going with the other entities
+                    log.exception("viewer: cannot send %s", gkey)
 
     def log_stats(self, wall: float | None = None) -> None:
         """Log the viewer's own counters under /viewer."""
@@ -282,16 +335,13 @@ class ViewerCore:
         rec.log(entity, archetype, static=static)
 
     def _queue(self, kind: str, entity, a: _Agent | None, wall: float, row) -> None:
-        has_eval = a is not None and a.eval_start is not None
-        gkey = (kind, entity, has_eval)
+        gkey = (kind, entity)
         p = self._pending.get(gkey)
         if p is None:
-            p = self._pending[gkey] = _Pending()
+            p = self._pending[gkey] = _Pending(a)
             if gkey not in self._emitters:
                 self._emitters[gkey] = getattr(self, f"_emit_{kind}")(entity)
         p.wall.append(wall)
-        if has_eval:
-            p.eval_t.append(max(0.0, wall - a.eval_start))
         p.rows.append(row)
 
     # emitters: (index columns, rows) -> send_columns
@@ -433,14 +483,15 @@ class ViewerCore:
             a.faults = faults
 
     def _eval_times(self, a: _Agent, wall: float) -> dict:
-        return {"eval_time": max(0.0, wall - a.eval_start)} if a.eval_start is not None else {}
+        t = a.eval_time_at(wall)
+        return {} if t is None else {"eval_time": t}
 
     def _state(self, a: _Agent, msg: m.AgentState) -> None:
         self._ensure_static(a)
-        if msg.eval_id and msg.eval_id != a.eval_id:
-            a.eval_id, a.eval_start, a.eval_phase = msg.eval_id, msg.stamp, None
-        elif not msg.eval_id and msg.state in ("idle", "fault", "estopped") and a.eval_id:
-            a.eval_id = a.eval_start = a.eval_phase = None
+        if msg.eval_id:
+            a.begin_eval(msg.eval_id, msg.stamp)
+        elif msg.state in ("idle", "fault", "estopped") and a.eval_id:
+            a.end_eval(a.eval_id, msg.stamp)
         cur = (msg.state, msg.detail, msg.eval_id)
         if cur == a.state:
             return
@@ -461,8 +512,7 @@ class ViewerCore:
         self._ensure_static(a)
         rr = self.rr
         if isinstance(msg, m.EvaluationProgress):
-            if msg.eval_id != a.eval_id or a.eval_start is None:
-                a.eval_id, a.eval_start, a.eval_phase = msg.eval_id, msg.stamp - msg.elapsed_s, None
+            a.begin_eval(msg.eval_id, msg.stamp - msg.elapsed_s)
             if msg.phase != a.eval_phase:
                 a.eval_phase = msg.phase
                 text = f"eval {msg.eval_id}: {msg.phase} (t={msg.elapsed_s:.2f} s, {msg.distance_m:.3f} m)"
@@ -481,8 +531,7 @@ class ViewerCore:
                                   rr.LineStrips3D(paths, radii=0.003, colors=(120, 120, 255)), wall=msg.stamp)
                 except Exception as e:  # noqa: BLE001 - partial parameter sets: no path
                     log.debug("viewer: no foot path for %s: %s", msg.eval_id, e)
-            if a.eval_id == msg.eval_id:
-                a.eval_id = a.eval_start = a.eval_phase = None
+            a.end_eval(msg.eval_id, msg.stamp)
         return self._done(key, msg)
 
     # --- runs -----------------------------------------------------------------------------

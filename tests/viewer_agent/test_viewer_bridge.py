@@ -88,7 +88,7 @@ def test_overflow_drops_and_counts_without_slowing_the_publisher(two_peers, tmp_
     bridge = ViewerBridge(viewer_s, str(path), queue_size=50, flush_interval_s=0.05, query_info=False,
                           on_message=slow).start()
     wait_subscribed(agents_s, keys.telemetry("sim-0", "imu"))
-    a = FakeAgent(agents_s, "sim-0")
+    a = FakeAgent(agents_s, "sim-0", block=True)
     n = 2000
     t0 = time.perf_counter()
     for i in range(n):

@@ -111,7 +111,7 @@ def test_dyret_view_save_records_the_session_and_stops_cleanly(agent_bus, tmp_pa
     expected_rows_ok(rows)
     # the evaluation's telemetry carries the per-evaluation timeline; the front its generation
     et = column_values(chunks, "/agents/sim-0/imu/acceleration", "Scalars:scalars", timeline="eval_time")
-    assert len(et) == N_IMU and all(t is not None and t.total_seconds() >= 0 for t, _ in et)
+    assert len(et) == N_IMU and all(t is not None and t.total_seconds() >= 0 for t, _ in et), [(k, t) for k, (t, _) in enumerate(et) if not (t is not None and t.total_seconds() >= 0)]
     front = column_values(chunks, "/runs/run-1/front", "Points2D:positions", timeline="generation")
     assert front[0][0] == 1 and front[0][1][0] == pytest.approx([3.25, 0.125])
     events = [v[0] for _, v in column_values(chunks, "/agents/sim-0/events", "TextLog:text")]

@@ -46,10 +46,13 @@ def wait_subscribed(session: zenoh.Session, key: str, timeout: float = 15.0) -> 
 class FakeAgent:
     """Plays an agent on the bus with the real messages: token, state, telemetry, evaluations."""
 
-    def __init__(self, session: zenoh.Session, agent_id: str):
+    def __init__(self, session: zenoh.Session, agent_id: str, block: bool = False):
         self.s = session
         self.id = agent_id
         self.token = None
+        # BLOCK: zenoh itself never drops our samples (default DROP may, under load), so a test
+        # can account for every one of them at the viewer
+        self.kw = {"congestion_control": zenoh.CongestionControl.BLOCK} if block else {}
 
     def join(self):
         self.token = self.s.liveliness().declare_token(keys.agent(self.id))
@@ -61,7 +64,7 @@ class FakeAgent:
             self.token = None
 
     def put(self, key, msg):
-        bus.put(self.s, key, msg)
+        bus.put(self.s, key, msg, **self.kw)
 
     def state(self, state: str, eval_id: str | None = None, detail: str = ""):
         self.put(keys.state(self.id), m.AgentState(sender=self.id, agent_id=self.id, state=state,
