@@ -1,0 +1,369 @@
+"""Experiment 1 (the paper's "evolutionary runs"): runs on surfaces A and B, alternating, each a
+normal run directory under OUT/runs/ (A1, B1, A2, B2, ...), then the analysis into OUT/analysis/.
+
+Runs of different surfaces go at the same time (one worker per surface), each on the agents of its
+surface: embedded agents (split evenly between the surfaces) and/or agents already on a bus.
+Re-running the same command on the same OUT continues unfinished runs and skips finished ones (each
+run's store is crash-safe, so a killed experiment loses nothing).
+
+The analysis (`analyse`) pools each run's final Pareto front per surface ("the Pareto-optimal
+individuals" of that surface), and writes: pareto.png (with lowess lines and each surface's global
+front), hypervolume.png (mean and 95% band), mann_whitney.csv (per parameter, Holm corrected),
+parameters.png (box plots), rainclouds.png, trajectory.png (mean foot path and control-point KDEs),
+pareto_fronts.csv, hypervolume.csv and summary.json (with the H1 verdict).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from common.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES
+
+from . import stats
+from .layout import open_experiment, read_experiment
+
+FIGURE_LOCK = threading.Lock()  # pyplot is not thread-safe: one figure at a time in this process
+RAINCLOUD_PARAMETERS = ("air_back_cranial", "air_back_dorsal", "femur_length", "tibia_length")
+
+
+@dataclass(frozen=True)
+class Exp1Options:
+    runs_per_surface: int = 5
+    population: int = 8
+    generations: int = 32
+    seed: int = 0
+    surfaces: tuple[str, ...] = ("A", "B")
+    distance_m: float = 1.0
+    duration_s: float = 10.0
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["surfaces"] = list(self.surfaces)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Exp1Options":
+        d = dict(d)
+        d["surfaces"] = tuple(d.get("surfaces", ("A", "B")))
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    name: str  # A1, B1, ...
+    surface: str
+    order: int  # position in the alternating order
+    seed: int
+    run_id: str
+    run_dir: Path
+
+
+def plan_runs(out, options: Exp1Options, exp_id: str) -> list[RunPlan]:
+    """The runs in the paper's alternating order (A1, B1, A2, B2, ...); run k's seed is seed + k."""
+    plans = []
+    for i in range(options.runs_per_surface):
+        for s in options.surfaces:
+            k = len(plans)
+            name = f"{s}{i + 1}"
+            plans.append(RunPlan(name, s, k, options.seed + k, f"e1-{exp_id}-{name.lower()}",
+                                 Path(out) / "runs" / name))
+    return plans
+
+
+def _open_run(plan: RunPlan, options: Exp1Options):
+    from ..algorithm import AlgorithmConfig
+    from ..store import RunStore
+
+    if (plan.run_dir / "run.sqlite").exists():
+        return RunStore.open(plan.run_dir)
+    algorithm = AlgorithmConfig(population=options.population, generations=options.generations,
+                                seed=plan.seed)
+    config = {"algorithm": algorithm.to_dict(), "kind": "sim", "surface": plan.surface,
+              "distance_m": options.distance_m, "duration_s": options.duration_s,
+              "experiment": {"kind": "exp1", "run": plan.name}}
+    return RunStore.create(plan.run_dir, config, run_id=plan.run_id)
+
+
+def run_finished(plan: RunPlan) -> bool:
+    """Whether the planned run exists and is finished (or aborted: never continued)."""
+    from ..store import RunStore
+
+    if not (plan.run_dir / "run.sqlite").exists():
+        return False
+    with RunStore.open(plan.run_dir, readonly=True) as s:
+        return s.finished
+
+
+@dataclass
+class RunOutcome:
+    plan: RunPlan
+    state: str = "pending"  # finished | skipped (finished before) | aborted | failed
+    error: str = ""
+    seconds: float = 0.0
+
+
+class Exp1Runner:
+    """Runs the planned runs on a session; one worker thread per surface, runs in order."""
+
+    def __init__(self, session, out, options: Exp1Options, exp_id: str, *, eval_timeout_s: float = 60.0,
+                 agents_timeout_s: float | None = None, write_run_outputs: bool = True,
+                 on_progress: Callable[[str, int, int, str], None] | None = None,
+                 on_message: Callable[[str], None] | None = None):
+        self.session = session
+        self.out = Path(out)
+        self.options = options
+        self.plans = plan_runs(out, options, exp_id)
+        self.eval_timeout_s = eval_timeout_s
+        self.agents_timeout_s = agents_timeout_s
+        self.write_run_outputs = write_run_outputs
+        self.on_progress = on_progress or (lambda surface, done, total, note: None)
+        self.on_message = on_message or (lambda text: None)
+        self.outcomes = {p.name: RunOutcome(p) for p in self.plans}
+        self._done_before: dict[str, int] = {}
+
+    @property
+    def per_run(self) -> int:
+        return self.options.population * self.options.generations
+
+    def execute(self) -> dict[str, RunOutcome]:
+        threads = []
+        for s in self.options.surfaces:
+            t = threading.Thread(target=self._worker, args=(s,), name=f"exp1-{s}", daemon=True)
+            t.start()
+            threads.append(t)
+        for t in threads:
+            while t.is_alive():  # join with a timeout so Ctrl-C reaches the main thread
+                t.join(0.5)
+        return self.outcomes
+
+    def _worker(self, surface: str) -> None:
+        plans = [p for p in self.plans if p.surface == surface]
+        total = len(plans) * self.per_run
+        finished_evals = 0
+        for plan in plans:
+            outcome = self.outcomes[plan.name]
+            t0 = time.monotonic()
+            try:
+                outcome.state = self._one(plan, surface, finished_evals, total)
+            except Exception as e:  # noqa: BLE001 - one failed run must not stop the others
+                outcome.state, outcome.error = "failed", f"{type(e).__name__}: {e}"
+                self.on_message(f"run {plan.name} failed: {outcome.error}")
+            outcome.seconds = time.monotonic() - t0
+            finished_evals += self.per_run
+            self.on_progress(surface, finished_evals, total, f"{plan.name} {outcome.state}")
+
+    def _one(self, plan: RunPlan, surface: str, before: int, total: int) -> str:
+        from ..run import EvolutionRun, RunSettings
+
+        store = _open_run(plan, self.options)
+        try:
+            if store.finished:
+                return "skipped" if store.state == "finished" else store.state
+            settings = RunSettings(kind="sim", surface=surface, distance_m=self.options.distance_m,
+                                   duration_s=self.options.duration_s, eval_timeout_s=self.eval_timeout_s,
+                                   agents_timeout_s=self.agents_timeout_s)
+
+            def on_update(run):
+                st = run.status()
+                note = f"{plan.name}: gen {min(st.generation + 1, st.generations)}/{st.generations}, HV {st.hypervolume:.2f}"
+                if st.waiting_for:
+                    note += f" (waiting for {st.waiting_for})"
+                self.on_progress(surface, before + st.evaluations_done, total, note)
+
+            def on_message(text: str):
+                if ": ok," not in text:
+                    self.on_message(f"{plan.name}: {text}")
+
+            run = EvolutionRun(self.session, store, settings, on_update=on_update, on_message=on_message)
+            state = run.execute()
+            if state == "finished" and self.write_run_outputs:
+                with FIGURE_LOCK:
+                    import io
+
+                    from ..cli_run import write_outputs
+
+                    write_outputs(store, console_file=io.StringIO())
+            return state
+        finally:
+            store.close()
+
+
+# --- analysis ----------------------------------------------------------------------------------
+@dataclass
+class RunFront:
+    name: str
+    surface: str
+    run_id: str
+    state: str
+    front: list[dict]  # the run's non-dominated evaluations with parameters
+    hypervolume: list[float]  # after each counting evaluation
+
+
+def load_runs(out) -> tuple[dict, list[RunFront]]:
+    """The experiment's meta and each run's front and hypervolume history (runs in plan order)."""
+    from ..store import RunStore
+
+    out = Path(out)
+    meta = read_experiment(out)
+    if meta is None or meta.get("experiment") != "exp1":
+        raise FileNotFoundError(f"{out} is not an Experiment 1 directory (no experiment.json of kind exp1)")
+    options = Exp1Options.from_dict(meta["options"])
+    fronts = []
+    for plan in plan_runs(out, options, meta["id"]):
+        if not (plan.run_dir / "run.sqlite").exists():
+            continue
+        with RunStore.open(plan.run_dir, readonly=True) as s:
+            fronts.append(RunFront(plan.name, plan.surface, s.run_id, s.state, s.best_front(),
+                                   [hv for _, hv in s.hypervolume_history()]))
+    return meta, fronts
+
+
+def pareto_individuals(fronts: Sequence[RunFront], surface: str, finished_only: bool = True) -> list[dict]:
+    """The Pareto-optimal individuals of a surface: every member of each (finished) run's front."""
+    rows = []
+    for r in fronts:
+        if r.surface != surface or (finished_only and r.state != "finished"):
+            continue
+        for e in r.front:
+            rows.append({"surface": surface, "run": r.name, "run_id": r.run_id, "individual_id": e["individual_id"],
+                         "speed": float(e["speed_m_per_min"]), "stability": float(e["stability"]),
+                         "parameters": dict(e["parameters"])})
+    return rows
+
+
+def control_points(p: dict) -> np.ndarray:
+    """(5, 2) (cranial, dorsal) in mm: ground front, ground back, air front, air top, air back."""
+    return np.array([[p["ground_front_cranial"], 0.0], [p["ground_back_cranial"], 0.0],
+                     [p["air_front_cranial"], p["air_front_dorsal"]], [p["air_top_cranial"], p["air_top_dorsal"]],
+                     [p["air_back_cranial"], p["air_back_dorsal"]]])
+
+
+def mean_trajectory(parameter_sets: Sequence[dict], n: int = 200) -> np.ndarray:
+    """The mean (cranial, dorsal) foot path over individuals, averaging each time step of the period."""
+    from common.gait import gait_for
+
+    paths = [gait_for(p).trajectory(n)[:, 1:3] for p in parameter_sets]
+    return np.mean(paths, axis=0)
+
+
+@dataclass
+class Exp1Analysis:
+    out_dir: Path
+    table: list
+    h1: stats.Verdict
+    n: dict
+    figures: dict = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)
+
+
+def analyse(out, finished_only: bool = True) -> Exp1Analysis:
+    """Write Experiment 1's analysis into OUT/analysis/ and return it."""
+    from common.fitness import non_dominated
+
+    from . import figures
+
+    out = Path(out)
+    meta, fronts = load_runs(out)
+    options = Exp1Options.from_dict(meta["options"])
+    surfaces = list(options.surfaces)
+    adir = out / "analysis"
+    adir.mkdir(parents=True, exist_ok=True)
+    pooled = {s: pareto_individuals(fronts, s, finished_only) for s in surfaces}
+
+    # global front of each surface (non-dominated among the pooled run fronts)
+    global_rows: dict[str, list[dict]] = {}
+    for s, rows in pooled.items():
+        pts = np.array([[r["speed"], r["stability"]] for r in rows]).reshape(-1, 2)
+        mask = non_dominated(pts) if len(pts) else np.zeros(0, bool)
+        for r, g in zip(rows, mask):
+            r["global_front"] = bool(g)
+        global_rows[s] = [r for r in rows if r["global_front"]]
+    with open(adir / "pareto_fronts.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["surface", "run", "individual_id", "speed_m_per_min", "stability", "global_front", *PARAMETER_NAMES])
+        for s in surfaces:
+            for r in pooled[s]:
+                w.writerow([s, r["run"], r["individual_id"], repr(r["speed"]), repr(r["stability"]),
+                            int(r["global_front"]), *(repr(r["parameters"][n]) for n in PARAMETER_NAMES)])
+
+    # Mann-Whitney U per parameter between the first two surfaces (A vs B)
+    groups = {s: {n: [r["parameters"][n] for r in pooled[s]] for n in PARAMETER_NAMES} for s in surfaces}
+    sa, sb = surfaces[0], surfaces[1]
+    table = stats.mann_whitney_table(groups[sa], groups[sb], PARAMETER_NAMES)
+    with open(adir / "mann_whitney.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["parameter", "U", "p", "p_holm", "significant", "n_a", "n_b", "median_a", "median_b"])
+        for r in table:
+            w.writerow([r.parameter, repr(r.U), repr(r.p), repr(r.p_holm), str(r.significant).lower(),
+                        r.n_a, r.n_b, repr(r.median_a), repr(r.median_b)])
+    h1 = stats.h1_verdict(table)
+
+    # hypervolume: mean and 95% confidence band per surface
+    hv = {}
+    with open(adir / "hypervolume.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["surface", "evaluations", "mean", "ci_low", "ci_high", "runs"])
+        for s in surfaces:
+            curves = [r.hypervolume for r in fronts if r.surface == s and r.hypervolume
+                      and (r.state == "finished" or not finished_only)]
+            mean, lo, hi = stats.mean_ci(curves)
+            hv[s] = (mean, lo, hi, len(curves))
+            for k in range(len(mean)):
+                w.writerow([s, k + 1, repr(float(mean[k])), repr(float(lo[k])), repr(float(hi[k])), len(curves)])
+
+    sig = {r.parameter for r in table if r.significant}
+    units = {n: PARAMETER_BY_NAME[n].unit for n in PARAMETER_NAMES}
+    figs = {}
+    with FIGURE_LOCK:
+        figs["pareto"] = figures.pareto_fronts(
+            {s: [(r["speed"], r["stability"]) for r in pooled[s]] for s in surfaces},
+            {s: [(r["speed"], r["stability"]) for r in global_rows[s]] for s in surfaces}, adir / "pareto.png")
+        figs["hypervolume"] = figures.hypervolume_band(hv, adir / "hypervolume.png")
+        figs["parameters"] = figures.parameter_boxes(groups, PARAMETER_NAMES, units, sig, adir / "parameters.png")
+        figs["rainclouds"] = figures.rainclouds(groups, RAINCLOUD_PARAMETERS, units, sig, adir / "rainclouds.png")
+        with_points = {s: rows for s, rows in pooled.items() if rows}
+        figs["trajectory"] = figures.trajectories(
+            {s: mean_trajectory([r["parameters"] for r in rows]) for s, rows in with_points.items()},
+            {s: np.array([control_points(r["parameters"]) for r in rows]) for s, rows in with_points.items()},
+            adir / "trajectory.png")
+
+    summary = {
+        "experiment": "exp1", "id": meta["id"], "options": options.to_dict(),
+        "runs": [{"name": r.name, "surface": r.surface, "run_id": r.run_id, "state": r.state,
+                  "front_size": len(r.front), "final_hypervolume": r.hypervolume[-1] if r.hypervolume else 0.0,
+                  "evaluations": len(r.hypervolume),
+                  "in_global_front": any(g["run"] == r.name for g in global_rows.get(r.surface, []))}
+                 for r in fronts],
+        "pareto_individuals": {s: len(pooled[s]) for s in surfaces},
+        "global_front_size": {s: len(global_rows[s]) for s in surfaces},
+        "final_hypervolume_mean": {s: (float(hv[s][0][-1]) if len(hv[s][0]) else 0.0) for s in surfaces},
+        "final_hypervolume_ci": {s: ([float(hv[s][1][-1]), float(hv[s][2][-1])] if len(hv[s][0]) else None)
+                                 for s in surfaces},
+        "significant": [r.parameter for r in table if r.significant],
+        "mann_whitney": [asdict(r) for r in table],
+        "h1": {"supported": h1.supported, "text": h1.text},
+        "figures": {k: str(Path(v).name) for k, v in figs.items()},
+    }
+    (adir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+    return Exp1Analysis(adir, table, h1, summary["pareto_individuals"], figs, summary)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, float):
+        return None
+    raise TypeError(type(o))
+
+
+def start(out, options: Exp1Options) -> dict:
+    """Create or continue the experiment directory (raises ExperimentError on other options)."""
+    return open_experiment(out, "exp1", options.to_dict())

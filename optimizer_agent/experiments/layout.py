@@ -1,0 +1,59 @@
+"""An experiment directory: OUT/experiment.json (what it is, frozen at the first start), and the
+check that a re-run of the same command continues it instead of mixing two experiments."""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import time
+from pathlib import Path
+from typing import Mapping
+
+EXPERIMENT_FILE = "experiment.json"
+
+
+class ExperimentError(RuntimeError):
+    """An experiment directory is missing, of another kind, or was started with other options."""
+
+
+def read_experiment(out) -> dict | None:
+    path = Path(out) / EXPERIMENT_FILE
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ExperimentError(f"{path}: not a readable experiment file ({e})") from None
+
+
+def experiment_kind(path) -> str | None:
+    """'exp1', 'exp2' or None (not an experiment directory)."""
+    try:
+        meta = read_experiment(path)
+    except ExperimentError:
+        return None
+    return meta.get("experiment") if meta else None
+
+
+def open_experiment(out, kind: str, options: Mapping) -> dict:
+    """The experiment in `out`: created with these options, or the existing one if its options are
+    the same (resuming); raises ExperimentError if `out` holds another experiment or other options."""
+    out = Path(out)
+    meta = read_experiment(out)
+    if meta is None:
+        out.mkdir(parents=True, exist_ok=True)
+        meta = {"experiment": kind, "id": secrets.token_hex(3), "created_at": time.time(), "options": dict(options)}
+        tmp = out / f".{EXPERIMENT_FILE}.{os.getpid()}"
+        tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        os.replace(tmp, out / EXPERIMENT_FILE)
+        return meta
+    if meta.get("experiment") != kind:
+        raise ExperimentError(f"{out} holds experiment {meta.get('experiment')!r}, not {kind}; choose another --out")
+    old = meta.get("options", {})
+    diff = {k: (old.get(k), v) for k, v in options.items() if old.get(k) != v}
+    if diff:
+        what = ", ".join(f"{k} {a!r} (now {b!r})" for k, (a, b) in diff.items())
+        raise ExperimentError(f"{out} was started with other options: {what}; re-run with the same options "
+                              f"to continue it, or choose another --out")
+    return meta
