@@ -1,6 +1,6 @@
 """The device part of robot.toml, loaded with tomllib; unknown or bad keys are refused by name.
 
-    [servos]      port = "/dev/dyretDynamixel", baudrate = 1000000
+    [servos]      port = "/dev/dyretDynamixel", baudrate = 1000000, latency_timer_ms = 16
     [actuators]   port = "/dev/dyretActuatorBoard", baudrate = 57600
     [ahrs]        port = "/dev/dyretImu", baudrate = 115200, rate_hz = 100
     [mocap]       source = "natnet" | "qualisys" | "zenoh" | "none", server = "udp/HOST:PORT",
@@ -22,6 +22,7 @@ class ConfigError(ValueError):
 class ServoConfig:
     port: str = "/dev/dyretDynamixel"
     baudrate: int = 1_000_000
+    latency_timer_ms: float = 16.0  # the SDK's reply allowance: 2x this + 2 ms
 
 
 @dataclass
@@ -65,6 +66,8 @@ def _section(name: str, cls, table) -> object:
         if key not in known:
             raise ConfigError(f"unknown key {name}.{key}; known: {', '.join(known)}")
         expected = type(getattr(cls(), key))
+        if expected is float and isinstance(value, int) and not isinstance(value, bool):
+            value = table[key] = float(value)
         if not isinstance(value, expected) or isinstance(value, bool) != (expected is bool):
             raise ConfigError(f"{name}.{key} must be {expected.__name__}, got {value!r}")
     return cls(**table)

@@ -11,7 +11,7 @@ def probe_servos(cfg) -> dict:
     from .drivers.servo_bus import ServoBus, ServoBusError
     from .drivers import control_table as ct
 
-    bus = ServoBus(cfg.port, cfg.baudrate, retries=0)
+    bus = ServoBus(cfg.port, cfg.baudrate, retries=1, latency_timer_ms=cfg.latency_timer_ms)
     try:
         bus.open()
         found = bus.scan()

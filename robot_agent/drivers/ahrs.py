@@ -156,11 +156,20 @@ class Ahrs:
         return math.inf if self.latest_time is None else now - self.latest_time
 
     def measure_rate(self, duration_s: float = 0.5) -> float:
-        """Samples per second over `duration_s` (for the probe)."""
+        """The device's output rate (Hz) over about `duration_s`, timed by its own SampleTimeFine.
+
+        Using the device clock keeps the figure honest on a loaded host; falls back to the host
+        clock when the sample time is not in the output.
+        """
         self.read()
         t0 = time.monotonic()
-        n = 0
+        samples = []
         while time.monotonic() - t0 < duration_s:
-            n += len(self.read())
+            samples += self.read()
             time.sleep(0.002)
-        return n / duration_s
+        stamped = [s.sample_time_fine for s in samples if s.sample_time_fine is not None]
+        if len(stamped) >= 2:
+            span = ((stamped[-1] - stamped[0]) & 0xFFFFFFFF) / xbus.SAMPLE_TIME_FINE_HZ
+            if span > 0:
+                return (len(stamped) - 1) / span
+        return len(samples) / duration_s

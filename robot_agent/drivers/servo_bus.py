@@ -33,6 +33,25 @@ HARDWARE_ERROR_PERIOD_S = 0.1
 POSITION_MODE = 3
 
 
+SDK_LATENCY_TIMER_MS = 16  # what dynamixel-sdk assumes; its reply timeout is 2x this + 2 ms
+
+
+class _PortHandler(sdk.PortHandler):
+    """The SDK's PortHandler with the latency allowance as a parameter instead of a module constant.
+
+    The SDK waits (bytes x 10 / baud) + 2 x 16 + 2 ms for a reply. A lower figure suits a U2D2 with
+    latency_timer=1; a higher one keeps an emulated bus on a loaded machine from timing out.
+    """
+
+    def __init__(self, port_name: str, latency_timer_ms: float) -> None:
+        super().__init__(port_name)
+        self.latency_timer_ms = latency_timer_ms
+
+    def setPacketTimeout(self, packet_length):  # noqa: N802 - the SDK's name
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = self.tx_time_per_byte * packet_length + self.latency_timer_ms * 2.0 + 2.0
+
+
 class ServoBusError(RuntimeError):
     """A servo-bus failure; the text names the servo ids and what went wrong."""
 
@@ -96,7 +115,11 @@ class ServoBus:
     """The servos on one Dynamixel bus (default DyRET's ids 0..11 with their expected models)."""
 
     def __init__(self, port: str, baudrate: int = DEFAULT_BAUDRATE, ids: Iterable[int] = SERVO_IDS,
-                 models: Mapping[int, ct.ServoModel] | None = None, retries: int = 2) -> None:
+                 models: Mapping[int, ct.ServoModel] | None = None, retries: int = 2,
+                 latency_timer_ms: float = SDK_LATENCY_TIMER_MS) -> None:
+        if not 0 < latency_timer_ms <= 1000:
+            raise ValueError(f"latency_timer_ms {latency_timer_ms} must be in (0, 1000]")
+        self.latency_timer_ms = latency_timer_ms
         self.port_name = port
         self.baudrate = baudrate
         self.ids = list(ids)
@@ -114,7 +137,7 @@ class ServoBus:
     # --- connection ---------------------------------------------------------------------------
     def open(self) -> None:
         """Open the port by name at the bus baud rate; ServoPortLost if it cannot be opened."""
-        port = sdk.PortHandler(self.port_name)
+        port = _PortHandler(self.port_name, self.latency_timer_ms)
         try:
             ok = port.setBaudRate(self.baudrate)
         except (serial.SerialException, OSError, termios.error) as e:

@@ -181,10 +181,11 @@ class AhrsEmulator:
                 if not self.measuring:
                     next_sample = now
                     continue
-                if now >= next_sample:
+                if next_sample < now - 0.5:
+                    next_sample = now  # stalled for long (debugger, suspend): do not flood
+                # the device clocks samples out on its own: catch up after a late wake-up
+                while now >= next_sample:
                     self._send(xbus.MID_MTDATA2, xbus.encode_sample(self.sample(now)))
                     self.packet_counter = (self.packet_counter + 1) & 0xFFFF
                     self.sample_time_fine = (self.sample_time_fine + int(round(period * xbus.SAMPLE_TIME_FINE_HZ))) & 0xFFFFFFFF
                     next_sample += period
-                    if next_sample < now - period:
-                        next_sample = now + period

@@ -7,6 +7,8 @@ import time
 import dynamixel_sdk as sdk
 import pytest
 
+from .conftest import TEST_LATENCY_TIMER_MS
+
 from robot_agent.drivers import control_table as ct
 from robot_agent.drivers.servo_bus import (DYRET_PID, ServoBus, ServoBusError, ServoModelMismatch, ServoPortLost,
                                             ServoTimeout)
@@ -17,7 +19,7 @@ pytestmark = pytest.mark.timeout(60)
 @pytest.fixture
 def bus(emulators):
     emulators.inject("servos", "clear")
-    b = ServoBus(emulators.paths["servos"], retries=1)
+    b = ServoBus(emulators.paths["servos"], retries=1, latency_timer_ms=TEST_LATENCY_TIMER_MS)
     b.open()
     b.reboot()  # clear latched errors from earlier tests
     yield b
@@ -174,7 +176,7 @@ def test_bad_inputs_are_refused_clearly(bus):
 
 
 def test_model_mismatch_is_reported(emulators):
-    b = ServoBus(emulators.paths["servos"], models={0: ct.MX106_2})
+    b = ServoBus(emulators.paths["servos"], models={0: ct.MX106_2}, latency_timer_ms=TEST_LATENCY_TIMER_MS)
     b.open()
     try:
         with pytest.raises(ServoModelMismatch, match="id 0 is MX-64"):
@@ -184,7 +186,8 @@ def test_model_mismatch_is_reported(emulators):
 
 
 def test_missing_servo_is_named(emulators):
-    b = ServoBus(emulators.paths["servos"], ids=[0, 1, 12], models={12: ct.MX64_2}, retries=0)
+    b = ServoBus(emulators.paths["servos"], ids=[0, 1, 12], models={12: ct.MX64_2}, retries=0,
+                 latency_timer_ms=TEST_LATENCY_TIMER_MS)
     b.open()
     try:
         with pytest.raises(ServoTimeout, match=r"\[12\]") as e:

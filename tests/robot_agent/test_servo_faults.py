@@ -5,6 +5,8 @@ import time
 import dynamixel_sdk as sdk
 import pytest
 
+from .conftest import TEST_LATENCY_TIMER_MS
+
 from robot_agent.drivers import control_table as ct
 from robot_agent.drivers.servo_bus import ServoBus, ServoPortLost, ServoTimeout
 from robot_agent.emulators.servo_emulator import ServoBusEmulator
@@ -16,7 +18,7 @@ pytestmark = pytest.mark.timeout(60)
 @pytest.fixture
 def bus(emulators):
     emulators.inject("servos", "clear")
-    b = ServoBus(emulators.paths["servos"], retries=1)
+    b = ServoBus(emulators.paths["servos"], retries=1, latency_timer_ms=TEST_LATENCY_TIMER_MS)
     b.open()
     b.reboot()
     yield b
