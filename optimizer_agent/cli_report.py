@@ -1,7 +1,12 @@
-"""Figures and a summary for one or more runs: the Pareto front (speed vs stability) and the
-hypervolume against evaluations as PNG, and summary.md (also printed).
+"""Figures and a summary for runs, or a report across experiments.
 
-The files go to the first run's RUN_DIR/report/ unless --out is given.
+Run directories only: the Pareto front (speed vs stability) and the hypervolume against
+evaluations as PNG, and summary.md (also printed), in the first run's RUN_DIR/report/.
+
+With experiment directories (`dyret experiment exp1|exp2 --out DIR`): each experiment's analysis is
+brought up to date, then report.md and report.html (figures embedded) with the figures, the tables
+(Mann-Whitney U per parameter, the distance matrix) and the verdicts on H1 and H2 in plain words
+next to the paper's findings, in the first directory's report/.
 """
 
 from __future__ import annotations
@@ -11,23 +16,31 @@ import sys
 EXAMPLES = """examples:
   dyret report runs/a1                          # runs/a1/report/{pareto,hypervolume}.png, summary.md
   dyret report runs/a1 runs/b1 --out figures/   # two runs in one figure, each its colour
+  dyret report experiments/exp1 experiments/exp2 --out report/   # report.md, report.html: H1 and H2
 """
 
 
 def configure(parser) -> None:
-    parser.add_argument("run_dirs", metavar="RUN_DIR", nargs="+", help="run directories (hold run.sqlite)")
-    parser.add_argument("--out", metavar="DIR", default=None, help="output directory (default: first RUN_DIR/report)")
+    parser.add_argument("run_dirs", metavar="DIR", nargs="+",
+                        help="run directories (hold run.sqlite) or experiment directories (hold experiment.json)")
+    parser.add_argument("--out", metavar="DIR", default=None, help="output directory (default: first DIR/report)")
+    parser.add_argument("--no-reanalyse", action="store_true",
+                        help="use the experiments' stored analysis as it is (default: redo it first)")
 
 
 def run(args) -> int:
-    from .report import make_report
+    from .report import Report, make_any_report
     from .store import RunStoreError
 
     try:
-        rep = make_report(args.run_dirs, args.out)
+        rep = make_any_report(args.run_dirs, args.out, reanalyse=not args.no_reanalyse)
     except (RunStoreError, OSError, ValueError) as e:
         print(f"dyret report: {e}", file=sys.stderr)
         return 1
-    print(rep.summary)
-    print(f"wrote {rep.pareto_png}, {rep.hypervolume_png}, {rep.summary_md}", file=sys.stderr)
+    if isinstance(rep, Report):
+        print(rep.summary)
+        print(f"wrote {rep.pareto_png}, {rep.hypervolume_png}, {rep.summary_md}", file=sys.stderr)
+        return 0
+    print(rep.text)
+    print(f"wrote {rep.markdown}, {rep.html}", file=sys.stderr)
     return 0
