@@ -128,7 +128,10 @@ def request(session: zenoh.Session, key: str, message: messages.Message | None,
             err = messages.decode(messages.ErrorReply, r.err.payload)
             raise RemoteError(err.error, err.code)
         except messages.MessageError:
-            raise RemoteError(r.err.payload.to_bytes().decode(errors="replace"), "unknown") from None
+            text = r.err.payload.to_bytes().decode(errors="replace")
+            if text == "Timeout" and str(r.err.encoding).startswith("zenoh/string"):
+                break  # zenoh's own error reply when a queryable did not answer within the timeout
+            raise RemoteError(text, "unknown") from None
     raise TimeoutError(f"no reply on {key} within {timeout_s:.1f} s (is the agent running and reachable?)")
 
 
