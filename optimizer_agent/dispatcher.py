@@ -127,7 +127,7 @@ class Dispatcher:
         """Process events until `count` usable agents are known (or the timeout); return how many."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            self._drain(0.1, [], lambda job, res: None)
+            self._drain(0.1, {}, lambda job, res: None)
             if len(self.usable_agents()) >= count:
                 break
         return len(self.usable_agents())
@@ -147,6 +147,23 @@ class Dispatcher:
         inflight: dict[str, Job] = {}
         done: set[str] = set()
         returned: list[Job] = []
+
+        def finish(job: Job, result: m.EvaluationResult) -> None:
+            if job.eval_id in done:
+                self.counters["duplicate_results"] += 1
+                return
+            done.add(job.eval_id)
+            inflight.pop(job.eval_id, None)
+            agent = self.agents.get(job.agent_id)
+            if agent is not None and agent.job is job:
+                agent.job = None
+            # The agent is free: give it its next evaluation before we spend time committing this
+            # one, so agents never wait for the store. The result is committed before the caller's
+            # algorithm can use it, and acknowledged to the agent only once committed.
+            self._assign(pending, inflight, control)
+            on_result(job, result)
+            self._ack(job.agent_id, job.eval_id)
+
         while pending or inflight:
             if control.aborted.is_set():
                 for job in inflight.values():
@@ -159,25 +176,11 @@ class Dispatcher:
                     self._stop(job)
                     returned.append(job)
             self._assign(pending, inflight, control)
-            self._drain(0.05, list(inflight.values()),
-                        lambda job, res: self._finish(job, res, inflight, done, on_result),
-                        pending=pending, inflight=inflight)
+            self._drain(0.05, inflight, finish, pending=pending)
             self._check_timeouts(pending, inflight)
         return returned
 
-    def _finish(self, job, result, inflight, done, on_result) -> None:
-        if job.eval_id in done:
-            self.counters["duplicate_results"] += 1
-            return
-        on_result(job, result)  # the caller commits it before we let the agent forget it
-        done.add(job.eval_id)
-        inflight.pop(job.eval_id, None)
-        self._ack(job.agent_id, job.eval_id)
-        agent = self.agents.get(job.agent_id)
-        if agent is not None and agent.job is job:
-            agent.job = None
-
-    def _drain(self, timeout_s: float, inflight_jobs: list[Job], finish, pending=None, inflight=None) -> None:
+    def _drain(self, timeout_s: float, inflight: dict[str, Job], finish, pending=None) -> None:
         try:
             event = self._events.get(timeout=timeout_s)
         except queue.Empty:
@@ -191,7 +194,7 @@ class Dispatcher:
             elif kind == "state" and aid in self.agents:
                 self.agents[aid].state = payload.state
             elif kind == "update":
-                job = next((j for j in inflight_jobs if j.eval_id == payload.eval_id), None)
+                job = inflight.get(payload.eval_id)
                 if job is not None:
                     if isinstance(payload, m.EvaluationResult):
                         finish(job, payload)
@@ -319,12 +322,15 @@ class Dispatcher:
         job.agent_id = None
 
     def _ack(self, aid: str | None, eval_id: str) -> None:
+        """Tell the agent it may forget the result (fire and forget: an agent that misses it keeps
+        the result until its bounded cache drops it, which is harmless)."""
         if aid is None:
             return
         try:
-            request(self.session, keys.eval_result(aid, eval_id), m.ResultQuery(ack=True), m.ResultReply,
-                    self.query_timeout_s)
-        except (TimeoutError, RemoteError, m.MessageError):
+            self.session.get(keys.eval_result(aid, eval_id), lambda reply: None,
+                             payload=m.encode(m.ResultQuery(ack=True)), encoding=m.ENCODING_JSON,
+                             timeout=self.query_timeout_s)
+        except Exception:  # noqa: BLE001
             log.info("could not acknowledge %s on %s (it keeps the result; harmless)", eval_id, aid)
 
     def _check_timeouts(self, pending: list[Job], inflight: dict[str, Job]) -> None:

@@ -224,7 +224,6 @@ class EvolutionRun:
         return Job(request=req)
 
     def _on_result(self, job: Job, result: m.EvaluationResult) -> None:
-        traces = msgspec.to_builtins(result.traces) if result.traces is not None else None
         with self._lock:
             try:
                 self.store.record_result(
@@ -232,7 +231,7 @@ class EvolutionRun:
                     stability=result.stability, duration_s=result.duration_s, distance_m=result.distance_m,
                     reason=result.reason, agent_id=result.agent_id, agent_kind=result.agent_kind,
                     surface=result.surface, started_at=result.started_at, compute_s=result.compute_s,
-                    surface_parameters=result.surface_parameters, traces=traces)
+                    surface_parameters=result.surface_parameters, traces=result.traces)
             except RunStoreError as e:  # superseded by the operator meanwhile: keep nothing
                 self.on_message(f"result of {job.eval_id} not used: {e}")
                 return

@@ -129,7 +129,8 @@ def encode_traces(traces: Any) -> bytes | None:
         return None
     import msgspec
 
-    return zlib.compress(msgspec.msgpack.encode(traces, enc_hook=_enc_hook), 6)
+    # Level 1: float traces barely compress further at higher levels, which cost 2.5x the time.
+    return zlib.compress(msgspec.msgpack.encode(traces, enc_hook=_enc_hook), 1)
 
 
 def decode_traces(blob: bytes | None) -> Any:
