@@ -19,6 +19,16 @@ def read_for(ahrs, seconds):
     return out
 
 
+def read_some(ahrs, timeout_s=2.0):
+    """Read until at least one sample arrived (so a later counter gap is visible)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if ahrs.read():
+            return
+        time.sleep(0.005)
+    raise AssertionError("no AHRS sample within the timeout")
+
+
 @pytest.fixture
 def ahrs(emulators):
     emulators.inject("ahrs", "clear")
@@ -43,7 +53,7 @@ def test_configures_and_streams_at_100_hz(ahrs):
 
 
 def test_checksum_errors_and_garbage_are_counted_and_resynchronised(ahrs, emulators):
-    read_for(ahrs, 0.05)
+    read_some(ahrs)
     emulators.inject("ahrs", "corrupt", count=3)
     emulators.inject("ahrs", "garbage", n_bytes=100)
     samples = read_for(ahrs, 0.25)
@@ -53,14 +63,14 @@ def test_checksum_errors_and_garbage_are_counted_and_resynchronised(ahrs, emulat
 
 
 def test_dropped_packets_show_as_counter_gaps(ahrs, emulators):
-    read_for(ahrs, 0.05)
+    read_some(ahrs)
     emulators.inject("ahrs", "drop", count=4)
-    read_for(ahrs, 0.2)
+    read_for(ahrs, 0.25)
     assert ahrs.counters.counter_gaps == 1 and ahrs.counters.missed_packets == 4
 
 
 def test_silence_makes_the_sample_stale(ahrs, emulators):
-    read_for(ahrs, 0.05)
+    read_some(ahrs)
     emulators.inject("ahrs", "silence")
     read_for(ahrs, 0.15)
     assert ahrs.age_s() > 0.1
@@ -85,6 +95,7 @@ def test_emulator_streams_on_its_own_without_wakeup_ack(emulators):
     """After WakeUp with no WakeUpAck within 500 ms the MTi goes to Measurement by itself."""
     import serial
 
+    time.sleep(0.1)  # let the previous test's closing GoToConfig reach the device first
     emulators.inject("ahrs", "reset")
     with serial.Serial(emulators.paths["ahrs"], 115200, timeout=0.05) as ser:
         reader = xbus.FrameReader()
