@@ -129,8 +129,10 @@ def request(session: zenoh.Session, key: str, message: messages.Message | None,
             raise RemoteError(err.error, err.code)
         except messages.MessageError:
             text = r.err.payload.to_bytes().decode(errors="replace")
-            if text == "Timeout" and str(r.err.encoding).startswith("zenoh/string"):
-                break  # zenoh's own error reply when a queryable did not answer within the timeout
+            if text == "Timeout" and not str(r.err.encoding).startswith(messages.ENCODING_JSON):
+                # zenoh's own error reply (zenoh/string or zenoh/bytes) when a queryable did not
+                # answer within the timeout; agents' errors are JSON ErrorReply messages
+                break
             raise RemoteError(text, "unknown") from None
     raise TimeoutError(f"no reply on {key} within {timeout_s:.1f} s (is the agent running and reachable?)")
 
