@@ -13,9 +13,9 @@ One logging thread drains the queue into ViewerCore and flushes batches to rerun
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
+from collections import deque
 
 from common import keys
 from common import messages as m
@@ -26,7 +26,7 @@ from .sinks import SinkSpec, open_recording
 log = logging.getLogger("dyret.viewer")
 
 EVAL_UPDATES_ALL = f"{keys.PREFIX}/agents/*/eval/*"
-_SAMPLE, _LIVELINESS, _INFO = 0, 1, 2
+_LIVELINESS, _INFO = 1, 2
 
 
 class ViewerBridge:
@@ -57,7 +57,10 @@ class ViewerBridge:
             if blueprint:
                 recording.send_blueprint(default_blueprint(), make_active=True, make_default=True)
         self.core = ViewerCore(self.recording, decimate=decimate, on_message=on_message)
-        self._queue: queue.Queue = queue.Queue(maxsize=max(1, int(queue_size)))
+        # A deque's append/popleft are atomic and lock-free: the zenoh callbacks only append the
+        # sample object (conversions happen on the logging thread). Bounded by queue_size.
+        self._queue: deque = deque()
+        self._queue_size = max(1, int(queue_size))
         self._dropped = 0
         self._drop_lock = threading.Lock()
         self._flush_interval = float(flush_interval_s)
@@ -122,27 +125,35 @@ class ViewerBridge:
 
     @property
     def dropped(self) -> int:
+        """Samples dropped because the queue was full (the viewer fell behind)."""
         return self._dropped
+
+    @property
+    def queued(self) -> int:
+        """Samples received and not yet handled."""
+        return len(self._queue)
 
     def summary(self) -> dict:
         self.core.dropped = self._dropped
         s = self.core.summary()
-        s["queued"] = self._queue.qsize()
+        s["queued"] = len(self._queue)
         return s
 
     # --- zenoh callbacks: copy and enqueue, nothing else -----------------------------------
     def _enqueue(self, item) -> None:
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
+        if len(self._queue) >= self._queue_size:
             with self._drop_lock:
                 self._dropped += 1
+        else:
+            self._queue.append(item)
 
     def _on_sample(self, sample) -> None:
-        try:
-            self._enqueue((_SAMPLE, str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
-        except Exception:  # noqa: BLE001 - never raise into zenoh
-            pass
+        # hot path: no conversion here, the logging thread reads key, payload and encoding
+        if len(self._queue) >= self._queue_size:
+            with self._drop_lock:
+                self._dropped += 1
+        else:
+            self._queue.append(sample)
 
     def _on_liveliness(self, sample) -> None:
         try:
@@ -168,10 +179,11 @@ class ViewerBridge:
 
     # --- the logging thread ---------------------------------------------------------------
     def _process(self, item) -> None:
+        if type(item) is not tuple:  # a zenoh Sample
+            self.core.handle(str(item.key_expr), item.payload.to_bytes(), str(item.encoding))
+            return
         kind = item[0]
-        if kind == _SAMPLE:
-            self.core.handle(item[1], item[2], item[3])
-        elif kind == _LIVELINESS:
+        if kind == _LIVELINESS:
             agent_id = keys.agent_id_from_key(item[1])
             if agent_id is None or item[1].count("/") != 3:
                 return
@@ -197,24 +209,24 @@ class ViewerBridge:
 
     def _run(self) -> None:
         q = self._queue
+        popleft = q.popleft
         last_flush = last_stats = time.monotonic()
+        idle_sleep = min(0.001, self._flush_interval / 4)
         while True:
             stopping = self._stop.is_set()
+            n = 0
             try:
-                item = q.get(timeout=self._flush_interval / 2)
-            except queue.Empty:
-                item = None
-            if item is not None:
-                try:
-                    self._process(item)
-                    for _ in range(10_000):  # drain a burst without waiting
-                        self._process(q.get_nowait())
-                except queue.Empty:
-                    pass
-                except Exception:  # noqa: BLE001 - the logging thread never dies
-                    log.exception("viewer: error in the logging thread")
+                while n < 20_000:  # drain a burst, then see whether a flush is due
+                    item = popleft()
+                    n += 1
+                    try:
+                        self._process(item)
+                    except Exception:  # noqa: BLE001 - the logging thread never dies
+                        log.exception("viewer: error in the logging thread")
+            except IndexError:
+                pass
             now = time.monotonic()
-            if now - last_flush >= self._flush_interval or (stopping and item is None):
+            if now - last_flush >= self._flush_interval or (stopping and n == 0):
                 last_flush = now
                 try:
                     self.core.flush()
@@ -225,8 +237,10 @@ class ViewerBridge:
                         self.core.log_stats()
                 except Exception:  # noqa: BLE001
                     log.exception("viewer: error flushing to rerun")
-            if stopping and item is None and q.empty():
+            if stopping and n == 0 and not q:
                 break
+            if n == 0:
+                time.sleep(idle_sleep)
         try:
             self.core.flush()
             self._maybe_blueprint(force=True)

@@ -50,7 +50,6 @@ from . import robot3d
 log = logging.getLogger("dyret.viewer")
 
 JOINT_SIGNALS = ("position", "goal", "current", "temperature")
-IMU_SIGNALS = ("orientation", "euler", "rate_of_turn", "acceleration")
 HIGH_RATE_STREAMS = frozenset({"joints", "imu", "pose"})
 POSE_FRESH_S = 1.0  # use the AHRS for the body pose only if no valid mocap pose this recent
 _PREFIX = keys.PREFIX.split("/")
@@ -62,6 +61,25 @@ _TELEMETRY_TYPES = {
     "legs": m.LegTelemetry,
     "health": m.HealthTelemetry,
 }
+
+
+class _Index:
+    """Sender timestamps (and seconds into the evaluation) of a batch -> rerun index columns."""
+
+    __slots__ = ("wall", "eval_t")
+
+    def __init__(self, wall: np.ndarray, eval_t: np.ndarray | None):
+        self.wall, self.eval_t = wall, eval_t
+
+    def subset(self, sel) -> "_Index":
+        return _Index(self.wall[sel], None if self.eval_t is None else self.eval_t[sel])
+
+    def __iter__(self):
+        import rerun as rr
+
+        yield rr.TimeColumn("wall", timestamp=self.wall)
+        if self.eval_t is not None:
+            yield rr.TimeColumn("eval_time", duration=self.eval_t)
 
 
 class _Pending:
@@ -88,15 +106,18 @@ class _Agent:
         # their eval_time from these at flush, by timestamp, because zenoh delivers samples of
         # different keys on different threads (a state change may arrive after the first samples).
         self.evals: dict[str, list] = {}
-        self.femur_ext = np.zeros(4)
-        self.tibia_ext = np.zeros(4)
+        self.robot = f"{self.base}/robot"
+        self.extensions: list[float] = [0.0] * 8  # femur x4 then tibia x4 (mm), from LegTelemetry
+        self.standing_height = robot3d.standing_height_m(0.0, 0.0)
         self.last_pose_stamp = -1e18
         self.decimation: dict[str, int] = defaultdict(int)
         self.alive: bool | None = None
         self.info: m.AgentInfo | None = None
-        self.joint_entities = tuple(
-            (sig, tuple(f"{self.base}/joints/{j}/{sig}" for j in geo.JOINT_NAMES)) for sig in JOINT_SIGNALS)
 
+
+    def set_extensions(self, femur, tibia) -> None:
+        self.extensions = [float(v) for v in femur] + [float(v) for v in tibia]
+        self.standing_height = robot3d.standing_height_m(sum(femur) / 4, sum(tibia) / 4)
 
     def begin_eval(self, eval_id: str, start: float) -> None:
         iv = self.evals.get(eval_id)
@@ -168,46 +189,62 @@ class ViewerCore:
         self._emitters: dict[tuple, Callable] = {}
         self.layout_changed = False  # a new agent or run appeared since the last blueprint
         self._bad_log_at = 0.0
+        self._routes: dict[str, tuple] = {}
 
     # --- entry points ---------------------------------------------------------------------
     def handle(self, key: str, payload, encoding: str | None = None) -> bool:
         """Route and log one bus sample. Returns False (and counts it) if it was bad or unknown."""
         self.counts["received"] += 1
-        parts = key.split("/")
+        route = self._routes.get(key)
+        if route is None:
+            route = self._route(key)
+            if len(self._routes) > 20_000:
+                self._routes.clear()
+            self._routes[key] = route
+        kind, ident, extra = route
         try:
-            if parts[:2] != _PREFIX or len(parts) < 4:
-                return self._unknown(key)
-            if parts[2] == "agents":
-                agent_id = parts[3]
-                if len(parts) == 6 and parts[4] == "telemetry":
-                    return self._telemetry(agent_id, parts[5], key, payload, encoding)
-                if len(parts) == 5 and parts[4] == "state":
-                    msg = m.decode(m.AgentState, payload, encoding)
-                    self._state(self._agent(agent_id), msg)
-                    return self._done(key, msg)
-                if len(parts) == 6 and parts[4] == "eval" and parts[5] != "submit":
-                    return self._eval_update(agent_id, parts[5], key, payload, encoding)
-                return self._unknown(key)
-            if parts[2] == "runs" and len(parts) == 5:
-                run = parts[4]
-                if run == "status":
-                    msg = m.decode(m.RunStatus, payload, encoding)
-                    self._run_status(self._run(parts[3]), msg)
-                elif run == "evaluations":
-                    msg = m.decode(m.RunEvaluation, payload, encoding)
-                    self._run_evaluation(self._run(parts[3]), msg)
-                elif run == "front":
-                    msg = m.decode(m.RunFront, payload, encoding)
-                    self._run_front(self._run(parts[3]), msg)
-                else:
-                    return self._unknown(key)
+            if kind == "telemetry":
+                return self._telemetry(ident, extra, key, payload, encoding)
+            if kind == "state":
+                msg = m.decode(m.AgentState, payload, encoding)
+                self._state(self._agent(ident), msg)
                 return self._done(key, msg)
-            return self._unknown(key)
+            if kind == "eval":
+                return self._eval_update(ident, extra, key, payload, encoding)
+            if kind == "status":
+                msg = m.decode(m.RunStatus, payload, encoding)
+                self._run_status(self._run(ident), msg)
+            elif kind == "evaluations":
+                msg = m.decode(m.RunEvaluation, payload, encoding)
+                self._run_evaluation(self._run(ident), msg)
+            elif kind == "front":
+                msg = m.decode(m.RunFront, payload, encoding)
+                self._run_front(self._run(ident), msg)
+            else:
+                return self._unknown(key)
+            return self._done(key, msg)
         except m.MessageError as e:
             return self._bad(key, str(e))
         except Exception as e:  # noqa: BLE001 - a bad message must never stop the viewer
             log.exception("viewer: error handling %s", key)
             return self._bad(key, f"{type(e).__name__}: {e}")
+
+    @staticmethod
+    def _route(key: str) -> tuple:
+        """(kind, agent or run id, stream or eval id) of a key, ("unknown", ...) if not ours."""
+        parts = key.split("/")
+        if parts[:2] != _PREFIX or len(parts) < 4:
+            return ("unknown", None, None)
+        if parts[2] == "agents":
+            if len(parts) == 6 and parts[4] == "telemetry":
+                return ("telemetry", parts[3], parts[5])
+            if len(parts) == 5 and parts[4] == "state":
+                return ("state", parts[3], None)
+            if len(parts) == 6 and parts[4] == "eval" and parts[5] != "submit":
+                return ("eval", parts[3], parts[5])
+        elif parts[2] == "runs" and len(parts) == 5 and parts[4] in ("status", "evaluations", "front"):
+            return (parts[4], parts[3], None)
+        return ("unknown", None, None)
 
     def agent_liveliness(self, agent_id: str, alive: bool, stamp: float | None = None) -> None:
         """An agent's liveliness token appeared (alive) or went away."""
@@ -254,11 +291,8 @@ class ViewerCore:
                     groups = [(None, walls[inside], [p.rows[i] for i in inside], et[inside]),
                               (None, walls[outside], [p.rows[i] for i in outside], None)]
             for _, w, rows, et in groups:
-                idx = [rr.TimeColumn("wall", timestamp=w)]
-                if et is not None:
-                    idx.append(rr.TimeColumn("eval_time", duration=et))
                 try:
-                    emit(idx, rows)
+                    emit(_Index(w, et), rows)
                     self.counts["rows"] += len(rows)
                 except Exception:  # noqa: BLE001 - keep going with the other entities
                     log.exception("viewer: cannot send %s", gkey)
@@ -289,7 +323,10 @@ class ViewerCore:
     def _agent(self, agent_id: str) -> _Agent:
         a = self.agents.get(agent_id)
         if a is None:
-            keys.check_slug(agent_id, "agent id")
+            try:
+                keys.check_slug(agent_id, "agent id")
+            except ValueError as e:
+                raise m.MessageError(str(e)) from None
             a = self.agents[agent_id] = _Agent(agent_id)
             self.layout_changed = True
         return a
@@ -297,7 +334,10 @@ class ViewerCore:
     def _run(self, run_id: str) -> _Run:
         r = self.runs.get(run_id)
         if r is None:
-            keys.check_slug(run_id, "run id")
+            try:
+                keys.check_slug(run_id, "run id")
+            except ValueError as e:
+                raise m.MessageError(str(e)) from None
             r = self.runs[run_id] = _Run(run_id)
             self.layout_changed = True
         return r
@@ -344,7 +384,7 @@ class ViewerCore:
         p.wall.append(wall)
         p.rows.append(row)
 
-    # emitters: (index columns, rows) -> send_columns
+    # emitters: (index columns, rows) -> send_columns; the per-row work is vectorised here
     def _emit_scalars(self, entity: str):
         rr, rec = self.rr, self.rec
 
@@ -353,7 +393,7 @@ class ViewerCore:
         return emit
 
     def _emit_split(self, entities: tuple[str, ...]):
-        """Rows of N values -> N scalar entities (one per joint or actuator)."""
+        """Rows of N values -> N scalar entities (one per actuator)."""
         rr, rec = self.rr, self.rec
 
         def emit(idx, rows):
@@ -371,20 +411,56 @@ class ViewerCore:
                 translation=arr[:, :3], quaternion=arr[:, 3:7]))
         return emit
 
-    def _emit_legs(self, base: str):
+    def _emit_imu(self, base: str):
+        """Rows (q w-first 4, rate 3, acc 3) -> orientation (xyzw), euler (deg), rate, acceleration."""
         rr, rec = self.rr, self.rec
 
         def emit(idx, rows):
-            n = len(rows)
-            legs = np.asarray([r[0] for r in rows])  # (n, 4, 4, 3)
-            feet = legs[:, :, 3, :].reshape(n * 4, 3)
-            targets = np.asarray([r[1] for r in rows]).reshape(n * 4, 3)
-            rec.send_columns(f"{base}/legs", indexes=idx,
+            arr = np.asarray(rows, dtype=float)  # (n, 10)
+            q = arr[:, 0:4]
+            xyzw = q[:, [1, 2, 3, 0]]
+            for name, values in (("orientation", xyzw), ("euler", robot3d.euler_deg_batch(q)),
+                                 ("rate_of_turn", arr[:, 4:7]), ("acceleration", arr[:, 7:10])):
+                rec.send_columns(f"{base}/imu/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=values))
+        return emit
+
+    def _emit_pose(self, base: str):
+        """Rows (position 3, q w-first 4, valid) -> pose/position and, if valid, the body transform."""
+        rr, rec = self.rr, self.rec
+
+        def emit(idx, rows):
+            arr = np.asarray(rows, dtype=float)  # (n, 8)
+            rec.send_columns(f"{base}/pose/position", indexes=idx, columns=rr.Scalars.columns(scalars=arr[:, 0:3]))
+            valid = arr[:, 7] > 0.5
+            if valid.any():
+                sel = np.flatnonzero(valid)
+                vidx = idx.subset(sel) if not valid.all() else idx
+                rec.send_columns(f"{base}/robot", indexes=vidx, columns=rr.Transform3D.columns(
+                    translation=arr[sel, 0:3], quaternion=arr[sel][:, [4, 5, 6, 3]]))
+        return emit
+
+    def _emit_joints(self, base: str):
+        """Rows (position 12, goal 12, current 12, temperature 12, femur ext 4, tibia ext 4) -> one
+        scalar entity per joint and signal, plus the legs drawn by forward kinematics."""
+        rr, rec = self.rr, self.rec
+        entities = {sig: [f"{base}/joints/{j}/{sig}" for j in geo.JOINT_NAMES] for sig in JOINT_SIGNALS}
+
+        def emit(idx, rows):
+            arr = np.asarray(rows, dtype=float)  # (n, 56)
+            n = len(arr)
+            for k, sig in enumerate(JOINT_SIGNALS):
+                block = arr[:, 12 * k:12 * (k + 1)]
+                for j, entity in enumerate(entities[sig]):
+                    rec.send_columns(entity, indexes=idx, columns=rr.Scalars.columns(scalars=block[:, j]))
+            fe, ti = arr[:, 48:52], arr[:, 52:56]
+            legs = robot3d.leg_polylines_batch_m(arr[:, 0:12], fe, ti)  # (n, 4, 4, 3)
+            targets = robot3d.leg_polylines_batch_m(arr[:, 12:24], fe, ti)[:, :, 3, :]
+            rec.send_columns(f"{base}/robot/legs", indexes=idx,
                              columns=rr.LineStrips3D.columns(strips=list(legs.reshape(n * 4, 4, 3))).partition([4] * n))
-            rec.send_columns(f"{base}/feet", indexes=idx,
-                             columns=rr.Points3D.columns(positions=feet).partition([4] * n))
-            rec.send_columns(f"{base}/foot_targets", indexes=idx,
-                             columns=rr.Points3D.columns(positions=targets).partition([4] * n))
+            rec.send_columns(f"{base}/robot/feet", indexes=idx,
+                             columns=rr.Points3D.columns(positions=legs[:, :, 3, :].reshape(n * 4, 3)).partition([4] * n))
+            rec.send_columns(f"{base}/robot/foot_targets", indexes=idx,
+                             columns=rr.Points3D.columns(positions=targets.reshape(n * 4, 3)).partition([4] * n))
         return emit
 
     def _ensure_static(self, a: _Agent) -> None:
@@ -429,38 +505,25 @@ class ViewerCore:
         return self._done(key, msg)
 
     def _joints(self, a: _Agent, msg: m.JointTelemetry) -> None:
-        w = msg.stamp
-        for sig, entities in a.joint_entities:
-            self._queue("split", entities, a, w, getattr(msg, sig))
-        legs = robot3d.leg_polylines_m(msg.position, a.femur_ext, a.tibia_ext)
-        targets = robot3d.feet_m(msg.goal, a.femur_ext, a.tibia_ext)
-        self._queue("legs", f"{a.base}/robot", a, w, (legs, targets))
+        self._queue("joints", a.base, a, msg.stamp,
+                    msg.position + msg.goal + msg.current + msg.temperature + a.extensions)
 
     def _imu(self, a: _Agent, msg: m.ImuTelemetry) -> None:
-        base, w = a.base, msg.stamp
-        xyzw = robot3d.wxyz_to_xyzw(msg.quaternion)
-        for sig, row in (("orientation", xyzw), ("euler", robot3d.euler_deg(msg.quaternion)),
-                         ("rate_of_turn", msg.rate_of_turn), ("acceleration", msg.acceleration)):
-            self._queue("scalars", f"{base}/imu/{sig}", a, w, row)
+        w = msg.stamp
+        q = msg.quaternion
+        self._queue("imu", a.base, a, w, q + msg.rate_of_turn + msg.acceleration)
         if w - a.last_pose_stamp > POSE_FRESH_S:  # no motion capture: draw the AHRS orientation
-            h = robot3d.standing_height_m(float(a.femur_ext.mean()), float(a.tibia_ext.mean()))
-            self._body(a, w, [0.0, 0.0, h] + xyzw)
+            self._queue("transform", a.robot, a, w, [0.0, 0.0, a.standing_height, q[1], q[2], q[3], q[0]])
 
     def _pose(self, a: _Agent, msg: m.PoseTelemetry) -> None:
-        base, w = a.base, msg.stamp
-        self._queue("scalars", f"{base}/pose/position", a, w, msg.position)
         if msg.valid:
-            a.last_pose_stamp = w
-            self._body(a, w, list(msg.position) + robot3d.wxyz_to_xyzw(msg.quaternion))
+            a.last_pose_stamp = msg.stamp
         else:
             self.counts["invalid_pose"] += 1
-
-    def _body(self, a: _Agent, wall: float, row) -> None:
-        self._queue("transform", f"{a.base}/robot", a, wall, row)
+        self._queue("pose", a.base, a, msg.stamp, msg.position + msg.quaternion + [1.0 if msg.valid else 0.0])
 
     def _legs(self, a: _Agent, msg: m.LegTelemetry) -> None:
-        lengths = np.asarray(msg.lengths, dtype=float).reshape(4, 2)
-        a.femur_ext, a.tibia_ext = lengths[:, 0].copy(), lengths[:, 1].copy()
+        a.set_extensions(msg.lengths[0::2], msg.lengths[1::2])
         for sig, values in (("length", msg.lengths), ("status", msg.status)):
             entities = tuple(f"{a.base}/legs/{act}/{sig}" for act in geo.ACTUATOR_NAMES)
             self._queue("split", entities, a, msg.stamp, values)

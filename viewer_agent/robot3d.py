@@ -82,3 +82,38 @@ def foot_paths_m(parameters) -> list[np.ndarray]:
         pts = np.vstack([pts, pts[:1]]) / 1000.0 + HIPS_M[i]
         paths.append(pts)
     return paths
+
+
+def leg_polylines_batch_m(angles, femur_ext_mm, tibia_ext_mm) -> np.ndarray:
+    """leg_polylines_m for n samples at once: angles (n, 12), extensions (n, 4) -> (n, 4, 4, 3)."""
+    a = np.asarray(angles, dtype=float).reshape(-1, 4, 3)
+    n = a.shape[0]
+    t1, t2, t3 = a[..., 0], a[..., 1], a[..., 2]
+    lf = geo.FEMUR_MIN_MM + np.broadcast_to(np.asarray(femur_ext_mm, dtype=float), (n, 4))
+    lt = geo.TIBIA_MIN_MM + np.broadcast_to(np.asarray(tibia_ext_mm, dtype=float), (n, 4))
+    s1, c1 = np.sin(t1), np.cos(t1)
+    r1 = np.full((n, 4), geo.COXA_TO_FEMUR_MM)
+    r2 = r1 + lf * np.cos(t2)
+    y2 = -lf * np.sin(t2)
+    r3 = r2 + lt * np.cos(t2 + t3)
+    y3 = y2 - lt * np.sin(t2 + t3)
+    zero = np.zeros((n, 4))
+    pts = np.stack([
+        np.stack([zero, zero, zero], axis=-1),
+        np.stack([-r1 * s1, zero, -r1 * c1], axis=-1),
+        np.stack([-r2 * s1, y2, -r2 * c1], axis=-1),
+        np.stack([-r3 * s1, y3, -r3 * c1], axis=-1),
+    ], axis=2) / 1000.0  # (n, 4 legs, 4 points, 3)
+    return pts + HIPS_M[None, :, None, :]
+
+
+def euler_deg_batch(q_wxyz) -> np.ndarray:
+    """Roll, pitch, yaw (deg, ZYX) of n w-first quaternions (n, 4) -> (n, 3)."""
+    q = np.asarray(q_wxyz, dtype=float)
+    norm = np.linalg.norm(q, axis=1, keepdims=True)
+    q = q / np.where(norm > 0, norm, 1.0)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.degrees(np.stack([roll, pitch, yaw], axis=1))

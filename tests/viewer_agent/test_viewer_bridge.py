@@ -94,7 +94,7 @@ def test_overflow_drops_and_counts_without_slowing_the_publisher(two_peers, tmp_
     for i in range(n):
         a.imu(i)
     publish_s = time.perf_counter() - t0
-    wait_for(lambda: bridge.dropped + bridge._queue.qsize() + bridge.core.counts["received"] >= n,
+    wait_for(lambda: bridge.dropped + bridge.queued + bridge.core.counts["received"] >= n,
              what="all samples accounted for")
     gate.set()
     summary = bridge.close()

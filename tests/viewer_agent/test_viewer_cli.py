@@ -28,7 +28,7 @@ def agent_bus():
 def play_session(s):
     """A short session: one agent joins, walks one evaluation while publishing telemetry, a second
     agent comes and goes, the optimizer publishes an evaluation, a front and its status."""
-    a = FakeAgent(s, "sim-0").join()
+    a = FakeAgent(s, "sim-0", block=True).join()
     a.legs()
     a.state("posing", eval_id="e-1")
     a.progress("e-1", "posing", 0.0)
@@ -42,7 +42,7 @@ def play_session(s):
         if i < N_POSE:
             a.pose(i)
         if i == 10:
-            b = FakeAgent(s, "sim-1").join()
+            b = FakeAgent(s, "sim-1", block=True).join()
             b.state("idle")
         if i == 30:
             b.leave()

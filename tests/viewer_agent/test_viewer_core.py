@@ -111,6 +111,22 @@ def test_legs_follow_common_forward_kinematics():
             assert np.linalg.norm(lines[i, 1] - lines[i, 0]) * 1000 == pytest.approx(geo.COXA_TO_FEMUR_MM)
             assert np.linalg.norm(lines[i, 2] - lines[i, 1]) * 1000 == pytest.approx(geo.femur_mm(fe))
             assert np.linalg.norm(lines[i, 3] - lines[i, 2]) * 1000 == pytest.approx(geo.tibia_mm(ti))
+    # the batched version the core uses at flush agrees, per sample and per-leg extensions
+    angles = rng.uniform(-0.6, 0.6, (7, 12))
+    fe, ti = rng.uniform(0, 50, (7, 4)), rng.uniform(0, 100, (7, 4))
+    batch = robot3d.leg_polylines_batch_m(angles, fe, ti)
+    for k in range(7):
+        for i, leg in enumerate(geo.LEGS):
+            foot = (leg_fk(leg, angles[k, 3 * i:3 * i + 3], fe[k, i], ti[k, i]) + geo.HIP_POSITIONS_MM[leg]) / 1000.0
+            assert batch[k, i, 3] == pytest.approx(foot, abs=1e-9)
+
+
+def test_euler_batch_matches_scalar():
+    rng = np.random.default_rng(2)
+    q = rng.normal(size=(20, 4))
+    batch = robot3d.euler_deg_batch(q)
+    for k in range(20):
+        assert batch[k] == pytest.approx(robot3d.euler_deg(q[k]), abs=1e-9)
 
 
 def test_mocap_pose_drives_the_body_and_leg_lengths_the_legs(core_rrd):
