@@ -21,9 +21,11 @@ TARGET_HZ = 200.0
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ticks", type=int, default=2000)
+    parser.add_argument("--latency-timer-ms", type=float, default=16.0,
+                        help="the SDK's reply allowance (2x this + 2 ms); raise it on a loaded machine")
     args = parser.parse_args()
     with EmulatorProcess(devices=("servos",)) as emu:
-        bus = ServoBus(emu.paths["servos"])
+        bus = ServoBus(emu.paths["servos"], latency_timer_ms=args.latency_timer_ms)
         bus.open()
         bus.check_servos()
         bus.configure()

@@ -4,7 +4,7 @@ from robot_agent.emulators.launcher import EmulatorProcess
 
 # The reply allowance on the emulated bus: these machines are shared and often loaded, and a
 # busy-waiting SDK plus an emulator process can miss the SDK's default 34 ms window.
-TEST_LATENCY_TIMER_MS = 50.0
+TEST_LATENCY_TIMER_MS = 100.0
 
 
 @pytest.fixture(scope="module")

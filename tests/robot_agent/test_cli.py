@@ -23,7 +23,7 @@ def test_emulate_prints_endpoints_and_probe_finds_every_device(tmp_path):
         assert set(paths) == {"servos", "actuators", "ahrs", "mocap"}
         assert paths["mocap"].startswith("udp/127.0.0.1:")
         (tmp_path / "robot.toml").write_text(
-            f'[servos]\nport = "{paths["servos"]}"\nlatency_timer_ms = 50\n[actuators]\nport = "{paths["actuators"]}"\n'
+            f'[servos]\nport = "{paths["servos"]}"\nlatency_timer_ms = 100\n[actuators]\nport = "{paths["actuators"]}"\n'
             f'[ahrs]\nport = "{paths["ahrs"]}"\n[mocap]\nsource = "natnet"\nserver = "{paths["mocap"]}"\n'
             '[agent]\nid = "robot-1"\n')
         out = dyret("robot", "probe", "--config", str(tmp_path / "robot.toml"), "--json")

@@ -186,7 +186,7 @@ def test_model_mismatch_is_reported(emulators):
 
 
 def test_missing_servo_is_named(emulators):
-    b = ServoBus(emulators.paths["servos"], ids=[0, 1, 12], models={12: ct.MX64_2}, retries=0,
+    b = ServoBus(emulators.paths["servos"], ids=[0, 1, 12], models={12: ct.MX64_2}, retries=1,
                  latency_timer_ms=TEST_LATENCY_TIMER_MS)
     b.open()
     try:
