@@ -1,0 +1,10 @@
+import pytest
+
+from .procs import Procs
+
+
+@pytest.fixture()
+def procs(tmp_path):
+    group = Procs(tmp_path / "logs")
+    yield group
+    group.close()

@@ -1,0 +1,78 @@
+"""Real `dyret` processes for the fault and security tests: started with their output in files,
+always cleaned up (terminate, then kill) by the `procs` fixture's finalizer."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):
+    """Poll predicate() until it returns something truthy; fail the test with `what` otherwise."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval_s)
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+
+
+def port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+class Procs:
+    """The processes one test started; `close` stops every one of them, by its own pid."""
+
+    def __init__(self, log_dir: Path):
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.started: list[tuple[str, subprocess.Popen]] = []
+
+    def dyret(self, name: str, *args: str, cwd: Path | None = None) -> subprocess.Popen:
+        """Start `dyret ARGS` (this interpreter, this source tree); output goes to LOG_DIR/name.log."""
+        log = open(self.log_dir / f"{name}.log", "ab")
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1", "NO_COLOR": "1"}
+        p = subprocess.Popen([sys.executable, "-m", "common.cli", *args], cwd=cwd or ROOT, stdout=log,
+                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        log.close()
+        self.started.append((name, p))
+        return p
+
+    def log(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def router(self, name: str, port: int, *args: str, cwd: Path | None = None) -> subprocess.Popen:
+        """A `dyret router` process; returns once it accepts connections on 127.0.0.1:port."""
+        p = self.dyret(name, "router", *args, cwd=cwd)
+        wait_for(lambda: port_open(port) or p.poll() is not None, 20, f"router {name} on port {port}")
+        assert p.poll() is None, f"router {name} exited with {p.returncode}:\n{self.log(name)}"
+        return p
+
+    @staticmethod
+    def kill(p: subprocess.Popen, sig: int = signal.SIGKILL, timeout_s: float = 10) -> int:
+        if p.poll() is None:
+            p.send_signal(sig)
+        return p.wait(timeout_s)
+
+    def close(self) -> None:
+        for _, p in reversed(self.started):
+            if p.poll() is None:
+                p.terminate()
+        for _, p in reversed(self.started):
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
