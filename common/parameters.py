@@ -26,6 +26,8 @@ class Parameter:
     def check(self, value: float) -> float:
         """Return ``value`` as a float, or raise ParameterError naming this parameter and its range."""
         try:
+            if isinstance(value, (bool, str)):  # True is not 1.0 mm, and "5" is not a number here
+                raise TypeError
             v = float(value)
         except (TypeError, ValueError):
             raise ParameterError(
