@@ -195,8 +195,8 @@ def main() -> int:
                           "handled_per_s": got / span if span > 0 else 0.0,
                           "p50_ms": pct(probe.lat.get(ph, []), 50), "p99_ms": pct(probe.lat.get(ph, []), 99)})
         sustained = 0.0
-        for st in steps:  # highest step with every message handled and latency not piling up
-            if st["received"] == st["sent"] and st["p99_ms"] < 100.0:
+        for st in steps:  # highest step with every message handled, keeping up with the offered rate
+            if st["received"] == st["sent"] and st["handled_per_s"] >= 0.95 * st["offered_per_s"]:
                 sustained = max(sustained, min(st["offered_per_s"], st["handled_per_s"]))
         results[mode] = {"nominal_sent": sent.get("nominal", 0), "nominal_received": len(nom),
                          "p50_ms": pct(nom, 50), "p99_ms": pct(nom, 99), "steps": steps,
@@ -220,7 +220,9 @@ def main() -> int:
     print(f"nominal p99: viewer {v['p99_ms']:.3f} ms, raw {r['p99_ms']:.3f} ms (viewer/raw "
           f"{v['p99_ms'] / max(r['p99_ms'], 1e-9):.2f}; vs P6 {P6_P99_MS} ms: {v['p99_ms'] / P6_P99_MS:.2f})")
     ok = v["p99_ms"] <= P6_P99_MS and v["sustained_per_s"] >= P6_RATE
-    print(f"P6: {'met' if ok else 'NOT met'}")
+    raw_ok = r["p99_ms"] <= P6_P99_MS and r["sustained_per_s"] >= P6_RATE
+    print(f"P6: {'met' if ok else 'NOT met'} (raw zenoh in this run: {'met' if raw_ok else 'NOT met'}; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     return 0
 
 

@@ -63,6 +63,7 @@ class ViewerBridge:
         self._queue_size = max(1, int(queue_size))
         self._dropped = 0
         self._drop_lock = threading.Lock()
+        self._wake = threading.Event()  # set by a callback that finds the queue empty
         self._flush_interval = float(flush_interval_s)
         self._stats_interval = float(stats_interval_s)
         self._query_info = query_info
@@ -98,6 +99,7 @@ class ViewerBridge:
                 pass
         self._subscribers.clear()
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
         summary = self.summary()
@@ -141,19 +143,26 @@ class ViewerBridge:
 
     # --- zenoh callbacks: copy and enqueue, nothing else -----------------------------------
     def _enqueue(self, item) -> None:
-        if len(self._queue) >= self._queue_size:
+        n = len(self._queue)
+        if n >= self._queue_size:
             with self._drop_lock:
                 self._dropped += 1
         else:
             self._queue.append(item)
+            if n == 0:
+                self._wake.set()
 
     def _on_sample(self, sample) -> None:
-        # hot path: no conversion here, the logging thread reads key, payload and encoding
-        if len(self._queue) >= self._queue_size:
+        # hot path: no conversion here, the logging thread reads key, payload and encoding; the
+        # wake-up costs a lock only when the logging thread may be idle (queue was empty)
+        n = len(self._queue)
+        if n >= self._queue_size:
             with self._drop_lock:
                 self._dropped += 1
         else:
             self._queue.append(sample)
+            if n == 0:
+                self._wake.set()
 
     def _on_liveliness(self, sample) -> None:
         try:
@@ -211,7 +220,6 @@ class ViewerBridge:
         q = self._queue
         popleft = q.popleft
         last_flush = last_stats = time.monotonic()
-        idle_sleep = min(0.001, self._flush_interval / 4)
         while True:
             stopping = self._stop.is_set()
             n = 0
@@ -240,7 +248,9 @@ class ViewerBridge:
             if stopping and n == 0 and not q:
                 break
             if n == 0:
-                time.sleep(idle_sleep)
+                self._wake.clear()
+                if not q:
+                    self._wake.wait(self._flush_interval / 2)
         try:
             self.core.flush()
             self._maybe_blueprint(force=True)
