@@ -22,7 +22,8 @@ it with common.messages.decode and turns it into rerun data on entity paths that
     /viewer/{received,logged,dropped,bad,decimated}, /viewer/events          the viewer's own counters
 
 Timelines: `wall` (sender's timestamp), `eval_time` (seconds since the agent's current evaluation
-started, on agent data while one runs), `eval_index` and `generation` (on run data).
+started, on agent data while one runs, assigned by timestamp), `agent_time` (the telemetry's own `t`:
+simulated walk time for a simulation agent), `eval_index` and `generation` (on run data).
 
 The 2-D front view plots x = speed (m/min), y = -stability (2-D views point y down, so better
 individuals are up and to the right); labels carry the raw values.
@@ -64,20 +65,23 @@ _TELEMETRY_TYPES = {
 
 
 class _Index:
-    """Sender timestamps (and seconds into the evaluation) of a batch -> rerun index columns."""
+    """Times of a batch -> rerun index columns: sender timestamps, seconds into the evaluation
+    (if in one), and the agent's own clock (`t` of the telemetry: simulated walk time for a
+    simulation agent, which runs faster than the wall clock)."""
 
-    __slots__ = ("wall", "eval_t")
+    __slots__ = ("wall", "eval_t", "agent_t")
 
-    def __init__(self, wall: np.ndarray, eval_t: np.ndarray | None):
-        self.wall, self.eval_t = wall, eval_t
+    def __init__(self, wall: np.ndarray, eval_t: np.ndarray | None, agent_t: np.ndarray):
+        self.wall, self.eval_t, self.agent_t = wall, eval_t, agent_t
 
     def subset(self, sel) -> "_Index":
-        return _Index(self.wall[sel], None if self.eval_t is None else self.eval_t[sel])
+        return _Index(self.wall[sel], None if self.eval_t is None else self.eval_t[sel], self.agent_t[sel])
 
     def __iter__(self):
         import rerun as rr
 
         yield rr.TimeColumn("wall", timestamp=self.wall)
+        yield rr.TimeColumn("agent_time", duration=self.agent_t)
         if self.eval_t is not None:
             yield rr.TimeColumn("eval_time", duration=self.eval_t)
 
@@ -85,10 +89,11 @@ class _Index:
 class _Pending:
     """Rows waiting for one send_columns call: times and values."""
 
-    __slots__ = ("wall", "rows", "agent")
+    __slots__ = ("wall", "t", "rows", "agent")
 
     def __init__(self, agent):
         self.wall: list[float] = []
+        self.t: list[float] = []
         self.rows: list = []
         self.agent = agent
 
@@ -280,19 +285,20 @@ class ViewerCore:
             if not p.rows:
                 continue
             walls = np.asarray(p.wall, dtype=float)
+            ts = np.asarray(p.t, dtype=float)
             emit = self._emitters[gkey]
-            groups = [(None, walls, p.rows, None)]
+            groups = [(_Index(walls, None, ts), p.rows)]
             if p.agent is not None and p.agent.evals:
                 mask, et = p.agent.eval_times(walls)
                 if mask.all():
-                    groups = [(None, walls, p.rows, et)]
+                    groups = [(_Index(walls, et, ts), p.rows)]
                 elif mask.any():
                     inside, outside = np.flatnonzero(mask), np.flatnonzero(~mask)
-                    groups = [(None, walls[inside], [p.rows[i] for i in inside], et[inside]),
-                              (None, walls[outside], [p.rows[i] for i in outside], None)]
-            for _, w, rows, et in groups:
+                    groups = [(_Index(walls[inside], et[inside], ts[inside]), [p.rows[i] for i in inside]),
+                              (_Index(walls[outside], None, ts[outside]), [p.rows[i] for i in outside])]
+            for idx, rows in groups:
                 try:
-                    emit(_Index(w, et), rows)
+                    emit(idx, rows)
                     self.counts["rows"] += len(rows)
                 except Exception:  # noqa: BLE001 - keep going with the other entities
                     log.exception("viewer: cannot send %s", gkey)
@@ -374,7 +380,7 @@ class ViewerCore:
                     rec.set_time(name, sequence=int(value))
         rec.log(entity, archetype, static=static)
 
-    def _queue(self, kind: str, entity, a: _Agent | None, wall: float, row) -> None:
+    def _queue(self, kind: str, entity, a: _Agent | None, wall: float, t: float, row) -> None:
         gkey = (kind, entity)
         p = self._pending.get(gkey)
         if p is None:
@@ -382,6 +388,7 @@ class ViewerCore:
             if gkey not in self._emitters:
                 self._emitters[gkey] = getattr(self, f"_emit_{kind}")(entity)
         p.wall.append(wall)
+        p.t.append(t)
         p.rows.append(row)
 
     # emitters: (index columns, rows) -> send_columns; the per-row work is vectorised here
@@ -505,28 +512,28 @@ class ViewerCore:
         return self._done(key, msg)
 
     def _joints(self, a: _Agent, msg: m.JointTelemetry) -> None:
-        self._queue("joints", a.base, a, msg.stamp,
+        self._queue("joints", a.base, a, msg.stamp, msg.t,
                     msg.position + msg.goal + msg.current + msg.temperature + a.extensions)
 
     def _imu(self, a: _Agent, msg: m.ImuTelemetry) -> None:
         w = msg.stamp
         q = msg.quaternion
-        self._queue("imu", a.base, a, w, q + msg.rate_of_turn + msg.acceleration)
+        self._queue("imu", a.base, a, w, msg.t, q + msg.rate_of_turn + msg.acceleration)
         if w - a.last_pose_stamp > POSE_FRESH_S:  # no motion capture: draw the AHRS orientation
-            self._queue("transform", a.robot, a, w, [0.0, 0.0, a.standing_height, q[1], q[2], q[3], q[0]])
+            self._queue("transform", a.robot, a, w, msg.t, [0.0, 0.0, a.standing_height, q[1], q[2], q[3], q[0]])
 
     def _pose(self, a: _Agent, msg: m.PoseTelemetry) -> None:
         if msg.valid:
             a.last_pose_stamp = msg.stamp
         else:
             self.counts["invalid_pose"] += 1
-        self._queue("pose", a.base, a, msg.stamp, msg.position + msg.quaternion + [1.0 if msg.valid else 0.0])
+        self._queue("pose", a.base, a, msg.stamp, msg.t, msg.position + msg.quaternion + [1.0 if msg.valid else 0.0])
 
     def _legs(self, a: _Agent, msg: m.LegTelemetry) -> None:
         a.set_extensions(msg.lengths[0::2], msg.lengths[1::2])
         for sig, values in (("length", msg.lengths), ("status", msg.status)):
             entities = tuple(f"{a.base}/legs/{act}/{sig}" for act in geo.ACTUATOR_NAMES)
-            self._queue("split", entities, a, msg.stamp, values)
+            self._queue("split", entities, a, msg.stamp, msg.t, values)
 
     def _health(self, a: _Agent, msg: m.HealthTelemetry) -> None:
         w = msg.stamp

@@ -81,6 +81,8 @@ def test_telemetry_entities_rows_and_values(core_rrd):
     pos = column_values(chunks, f"/agents/{A}/joints/FR_femur/position", "Scalars:scalars")
     idx = geo.JOINT_NAMES.index("FR_femur")
     assert [v[0] for _, v in pos] == pytest.approx([0.01 * i + 0.001 * idx for i in range(20)])
+    at = column_values(chunks, f"/agents/{A}/joints/FR_femur/position", "Scalars:scalars", timeline="agent_time")
+    assert [t.total_seconds() for t, _ in at] == pytest.approx([i * 0.02 for i in range(20)], abs=1e-6)
     temp = column_values(chunks, f"/agents/{A}/joints/BL_tibia/temperature", "Scalars:scalars")
     assert temp[0][1] == [40.0 + 11]
     # quaternions go to rerun as xyzw; euler in degrees
