@@ -31,7 +31,8 @@ def configure(parser) -> None:
     from common.bus import add_bus_arguments
 
     sub = parser.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
-    e1 = sub.add_parser("exp1", help="evolutionary runs on A and B, and their analysis (H1)",
+    fmt = dict(formatter_class=parser.formatter_class, epilog=EXAMPLES)
+    e1 = sub.add_parser("exp1", **fmt, help="evolutionary runs on A and B, and their analysis (H1)",
                         description="Experiment 1: evolutionary runs on surfaces A and B, alternating; "
                         "analysis into OUT/analysis/.")
     e1.add_argument("--runs-per-surface", type=int, default=5, help="runs on each surface")
@@ -44,7 +45,7 @@ def configure(parser) -> None:
     _common(e1)
     add_bus_arguments(e1)
 
-    e2 = sub.add_parser("exp2", help="re-evaluate Pareto individuals on A-D, and the analysis (H2)",
+    e2 = sub.add_parser("exp2", **fmt, help="re-evaluate Pareto individuals on A-D, and the analysis (H2)",
                         description="Experiment 2: random Pareto individuals of an Experiment 1, each "
                         "evaluated --repeats times on every surface; analysis into OUT/analysis/.")
     e2.add_argument("--from", dest="source", required=True, metavar="EXP1_DIR", help="the Experiment 1 directory")
