@@ -1,6 +1,6 @@
 """The device part of robot.toml, loaded with tomllib; unknown or bad keys are refused by name.
 
-    [servos]      port = "/dev/dyretDynamixel", baudrate = 1000000, latency_timer_ms = 16
+    [servos]      port = "/dev/dyretDynamixel", baudrate = 1000000, latency_timer_ms = 16, ids = [0, ..., 11]
     [actuators]   port = "/dev/dyretActuatorBoard", baudrate = 57600
     [ahrs]        port = "/dev/dyretImu", baudrate = 115200, rate_hz = 100
     [mocap]       source = "natnet" | "qualisys" | "zenoh" | "none", server = "udp/HOST:PORT",
@@ -23,6 +23,7 @@ class ServoConfig:
     port: str = "/dev/dyretDynamixel"
     baudrate: int = 1_000_000
     latency_timer_ms: float = 16.0  # the SDK's reply allowance: 2x this + 2 ms
+    ids: list = field(default_factory=lambda: list(range(12)))  # servo-id order: 3 * leg + joint
 
 
 @dataclass

@@ -1,0 +1,195 @@
+"""The whole of robot.toml for the robot agent: devices (robot_agent.config) plus the agent's tables.
+
+    [agent]     id, surface, can_self_reset
+    [control]   rate_hz, pose_speed_rad_s, length_tolerance_mm, reconfigure_timeout_s, ...
+    [pid]       coxa_p, femur_p, tibia_p (e-Manual units; the original 8.0 / 6.6 / 6.6), d
+    [limits]    default_rad (goal clamp of every joint) and [limits.joints] NAME = [lo, hi] rad
+    [safety]    the thresholds of robot.md's safety table
+    [servos] [actuators] [ahrs] [mocap]  devices, see robot_agent.config
+
+Unknown tables or keys and values of the wrong type or out of range are refused with a
+ConfigError that names the key (`safety.cooldown_above_c must be ...`), before anything moves.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+
+from common import geometry as geo
+from common import keys
+
+from .config import DEVICE_TABLES, ConfigError, DeviceConfig, device_config_from_dict
+
+
+@dataclass
+class AgentSection:
+    id: str = "dyret-robot"
+    surface: str = ""  # "" = not told; the optimizer then ignores surfaces for this agent
+    can_self_reset: bool = False  # true only for the emulated robot (teleported back to the start)
+
+
+@dataclass
+class ControlSection:
+    rate_hz: float = 50.0  # gait tick (method.md: 50 Hz)
+    pose_speed_rad_s: float = 1.0  # slew limit of pose moves outside walking
+    start_pose_speed_scale: float = 1.0  # scales the IncPoseAdjuster steps (1 = the original's)
+    length_tolerance_mm: float = 1.0  # every actuator within this of its target = reconfigured
+    reconfigure_timeout_s: float = 120.0  # the original allowed 90 s at ~1 mm/s
+    ready_timeout_s: float = 600.0  # waiting for the operator's `ready`
+    settle_s: float = 0.5  # standing still in the start pose before the walk
+    hardware_error_period_s: float = 0.1
+
+
+@dataclass
+class PidSection:
+    coxa_p: float = 8.0
+    femur_p: float = 6.6
+    tibia_p: float = 6.6
+    d: float = 0.0  # the original's D 0.05 truncates to raw 0
+
+
+@dataclass
+class SafetySection:
+    cooldown_above_c: float = 60.0  # any servo above: cooldown (torque off)
+    resume_below_c: float = 50.0  # every servo below: cooldown over
+    reject_above_c: float = 70.0  # an evaluation requested above this is rejected
+    voltage_min_v: float = 11.1
+    voltage_max_v: float = 14.8
+    failed_reads: int = 5  # consecutive failed servo reads -> fault
+    mocap_stale_s: float = 0.2  # pose older than this during an evaluation -> invalid
+    fall_tilt_deg: float = 60.0  # body tilt beyond this -> fallen
+    gait_watchdog_s: float = 1.0  # default watchdog of a manual gait command
+    actuator_stale_s: float = 1.0  # no actuator-board state this long during reconfiguring -> fault
+    ahrs_stale_s: float = 0.5  # no AHRS sample this long while walking -> evaluation invalid
+
+
+@dataclass
+class LimitsSection:
+    default_rad: float = float(geo.JOINT_LIMIT_RAD)
+    joints: dict = field(default_factory=dict)  # joint name -> [lo, hi] rad
+
+
+@dataclass
+class AgentConfig:
+    agent: AgentSection = field(default_factory=AgentSection)
+    control: ControlSection = field(default_factory=ControlSection)
+    pid: PidSection = field(default_factory=PidSection)
+    safety: SafetySection = field(default_factory=SafetySection)
+    limits: LimitsSection = field(default_factory=LimitsSection)
+    devices: DeviceConfig = field(default_factory=DeviceConfig)
+
+    def joint_limits(self) -> list[tuple[float, float]]:
+        """(lo, hi) rad per servo, servo-id order."""
+        d = self.limits.default_rad
+        return [tuple(self.limits.joints.get(name, (-d, d))) for name in geo.JOINT_NAMES]
+
+
+AGENT_TABLES = {"agent": AgentSection, "control": ControlSection, "pid": PidSection,
+                "safety": SafetySection, "limits": LimitsSection}
+
+
+def _typed(name: str, key: str, value, expected: type):
+    if expected is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, expected) or isinstance(value, bool) != (expected is bool):
+        raise ConfigError(f"{name}.{key} must be {expected.__name__}, got {value!r}")
+    if expected is float and not math.isfinite(value):
+        raise ConfigError(f"{name}.{key} must be finite, got {value!r}")
+    return value
+
+
+def _section(name: str, cls, table):
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{name}] must be a table")
+    known = {f.name for f in fields(cls)}
+    default = cls()
+    out = {}
+    for key, value in table.items():
+        if key not in known:
+            raise ConfigError(f"unknown key {name}.{key}; known: {', '.join(sorted(known))}")
+        expected = type(getattr(default, key))
+        out[key] = value if expected is dict else _typed(name, key, value, expected)
+    return cls(**out)
+
+
+def _positive(cfg: AgentConfig, *names: str) -> None:
+    for dotted in names:
+        sec, key = dotted.split(".")
+        if not getattr(getattr(cfg, sec), key) > 0:
+            raise ConfigError(f"{dotted} must be > 0, got {getattr(getattr(cfg, sec), key)!r}")
+
+
+def _check(cfg: AgentConfig) -> AgentConfig:
+    try:
+        keys.check_slug(cfg.agent.id, "agent id")
+    except ValueError as e:
+        raise ConfigError(f"agent.id: {e}") from None
+    _positive(cfg, "control.rate_hz", "control.pose_speed_rad_s", "control.start_pose_speed_scale",
+              "control.length_tolerance_mm", "control.reconfigure_timeout_s", "control.ready_timeout_s",
+              "control.hardware_error_period_s", "pid.coxa_p", "pid.femur_p", "pid.tibia_p",
+              "safety.failed_reads", "safety.mocap_stale_s", "safety.fall_tilt_deg", "safety.gait_watchdog_s",
+              "safety.actuator_stale_s", "safety.ahrs_stale_s", "limits.default_rad")
+    if cfg.control.rate_hz > 1000:
+        raise ConfigError(f"control.rate_hz {cfg.control.rate_hz} is above 1000 Hz")
+    if cfg.control.settle_s < 0:
+        raise ConfigError("control.settle_s must be >= 0")
+    s = cfg.safety
+    if not s.resume_below_c < s.cooldown_above_c <= s.reject_above_c:
+        raise ConfigError(f"safety: need resume_below_c < cooldown_above_c <= reject_above_c, got "
+                          f"{s.resume_below_c}, {s.cooldown_above_c}, {s.reject_above_c}")
+    if not 0 < s.voltage_min_v < s.voltage_max_v:
+        raise ConfigError(f"safety: need 0 < voltage_min_v < voltage_max_v, got {s.voltage_min_v}, {s.voltage_max_v}")
+    if cfg.limits.default_rad > math.pi:
+        raise ConfigError(f"limits.default_rad {cfg.limits.default_rad} is beyond pi")
+    for name, value in cfg.limits.joints.items():
+        if name not in geo.JOINT_NAMES:
+            raise ConfigError(f"unknown key limits.joints.{name}; joints: {', '.join(geo.JOINT_NAMES)}")
+        ok = (isinstance(value, list) and len(value) == 2
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+              and -math.pi <= value[0] < value[1] <= math.pi)
+        if not ok:
+            raise ConfigError(f"limits.joints.{name} must be [lo, hi] rad with -pi <= lo < hi <= pi, got {value!r}")
+        cfg.limits.joints[name] = (float(value[0]), float(value[1]))
+    ids = cfg.devices.servos.ids
+    if sorted(ids) != sorted(set(ids)) or len(ids) != 12 or not all(isinstance(i, int) and 0 <= i <= 252 for i in ids):
+        raise ConfigError(f"servos.ids must be 12 distinct ids 0..252 (servo-id order), got {ids!r}")
+    return cfg
+
+
+def config_from_dict(data: dict) -> AgentConfig:
+    """An AgentConfig from parsed TOML; ConfigError names the first bad key."""
+    unknown = set(data) - set(AGENT_TABLES) - set(DEVICE_TABLES)
+    if unknown:
+        raise ConfigError(f"unknown table [{sorted(unknown)[0]}]; known: "
+                          f"{', '.join(sorted(set(AGENT_TABLES) | set(DEVICE_TABLES)))}")
+    sections = {name: _section(name, cls, data[name]) for name, cls in AGENT_TABLES.items() if name in data}
+    devices = device_config_from_dict({k: v for k, v in data.items() if k in DEVICE_TABLES})
+    return _check(AgentConfig(**sections, devices=devices))
+
+
+def load_agent_config(path: str | None) -> AgentConfig:
+    """robot.toml at `path` (None = every default)."""
+    if path is None:
+        return _check(AgentConfig())
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except OSError as e:
+        raise ConfigError(f"cannot read {path}: {e}") from e
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path} is not valid TOML: {e}") from e
+    return config_from_dict(data)
+
+
+def with_endpoints(cfg: AgentConfig, endpoints: dict[str, str]) -> AgentConfig:
+    """The same configuration pointed at emulated devices ({"servos": PATH, ..., "mocap": udp/H:P})."""
+    d = cfg.devices
+    devices = DeviceConfig(
+        servos=replace(d.servos, port=endpoints["servos"]),
+        actuators=replace(d.actuators, port=endpoints["actuators"]),
+        ahrs=replace(d.ahrs, port=endpoints["ahrs"]),
+        mocap=replace(d.mocap, source="natnet", server=endpoints["mocap"]),
+    )
+    return replace(cfg, devices=devices)

@@ -1,0 +1,315 @@
+"""RobotCore: the robot agent's logic behind common.evaluator_edge.EvaluatorCore (no bus here).
+
+It owns the control loop (and through it the devices) and the safety supervisor. The edge calls
+`check_request` and `evaluate` for evaluations and `command` for cmd/*; every payload is decoded
+with common.messages.decode first and nothing moves on bad input (the reply says why).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Callable
+
+from common import messages as m
+from common.gait import gait_for
+from common.parameters import PARAMETER_SPACE_ID, ParameterError, describe
+
+from .agent_config import AgentConfig
+from .control_loop import ControlLoop
+from .devices import Devices, close_devices
+from .evaluation import Evaluation, PlanError, gait_cycle_check, walk_plan
+from .motion import LiveGait
+from .safety import Supervisor
+
+log = logging.getLogger(__name__)
+SOFTWARE_VERSION = "dyret-robot/0.1"
+_SIMPLE = ("stop", "estop", "reset", "reboot", "ready")
+_TYPES = {"gait": m.GaitCommand, "morphology": m.MorphologyCommand, "torque": m.TorqueCommand}
+
+
+class RobotCore:
+    """EvaluatorCore of the robot. self_reset: how the agent puts the robot back at the start by
+    itself (the emulated robot in hardware-in-the-loop); None = wait for the operator's `ready`."""
+
+    kind = "robot"
+
+    def __init__(self, cfg: AgentConfig, devices: Devices, *, self_reset: Callable[[], None] | None = None,
+                 agent_id: str | None = None) -> None:
+        self.cfg = cfg
+        self.agent_id = agent_id or cfg.agent.id
+        self.devices = devices
+        self.self_reset = self_reset if cfg.agent.can_self_reset else None
+        self.sup = Supervisor(cfg.safety, list(cfg.devices.servos.ids))
+        self.loop = ControlLoop(devices, cfg, self.sup)
+        self.loop.state_hint = lambda sev: sev[0] if sev else self._activity
+        self._lock = threading.Lock()
+        self._activity, self._detail = "idle", ""
+        self._busy = False
+        self._plans: dict[str, object] = {}
+        self._ready = threading.Event()
+        self._state_changed: Callable[[str, str], None] | None = None
+        self._last_state = None
+        self._closed = False
+
+    def start(self, torque: bool = True, timeout_s: float = 5.0) -> "RobotCore":
+        """Start the loop, wait for the first servo state, switch torque on holding where it is."""
+        self.loop.start()
+        if not self.loop.have_state.wait(timeout_s):
+            log.warning("no servo state within %s s; torque stays off", timeout_s)
+            return self
+        if torque:
+            self.loop.set_torque(True)
+        return self
+
+    # --- EvaluatorCore ----------------------------------------------------------------------------
+    def info(self) -> m.AgentInfo:
+        return m.AgentInfo(sender=self.agent_id, agent_id=self.agent_id, kind="robot",
+                           surface=self.cfg.agent.surface or None, parameter_space=PARAMETER_SPACE_ID,
+                           parameters=describe(), limits=m.EvaluationLimits(),
+                           can_self_reset=self.self_reset is not None, software_version=SOFTWARE_VERSION)
+
+    def state(self) -> tuple[str, str]:
+        sev = self.sup.severity()
+        if sev:
+            out = sev
+        else:
+            with self._lock:
+                out = (self._activity, self._detail)
+        self._notify(out)
+        return out
+
+    def _notify(self, st) -> None:
+        if st != self._last_state:
+            self._last_state = st
+            if self._state_changed:
+                self._state_changed(*st)
+
+    def _set_activity(self, activity: str, detail: str = "") -> None:
+        with self._lock:
+            self._activity, self._detail = activity, detail
+        self.state()
+
+    def check_request(self, request: m.EvaluationRequest) -> str | None:
+        if request.surface is not None and self.cfg.agent.surface and request.surface != self.cfg.agent.surface:
+            return f"wrong surface: the robot is on surface {self.cfg.agent.surface!r}, the request asks for {request.surface!r}"
+        hot = max(range(12), key=lambda i: self.loop.temperatures[i])
+        t = self.loop.temperatures[hot]
+        if t > self.cfg.safety.reject_above_c:
+            return (f"servo {self.cfg.devices.servos.ids[hot]} at {t:.0f} C is above {self.cfg.safety.reject_above_c:g} C: "
+                    f"evaluations are rejected until it has cooled")
+        sev = self.sup.severity()
+        if sev:
+            name, detail = sev
+            if name == "cooldown":
+                return f"cooling down: {detail}"
+            return f"{name}: {detail}"
+        if not self.loop.have_state.is_set():
+            return "fault: no servo state yet"
+        if not self.loop.torque_on:
+            return "torque is off; send cmd/torque {enabled: true}"
+        with self._lock:
+            if self._busy:
+                return "busy with a manual gait or another evaluation; send cmd/stop"
+        try:
+            gait = gait_for(request.parameters)
+            plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.joint_limits())
+        except (ParameterError, PlanError) as e:
+            return f"rejected before moving: {e}"
+        with self._lock:
+            self._plans = {request.eval_id: (gait, plan)}
+        return None
+
+    def evaluate(self, request: m.EvaluationRequest, progress, should_abort) -> m.EvaluationResult:
+        started = time.time()
+        with self._lock:
+            self._busy = True
+            cached = self._plans.pop(request.eval_id, None)
+        try:
+            if cached is None:
+                gait = gait_for(request.parameters)
+                plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.joint_limits())
+            else:
+                gait, plan = cached
+
+            def phase(name: str, elapsed: float, distance: float) -> None:
+                if name != self._activity:
+                    self._set_activity(name, f"eval {request.eval_id}")
+                progress(name, elapsed, distance)
+
+            ev = Evaluation(self.loop, gait, plan, distance_m=request.limits.distance_m, phase=phase,
+                            should_abort=should_abort, wait_ready=self._wait_ready, self_reset=self.self_reset)
+            out = ev.run()
+            status, speed, stab, dist, dur, reason = ev.score(out)
+            traces = out.recorder.traces() if out.recorder is not None else None
+        except (ParameterError, PlanError) as e:
+            status, speed, stab, dist, dur, reason, traces = "invalid", 0.0, -1.0, 0.0, 0.0, str(e), None
+        finally:
+            with self._lock:
+                self._busy = False
+            self._set_activity("idle", "")
+        return m.EvaluationResult(
+            sender=self.agent_id, eval_id=request.eval_id, run_id=request.run_id,
+            individual_id=request.individual_id, agent_id=self.agent_id, agent_kind="robot",
+            surface=self.cfg.agent.surface or None, status=status, speed_m_per_min=speed, stability=stab,
+            duration_s=dur, distance_m=dist, reason=reason, started_at=started, compute_s=time.time() - started,
+            parameters=dict(request.parameters), traces=traces)
+
+    def _wait_ready(self, interrupted: Callable[[], bool]) -> bool:
+        deadline = time.monotonic() + self.cfg.control.ready_timeout_s
+        while time.monotonic() < deadline:
+            if self._ready.wait(0.05):
+                self._ready.clear()  # one `ready` starts one walk
+                return True
+            if interrupted():
+                return False
+        return False
+
+    def attach(self, telemetry, state_changed) -> None:
+        self.loop.telemetry = telemetry
+        self._state_changed = state_changed
+
+    def close(self) -> None:
+        """Hold, stop the loop, torque off and close every device."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.loop.stop()
+        finally:
+            close_devices(self.devices)
+
+    # --- commands ---------------------------------------------------------------------------------
+    def command(self, name: str, payload: bytes) -> m.CommandReply:
+        try:
+            return self._command(name, payload)
+        except Exception as e:  # noqa: BLE001 - the contract: never raise
+            log.exception("command %s failed", name)
+            return self._reply(name, False, f"internal error: {type(e).__name__}: {e}")
+
+    def _reply(self, name: str, ok: bool, error: str = "") -> m.CommandReply:
+        return m.CommandReply(sender=self.agent_id, command=name, ok=ok, error=error[:2000], state=self.state()[0])
+
+    def _command(self, name: str, payload: bytes) -> m.CommandReply:
+        msg_type = _TYPES.get(name, m.SimpleCommand if name in _SIMPLE else None)
+        if msg_type is None:
+            return self._reply(name, False, f"unknown command {name!r}")
+        if payload or msg_type is not m.SimpleCommand:  # simple commands may come without a body
+            try:
+                msg = m.decode(msg_type, payload, max_bytes=m.MAX_CONTROL_BYTES)
+            except m.MessageError as e:
+                return self._reply(name, False, str(e))
+        else:
+            msg = m.SimpleCommand()
+        return getattr(self, f"_cmd_{name}")(name, msg)
+
+    def _cmd_estop(self, name, msg) -> m.CommandReply:
+        self.loop.estop()
+        return self._reply(name, True)
+
+    def _cmd_stop(self, name, msg) -> m.CommandReply:
+        self.loop.hold("stop command")
+        with self._lock:
+            manual = self._activity == "walking" and not self._busy_eval()
+        if manual:
+            self._set_activity("idle", "")
+        return self._reply(name, True)
+
+    def _busy_eval(self) -> bool:
+        return self._busy and self._activity in ("reconfiguring", "posing", "ready_wait", "walking") \
+            and not self._detail.startswith("manual")
+
+    def _cmd_ready(self, name, msg) -> m.CommandReply:
+        self._ready.set()
+        return self._reply(name, True)
+
+    def _cmd_reset(self, name, msg) -> m.CommandReply:
+        """Clear the estop and every fault whose cause is gone; torque back on if all is clear."""
+        loop, sup = self.loop, self.sup
+        sup.set_estopped(False)
+        if sup.has_fault("voltage") and sup.voltage_ok(loop.voltages):
+            sup.clear("voltage")
+        if sup.has_fault("servo_reads") and self.devices.servos.counters.consecutive_failed_reads == 0:
+            sup.clear("servo_reads")
+        if sup.has_fault("actuators") and loop.actuator_problem(time.monotonic()) is None:
+            sup.clear("actuators")
+        remaining = sup.severity()
+        if remaining and remaining[0] == "fault":
+            return self._reply(name, False, f"estop cleared, but still in fault: {remaining[1]}")
+        if remaining is None:
+            loop.set_torque(True)
+        return self._reply(name, True)
+
+    def _cmd_reboot(self, name, msg) -> m.CommandReply:
+        with self._lock:
+            if self._busy:
+                return self._reply(name, False, "busy with an evaluation; send cmd/stop first")
+        errors = self.loop.reboot_servos()
+        bad = {i: e for i, e in errors.items() if e}
+        if bad:
+            return self._reply(name, False, f"hardware errors remain after reboot: {bad}")
+        self.sup.clear("hardware_error")
+        if self.sup.severity() is None:
+            self.loop.set_torque(True)
+        return self._reply(name, True)
+
+    def _cmd_torque(self, name, msg: m.TorqueCommand) -> m.CommandReply:
+        if msg.enabled:
+            sev = self.sup.severity()
+            if sev:
+                return self._reply(name, False, f"{sev[0]}: {sev[1]}")
+        else:
+            self.loop.hold("torque off")
+        self.loop.set_torque(bool(msg.enabled))
+        return self._reply(name, True)
+
+    def _cmd_morphology(self, name, msg: m.MorphologyCommand) -> m.CommandReply:
+        why = self._refuse_motion()
+        if why:
+            return self._reply(name, False, why)
+        from .motion import Standing, feet_from_angles
+
+        ef, et = self.loop.mean_lengths()
+        self.loop.set_motion(Standing(feet_from_angles(self.loop.goals, ef, et)), "morphology")
+        self.loop.command_lengths(msg.femur_length, msg.tibia_length)
+        return self._reply(name, True)
+
+    def _refuse_motion(self) -> str | None:
+        sev = self.sup.severity()
+        if sev:
+            return f"{sev[0]}: {sev[1]}"
+        with self._lock:
+            if self._busy:
+                return "busy with an evaluation"
+        if not self.loop.torque_on:
+            return "torque is off; send cmd/torque {enabled: true}"
+        return None
+
+    def _cmd_gait(self, name, msg: m.GaitCommand) -> m.CommandReply:
+        why = self._refuse_motion()
+        if why:
+            return self._reply(name, False, why)
+        gait = gait_for(msg.parameters)
+        current = self.loop.motion
+        if isinstance(current, LiveGait) and not current.done.is_set() and current.gait is gait:
+            current.renew(time.monotonic(), msg.watchdog_s)  # a renewal: keep walking
+            return self._reply(name, True)
+        try:
+            gait_cycle_check(gait, self.cfg.joint_limits())
+        except PlanError as e:
+            return self._reply(name, False, f"rejected before moving: {e}")
+        motion = LiveGait(gait, msg.watchdog_s, time.monotonic())
+        self.loop.set_motion(motion, "new manual gait")
+        self._set_activity("walking", "manual gait")
+        threading.Thread(target=self._watch_manual, args=(motion,), daemon=True).start()
+        return self._reply(name, True)
+
+    def _watch_manual(self, motion: LiveGait) -> None:
+        motion.done.wait()
+        with self._lock:
+            still = self._activity == "walking" and self._detail == "manual gait" and not self._busy
+        if still and self.loop.motion is not motion:
+            pass
+        if still and not isinstance(self.loop.motion, LiveGait):
+            self._set_activity("idle", motion.outcome)
