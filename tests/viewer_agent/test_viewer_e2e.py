@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -12,7 +13,7 @@ import time
 import pytest
 
 from common import bus
-from viewer_testlib import column_values, dyret_view, read_rrd, temporal_rows
+from viewer_testlib import column_values, dyret_view, read_rrd, temporal_rows, wait_for
 
 RUN = "e2e-view"
 POP, GENS = 4, 2
@@ -43,13 +44,21 @@ def test_dyret_evolve_watched_by_dyret_view(tmp_path):
     pytest.importorskip("pymoo")
     port = bus.free_tcp_port()
     view_rrd, evolve_rrd = tmp_path / "view.rrd", tmp_path / "evolve.rrd"
-    view = dyret_view("--save", str(view_rrd), "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting",
+    # the viewer listens and evolve connects to it, so no evaluation is published before the
+    # viewer is on the bus (a peer connecting to a not yet listening endpoint retries with back-off)
+    view = dyret_view("--save", str(view_rrd), "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting",
                       "--summary-json")
     try:
+        def listening():
+            with socket.socket() as c:
+                return c.connect_ex(("127.0.0.1", port)) == 0
+
+        wait_for(listening, 30, what="dyret view listening")
+        time.sleep(0.3)  # its subscriptions are declared right after the session opens
         evolve = subprocess.run(
             [sys.executable, "-m", "common.cli", "evolve", "--population", str(POP), "--generations", str(GENS),
              "--agents", "1", "--duration", "2", "--run-id", RUN, "--out", str(tmp_path / "run"),
-             "--rrd", str(evolve_rrd), "--no-report", "--listen", f"tcp/127.0.0.1:{port}",
+             "--rrd", str(evolve_rrd), "--no-report", "--connect", f"tcp/127.0.0.1:{port}",
              "--no-multicast-scouting"], capture_output=True, text=True, timeout=180)
         assert evolve.returncode == 0, evolve.stderr[-3000:]
         time.sleep(1.0)
