@@ -68,6 +68,9 @@ class SafetySection:
 @dataclass
 class LimitsSection:
     default_rad: float = float(geo.JOINT_LIMIT_RAD)
+    # false: goals beyond a limit are clamped (as the simulation's ctrlrange does); true: a gait or
+    # start pose that needs a joint beyond its limit is refused before anything moves
+    reject_beyond: bool = False
     joints: dict = field(default_factory=dict)  # joint name -> [lo, hi] rad
 
 
@@ -79,6 +82,10 @@ class AgentConfig:
     safety: SafetySection = field(default_factory=SafetySection)
     limits: LimitsSection = field(default_factory=LimitsSection)
     devices: DeviceConfig = field(default_factory=DeviceConfig)
+
+    def plan_limits(self) -> list[tuple[float, float]] | None:
+        """The limits a plan is checked against before moving (None = clamp only)."""
+        return self.joint_limits() if self.limits.reject_beyond else None
 
     def joint_limits(self) -> list[tuple[float, float]]:
         """(lo, hi) rad per servo, servo-id order."""

@@ -114,7 +114,7 @@ class RobotCore:
                 return "busy with a manual gait or another evaluation; send cmd/stop"
         try:
             gait = gait_for(request.parameters)
-            plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.joint_limits())
+            plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.plan_limits())
         except (ParameterError, PlanError) as e:
             return f"rejected before moving: {e}"
         with self._lock:
@@ -129,7 +129,7 @@ class RobotCore:
         try:
             if cached is None:
                 gait = gait_for(request.parameters)
-                plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.joint_limits())
+                plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.plan_limits())
             else:
                 gait, plan = cached
 
@@ -296,7 +296,7 @@ class RobotCore:
             current.renew(time.monotonic(), msg.watchdog_s)  # a renewal: keep walking
             return self._reply(name, True)
         try:
-            gait_cycle_check(gait, self.cfg.joint_limits())
+            gait_cycle_check(gait, self.cfg.plan_limits())
         except PlanError as e:
             return self._reply(name, False, f"rejected before moving: {e}")
         motion = LiveGait(gait, msg.watchdog_s, time.monotonic())

@@ -55,9 +55,12 @@ def walk_plan(gait: Gait, duration_s: float, rate_hz: float, limits: list[tuple[
     return plan[1:] if rows else plan
 
 
-def check_limits(plan: np.ndarray, limits: list[tuple[float, float]]) -> None:
+def check_limits(plan: np.ndarray, limits: list[tuple[float, float]] | None) -> None:
+    """PlanError for the first angle beyond its (lo, hi) limit; None = no check (the loop clamps)."""
     from common.geometry import JOINT_NAMES
 
+    if limits is None:
+        return
     lo = np.array([a for a, _ in limits])
     hi = np.array([b for _, b in limits])
     bad = (plan < lo - 1e-9) | (plan > hi + 1e-9)
@@ -70,8 +73,7 @@ def check_limits(plan: np.ndarray, limits: list[tuple[float, float]]) -> None:
 def gait_cycle_check(gait: Gait, limits, samples: int = 200) -> None:
     """PlanError if any point of one gait cycle (at `samples` points) is unreachable or beyond limits."""
     period = 1.0 / gait.frequency if getattr(gait, "frequency", 0) else 4.0
-    walk = walk_plan(gait, period, samples / period, limits)
-    check_limits(walk, limits)
+    walk_plan(gait, period, samples / period, limits)
 
 
 class Evaluation:
@@ -160,7 +162,7 @@ class Evaluation:
         try:
             plan = start_pose.joint_plan(current, g.start_pose(), g.femur_length, g.tibia_length,
                                          self.cfg.control.start_pose_speed_scale)
-            check_limits(plan, self.cfg.joint_limits()) if len(plan) else None
+            check_limits(plan, self.cfg.plan_limits()) if len(plan) else None
         except (UnreachableError, PlanError) as e:
             return Outcome("invalid", f"start pose not reachable from the current pose: {e}")
         out = self._run_motion(Script(plan, "posing")) if len(plan) else None

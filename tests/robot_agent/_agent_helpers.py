@@ -1,0 +1,116 @@
+"""Fixtures for the robot agent's tests: the emulated devices in one subprocess (with the "body"
+pseudo-device to inspect servo goals and inject falls), and a RobotCore on them (in-process)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import pytest
+
+from common import messages as m
+from common.parameters import mid_parameters
+from robot_agent.agent_config import AgentConfig, config_from_dict, with_endpoints
+from robot_agent.core import RobotCore
+from robot_agent.devices import open_devices
+from robot_agent.emulation import TestbedProcess
+
+# as tests/robot_agent/conftest.py: loaded machines miss the SDK's default reply window
+LATENCY_TIMER_MS = 100.0
+ACTUATOR_SPEED_MM_S = 50.0
+
+
+def agent_config_for(**tables) -> AgentConfig:
+    """A fast configuration for tests: quick start pose, short settle; tables override keys."""
+    data = {"servos": {"latency_timer_ms": LATENCY_TIMER_MS},
+            "control": {"start_pose_speed_scale": 3.0, "settle_s": 0.1, "reconfigure_timeout_s": 20.0},
+            "agent": {"id": "robot-test"}}
+    for name, values in tables.items():
+        data.setdefault(name, {}).update(values)
+    return config_from_dict(data)
+
+
+@pytest.fixture(scope="module")
+def testbed():
+    emu = TestbedProcess(stuck_window_s=0.3, actuator_speed_mm_s=ACTUATOR_SPEED_MM_S)
+    yield emu
+    emu.stop()
+
+
+def clear_faults(emu) -> None:
+    for device in ("servos", "actuators", "ahrs", "mocap", "body"):
+        emu.inject(device, "clear")
+
+
+def start_core(emu, cfg: AgentConfig | None = None, **kw) -> RobotCore:
+    clear_faults(emu)
+    cfg = with_endpoints(cfg or agent_config_for(), emu.paths)
+    core = RobotCore(cfg, open_devices(cfg), **kw)
+    core.start()
+    if core.sup.has_fault("hardware_error"):  # a latched bit left by an earlier test
+        core.command("reboot", b"")
+    wait_until(lambda: core.loop.torque_on and core.state()[0] == "idle", 5.0)
+    return core
+
+
+@pytest.fixture
+def core(testbed):
+    c = start_core(testbed)
+    yield c
+    c.close()
+
+
+def wait_until(predicate, timeout_s: float = 10.0, interval_s: float = 0.02):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(interval_s)
+    raise AssertionError(f"condition not met within {timeout_s} s")
+
+
+def request(eval_id: str = "e-1", duration_s: float = 1.0, **params) -> m.EvaluationRequest:
+    p = mid_parameters()
+    p.update(params)
+    return m.EvaluationRequest(eval_id=eval_id, run_id="run-t", individual_id="i-1", parameters=p,
+                               limits=m.EvaluationLimits(duration_s=duration_s))
+
+
+def goals_at_emulator(emu):
+    return emu.inject("body", "inspect")["goals"]
+
+
+def gait_payload(watchdog_s: float = 1.0, **params) -> bytes:
+    p = mid_parameters()
+    p.update(params)
+    return m.encode(m.GaitCommand(parameters=p, watchdog_s=watchdog_s))
+
+
+class Running:
+    """Run core.evaluate on a thread, recording the phases it reports."""
+
+    def __init__(self, core: RobotCore, req: m.EvaluationRequest, abort=lambda: False) -> None:
+        import threading
+
+        self.phases: list[str] = []
+        self.result: m.EvaluationResult | None = None
+        assert core.check_request(req) is None
+        assert core.command("ready", b"").ok  # the operator has put the robot at the start
+        self._t = threading.Thread(target=self._run, args=(core, req, abort), daemon=True)
+        self._t.start()
+
+    def _run(self, core, req, abort) -> None:
+        self.result = core.evaluate(req, lambda ph, e, d: self.phases.append(ph), abort)
+
+    def wait_phase(self, phase: str, timeout_s: float = 15.0) -> None:
+        wait_until(lambda: phase in self.phases, timeout_s)
+
+    def join(self, timeout_s: float = 30.0) -> m.EvaluationResult:
+        self._t.join(timeout_s)
+        assert self.result is not None, "evaluation did not finish"
+        return self.result
+
+
+__all__ = ["testbed", "core", "agent_config_for", "start_core", "wait_until", "request", "goals_at_emulator",
+           "gait_payload", "Running", "replace"]

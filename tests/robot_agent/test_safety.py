@@ -1,0 +1,210 @@
+"""robot.md's safety table, row by row, each triggered through the device emulators' fault injection
+with the real drivers on pseudo-terminals and a real RobotCore (control loop, supervisor)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from common import messages as m
+from robot_agent.drivers import control_table as ct
+
+from ._agent_helpers import (Running, core, gait_payload, goals_at_emulator, request, start_core,  # noqa: F401
+                             agent_config_for, testbed, wait_until)
+
+pytestmark = pytest.mark.timeout(90)
+
+
+def torque_off_at_emulator(emu) -> bool:
+    return all(g is None for g in goals_at_emulator(emu))
+
+
+def torque_on_at_emulator(emu) -> bool:
+    return all(g is not None for g in goals_at_emulator(emu))
+
+
+def test_overheat_cools_down_with_torque_off_and_resumes_below_50(core, testbed):
+    testbed.inject("servos", "temperature", ids=[4], temperature_c=65)
+    wait_until(lambda: core.state()[0] == "cooldown")
+    assert "servo 4" in core.state()[1]
+    wait_until(lambda: torque_off_at_emulator(testbed))
+    assert "cooling down" in core.check_request(request())
+    testbed.inject("servos", "temperature", ids=[4], temperature_c=55)  # below 60, not yet below 50
+    time.sleep(0.3)
+    assert core.state()[0] == "cooldown"
+    testbed.inject("servos", "temperature", ids=[4], temperature_c=45)
+    wait_until(lambda: core.state()[0] == "idle")
+    wait_until(lambda: torque_on_at_emulator(testbed))
+
+
+def test_evaluation_requested_above_70_c_is_rejected(core, testbed):
+    testbed.inject("servos", "temperature", ids=[7], temperature_c=75)
+    wait_until(lambda: max(core.loop.temperatures) >= 75)
+    why = core.check_request(request())
+    assert why and "servo 7 at 75 C" in why and "70" in why
+
+
+def test_input_voltage_out_of_range_is_a_fault_until_reset(core, testbed):
+    testbed.inject("servos", "voltage", ids=[2], volts=10.5)
+    wait_until(lambda: core.state()[0] == "fault")
+    assert "voltage" in core.state()[1] and "10.5" in core.state()[1]
+    assert core.check_request(request()).startswith("fault")
+    assert not core.command("reset", b"").ok  # still out of range
+    testbed.inject("servos", "clear", ids=[2])
+    wait_until(lambda: min(core.loop.voltages) > 11.5)
+    assert core.command("reset", b"").ok
+    wait_until(lambda: core.state()[0] == "idle")
+
+
+def test_hardware_error_makes_the_walk_invalid_and_reboot_clears_it(core, testbed):
+    run = Running(core, request("e-hw", duration_s=3.0))
+    run.wait_phase("walking")
+    time.sleep(0.3)
+    testbed.inject("servos", "hardware_error", ids=[5], bits=int(ct.HardwareError.OVERLOAD))
+    result = run.join()
+    assert result.status == "invalid" and "overload" in result.reason
+    assert core.state()[0] == "fault"
+    assert not core.command("reset", b"").ok  # a latched bit needs a reboot
+    testbed.inject("servos", "clear", ids=[5])
+    reply = core.command("reboot", b"")
+    assert reply.ok, reply.error
+    wait_until(lambda: core.state()[0] == "idle")
+    wait_until(lambda: torque_on_at_emulator(testbed))
+
+
+def test_servos_not_answering_is_a_fault(testbed):
+    c = start_core(testbed, agent_config_for(safety={"failed_reads": 2}))
+    try:
+        testbed.inject("servos", "drop_replies", count=-1)
+        wait_until(lambda: c.state()[0] == "fault", 15.0)
+        assert "not answering" in c.state()[1]
+        testbed.inject("servos", "clear")
+        wait_until(lambda: c.devices.servos.counters.consecutive_failed_reads == 0, 10.0)
+        assert c.command("reset", b"").ok
+        wait_until(lambda: c.state()[0] == "idle")
+    finally:
+        c.close()
+
+
+def test_stuck_actuator_makes_the_evaluation_invalid_and_faults(core, testbed):
+    testbed.inject("actuators", "stuck", actuators=[3])
+    core.command("ready", b"")
+    result = core.evaluate(request("e-stuck", tibia_length=90.0), lambda *a: None, lambda: False)
+    assert result.status == "invalid" and "stuck" in result.reason and "FR_tibia" in result.reason
+    assert core.state()[0] == "fault"
+    testbed.inject("actuators", "clear")
+    core.loop.command_lengths(25.0, 50.0)  # a new command clears the board's error status
+    wait_until(lambda: core.command("reset", b"").ok)
+
+
+def test_length_change_timeout_makes_the_evaluation_invalid_and_faults(testbed):
+    c = start_core(testbed, agent_config_for(control={"reconfigure_timeout_s": 0.3}))
+    try:
+        result = c.evaluate(request("e-slow", femur_length=5.0, tibia_length=5.0), lambda *a: None, lambda: False)
+        assert result.status == "invalid" and "timed out" in result.reason
+        assert c.state()[0] == "fault"
+    finally:
+        c.close()
+
+
+def test_unreachable_target_is_rejected_before_anything_moves(testbed):
+    # No in-range gait is out of the legs' reach, so the target is made unreachable for the servo:
+    # a joint limit the gait needs to pass, with reject_beyond on.
+    c = start_core(testbed, agent_config_for(limits={"reject_beyond": True, "joints": {"FL_femur": [-0.2, 0.2]}}))
+    try:
+        time.sleep(0.5)  # the clamp first brings FL_femur inside its new limit
+        before = testbed.inject("body", "inspect")
+        why = c.check_request(request("e-ik"))
+        assert why and "rejected before moving" in why and "FL_femur" in why
+        reply = c.command("gait", gait_payload())
+        assert not reply.ok and "FL_femur" in reply.error
+        time.sleep(0.2)
+        after = testbed.inject("body", "inspect")
+        assert after["goals"] == before["goals"] and after["goal_changes"] == before["goal_changes"]
+    finally:
+        c.close()
+
+
+def test_stale_motion_capture_makes_the_evaluation_invalid(core, testbed):
+    run = Running(core, request("e-mocap", duration_s=3.0))
+    run.wait_phase("walking")
+    testbed.inject("mocap", "dropout", duration_s=1.0)
+    result = run.join()
+    assert result.status == "invalid" and "motion capture stale" in result.reason
+    assert core.state()[0] == "idle"  # not a fault: the next evaluation may go ahead
+
+
+def test_fall_stops_the_walk_as_fallen(core, testbed):
+    run = Running(core, request("e-fall", duration_s=3.0))
+    run.wait_phase("walking")
+    time.sleep(0.2)
+    testbed.inject("body", "tilt", roll_deg=80)
+    t = time.monotonic()
+    result = run.join()
+    assert time.monotonic() - t < 2.0
+    assert result.status == "fallen" and result.speed_m_per_min == 0 and result.stability == -1
+    assert "tilted" in result.reason
+
+
+def test_stop_ends_the_walk_and_holds_the_pose(core, testbed):
+    assert core.command("gait", gait_payload(watchdog_s=5.0)).ok
+    assert core.state()[0] == "walking"
+    time.sleep(0.5)
+    assert core.command("stop", b"").ok
+    time.sleep(0.2)
+    held = goals_at_emulator(testbed)
+    time.sleep(0.5)
+    assert goals_at_emulator(testbed) == held and all(g is not None for g in held)
+    assert core.state()[0] == "idle"
+
+
+def test_estop_turns_torque_off_at_once_until_reset(core, testbed):
+    assert core.command("gait", gait_payload(watchdog_s=5.0)).ok
+    time.sleep(0.3)
+    previous = testbed.inject("body", "inspect")["torque_off_at"]
+    t0 = time.monotonic()
+    assert core.command("estop", b"").ok
+    wait_until(lambda: testbed.inject("body", "inspect")["torque_off_at"] != previous, 2.0)
+    latency_ms = (testbed.inject("body", "inspect")["torque_off_at"] - t0) * 1000
+    print(f"\ne-stop latency (command -> torque off at the servo emulator): {latency_ms:.2f} ms")
+    assert latency_ms < 200  # sanity only; the figure is the benchmark's
+    assert core.state()[0] == "estopped"
+    assert core.check_request(request()).startswith("estopped")
+    assert not core.command("gait", gait_payload()).ok
+    assert not core.command("torque", m.encode(m.TorqueCommand(enabled=True))).ok
+    time.sleep(0.3)
+    assert torque_off_at_emulator(testbed)
+    assert core.command("reset", b"").ok
+    wait_until(lambda: core.state()[0] == "idle")
+    wait_until(lambda: torque_on_at_emulator(testbed))
+
+
+def test_manual_gait_stops_when_its_watchdog_is_not_renewed(core, testbed):
+    assert core.command("gait", gait_payload(watchdog_s=0.6)).ok
+    for _ in range(4):  # renewed: keeps walking past the watchdog
+        time.sleep(0.3)
+        assert core.command("gait", gait_payload(watchdog_s=0.6)).ok
+    assert core.state()[0] == "walking"
+    changes = testbed.inject("body", "inspect")["goal_changes"]
+    wait_until(lambda: core.state()[0] == "idle", 3.0)
+    assert "watchdog" in core.state()[1] or core.state()[0] == "idle"
+    held = goals_at_emulator(testbed)
+    time.sleep(0.4)
+    assert goals_at_emulator(testbed) == held
+    assert testbed.inject("body", "inspect")["goal_changes"] > changes
+
+
+def test_walk_goals_are_clamped_to_the_configured_joint_limits(testbed):
+    c = start_core(testbed, agent_config_for(limits={"joints": {"FL_femur": [-0.2, 0.2]}}))
+    try:
+        assert c.command("gait", gait_payload(watchdog_s=5.0)).ok
+        seen = []
+        for _ in range(20):
+            time.sleep(0.05)
+            seen.append(goals_at_emulator(testbed)[1])
+        assert max(abs(g) for g in seen) <= 0.2 + 2e-3  # one position tick
+        assert np.ptp([g for g in goals_at_emulator(testbed) if g is not None]) > 0
+    finally:
+        c.close()
