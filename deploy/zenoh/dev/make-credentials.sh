@@ -5,6 +5,8 @@
 #   ./make-credentials.sh            # writes deploy/zenoh/dev/credentials/...
 #   ./make-credentials.sh /tmp/x     # writes /tmp/x/...   (the tests do this)
 #   FORCE=1 ./make-credentials.sh    # replace existing credentials
+#   ROUTER_SAN="DNS:localhost,IP:127.0.0.1,IP:192.0.2.10" ./make-credentials.sh ~/creds
+#                                    # a router certificate also valid for a lab address
 #
 # Why mutual TLS: the router learns each session's role from the Common Name of its client
 # certificate (CN=optimizer, CN=viewer...), and the access-control rules in router.json5 are written
@@ -20,6 +22,7 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 out="${1:-$here/credentials}"
 roles=(robot sim optimizer operator viewer)
 days="${DAYS:-365}"
+router_san="${ROUTER_SAN:-DNS:localhost,IP:127.0.0.1}"  # names clients verify (verify_name_on_connect)
 
 command -v openssl >/dev/null || { echo "make-credentials.sh: openssl is not installed" >&2; exit 1; }
 if [[ -e "$out/ca.pem" && -z "${FORCE:-}" ]]; then
@@ -53,7 +56,7 @@ cat > "$tmp/server.ext" <<EXT
 basicConstraints=CA:FALSE
 keyUsage=critical,digitalSignature,keyEncipherment
 extendedKeyUsage=serverAuth,clientAuth
-subjectAltName=DNS:localhost,IP:127.0.0.1
+subjectAltName=$router_san
 EXT
 sign router router "$tmp/server.ext"
 
