@@ -104,6 +104,8 @@ class Watched:
 
 
 class TestbedHost(EmulatorHost):
+    __test__ = False  # not a pytest class
+
     def __init__(self, directory, devices, state, **kw) -> None:
         self.watched = Watched(state)
         super().__init__(directory, devices, self.watched, **kw)
@@ -140,6 +142,8 @@ def serve(args: argparse.Namespace) -> int:
 
 class TestbedProcess(EmulatorProcess):
     """The emulators (with the "body" device) in a subprocess; `physics=True` for MuJoCo."""
+
+    __test__ = False  # not a pytest class
 
     def __init__(self, *, physics: bool = False, surface: str = "A", stuck_window_s: float = 2.0,
                  actuator_speed_mm_s: float = 1.0, mocap_rate_hz: float = 100.0, directory: str | None = None,
