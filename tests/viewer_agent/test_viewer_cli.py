@@ -167,3 +167,51 @@ def test_dyret_view_streams_to_the_bundled_rerun_binary_over_grpc(agent_bus, tmp
             server.communicate()
     rows = temporal_rows(read_rrd(net))
     expected_rows_ok(rows)
+
+
+def test_dyret_view_serves_late_joining_viewers_over_grpc(agent_bus, tmp_path):
+    """--serve-grpc: the session is buffered in the viewer process; a viewer that connects after
+    it ended (here `rerun download`, the bundled binary as a headless client) gets all of it."""
+    import rerun_cli
+
+    s, port = agent_bus
+    binary = os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
+    grpc_port = bus.free_tcp_port()
+    proc = dyret_view("--serve-grpc", str(grpc_port), "--serve-bind", "127.0.0.1", "--memory-limit", "256MiB",
+                      "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting", "--flush-interval", "0.05")
+    try:
+        wait_viewer_ready(proc, s)
+        a = play_session(s)
+        time.sleep(1.0)
+        a.leave()
+        out_dir = tmp_path / "late"
+        out_dir.mkdir()
+        # `rerun download` keeps streaming from a live server: read its file until it holds the
+        # session, then stop it
+        dl = subprocess.Popen([binary, "download", f"rerun+http://127.0.0.1:{grpc_port}/proxy", "-o", str(out_dir)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+        def caught_up():
+            files = list(out_dir.glob("*.rrd"))
+            if not files:
+                return False
+            try:
+                rows = temporal_rows(read_rrd(files[0]))
+            except Exception:  # noqa: BLE001 - a file being written
+                return False
+            return rows.get("/runs/run-1/hypervolume", 0) >= 2 and rows
+
+        try:
+            wait_for(caught_up, 30, interval=0.3, what="the late viewer to receive the session")
+        finally:
+            dl.terminate()
+            dl.wait(10)
+        rc, _, err = stop(proc, signal.SIGTERM)
+        assert rc == 0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    files = list(out_dir.glob("*.rrd"))
+    assert len(files) == 1
+    expected_rows_ok(temporal_rows(read_rrd(files[0])))
