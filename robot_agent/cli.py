@@ -86,6 +86,11 @@ def _run_agent(args) -> int:
     except ConfigError as e:
         print(f"dyret robot: {e}")
         return 2
+    if args.emulate and cfg.devices.servos.latency_timer_ms < 50:
+        # an emulated bus shares the CPU with the emulators (and MuJoCo): allow late replies
+        from dataclasses import replace
+
+        cfg = replace(cfg, devices=replace(cfg.devices, servos=replace(cfg.devices.servos, latency_timer_ms=50.0)))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

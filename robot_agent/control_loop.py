@@ -152,6 +152,7 @@ class ControlLoop:
         self._last_health = -math.inf
         self._health_version = -1
         self._last_error_poll = -math.inf
+        self._last_errors: dict[int, int] = {}
         self._tick_index = 0
         self.estop_sent_at: float | None = None  # monotonic time the torque-off went out
 
@@ -230,7 +231,9 @@ class ControlLoop:
             self.torque_on = False
             self.dev.servos.configure(pid_for(self.cfg))
             self.dev.servos.read_states()
-            return self.dev.servos.read_hardware_errors()
+            errors = self.dev.servos.read_hardware_errors()
+            self._last_errors = dict(errors)
+            return errors
         return self.call(reboot, timeout_s=10.0)
 
     def mean_lengths(self) -> tuple[float, float]:
@@ -342,8 +345,12 @@ class ControlLoop:
                 self.counters["failed_reads"] += 1
                 self._maybe_reconnect(e)
                 errors = {}
-            if any(errors.values()):
-                self.sup.on_hardware_errors({k: v for k, v in errors.items()})
+            # A bit counts when two polls in a row agree: a late reply to a timed-out read can
+            # be taken by the SDK as this read's answer (random bits), a real error stays latched.
+            confirmed = {k: v & self._last_errors.get(k, 0) for k, v in errors.items()}
+            self._last_errors = errors
+            if any(confirmed.values()):
+                self.sup.on_hardware_errors(confirmed)
                 self._stop_motion("hardware error")
         if self.sup.has_fault("voltage"):
             self._stop_motion("input voltage")
