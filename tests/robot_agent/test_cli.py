@@ -47,9 +47,9 @@ def test_emulate_prints_endpoints_and_probe_finds_every_device(tmp_path):
         proc.wait(timeout=5)
 
 
-def test_robot_other_actions_not_yet_available():
-    out = dyret("robot")
-    assert out.returncode == 2 and "not yet available" in out.stdout
+def test_robot_run_without_a_config_names_the_missing_file(tmp_path):
+    out = dyret("robot", "--config", str(tmp_path / "absent.toml"))
+    assert out.returncode == 2 and "absent.toml" in out.stdout
 
 
 def test_probe_refuses_unknown_keys_by_name(tmp_path):
