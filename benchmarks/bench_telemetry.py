@@ -135,8 +135,12 @@ def run_side(mode: str, args, rates) -> tuple[dict, Probe, dict]:
     tmp = tempfile.mkdtemp(prefix="bench-telemetry-")
     if mode == "viewer":
         from viewer_agent.bridge import ViewerBridge
+        from viewer_agent.cli import SWITCH_INTERVAL_S
+
+        sys.setswitchinterval(args.switch_interval or SWITCH_INTERVAL_S)  # as `dyret view` runs
 
         bridge = ViewerBridge(session, os.path.join(tmp, "bench.rrd"), query_info=False,
+                              flush_interval_s=args.flush_interval,
                               on_message=lambda _k, msg: probe.record(msg.sender, msg.stamp)).start()
     else:
         def on_raw(sample):
@@ -157,6 +161,7 @@ def run_side(mode: str, args, rates) -> tuple[dict, Probe, dict]:
     while time.time() < deadline and sum(len(v) for v in probe.lat.values()) < expected:
         time.sleep(0.05)
     summary = bridge.close() if bridge else {"dropped": 0}
+    sys.setswitchinterval(0.005)
     if raw_sub is not None:
         raw_sub.undeclare()
     ctl.undeclare()
@@ -173,6 +178,9 @@ def main() -> int:
     parser.add_argument("--nominal-s", type=float, default=5.0)
     parser.add_argument("--rates", default="5000,10000,20000,30000,40000")
     parser.add_argument("--step-s", type=float, default=2.0)
+    parser.add_argument("--flush-interval", type=float, default=0.1, help="viewer: seconds between batches")
+    parser.add_argument("--switch-interval", type=float, default=None,
+                        help="viewer process GIL switch interval (default: dyret view's)")
     parser.add_argument("--role", default="main", help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()

@@ -13,6 +13,7 @@ One logging thread drains the queue into ViewerCore and flushes batches to rerun
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 from collections import deque
@@ -69,6 +70,11 @@ class ViewerBridge:
         self._query_info = query_info
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        # batches go to rerun on their own thread, so a flush (a few ms of send_columns) never
+        # delays the handling of samples; bounded: if rerun falls this far behind, the logging
+        # thread waits and the sample queue overflows (counted)
+        self._emit_queue: queue.Queue = queue.Queue(maxsize=max(2, int(10.0 / max(flush_interval_s, 0.01))))
+        self._emitter: threading.Thread | None = None
         self._subscribers: list = []
         self._closed = False
         self._summary: dict | None = None
@@ -78,6 +84,8 @@ class ViewerBridge:
     def start(self) -> "ViewerBridge":
         if self._thread is not None:
             return self
+        self._emitter = threading.Thread(target=self._emit_loop, name="dyret-viewer-rerun", daemon=True)
+        self._emitter.start()
         self._thread = threading.Thread(target=self._run, name="dyret-viewer", daemon=True)
         self._thread.start()
         s = self.session
@@ -102,6 +110,9 @@ class ViewerBridge:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout_s)
+        if self._emitter is not None:
+            self._emit_queue.put(None)
+            self._emitter.join(timeout_s)
         summary = self.summary()
         try:
             self.core.log_stats()
@@ -237,7 +248,7 @@ class ViewerBridge:
             if now - last_flush >= self._flush_interval or (stopping and n == 0):
                 last_flush = now
                 try:
-                    self.core.flush()
+                    self._hand_over()
                     self._maybe_blueprint()
                     if now - last_stats >= self._stats_interval:
                         last_stats = now
@@ -252,7 +263,22 @@ class ViewerBridge:
                 if not q:
                     self._wake.wait(self._flush_interval / 2)
         try:
-            self.core.flush()
+            self._hand_over()
             self._maybe_blueprint(force=True)
         except Exception:  # noqa: BLE001
             log.exception("viewer: error flushing to rerun")
+
+    def _hand_over(self) -> None:
+        batches = self.core.take_batches()
+        if batches:
+            self._emit_queue.put(batches)  # blocks only if rerun is ~10 s behind
+
+    def _emit_loop(self) -> None:
+        while True:
+            batches = self._emit_queue.get()
+            if batches is None:
+                return
+            try:
+                self.core.emit_batches(batches)
+            except Exception:  # noqa: BLE001 - the emitter never dies
+                log.exception("viewer: error sending to rerun")

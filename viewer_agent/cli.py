@@ -18,6 +18,8 @@ import time
 
 from common.bus import add_bus_arguments, open_session, options_from_args
 
+SWITCH_INTERVAL_S = 0.001
+
 EXAMPLES = """examples:
   dyret view --spawn                                   # local viewer, bus found by multicast scouting
   dyret view --spawn --connect tcp/192.0.2.10:7447     # watch a `dyret evolve` on another machine
@@ -57,6 +59,9 @@ def run(args: argparse.Namespace) -> int:
     from .bridge import ViewerBridge
     from .sinks import SinkSpec, open_recording
 
+    # three threads share the GIL here (zenoh callbacks, the logging thread, the rerun sender):
+    # hand it over every 1 ms instead of 5 ms so a sample never waits long for the logging thread
+    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s", stream=sys.stderr)
     if args.decimate < 1:
         print("dyret view: --decimate must be >= 1", file=sys.stderr)

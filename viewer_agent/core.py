@@ -69,21 +69,59 @@ class _Index:
     (if in one), and the agent's own clock (`t` of the telemetry: simulated walk time for a
     simulation agent, which runs faster than the wall clock)."""
 
-    __slots__ = ("wall", "eval_t", "agent_t")
+    __slots__ = ("wall", "eval_t", "agent_t", "_columns")
 
     def __init__(self, wall: np.ndarray, eval_t: np.ndarray | None, agent_t: np.ndarray):
         self.wall, self.eval_t, self.agent_t = wall, eval_t, agent_t
+        self._columns = None
 
     def subset(self, sel) -> "_Index":
         return _Index(self.wall[sel], None if self.eval_t is None else self.eval_t[sel], self.agent_t[sel])
 
-    def __iter__(self):
-        import rerun as rr
+    def __iter__(self):  # rerun TimeColumns, built once per batch and reused for every entity
+        if self._columns is None:
+            import rerun as rr
 
-        yield rr.TimeColumn("wall", timestamp=self.wall)
-        yield rr.TimeColumn("agent_time", duration=self.agent_t)
+            cols = [rr.TimeColumn("wall", timestamp=self.wall),
+                    rr.TimeColumn("agent_time", duration=self.agent_t)]
+            if self.eval_t is not None:
+                cols.append(rr.TimeColumn("eval_time", duration=self.eval_t))
+            self._columns = cols
+        return iter(self._columns)
+
+    def arrow(self) -> tuple[list, list[str]]:
+        """The same timelines as Arrow arrays (ns), for a multi-entity record batch."""
+        import pyarrow as pa
+
+        arrays = [pa.array(np.round(self.wall * 1e9).astype(np.int64), type=pa.timestamp("ns")),
+                  pa.array(np.round(self.agent_t * 1e9).astype(np.int64), type=pa.duration("ns"))]
+        names = ["wall", "agent_time"]
         if self.eval_t is not None:
-            yield rr.TimeColumn("eval_time", duration=self.eval_t)
+            arrays.append(pa.array(np.round(self.eval_t * 1e9).astype(np.int64), type=pa.duration("ns")))
+            names.append("eval_time")
+        return arrays, names
+
+
+_SCALARS_META = {b"rerun:archetype": b"rerun.archetypes.Scalars", b"rerun:component": b"Scalars:scalars",
+                 b"rerun:kind": b"data", b"rerun:component_type": b"rerun.components.Scalar"}
+
+
+def send_scalars(rec, idx: _Index, series: list[tuple[str, np.ndarray]]) -> None:
+    """Scalars of many entities sharing one index in ONE rerun call (a record batch with one
+    column per entity; rerun splits it into one chunk per entity). values: (n,) or (n, k)."""
+    import pyarrow as pa
+
+    arrays, names = idx.arrow()
+    fields = [pa.field(n, a.type) for n, a in zip(names, arrays)]
+    for entity, values in series:
+        v = np.asarray(values, dtype=np.float64)
+        n = v.shape[0]
+        k = 1 if v.ndim == 1 else v.shape[1]
+        offsets = pa.array(np.arange(0, (n + 1) * k, k, dtype=np.int32))
+        arrays.append(pa.ListArray.from_arrays(offsets, pa.array(v.reshape(-1))))
+        fields.append(pa.field(f"{entity}:Scalars:scalars", pa.list_(pa.float64()),
+                               metadata={**_SCALARS_META, b"rerun:entity_path": entity.encode()}))
+    rec.send_record_batch(pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields)), index=names)
 
 
 class _Pending:
@@ -195,6 +233,7 @@ class ViewerCore:
         self.layout_changed = False  # a new agent or run appeared since the last blueprint
         self._bad_log_at = 0.0
         self._routes: dict[str, tuple] = {}
+        self.rows_sent = 0  # batched rows sent to rerun (written by whoever emits)
 
     # --- entry points ---------------------------------------------------------------------
     def handle(self, key: str, payload, encoding: str | None = None) -> bool:
@@ -279,29 +318,47 @@ class ViewerCore:
 
     def flush(self) -> None:
         """Send every pending batch (one send_columns per entity and timeline set)."""
-        rr = self.rr
+        self.emit_batches(self.take_batches())
+
+    def take_batches(self) -> list:
+        """The pending rows as ready-to-send batches, and a fresh pending set.
+
+        Split from emit_batches so an edge can send them on another thread: the evaluation
+        timeline is resolved here, against the agents' state, by the thread that owns it.
+        """
         pending, self._pending = self._pending, {}
+        out = []
         for gkey, p in pending.items():
             if not p.rows:
                 continue
             walls = np.asarray(p.wall, dtype=float)
             ts = np.asarray(p.t, dtype=float)
             emit = self._emitters[gkey]
-            groups = [(_Index(walls, None, ts), p.rows)]
             if p.agent is not None and p.agent.evals:
                 mask, et = p.agent.eval_times(walls)
                 if mask.all():
-                    groups = [(_Index(walls, et, ts), p.rows)]
+                    out.append((emit, _Index(walls, et, ts), p.rows, gkey))
                 elif mask.any():
                     inside, outside = np.flatnonzero(mask), np.flatnonzero(~mask)
-                    groups = [(_Index(walls[inside], et[inside], ts[inside]), [p.rows[i] for i in inside]),
-                              (_Index(walls[outside], None, ts[outside]), [p.rows[i] for i in outside])]
-            for idx, rows in groups:
-                try:
-                    emit(idx, rows)
-                    self.counts["rows"] += len(rows)
-                except Exception:  # noqa: BLE001 - keep going with the other entities
-                    log.exception("viewer: cannot send %s", gkey)
+                    out.append((emit, _Index(walls[inside], et[inside], ts[inside]), [p.rows[i] for i in inside], gkey))
+                    out.append((emit, _Index(walls[outside], None, ts[outside]), [p.rows[i] for i in outside], gkey))
+                else:
+                    out.append((emit, _Index(walls, None, ts), p.rows, gkey))
+            else:
+                out.append((emit, _Index(walls, None, ts), p.rows, gkey))
+        return out
+
+    def emit_batches(self, batches) -> int:
+        """Send batches from take_batches to rerun; returns the rows sent."""
+        sent = 0
+        for emit, idx, rows, gkey in batches:
+            try:
+                emit(idx, rows)
+                sent += len(rows)
+            except Exception:  # noqa: BLE001 - keep going with the other entities
+                log.exception("viewer: cannot send %s", gkey)
+        self.rows_sent += sent
+        return sent
 
     def log_stats(self, wall: float | None = None) -> None:
         """Log the viewer's own counters under /viewer."""
@@ -405,8 +462,7 @@ class ViewerCore:
 
         def emit(idx, rows):
             arr = np.asarray(rows, dtype=float)
-            for j, entity in enumerate(entities):
-                rec.send_columns(entity, indexes=idx, columns=rr.Scalars.columns(scalars=arr[:, j]))
+            send_scalars(rec, idx, [(entity, arr[:, j]) for j, entity in enumerate(entities)])
         return emit
 
     def _emit_transform(self, entity: str):
@@ -426,9 +482,10 @@ class ViewerCore:
             arr = np.asarray(rows, dtype=float)  # (n, 10)
             q = arr[:, 0:4]
             xyzw = q[:, [1, 2, 3, 0]]
-            for name, values in (("orientation", xyzw), ("euler", robot3d.euler_deg_batch(q)),
-                                 ("rate_of_turn", arr[:, 4:7]), ("acceleration", arr[:, 7:10])):
-                rec.send_columns(f"{base}/imu/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=values))
+            send_scalars(rec, idx, [(f"{base}/imu/orientation", xyzw),
+                                    (f"{base}/imu/euler", robot3d.euler_deg_batch(q)),
+                                    (f"{base}/imu/rate_of_turn", arr[:, 4:7]),
+                                    (f"{base}/imu/acceleration", arr[:, 7:10])])
         return emit
 
     def _emit_pose(self, base: str):
@@ -455,10 +512,8 @@ class ViewerCore:
         def emit(idx, rows):
             arr = np.asarray(rows, dtype=float)  # (n, 56)
             n = len(arr)
-            for k, sig in enumerate(JOINT_SIGNALS):
-                block = arr[:, 12 * k:12 * (k + 1)]
-                for j, entity in enumerate(entities[sig]):
-                    rec.send_columns(entity, indexes=idx, columns=rr.Scalars.columns(scalars=block[:, j]))
+            send_scalars(rec, idx, [(entity, arr[:, 12 * k + j]) for k, sig in enumerate(JOINT_SIGNALS)
+                                    for j, entity in enumerate(entities[sig])])
             fe, ti = arr[:, 48:52], arr[:, 52:56]
             legs = robot3d.leg_polylines_batch_m(arr[:, 0:12], fe, ti)  # (n, 4, 4, 3)
             targets = robot3d.leg_polylines_batch_m(arr[:, 12:24], fe, ti)[:, :, 3, :]
