@@ -91,6 +91,10 @@ def _run_agent(args) -> int:
         from dataclasses import replace
 
         cfg = replace(cfg, devices=replace(cfg.devices, servos=replace(cfg.devices.servos, latency_timer_ms=50.0)))
+    if args.physics and not cfg.agent.surface:
+        from dataclasses import replace
+
+        cfg = replace(cfg, agent=replace(cfg.agent, surface=args.surface))  # the simulated surface
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
