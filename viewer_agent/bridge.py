@@ -253,7 +253,7 @@ class ViewerBridge:
                     if now - last_stats >= self._stats_interval:
                         last_stats = now
                         self.core.dropped = self._dropped
-                        self.core.log_stats()
+                        self._emit_queue.put(self.core.log_stats)  # rr.log calls: off this thread
                 except Exception:  # noqa: BLE001
                     log.exception("viewer: error flushing to rerun")
             if stopping and n == 0 and not q:
@@ -279,6 +279,9 @@ class ViewerBridge:
             if batches is None:
                 return
             try:
-                self.core.emit_batches(batches)
+                if callable(batches):
+                    batches()
+                else:
+                    self.core.emit_batches(batches)
             except Exception:  # noqa: BLE001 - the emitter never dies
                 log.exception("viewer: error sending to rerun")
