@@ -391,9 +391,6 @@ class ServoBus:
             if attempt:
                 self.counters.retries += 1
             self.counters.transactions += 1
-            # Late replies to an earlier, timed-out read would otherwise be taken as this read's
-            # answers (stale positions, phantom hardware-error bits): drop whatever is waiting.
-            self._call(lambda port: port.ser.reset_input_buffer())
             result = self._call(lambda _port: group.txRxPacket())
             if result == sdk.COMM_SUCCESS:
                 self.counters.consecutive_failed_reads = 0

@@ -388,7 +388,7 @@ class ServoBusEmulator:
 
 
 FAULTS = ("overheat", "temperature", "hardware_error", "drop_replies", "corrupt_replies", "garbage",
-          "voltage", "clear", "vanish", "reappear")
+          "voltage", "clear", "vanish", "reappear", "late_replies")
 
 
 class ServoEmulatorServer:
@@ -400,6 +400,7 @@ class ServoEmulatorServer:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="servo-emulator", daemon=True)
         self.reader = p2.PacketReader()
+        self._late_count, self._late_delay_s = 0, 0.0
 
     def start(self) -> "ServoEmulatorServer":
         self._thread.start()
@@ -418,6 +419,11 @@ class ServoEmulatorServer:
         if fault == "reappear":
             self.port.reappear()
             return {"fault": fault, "path": self.port.path}
+        if fault == "late_replies":  # the next `count` answers arrive after `delay_s` (s)
+            self._late_count, self._late_delay_s = int(kw.get("count", 1)), float(kw.get("delay_s", 0.3))
+            return {"fault": fault, "count": self._late_count, "delay_s": self._late_delay_s}
+        if fault == "clear":
+            self._late_count = 0
         return self.emulator.inject(fault, **kw)
 
     def _serve(self) -> None:
@@ -430,4 +436,9 @@ class ServoEmulatorServer:
                 continue
             self.reader.feed(data)
             for raw in self.reader.packets():
-                self.port.write(self.emulator.handle(raw))
+                reply = self.emulator.handle(raw)
+                if reply and self._late_count:
+                    self._late_count -= 1
+                    threading.Timer(self._late_delay_s, self.port.write, (reply,)).start()
+                else:
+                    self.port.write(reply)

@@ -164,3 +164,15 @@ def test_unknown_fault_is_refused(emulators):
         emulators.inject("servos", "melt")
     with pytest.raises(EmulatorError, match="no emulated servo"):
         emulators.inject("servos", "overheat", ids=[40])
+
+
+def test_late_replies_are_not_taken_as_the_next_reads_answers(bus, emulators):
+    emulators.inject("servos", "late_replies", count=1, delay_s=TEST_LATENCY_TIMER_MS * 2 / 1000 + 0.15)
+    before = bus.counters.rx_timeouts
+    first = bus.read_states()  # times out, then the retry gets fresh answers
+    assert len(first) == 12 and bus.counters.rx_timeouts == before + 1
+    time.sleep(0.3)  # the late answers of the first attempt are now waiting in the input buffer
+    emulators.inject("servos", "temperature", ids=[3], temperature_c=57.0)
+    second = bus.read_states()  # the SDK clears the input buffer before it transmits
+    assert second[3].temperature_c == pytest.approx(57.0)  # fresh, not the stale late packet
+    assert first[3].temperature_c != pytest.approx(57.0)
