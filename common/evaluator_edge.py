@@ -281,7 +281,8 @@ class EvaluatorEdge:
         def progress(phase: str, elapsed_s: float, distance_m: float) -> None:
             try:
                 put(self.session, key, m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase,
-                                                            elapsed_s=elapsed_s, distance_m=distance_m))
+                                                            elapsed_s=elapsed_s, distance_m=distance_m,
+                                                            parameters=request.parameters))
             except Exception:  # noqa: BLE001 - progress is best effort
                 log.debug("progress publish failed", exc_info=True)
 

@@ -114,6 +114,7 @@ class EvaluationProgress(Message, kw_only=True):
     phase: AgentStateName
     elapsed_s: float = 0.0
     distance_m: float = 0.0
+    parameters: ParameterDict = {}  # the individual being evaluated (viewers draw its foot path)
 
 
 class EvaluationResult(Message, kw_only=True):

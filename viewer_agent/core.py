@@ -638,6 +638,9 @@ class ViewerCore:
         rr = self.rr
         if isinstance(msg, m.EvaluationProgress):
             a.begin_eval(msg.eval_id, msg.stamp - msg.elapsed_s)
+            if msg.parameters and getattr(a, "paths_eval", None) != msg.eval_id:
+                a.paths_eval = msg.eval_id  # the running individual's foot path, once per evaluation
+                self._foot_paths(a, msg.parameters, msg.eval_id, msg.stamp)
             if msg.phase != a.eval_phase:
                 a.eval_phase = msg.phase
                 text = f"eval {msg.eval_id}: {msg.phase} (t={msg.elapsed_s:.2f} s, {msg.distance_m:.3f} m)"
@@ -649,15 +652,18 @@ class ViewerCore:
                     f"{msg.distance_m:.3f} m in {msg.duration_s:.2f} s" + (f" - {msg.reason}" if msg.reason else ""))
             self._log_now(f"{a.base}/events", rr.TextLog(text, level="INFO" if msg.status == "ok" else "WARN"),
                           wall=msg.stamp, **self._eval_times(a, msg.stamp))
-            if msg.parameters:
-                try:
-                    paths = robot3d.foot_paths_m(msg.parameters)
-                    self._log_now(f"{a.base}/robot/foot_paths",
-                                  rr.LineStrips3D(paths, radii=0.003, colors=(120, 120, 255)), wall=msg.stamp)
-                except Exception as e:  # noqa: BLE001 - partial parameter sets: no path
-                    log.debug("viewer: no foot path for %s: %s", msg.eval_id, e)
+            if msg.parameters and getattr(a, "paths_eval", None) != msg.eval_id:
+                self._foot_paths(a, msg.parameters, msg.eval_id, msg.stamp)
             a.end_eval(msg.eval_id, msg.stamp)
         return self._done(key, msg)
+
+    def _foot_paths(self, a, parameters, eval_id: str, stamp: float) -> None:
+        try:
+            paths = robot3d.foot_paths_m(parameters)
+            self._log_now(f"{a.base}/robot/foot_paths",
+                          self.rr.LineStrips3D(paths, radii=0.003, colors=(120, 120, 255)), wall=stamp)
+        except Exception as e:  # noqa: BLE001 - partial parameter sets: no path
+            log.debug("viewer: no foot path for %s: %s", eval_id, e)
 
     # --- runs -----------------------------------------------------------------------------
     def _run_times(self, r: _Run) -> dict:

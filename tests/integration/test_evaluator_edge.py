@@ -67,6 +67,7 @@ def test_bus_result_equals_local_runner(agent):
     assert result.traces is not None and len(result.traces.imu_t) > 50
     wait_until(lambda: any(isinstance(x, m.EvaluationResult) for x in seen), 5.0)
     assert any(isinstance(x, m.EvaluationProgress) and x.phase == "walking" for x in seen)
+    assert all(x.parameters == mid_parameters() for x in seen if isinstance(x, m.EvaluationProgress))
     sub.undeclare()
 
 
