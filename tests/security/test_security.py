@@ -123,9 +123,15 @@ def test_s2_authenticated_without_role_cannot_command(secure_bus, run_operator, 
     watch = bus.optimizer.declare_subscriber(f"{keys.agent(AGENT)}/eval/**", lambda smp: moved.append(str(smp.key_expr)))
     watch_t = bus.optimizer.declare_subscriber(keys.telemetry(AGENT, "joints"), lambda smp: moved.append("joints"))
     try:
-        # Authenticated: it sees the agent and may read what the agent is.
+        # Authenticated: it sees the agent, may read what the agent is and receives what it
+        # publishes (the state, at 1 Hz, from a declared publisher).
+        states = []
+        sub = s.declare_subscriber(keys.state(AGENT), lambda smp: states.append(m.decode(m.AgentState, smp.payload)))
         assert [str(r.ok.key_expr) for r in s.liveliness().get(keys.agent(AGENT), timeout=2) if r.ok] == [keys.agent(AGENT)]
         assert request(s, keys.info(AGENT), None, m.AgentInfo).agent_id == AGENT
+        wait_for(lambda: states, 5, f"the agent's state published to the {role}")
+        sub.undeclare()
+        assert states[0].agent_id == AGENT and states[0].state == "idle"
 
         eid = f"e-denied-{role}"
         denied = {"eval/submit": list(s.get(keys.eval_submit(AGENT), payload=m.encode(_request(eid)), timeout=2))}
