@@ -13,6 +13,14 @@ from typing import Callable, Protocol
 from . import messages as m
 
 ProgressFn = Callable[[str, float, float], None]  # phase, elapsed_s, distance_m
+
+
+class Rejection(str):
+    """A reason to refuse a request that no retry can cure (e.g. a gait the legs cannot follow):
+    return one from `check_request` and the optimizer records the evaluation `invalid` instead of
+    submitting it again. A plain str means "not now" (busy, cooling down, fault)."""
+
+    permanent = True
 TelemetryFn = Callable[[str, m.Message], None]  # stream name (keys.TELEMETRY_STREAMS), message
 StateFn = Callable[[str, str], None]  # state name, detail
 
@@ -31,7 +39,8 @@ class EvaluatorCore(Protocol):
 
     def check_request(self, request: m.EvaluationRequest) -> str | None:
         """Why this request cannot start now (busy, cooling down, fault, wrong surface...), or None.
-        Called before accepting; parameters are already validated by the decoder."""
+        Called before accepting; parameters are already validated by the decoder. Return a
+        Rejection for a reason that will never go away for this individual."""
 
     def evaluate(self, request: m.EvaluationRequest, progress: ProgressFn,
                  should_abort: Callable[[], bool]) -> m.EvaluationResult:
@@ -203,16 +212,16 @@ class EvaluatorEdge:
                 return self._rejected(eid, f"busy with evaluation {self._current.eval_id}")
             why = self.core.check_request(request)
             if why:
-                return self._rejected(eid, why)
+                return self._rejected(eid, why, permanent=isinstance(why, Rejection))
             self._known[eid] = "accepted"
             self._current = request
             self._abort.clear()
         self._jobs.put(request)
         return m.SubmitReply(sender=self.agent_id, eval_id=eid, accepted=True, state="accepted")
 
-    def _rejected(self, eval_id: str, reason: str) -> m.SubmitReply:
+    def _rejected(self, eval_id: str, reason: str, permanent: bool = False) -> m.SubmitReply:
         return m.SubmitReply(sender=self.agent_id, eval_id=eval_id, accepted=False, state="rejected",
-                             reason=reason)
+                             reason=str(reason), permanent=permanent)
 
     def _on_result_query(self, query: zenoh.Query) -> None:
         parts = str(query.key_expr).split("/")

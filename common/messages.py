@@ -142,6 +142,7 @@ class SubmitReply(Message, kw_only=True):
     accepted: bool
     state: Literal["accepted", "running", "done", "rejected"]
     reason: Text = ""
+    permanent: bool = False  # rejected for good (this individual can never run here): score it invalid
     result: EvaluationResult | None = None
 
 

@@ -296,6 +296,20 @@ class Dispatcher:
             self.counters["rejections"] += 1
             log.warning("submit of %s to %s failed: %s", job.eval_id, agent.agent_id, e)
             return False
+        if not rep.accepted and rep.permanent:
+            # The individual can never run there (e.g. a gait the legs cannot follow): it scores
+            # invalid instead of being offered again and again.
+            self.on_status(f"{agent.agent_id} refused {job.eval_id} for good: {rep.reason}")
+            job.agent_id, job.submitted_at = agent.agent_id, time.monotonic()
+            agent.job = job
+            self._events.put(("update", agent.agent_id, m.EvaluationResult(
+                sender=agent.agent_id, eval_id=job.eval_id, run_id=job.request.run_id,
+                individual_id=job.request.individual_id, agent_id=agent.agent_id,
+                agent_kind=agent.info.kind, surface=agent.info.surface, status="invalid",
+                speed_m_per_min=0.0, stability=-1.0, duration_s=0.0, distance_m=0.0,
+                reason=f"refused by {agent.agent_id}: {rep.reason}"[:2000], started_at=time.time(),
+                parameters=job.request.parameters)))
+            return True
         if not rep.accepted:
             agent.rejected_until = time.monotonic() + 1.0
             agent.last_reason = rep.reason

@@ -13,6 +13,7 @@ import time
 from typing import Callable
 
 from common import messages as m
+from common.evaluator_edge import Rejection
 from common.gait import gait_for
 from common.parameters import PARAMETER_SPACE_ID, ParameterError, describe
 
@@ -116,7 +117,7 @@ class RobotCore:
             gait = gait_for(request.parameters)
             plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.plan_limits())
         except (ParameterError, PlanError) as e:
-            return f"rejected before moving: {e}"
+            return Rejection(f"rejected before moving: {e}")
         with self._lock:
             self._plans = {request.eval_id: (gait, plan)}
         return None

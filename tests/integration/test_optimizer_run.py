@@ -180,3 +180,28 @@ def test_bad_operator_input_gets_an_error(bus, agents, tmp_path):
         assert fragment in m.decode(m.ErrorReply, replies[0].err.payload).error
     assert r.join(120.0) == "finished"
     assert store.counts()["ok"] + store.counts()["fallen"] + store.counts()["invalid"] == 4
+
+
+def test_a_permanent_rejection_scores_the_individual_invalid(bus, tmp_path):
+    from common.evaluator_edge import EvaluatorEdge, Rejection
+    from sim_agent.core import SimCore
+
+    class PickyCore(SimCore):  # a real simulation agent that cannot follow one individual's gait
+        def check_request(self, request):
+            if request.individual_id == "g000-i02":
+                return Rejection("the legs cannot follow this gait")
+            return super().check_request(request)
+
+    edge = EvaluatorEdge(bus.session, PickyCore("picky", "A")).start()
+    try:
+        store = _store(tmp_path, "picky", population=4, generations=1)
+        r = Running(bus.connect(), store, RunSettings(agents_timeout_s=60))
+        assert r.join(120.0) == "finished"
+    finally:
+        edge.close()
+    rows = {e["individual_id"]: e for e in store.evaluations()}
+    assert rows["g000-i02"]["status"] == "invalid" and "cannot follow" in rows["g000-i02"]["reason"]
+    assert rows["g000-i02"]["stability"] == -1.0 and rows["g000-i02"]["speed_m_per_min"] == 0.0
+    assert all(e["status"] == "ok" for i, e in rows.items() if i != "g000-i02")
+    assert len(store.evaluations()) == 4  # offered once, not again and again
+    assert any("for good" in text for _, text in r.messages)
