@@ -269,8 +269,9 @@ class EvaluatorEdge:
 
     def _on_estop_put(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
-        if len(payload) > m.MAX_CONTROL_BYTES:
-            payload = b""
+        if len(payload) > m.MAX_CONTROL_BYTES:  # refused and counted, like any unreadable estop
+            self.counters["bad_commands"] += 1
+            return
         self._command("estop", payload)
 
     # --- evaluation worker --------------------------------------------------------------------

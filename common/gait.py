@@ -99,15 +99,19 @@ class Gait:
         self._table = table
 
     # --- the spline itself -------------------------------------------------------------------
-    def spline(self, t) -> np.ndarray:
-        """Points on the (unclamped) loop at spline parameter t (any real; periodic in period_t)."""
+    def _segments(self, t):
+        """For spline parameters t: segment width h, local parameter s in [0, 1), end points and
+        end tangents of each t's segment (all (n, 1) or (n, 3))."""
         t = np.mod(np.atleast_1d(np.asarray(t, dtype=float)), self.period_t)
         seg = np.clip(np.searchsorted(self.knots, t, side="right") - 1, 0, 4)
         t0, t1 = self.knots[seg], self.knots[seg + 1]
-        h = (t1 - t0)[:, None]
-        s = ((t - t0) / (t1 - t0))[:, None]
-        p0, p1 = self.points[seg], self.points[(seg + 1) % 5]
-        m0, m1 = self.tangents[seg], self.tangents[(seg + 1) % 5]
+        nxt = (seg + 1) % 5
+        return ((t1 - t0)[:, None], ((t - t0) / (t1 - t0))[:, None], self.points[seg], self.points[nxt],
+                self.tangents[seg], self.tangents[nxt])
+
+    def spline(self, t) -> np.ndarray:
+        """Points on the (unclamped) loop at spline parameter t (any real; periodic in period_t)."""
+        h, s, p0, p1, m0, m1 = self._segments(t)
         s2, s3 = s * s, s * s * s
         return (
             (2 * s3 - 3 * s2 + 1) * p0
@@ -118,13 +122,7 @@ class Gait:
 
     def spline_derivative(self, t) -> np.ndarray:
         """d point / d t of the unclamped loop."""
-        t = np.mod(np.atleast_1d(np.asarray(t, dtype=float)), self.period_t)
-        seg = np.clip(np.searchsorted(self.knots, t, side="right") - 1, 0, 4)
-        t0, t1 = self.knots[seg], self.knots[seg + 1]
-        h = (t1 - t0)[:, None]
-        s = ((t - t0) / (t1 - t0))[:, None]
-        p0, p1 = self.points[seg], self.points[(seg + 1) % 5]
-        m0, m1 = self.tangents[seg], self.tangents[(seg + 1) % 5]
+        h, s, p0, p1, m0, m1 = self._segments(t)
         s2 = s * s
         return ((6 * s2 - 6 * s) * (p0 - p1)) / h + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1
 

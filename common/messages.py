@@ -365,6 +365,24 @@ def decode(message_type: type[M], payload, encoding: str | None = None,
         raise MessageError(f"invalid {message_type.__name__}: {type(e).__name__}: {e}") from None
 
 
+COMMAND_TYPES: dict[str, type[Message]] = {
+    "gait": GaitCommand, "morphology": MorphologyCommand, "torque": TorqueCommand,
+    "stop": SimpleCommand, "estop": SimpleCommand, "reset": SimpleCommand, "reboot": SimpleCommand,
+    "ready": SimpleCommand,
+}
+
+
+def decode_command(name: str, payload) -> Message:
+    """The message of cmd/<name>; simple commands (stop, estop, ...) may come without a body.
+    Raises MessageError for an unknown command or a bad payload."""
+    message_type = COMMAND_TYPES.get(name)
+    if message_type is None:
+        raise MessageError(f"unknown command {name!r}; one of {', '.join(COMMAND_TYPES)}")
+    if message_type is SimpleCommand and not payload:
+        return SimpleCommand()
+    return decode(message_type, payload, max_bytes=MAX_CONTROL_BYTES)
+
+
 def json_schemas() -> dict[str, dict]:
     """The JSON Schema of every message, keyed by message name."""
     return {t.__name__: msgspec.json.schema(t) for t in MESSAGE_TYPES}

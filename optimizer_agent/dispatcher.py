@@ -26,6 +26,8 @@ from common.bus import RemoteError, request
 
 log = logging.getLogger(__name__)
 
+POLL_AFTER_S = 2.0  # no news about an evaluation for this long: ask the agent for it
+
 
 @dataclass
 class Job:
@@ -37,7 +39,8 @@ class Job:
     submitted_at: float = 0.0
     attempts: int = 0
     phase: str = ""
-    last_progress: float = 0.0
+    last_progress: float = 0.0  # monotonic time of the last news from the agent about this job
+    last_poll: float = 0.0
 
     @property
     def eval_id(self) -> str:
@@ -81,7 +84,7 @@ class Dispatcher:
         self._events: queue.Queue = queue.Queue()
         self._entities: list = []
         self.counters = {"requeued": 0, "timeouts": 0, "rejections": 0, "bad_messages": 0,
-                         "duplicate_results": 0}
+                         "duplicate_results": 0, "polls": 0}
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> "Dispatcher":
@@ -193,6 +196,20 @@ class Dispatcher:
                 self._agent_down(aid, pending, inflight)
             elif kind == "state" and aid in self.agents:
                 self.agents[aid].state = payload.state
+            elif kind == "alive":  # a poll found the job still running
+                job = inflight.get(payload)
+                if job is not None:
+                    job.last_progress = time.monotonic()
+            elif kind == "forgotten":  # the agent restarted and lost it: run it again
+                job = inflight.pop(payload, None)
+                if job is not None and pending is not None:
+                    entry = self.agents.get(aid)
+                    if entry is not None and entry.job is job:
+                        entry.job = None
+                    job.agent_id = None
+                    pending.insert(0, job)
+                    self.counters["requeued"] += 1
+                    self.on_status(f"evaluation {payload} re-queued: agent {aid} no longer knows it")
             elif kind == "update":
                 job = inflight.get(payload.eval_id)
                 if job is not None:
@@ -347,12 +364,42 @@ class Dispatcher:
         except Exception:  # noqa: BLE001
             log.info("could not acknowledge %s on %s (it keeps the result; harmless)", eval_id, aid)
 
+    def _poll(self, job: Job) -> None:
+        """Ask the agent about a job we have heard nothing of for a while (a put can be lost, e.g.
+        while a new link's declarations propagate or a router restarts); the answer comes back as
+        an event. Non-blocking."""
+        aid, eid = job.agent_id, job.eval_id
+
+        def on_reply(reply) -> None:
+            if reply.ok is None:
+                return
+            try:
+                rep = m.decode(m.ResultReply, reply.ok.payload)
+            except m.MessageError:
+                self.counters["bad_messages"] += 1
+                return
+            if rep.state == "done" and rep.result is not None:
+                self._events.put(("update", aid, rep.result))
+            elif rep.state in ("accepted", "running"):
+                self._events.put(("alive", aid, eid))
+            elif rep.state == "unknown":
+                self._events.put(("forgotten", aid, eid))
+
+        self.counters["polls"] = self.counters.get("polls", 0) + 1
+        try:
+            self.session.get(keys.eval_result(aid, eid), on_reply, timeout=self.query_timeout_s)
+        except Exception:  # noqa: BLE001 - the next poll tries again
+            log.debug("poll of %s failed", eid, exc_info=True)
+
     def _check_timeouts(self, pending: list[Job], inflight: dict[str, Job]) -> None:
         now = time.monotonic()
         for job in list(inflight.values()):
             agent = self.agents.get(job.agent_id) if job.agent_id else None
             if agent is not None and not agent.alive:
                 continue  # robot away: waiting for it is the policy
+            if job.agent_id and now - job.last_progress > POLL_AFTER_S and now - job.last_poll > POLL_AFTER_S:
+                job.last_poll = now
+                self._poll(job)
             if now - job.last_progress > self.eval_timeout_s:
                 self.counters["timeouts"] += 1
                 self.on_status(f"evaluation {job.eval_id} on {job.agent_id} timed out; re-queued")

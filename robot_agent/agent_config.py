@@ -14,13 +14,12 @@ ConfigError that names the key (`safety.cooldown_above_c must be ...`), before a
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 
 from common import geometry as geo
 from common import keys
 
-from .config import DEVICE_TABLES, ConfigError, DeviceConfig, device_config_from_dict
+from .config import DEVICE_TABLES, ConfigError, DeviceConfig, device_config_from_dict, read_toml
 
 
 @dataclass
@@ -180,14 +179,7 @@ def load_agent_config(path: str | None) -> AgentConfig:
     """robot.toml at `path` (None = every default)."""
     if path is None:
         return _check(AgentConfig())
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except OSError as e:
-        raise ConfigError(f"cannot read {path}: {e}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path} is not valid TOML: {e}") from e
-    return config_from_dict(data)
+    return config_from_dict(read_toml(path))
 
 
 def with_endpoints(cfg: AgentConfig, endpoints: dict[str, str]) -> AgentConfig:

@@ -74,15 +74,19 @@ def _section(name: str, cls, table) -> object:
     return cls(**table)
 
 
-def load_device_config(path: str) -> DeviceConfig:
+def read_toml(path: str) -> dict:
+    """The TOML file at path, or ConfigError saying why it cannot be read."""
     try:
         with open(path, "rb") as f:
-            data = tomllib.load(f)
+            return tomllib.load(f)
     except OSError as e:
         raise ConfigError(f"cannot read {path}: {e}") from e
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path} is not valid TOML: {e}") from e
-    return device_config_from_dict(data)
+
+
+def load_device_config(path: str) -> DeviceConfig:
+    return device_config_from_dict(read_toml(path))
 
 
 def device_config_from_dict(data: dict) -> DeviceConfig:

@@ -26,8 +26,6 @@ from .safety import Supervisor
 
 log = logging.getLogger(__name__)
 SOFTWARE_VERSION = "dyret-robot/0.1"
-_SIMPLE = ("stop", "estop", "reset", "reboot", "ready")
-_TYPES = {"gait": m.GaitCommand, "morphology": m.MorphologyCommand, "torque": m.TorqueCommand}
 
 
 class RobotCore:
@@ -193,16 +191,10 @@ class RobotCore:
         return m.CommandReply(sender=self.agent_id, command=name, ok=ok, error=error[:2000], state=self.state()[0])
 
     def _command(self, name: str, payload: bytes) -> m.CommandReply:
-        msg_type = _TYPES.get(name, m.SimpleCommand if name in _SIMPLE else None)
-        if msg_type is None:
-            return self._reply(name, False, f"unknown command {name!r}")
-        if payload or msg_type is not m.SimpleCommand:  # simple commands may come without a body
-            try:
-                msg = m.decode(msg_type, payload, max_bytes=m.MAX_CONTROL_BYTES)
-            except m.MessageError as e:
-                return self._reply(name, False, str(e))
-        else:
-            msg = m.SimpleCommand()
+        try:
+            msg = m.decode_command(name, payload)
+        except m.MessageError as e:
+            return self._reply(name, False, str(e))
         return getattr(self, f"_cmd_{name}")(name, msg)
 
     def _cmd_estop(self, name, msg) -> m.CommandReply:

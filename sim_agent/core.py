@@ -26,7 +26,6 @@ from .surfaces import Surface, get_surface
 SOFTWARE_VERSION = "dyret-sim/0.1 mujoco-" + mujoco.__version__
 SERVO_AMPS_PER_NM = 0.6  # rough MX-106 torque constant, for the `current` field of joint telemetry
 
-_SIMPLE = ("stop", "estop", "reset", "reboot", "ready")
 
 
 class SimCore:
@@ -140,17 +139,10 @@ class SimCore:
         return m.CommandReply(sender=self.agent_id, command=name, ok=ok, error=error, state=self.state()[0])
 
     def _command(self, name: str, payload: bytes) -> m.CommandReply:
-        types = {"gait": m.GaitCommand, "morphology": m.MorphologyCommand, "torque": m.TorqueCommand}
-        msg_type = types.get(name, m.SimpleCommand if name in _SIMPLE else None)
-        if msg_type is None:
-            return self._reply(name, False, f"unknown command {name!r}")
-        if payload or msg_type is not m.SimpleCommand:  # simple commands may come without a body
-            try:
-                msg = m.decode(msg_type, payload, max_bytes=m.MAX_CONTROL_BYTES)
-            except m.MessageError as e:
-                return self._reply(name, False, str(e))
-        else:
-            msg = m.SimpleCommand()
+        try:
+            msg = m.decode_command(name, payload)
+        except m.MessageError as e:
+            return self._reply(name, False, str(e))
         if name == "stop":
             self._abort.set()
             return self._reply(name, True)

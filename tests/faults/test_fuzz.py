@@ -178,15 +178,14 @@ def test_estop_subscriber_counts_bad_puts_and_moves_nothing(agent):
     assert agent.edge.counters["bad_commands"] - base == len(readable)
     assert_nothing_moved(agent)
 
-    # Oversized estop puts: the edge drops the body and treats them as a bare estop (fail-safe:
-    # torque off), unlike the malformed ones above, which it refuses. Either is safe; what must
-    # hold is that nothing starts and a reset brings the agent back.
+    # Oversized estop puts are refused and counted too, before any decoding.
     oversized = [p for c, p in payloads if c == "oversized"]
     assert len(oversized) == 4
+    base = agent.edge.counters["bad_commands"]
     for p in oversized:
         agent.client.put(key, p, congestion_control=BLOCK)
-    time.sleep(0.5)
-    assert agent.core.state()[0] in ("idle", "estopped")
+    wait_for(lambda: agent.edge.counters["bad_commands"] - base >= len(oversized), 10, "oversized puts counted")
+    assert agent.core.state()[0] == "idle"
     assert agent.edge.counters["evaluations"] == 0 and agent.seen == {"eval": 0, "telemetry": 0}
     reset = request(agent.client, keys.command(AGENT, "reset"), m.SimpleCommand(reason="after fuzz"), m.CommandReply)
     assert reset.ok

@@ -205,3 +205,31 @@ def test_a_permanent_rejection_scores_the_individual_invalid(bus, tmp_path):
     assert all(e["status"] == "ok" for i, e in rows.items() if i != "g000-i02")
     assert len(store.evaluations()) == 4  # offered once, not again and again
     assert any("for good" in text for _, text in r.messages)
+
+
+def test_a_lost_result_put_is_recovered_by_asking_the_agent(bus, tmp_path, monkeypatch):
+    import common.evaluator_edge as edge_module
+    from common.evaluator_edge import EvaluatorEdge
+    from sim_agent.core import SimCore
+
+    real_put, dropped = edge_module.put, []
+
+    def lossy_put(target, key, message=None, **kw):  # the network loses the first result put
+        if isinstance(message, m.EvaluationResult) and not dropped:
+            dropped.append(message.eval_id)
+            return
+        return real_put(target, key, message, **kw)
+
+    monkeypatch.setattr(edge_module, "put", lossy_put)
+    edge = EvaluatorEdge(bus.session, SimCore("lossy", "A")).start()
+    try:
+        store = _store(tmp_path, "lossy", population=2, generations=1)
+        started = time.monotonic()
+        r = Running(bus.connect(), store, RunSettings(eval_timeout_s=60.0, agents_timeout_s=60))
+        assert r.join(60.0) == "finished"
+        elapsed = time.monotonic() - started
+    finally:
+        edge.close()
+    assert dropped and r.run.dispatcher.counters["polls"] >= 1
+    assert elapsed < 20.0  # recovered by a poll, not by the 60 s timeout
+    assert {e["eval_id"]: e["status"] for e in store.evaluations()}[dropped[0]] == "ok"
