@@ -76,6 +76,40 @@ def _worker(args) -> float:
     return time.perf_counter() - t
 
 
+def _raw_worker(args) -> float:
+    """The machine's own scaling: raw mj_step replaying the walk's servo goals (the same physics as
+    an evaluation, without our controller, sensors or fitness) `repeats` times (reference)."""
+    import mujoco
+    import numpy as np
+
+    from common.gait import gait_for
+    from common.parameters import mid_parameters
+    from sim_agent import model, runner, surfaces
+
+    surface, repeats = args
+    sim = model.build(surfaces.BUILTIN[surface])
+    gait = gait_for(mid_parameters())
+    start, goals = runner.joint_goals(gait, 10.0)
+    per_tick = runner.STEPS_PER_SAMPLE * runner.SAMPLES_PER_TICK
+    m, d = sim.model, mujoco.MjData(sim.model)
+    t = time.perf_counter()
+    for r in range(repeats):
+        runner.reset(sim, d, gait, start, np.random.default_rng(r))
+        for k in range(len(goals)):
+            d.ctrl[:12] = goals[k]
+            mujoco.mj_step(m, d, nstep=per_tick)
+    return time.perf_counter() - t
+
+
+def raw_scaling(surface: str, repeats: int = 6) -> float:
+    n = os.cpu_count() or 1
+    with mp.get_context("spawn").Pool(n) as pool:
+        pool.map(_raw_worker, [(surface, 1)] * n)
+        one = repeats / pool.map(_raw_worker, [(surface, repeats)])[0]
+        many = sum(repeats / t for t in pool.map(_raw_worker, [(surface, repeats)] * n))
+    return many / (n * one)
+
+
 def p3(surface: str, evals: int) -> float:
     n = os.cpu_count() or 1
     ctx = mp.get_context("spawn")
@@ -101,6 +135,9 @@ def main() -> None:
     print(f"P2: {rtf:.0f}x real time on one core")
     scaling = p3(a.surface, a.evals)
     print(f"P3: {os.cpu_count()} processes at {scaling:.2f} of linear scaling")
+    raw = raw_scaling(a.surface)
+    print(f"reference: raw mj_step in {os.cpu_count()} processes scales at {raw:.2f} on this machine "
+          f"(so agents reach {scaling / raw:.2f} of what the machine allows)")
     print(f"overhead_ratio={ratio:.3f} realtime_factor={rtf:.1f} scaling={scaling:.2f}")
 
 
