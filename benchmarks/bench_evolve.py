@@ -47,13 +47,15 @@ def main() -> int:
         ideal = compute / cores
         first = min(e["started_at"] for e in evals)
         last = max(e["started_at"] + e["compute_s"] for e in evals)
-        match = re.search(r"optimizer time per generation: median ([0-9.]+) ms", p.stderr)
-        opt_ms = float(match.group(1)) if match else float("nan")
+        match = re.search(r"median ([0-9.]+) ms wall, ([0-9.]+) ms CPU", p.stderr)
+        opt_ms, opt_cpu_ms = (float(match.group(1)), float(match.group(2))) if match else (float("nan"),) * 2
     print(f"evaluations: {len(evals)}, agents: {a.agents}, cores: {cores}")
     print(f"sum of evaluation compute: {compute:.1f} s, ideal wall: {ideal:.1f} s")
     print(f"process wall (agent start-up included): {wall:.1f} s; run wall (first submit to last result): {last - first:.1f} s")
     print(f"P4 target <= 1.2; P7 target <= 10 ms")
-    print(f"wall_ratio={wall / ideal:.3f} run_ratio={(last - first) / ideal:.3f} optimizer_ms_per_generation={opt_ms:.1f}")
+    print(f"optimizer per generation: {opt_ms:.1f} ms wall (sharing the cores with the agents), {opt_cpu_ms:.1f} ms CPU")
+    print(f"wall_ratio={wall / ideal:.3f} run_ratio={(last - first) / ideal:.3f} "
+          f"optimizer_ms_per_generation={opt_ms:.1f} optimizer_cpu_ms_per_generation={opt_cpu_ms:.1f}")
     return 0
 
 

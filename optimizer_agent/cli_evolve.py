@@ -132,8 +132,11 @@ def run(args) -> int:
         stop_agents(procs)
         session.close()
     if run.optimizer_ms:
-        print(f"optimizer time per generation: median {sorted(run.optimizer_ms)[len(run.optimizer_ms) // 2]:.1f} ms",
-              file=sys.stderr)
+        import statistics
+
+        print(f"optimizer time per generation (ask + tell + store): median "
+              f"{statistics.median(run.optimizer_ms):.1f} ms wall, "
+              f"{statistics.median(run.optimizer_cpu_ms):.1f} ms CPU", file=sys.stderr)
     if state == "finished" and not args.no_report:
         write_outputs(store)
     store.close()

@@ -34,6 +34,13 @@ def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim"
     g.add_argument("-v", "--verbose", action="store_true", help="print every evaluation")
 
 
+def synchronous_for(kind: str) -> str:
+    """SQLite durability: every commit reaches the disk (FULL) on the robot, where one evaluation
+    costs minutes; on simulation runs commits survive any process crash but a power cut may lose
+    the last few, which are recomputed deterministically on resume (NORMAL, WAL)."""
+    return "FULL" if kind == "robot" else "NORMAL"
+
+
 def open_store(args):
     """The run store for these arguments: resumed, or created (never overwriting a run)."""
     from .algorithm import AlgorithmConfig
@@ -41,7 +48,10 @@ def open_store(args):
 
     if args.resume:
         try:
-            store = RunStore.open(args.resume)
+            store = RunStore.open(args.resume, readonly=True)
+            kind = store.config.get("kind", "sim")
+            store.close()
+            store = RunStore.open(args.resume, synchronous=synchronous_for(kind))
         except RunStoreError as e:
             raise SystemExit(f"cannot resume: {e}")
         return store
@@ -55,7 +65,7 @@ def open_store(args):
     config = {"algorithm": algorithm.to_dict(), "kind": args.kind, "surface": args.surface,
               "distance_m": args.distance, "duration_s": args.duration}
     try:
-        return RunStore.create(run_dir, config, run_id=run_id)
+        return RunStore.create(run_dir, config, run_id=run_id, synchronous=synchronous_for(args.kind))
     except RunExistsError as e:
         raise SystemExit(f"{e} (dyret never overwrites a run: use --resume {run_dir} or another --out)")
     except ValueError as e:

@@ -20,7 +20,6 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-import msgspec
 import numpy as np
 import zenoh
 
@@ -77,10 +76,24 @@ class EvolutionRun:
         self._running: set[str] = set()  # eval_ids dispatched in the current batch
         self._last_finished: str | None = None
         self._status_stop = threading.Event()
-        self.optimizer_ms: list[float] = []  # ask + tell + store per generation (P7)
+        # ask + tell + store per generation (P7): wall time, and this thread's CPU time (the wall
+        # time also counts waiting for cores the agents use)
+        self.optimizer_ms: list[float] = []
+        self.optimizer_cpu_ms: list[float] = []
         with self._lock:
-            self._hv_points = [(e["speed_m_per_min"], e["stability"])
-                               for e in store.evaluations(statuses=("ok", "fallen", "invalid"))]
+            self._reload_results()
+
+    def _reload_results(self) -> None:
+        """The counting results so far, in eval order: (individual_id, speed, stability, parameters).
+        Kept in memory so that a generation's bookkeeping does not grow with the run."""
+        params = {i["individual_id"]: i["parameters"] for i in self.store.individuals()}
+        self._results = [(e["individual_id"], e["speed_m_per_min"], e["stability"], params[e["individual_id"]])
+                         for e in sorted(self.store.evaluations(statuses=("ok", "fallen", "invalid")),
+                                         key=lambda e: e["result_seq"])]
+
+    @property
+    def _hv_points(self) -> list[tuple[float, float]]:
+        return [(speed, stab) for _, speed, stab, _ in self._results]
 
     # --- numbers for the progress display and the status message ---------------------------------
     @property
@@ -97,7 +110,7 @@ class EvolutionRun:
 
     @property
     def evaluations_done(self) -> int:
-        return len(self._hv_points)
+        return len(self._results)
 
     @property
     def hypervolume(self) -> float:
@@ -150,9 +163,7 @@ class EvolutionRun:
             self.control.waiting_for = ""
             self.state = "running"
             with self._lock:
-                t0 = time.perf_counter()
                 self.evolution = self.store.restore_evolution()
-                self.optimizer_ms.append((time.perf_counter() - t0) * 1e3)
             while not self.evolution.done:
                 if not self._run_generation():
                     self.state = "aborted"
@@ -170,25 +181,25 @@ class EvolutionRun:
             self.dispatcher.close()
 
     def _current_morphology(self) -> tuple[float, float]:
-        done = self.store.evaluations(statuses=("ok", "fallen", "invalid"))
-        if not done:
+        """(femur, tibia) mm of the last evaluated individual: where the robot's legs are now."""
+        if not self._results:
             return (0.0, 0.0)
-        last = max(done, key=lambda e: e["eval_index"])
-        p = self.store.individual(last["individual_id"])["parameters"]
+        p = self._results[-1][3]
         return (p["femur_length"], p["tibia_length"])
 
     def _run_generation(self) -> bool:
         ev = self.evolution
         g = ev.generation
         with self._lock:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             genomes = ev.ask()
             self.store.start_generation(g, genomes, order_genomes(genomes, self._current_morphology()))
-            ask_ms = (time.perf_counter() - t0) * 1e3
+            ask_ms, ask_cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
         while True:
             with self._lock:
+                planned = {e["individual_id"] for e in self.store.pending(g)}
                 for iid in self.store.missing(g):  # e.g. aborted attempts: plan them again
-                    if not any(e["individual_id"] == iid for e in self.store.pending(g)):
+                    if iid not in planned:
                         self.store.plan_evaluation(iid)
                 pending = self.store.pending(g)
             if not pending:
@@ -204,11 +215,12 @@ class EvolutionRun:
                     self.store.abort_pending("operator abort")
                 return False
         with self._lock:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             G, O = self.store.objectives(g)
             ev.tell(G, O)
             self.store.save_state(g, ev.state_bytes())
             self.optimizer_ms.append(ask_ms + (time.perf_counter() - t0) * 1e3)
+            self.optimizer_cpu_ms.append(ask_cpu_ms + (time.thread_time() - c0) * 1e3)
         self._publish_front(g)
         self.on_update(self)
         return True
@@ -237,7 +249,8 @@ class EvolutionRun:
                 return
             row = self.store.evaluation(job.eval_id)
             if result.status in ("ok", "fallen", "invalid"):
-                self._hv_points.append((result.speed_m_per_min, result.stability))
+                self._results.append((job.request.individual_id, result.speed_m_per_min, result.stability,
+                                      job.request.parameters))
             self._last_finished = job.eval_id
         self.on_message(f"{job.eval_id} on {result.agent_id}: {result.status}, "
                         f"{result.speed_m_per_min:.2f} m/min, stability {result.stability:.3f}"
@@ -255,14 +268,12 @@ class EvolutionRun:
 
     def _publish_front(self, generation: int) -> None:
         with self._lock:
-            rows = self.store.evaluations(statuses=("ok", "fallen", "invalid"))
-            params = {i["individual_id"]: i["parameters"] for i in self.store.individuals()}
-        if not rows:
+            results = list(self._results)
+        if not results:
             return
-        pts = np.array([[r["speed_m_per_min"], r["stability"]] for r in rows])
-        members = [m.FrontMember(individual_id=r["individual_id"], speed_m_per_min=r["speed_m_per_min"],
-                                 stability=r["stability"], parameters=params[r["individual_id"]])
-                   for r, keep in zip(rows, non_dominated(pts)) if keep]
+        pts = np.array([[speed, stab] for _, speed, stab, _ in results])
+        members = [m.FrontMember(individual_id=iid, speed_m_per_min=speed, stability=stab, parameters=params)
+                   for (iid, speed, stab, params), keep in zip(results, non_dominated(pts)) if keep]
         try:
             put(self.session, keys.run_front(self.run_id), m.RunFront(
                 sender="optimizer", run_id=self.run_id, generation=generation,
@@ -316,8 +327,7 @@ class EvolutionRun:
                 self.control.cancel.add(target)
             self._last_finished = None
             if not running:
-                self._hv_points = [(e["speed_m_per_min"], e["stability"])
-                                   for e in self.store.evaluations(statuses=("ok", "fallen", "invalid"))]
+                self._reload_results()
         self.on_message(f"{action}: {target} {'stopped' if running else 'dropped'}; new attempt {new_id}")
         return None
 

@@ -461,7 +461,8 @@ class RunStore:
                              (reason,)).rowcount
 
     def evaluation(self, eval_id: str, with_traces: bool = False) -> dict:
-        r = self._conn.execute("SELECT * FROM evaluations WHERE eval_id=?", (eval_id,)).fetchone()
+        cols = "*" if with_traces else f"{self._columns_without_traces()}, traces IS NOT NULL AS has_traces"
+        r = self._conn.execute(f"SELECT {cols} FROM evaluations WHERE eval_id=?", (eval_id,)).fetchone()
         if r is None:
             raise KeyError(f"no evaluation {eval_id!r} in run {self.run_id}")
         return _evaluation_row(r, with_traces)
@@ -469,7 +470,10 @@ class RunStore:
     def evaluations(self, generation: int | None = None, statuses: Iterable[str] | None = None,
                     with_traces: bool = False) -> list[dict]:
         """Evaluation attempts in eval_index order, optionally of one generation / some statuses."""
-        q, a = "SELECT * FROM evaluations WHERE 1=1", []
+        # Without traces, leave the blobs (about 100 kB each) on disk: reading them made every
+        # call cost milliseconds per evaluation.
+        cols = "*" if with_traces else f"{self._columns_without_traces()}, traces IS NOT NULL AS has_traces"
+        q, a = f"SELECT {cols} FROM evaluations WHERE 1=1", []
         if generation is not None:
             q += " AND generation=?"
             a.append(generation)
@@ -478,6 +482,12 @@ class RunStore:
             q += f" AND status IN ({','.join('?' * len(st))})"
             a += st
         return [_evaluation_row(r, with_traces) for r in self._conn.execute(q + " ORDER BY eval_index", a)]
+
+    def _columns_without_traces(self) -> str:
+        if not hasattr(self, "_cols"):
+            names = [r[1] for r in self._conn.execute("PRAGMA table_info(evaluations)")]
+            self._cols = ", ".join(n for n in names if n != "traces")
+        return self._cols
 
     def pending(self, generation: int | None = None) -> list[dict]:
         """Planned evaluations without a result yet (to dispatch, or re-dispatch after a resume)."""
@@ -610,11 +620,13 @@ def _individual_row(r: sqlite3.Row) -> dict:
 
 
 def _evaluation_row(r: sqlite3.Row, with_traces: bool) -> dict:
-    d = {k: r[k] for k in r.keys() if k != "traces"}
+    d = {k: r[k] for k in r.keys() if k not in ("traces", "has_traces")}
     d["surface_parameters"] = json.loads(d["surface_parameters"]) if d["surface_parameters"] else {}
-    d["has_traces"] = r["traces"] is not None
     if with_traces:
+        d["has_traces"] = r["traces"] is not None
         d["traces"] = decode_traces(r["traces"])
+    else:
+        d["has_traces"] = bool(r["has_traces"])
     return d
 
 
