@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+import time
 from dataclasses import dataclass, field
 
 import zenoh
@@ -116,25 +117,32 @@ def request(session: zenoh.Session, key: str, message: messages.Message | None,
     """Send a query and decode the first reply as reply_type.
 
     Raises RemoteError with the agent's error text for an error reply, TimeoutError if nobody
-    answers.
+    answers. A query that reached no queryable at all is sent again until the timeout: a session
+    that has just opened (or a link that has just come back) may not know the routes yet, and a
+    query nobody received cannot have had any effect.
     """
     kw = {}
     if message is not None:
         kw = dict(payload=messages.encode(message), encoding=messages.encoding_for(type(message)))
-    for r in session.get(key, timeout=timeout_s, **kw):
-        if r.ok is not None:
-            return messages.decode(reply_type, r.ok.payload, r.ok.encoding)
-        try:
-            err = messages.decode(messages.ErrorReply, r.err.payload)
-            raise RemoteError(err.error, err.code)
-        except messages.MessageError:
-            text = r.err.payload.to_bytes().decode(errors="replace")
-            if text == "Timeout" and not str(r.err.encoding).startswith(messages.ENCODING_JSON):
-                # zenoh's own error reply (zenoh/string or zenoh/bytes) when a queryable did not
-                # answer within the timeout; agents' errors are JSON ErrorReply messages
-                break
-            raise RemoteError(text, "unknown") from None
-    raise TimeoutError(f"no reply on {key} within {timeout_s:.1f} s (is the agent running and reachable?)")
+    deadline = time.monotonic() + timeout_s
+    while True:
+        remaining = deadline - time.monotonic()
+        for r in session.get(key, timeout=max(0.05, remaining), **kw):
+            if r.ok is not None:
+                return messages.decode(reply_type, r.ok.payload, r.ok.encoding)
+            try:
+                err = messages.decode(messages.ErrorReply, r.err.payload)
+                raise RemoteError(err.error, err.code)
+            except messages.MessageError:
+                text = r.err.payload.to_bytes().decode(errors="replace")
+                if text == "Timeout" and not str(r.err.encoding).startswith(messages.ENCODING_JSON):
+                    # zenoh's own error reply (zenoh/string or zenoh/bytes) when a queryable did not
+                    # answer within the timeout; agents' errors are JSON ErrorReply messages
+                    raise TimeoutError(f"no reply on {key} within {timeout_s:.1f} s (it is there but did not answer)") from None
+                raise RemoteError(text, "unknown") from None
+        if deadline - time.monotonic() <= 0.1:
+            raise TimeoutError(f"no reply on {key} within {timeout_s:.1f} s (is the agent running and reachable?)")
+        time.sleep(0.1)
 
 
 class RemoteError(RuntimeError):
