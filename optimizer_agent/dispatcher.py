@@ -54,7 +54,9 @@ class AgentEntry:
     alive: bool = True
     job: Job | None = None
     state: str = "idle"
+    state_detail: str = ""
     rejected_until: float = 0.0  # back off after a rejection (cooling down, fault)
+    rejected_at: float = -1e9
     last_reason: str = ""
 
 
@@ -135,6 +137,21 @@ class Dispatcher:
                 break
         return len(self.usable_agents())
 
+    def waiting_for(self) -> str:
+        """What the run is waiting for on the agents' side, in words for the operator ('' if
+        nothing): a robot at the start pose waiting for `ready`, cooling down, in fault, or agents
+        refusing work."""
+        notes = []
+        now = time.monotonic()
+        for a in self.usable_agents():
+            if a.state == "ready_wait":
+                notes.append(f"operator `ready`: {a.agent_id} is at the start pose")
+            elif a.state in ("cooldown", "fault", "estopped"):
+                notes.append(f"{a.agent_id} {a.state}" + (f" ({a.state_detail})" if a.state_detail else ""))
+            elif a.job is None and now - a.rejected_at < 3.0 and a.last_reason:
+                notes.append(f"{a.agent_id} refuses work: {a.last_reason}")
+        return "; ".join(notes)
+
     def usable_agents(self) -> list[AgentEntry]:
         return [a for a in self.agents.values() if a.alive]
 
@@ -195,7 +212,7 @@ class Dispatcher:
             elif kind == "down":
                 self._agent_down(aid, pending, inflight)
             elif kind == "state" and aid in self.agents:
-                self.agents[aid].state = payload.state
+                self.agents[aid].state, self.agents[aid].state_detail = payload.state, payload.detail
             elif kind == "alive":  # a poll found the job still running
                 job = inflight.get(payload)
                 if job is not None:
@@ -328,7 +345,8 @@ class Dispatcher:
                 parameters=job.request.parameters)))
             return True
         if not rep.accepted:
-            agent.rejected_until = time.monotonic() + 1.0
+            agent.rejected_at = time.monotonic()
+            agent.rejected_until = agent.rejected_at + 1.0
             agent.last_reason = rep.reason
             self.counters["rejections"] += 1
             self.on_status(f"{agent.agent_id} rejected {job.eval_id}: {rep.reason}")

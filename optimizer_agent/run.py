@@ -124,7 +124,7 @@ class EvolutionRun:
             evaluations_done=self.evaluations_done,
             evaluations_planned=self.population * self.generations,
             hypervolume=self.hypervolume, paused=self.control.paused.is_set(),
-            waiting_for=self.control.waiting_for,
+            waiting_for="; ".join(w for w in (self.control.waiting_for, self.dispatcher.waiting_for()) if w),
             agents=sorted(a.agent_id for a in self.dispatcher.usable_agents()),
         )
 

@@ -50,3 +50,43 @@ def test_optimize_kind_robot_evolves_the_hil_robot_then_estop(bus, tmp_path):
             robot.wait(15)
         except subprocess.TimeoutExpired:
             robot.kill()
+
+
+def test_robot_without_self_reset_waits_for_the_operators_ready(bus, tmp_path):
+    import threading
+    import time
+
+    from optimizer_agent.algorithm import AlgorithmConfig
+    from optimizer_agent.run import EvolutionRun, RunSettings
+
+    flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
+    robot = subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--actuator-speed", "50",
+                              "--id", "rb-ready", *flags], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        client = bus.connect()
+        wait_until(lambda: list(client.liveliness().get(keys.agent("rb-ready"), timeout=1.0)), 60.0, 0.5)
+        cfg = {"algorithm": AlgorithmConfig(population=2, generations=1, seed=1).to_dict(), "kind": "robot",
+               "surface": "A"}
+        store = RunStore.create(tmp_path / "ready", cfg, run_id="ready")
+        run = EvolutionRun(bus.session, store, RunSettings(kind="robot", surface="A", duration_s=1.0,
+                                                           agents_timeout_s=60))
+        outcome = []
+        t = threading.Thread(target=lambda: outcome.append(run.execute()), daemon=True)
+        t.start()
+        for k in range(2):
+            waiting = wait_until(lambda: "ready" in run.status().waiting_for and run.status().waiting_for, 90.0, 0.2)
+            assert "rb-ready is at the start pose" in waiting
+            time.sleep(1.0)
+            assert run.evaluations_done == k  # nothing walks before the operator says so
+            rep = request(client, keys.run_operator("ready"), m.OperatorRequest(action="ready"), m.OperatorReply)
+            assert rep.ok
+            wait_until(lambda: run.evaluations_done == k + 1, 60.0, 0.2)
+        t.join(60.0)
+        assert outcome == ["finished"]
+        assert [e["status"] for e in store.evaluations()] == ["ok", "ok"]
+    finally:
+        robot.terminate()
+        try:
+            robot.wait(15)
+        except subprocess.TimeoutExpired:
+            robot.kill()
