@@ -102,6 +102,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as e:  # an optional dependency of this subcommand is missing
+        extra = SUBCOMMANDS[argv[0]][2]
+        hint = f"pip install 'dyret[{extra}]'" if extra else "reinstall dyret"
+        print(f"dyret {argv[0]}: {e.name or e} is not installed; install it with: {hint}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
