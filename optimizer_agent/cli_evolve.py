@@ -31,6 +31,8 @@ def configure(parser):
     g.add_argument("--rrd", default=None, metavar="FILE",
                    help="rerun recording of the run (default RUN_DIR/recording.rrd)")
     g.add_argument("--no-rrd", action="store_true", help="do not record a rerun file")
+    g.add_argument("--rrd-decimate", type=int, default=4, metavar="N",
+                   help="keep 1 in N high-rate telemetry samples in the recording (1 = all)")
     g.add_argument("--surfaces-config", default=None, metavar="FILE", help="extra surfaces for the agents")
     add_bus_arguments(parser)
 
@@ -114,7 +116,8 @@ def run(args) -> int:
                              run_dir / "agents", args.surfaces_config)
     bridge = None
     if not args.no_rrd:
-        bridge = _start_recording(session, args.rrd or run_dir / "recording.rrd", store.run_id)
+        bridge = _start_recording(session, args.rrd or run_dir / "recording.rrd", store.run_id,
+                                  max(1, args.rrd_decimate))
     try:
         state, run = run_with_progress(session, store, settings, args.verbose)
     except KeyboardInterrupt:
@@ -143,7 +146,7 @@ def run(args) -> int:
     return 0 if state == "finished" else 3
 
 
-def _start_recording(session, path, run_id: str):
+def _start_recording(session, path, run_id: str, decimate: int = 1):
     """Record the run's bus traffic into a rerun file through the viewer's bridge, in-process."""
     import sys
 
@@ -153,7 +156,9 @@ def _start_recording(session, path, run_id: str):
         print(f"no rerun recording ({e}); install dyret[viewer] or pass --no-rrd", file=sys.stderr)
         return None
     try:
-        return ViewerBridge(session, str(path), application_id="dyret", recording_id=run_id).start()
+        # Nobody watches this file live: batch a second of rows per chunk (far smaller files).
+        return ViewerBridge(session, str(path), application_id="dyret", recording_id=run_id,
+                            decimate=decimate, flush_interval_s=1.0).start()
     except Exception as e:  # noqa: BLE001 - a recording is never worth losing the run
         print(f"no rerun recording: {e}", file=sys.stderr)
         return None
