@@ -102,14 +102,15 @@ class SimCore:
                 should_abort=lambda: self._abort.is_set() or should_abort(), progress=phase,
                 with_traces=self.with_traces, from_lengths_mm=self._morphology,
             )
+            if outcome.stop != "invalid":  # refused before moving: the legs kept their lengths
+                with self._lock:
+                    self._morphology = (request.parameters["femur_length"], request.parameters["tibia_length"])
         except ParameterError as e:
             outcome = runner.Outcome("invalid", 0.0, -1.0, 0.0, 0.0, reason=str(e),
                                      surface_parameters=self.surface.parameters())
         finally:
             with self._lock:
                 self._busy = False
-                self._morphology = (request.parameters.get("femur_length", 0.0),
-                                    request.parameters.get("tibia_length", 0.0))
             self._set_state("estopped" if self._estopped else "idle", "")
         return m.EvaluationResult(
             sender=self.agent_id, eval_id=request.eval_id, run_id=request.run_id,
