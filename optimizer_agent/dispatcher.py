@@ -153,7 +153,8 @@ class Dispatcher:
         return "; ".join(notes)
 
     def usable_agents(self) -> list[AgentEntry]:
-        return [a for a in self.agents.values() if a.alive]
+        # list(): called from the status and operator threads while the loop adds agents
+        return [a for a in list(self.agents.values()) if a.alive]
 
     def run(self, jobs: list[Job], on_result: Callable[[Job, m.EvaluationResult], None],
             control: DispatchControl | None = None) -> list[Job]:
@@ -195,6 +196,11 @@ class Dispatcher:
                 if job is not None:
                     self._stop(job)
                     returned.append(job)
+                else:  # not submitted (yet, or again after a re-queue): never run it
+                    job = next((j for j in pending if j.eval_id == eid), None)
+                    if job is not None:
+                        pending.remove(job)
+                        returned.append(job)
             self._assign(pending, inflight, control)
             self._drain(0.05, inflight, finish, pending=pending)
             self._check_timeouts(pending, inflight)

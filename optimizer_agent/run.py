@@ -73,7 +73,7 @@ class EvolutionRun:
                                      eval_timeout_s=settings.eval_timeout_s, on_status=self.on_message)
         self.evolution = None
         self.state = "starting"
-        self._running: set[str] = set()  # eval_ids dispatched in the current batch
+        self._running: list[Job] = []  # the current batch's jobs (submitted ones have an agent_id)
         self._last_finished: str | None = None
         self._status_stop = threading.Event()
         # ask + tell + store per generation (P7): wall time, and this thread's CPU time (the wall
@@ -202,25 +202,26 @@ class EvolutionRun:
                     if iid not in planned:
                         self.store.plan_evaluation(iid)
                 pending = self.store.pending(g)
-            if not pending:
-                break
+                if not pending:
+                    # Tell under the same lock hold that saw nothing pending: an operator retry or
+                    # discard in between would leave the generation without a result.
+                    t0, c0 = time.perf_counter(), time.thread_time()
+                    G, O = self.store.objectives(g)
+                    ev.tell(G, O)
+                    self.store.save_state(g, ev.state_bytes())
+                    self.optimizer_ms.append(ask_ms + (time.perf_counter() - t0) * 1e3)
+                    self.optimizer_cpu_ms.append(ask_cpu_ms + (time.thread_time() - c0) * 1e3)
+                    break
             jobs = [self._job(e) for e in pending]
             with self._lock:
-                self._running = {j.eval_id for j in jobs}
+                self._running = jobs
             self.dispatcher.run(jobs, self._on_result, self.control)
             with self._lock:
-                self._running = set()
+                self._running = []
             if self.control.aborted.is_set():
                 with self._lock:
                     self.store.abort_pending("operator abort")
                 return False
-        with self._lock:
-            t0, c0 = time.perf_counter(), time.thread_time()
-            G, O = self.store.objectives(g)
-            ev.tell(G, O)
-            self.store.save_state(g, ev.state_bytes())
-            self.optimizer_ms.append(ask_ms + (time.perf_counter() - t0) * 1e3)
-            self.optimizer_cpu_ms.append(ask_cpu_ms + (time.thread_time() - c0) * 1e3)
         self._publish_front(g)
         self.on_update(self)
         return True
@@ -308,7 +309,9 @@ class EvolutionRun:
         """retry / discard the running evaluation if there is one, else the last finished one of
         this generation; the individual gets a new attempt."""
         with self._lock:
-            target = next(iter(sorted(self._running & {e["eval_id"] for e in self.store.pending()})), None)
+            # running = submitted to an agent; the batch's queued jobs have not run yet
+            submitted = {j.eval_id for j in self._running if j.agent_id is not None}
+            target = next(iter(sorted(submitted & {e["eval_id"] for e in self.store.pending()})), None)
             running = target is not None
             if target is None:
                 target = self._last_finished
