@@ -259,9 +259,10 @@ class ControlLoop:
             t0 = time.monotonic()
             try:
                 self._tick(t0)
-            except Exception:  # noqa: BLE001 - the loop must never die; the fault is logged and counted
+            except Exception as e:  # noqa: BLE001 - the loop must never die; the fault is logged and counted
                 log.exception("control tick failed")
                 self.counters["tick_errors"] = self.counters.get("tick_errors", 0) + 1
+                self._tick_failed(e)
             t1 = time.monotonic()
             self.timing.add(t0 - deadline, t1 - t0)
             k += 1
@@ -271,6 +272,18 @@ class ControlLoop:
                 k += skipped
                 self.timing.overruns += 1
                 self.counters["tick_overruns"] += 1
+
+    def _tick_failed(self, e: Exception) -> None:
+        """A tick raised: nothing after the failure ran (reads, safety checks), so stop, torque off
+        and fault until `reset`."""
+        try:
+            self.sup.on_control_error(f"control tick failed: {type(e).__name__}: {e}; send cmd/reset")
+            self.motion.finish(f"stopped: control tick failed: {e}")
+            self.motion = Hold()
+            self.torque_on = False
+            self._broadcast_torque_off()
+        except Exception:  # noqa: BLE001 - the loop must never die
+            log.exception("could not stop after a failed tick")
 
     def _tick(self, now: float) -> None:
         if self._estop.is_set():
@@ -320,6 +333,8 @@ class ControlLoop:
         except ServoBusError as e:
             self.counters["failed_reads"] += 1
             self.sup.on_failed_reads(bus.counters.consecutive_failed_reads, str(e))
+            if self.sup.has_fault("servo_reads"):
+                self._stop_motion("servos not answering")
             self._maybe_reconnect(e)
             return
         self.present = np.array([states[i].position_rad for i in self.ids])
@@ -374,6 +389,8 @@ class ControlLoop:
                 pass
 
     def _torque(self, enabled: bool) -> None:
+        if enabled and self.sup.estopped:
+            return  # checked before an estop, run after it: the estop wins
         if enabled:
             if self.have_state.is_set():
                 self.goals = self.present.copy()  # switch on where the joints are: no jump

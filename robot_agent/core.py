@@ -227,6 +227,8 @@ class RobotCore:
             sup.clear("servo_reads")
         if sup.has_fault("actuators") and loop.actuator_problem(time.monotonic()) is None:
             sup.clear("actuators")
+        if sup.has_fault("control_loop") and loop.running:
+            sup.clear("control_loop")
         remaining = sup.severity()
         if remaining and remaining[0] == "fault":
             return self._reply(name, False, f"estop cleared, but still in fault: {remaining[1]}")

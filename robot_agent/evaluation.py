@@ -94,12 +94,14 @@ class Evaluation:
         self.fitness = FitnessConfig(fall_tilt_deg=self.cfg.safety.fall_tilt_deg)
 
     # --- helpers --------------------------------------------------------------------------------
-    def _interrupt(self) -> Outcome | None:
+    def _interrupt(self, walking: bool = False) -> Outcome | None:
         sev = self.loop.sup.severity()
         if sev and sev[0] == "estopped":
             return Outcome("aborted", "emergency stop")
         if sev and sev[0] == "fault":
             return Outcome("invalid", f"fault: {sev[1]}")
+        if sev and sev[0] == "cooldown" and not walking:  # torque goes off; only a walk is let finish
+            return Outcome("aborted", f"cooling down: {sev[1]}")
         if self.should_abort():
             return Outcome("aborted", "aborted by request")
         return None
@@ -218,7 +220,7 @@ class Evaluation:
         next_progress = time.monotonic() + 0.25
         interrupted = None
         while not walk.done.wait(0.01):
-            interrupted = self._interrupt()
+            interrupted = self._interrupt(walking=True)
             if interrupted:
                 loop.hold(interrupted.reason)
                 break
@@ -234,7 +236,7 @@ class Evaluation:
             return interrupted
         why = walk.outcome
         if why.startswith("stopped:"):
-            return self._interrupt() or Outcome("invalid", why, rec)
+            return self._interrupt(walking=True) or Outcome("invalid", why, rec)
         if why.startswith("fallen"):
             return Outcome("fallen", why[len("fallen: "):], rec, "fallen")
         if why.startswith("invalid"):

@@ -8,6 +8,7 @@ It decides, the loop acts. Conditions and what they set:
 - a hardware error bit: fault "hardware_error" (stop; the evaluation is invalid; `reboot` clears it);
 - failed_reads consecutive failed servo reads: fault "servo_reads" (`reset` clears it once reads work);
 - actuator board stuck/error or a length timeout: fault "actuators" (`reset` clears it);
+- a control tick that raised: fault "control_loop" (torque off; `reset` clears it);
 - estop: `estopped` until `reset`.
 The agent state is the most severe of estopped > fault > cooldown > the activity (idle, posing...).
 """
@@ -85,6 +86,10 @@ class Supervisor:
         if consecutive >= self.cfg.failed_reads:
             with self._lock:
                 self._raise("servo_reads", f"servos not answering: {consecutive} consecutive failed reads ({error})")
+
+    def on_control_error(self, reason: str) -> None:
+        with self._lock:
+            self._raise("control_loop", reason)
 
     def on_actuator_fault(self, reason: str) -> None:
         with self._lock:

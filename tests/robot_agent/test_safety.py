@@ -208,3 +208,106 @@ def test_walk_goals_are_clamped_to_the_configured_joint_limits(testbed):
         assert np.ptp([g for g in goals_at_emulator(testbed) if g is not None]) > 0
     finally:
         c.close()
+
+
+def test_servos_not_answering_stops_a_manual_gait(testbed):
+    """robot.md: servos not answering -> stop, state fault; a manual gait must not go on walking."""
+    c = start_core(testbed, agent_config_for(safety={"failed_reads": 2}))
+    try:
+        assert c.command("gait", gait_payload(watchdog_s=10.0)).ok
+        time.sleep(0.3)
+        testbed.inject("servos", "drop_replies", count=-1)
+        wait_until(lambda: c.state()[0] == "fault", 15.0)
+        time.sleep(0.3)
+        changes = testbed.inject("body", "inspect")["goal_changes"]
+        time.sleep(1.0)
+        assert testbed.inject("body", "inspect")["goal_changes"] == changes, "the gait went on in fault"
+        assert c.loop.motion.name == "hold"
+    finally:
+        testbed.inject("servos", "clear")
+        c.close()
+
+
+def test_torque_on_checked_before_an_estop_does_not_switch_torque_on(core, testbed):
+    """cmd/torque {enabled: true} and an estop on two zenoh threads: the torque command checked the
+    state (all clear), then the estop went through, then the loop ran the torque request. The
+    torque must stay off while estopped."""
+    import threading
+
+    assert core.command("torque", m.encode(m.TorqueCommand(enabled=False))).ok
+    wait_until(lambda: torque_off_at_emulator(testbed))
+    original = core.sup.severity
+    fired = threading.Event()
+
+    def severity():  # the estop lands right after the torque command's check
+        out = original()
+        if threading.current_thread().name == "torque-cmd" and not fired.is_set():
+            fired.set()
+            before = core.loop.estop_sent_at
+            assert core.command("estop", b"").ok
+            wait_until(lambda: core.loop.estop_sent_at != before, 2.0)
+        return out
+
+    core.sup.severity = severity
+    t = threading.Thread(target=core.command, args=("torque", m.encode(m.TorqueCommand(enabled=True))),
+                         name="torque-cmd", daemon=True)
+    t.start()
+    t.join(5.0)
+    del core.sup.severity
+    assert fired.is_set()
+    time.sleep(0.3)
+    assert core.state()[0] == "estopped"
+    assert not core.loop.torque_on and torque_off_at_emulator(testbed), "torque on while estopped"
+    assert core.command("reset", b"").ok
+    wait_until(lambda: torque_on_at_emulator(testbed))
+
+
+def test_cooldown_before_the_walk_ends_the_evaluation(core, testbed):
+    """Overheating while waiting for `ready`: torque goes off, so the evaluation must end (not wait
+    and later walk from a pose the limp robot has left)."""
+    import threading
+
+    out: dict = {}
+    t = threading.Thread(target=lambda: out.setdefault("r", core.evaluate(
+        request("e-cool", duration_s=1.0), lambda *a: None, lambda: False)), daemon=True)
+    t.start()
+    wait_until(lambda: core.state()[0] == "ready_wait", 20.0)
+    testbed.inject("servos", "temperature", ids=[4], temperature_c=65)
+    try:
+        wait_until(lambda: core.state()[0] == "cooldown")
+        t.join(3.0)
+        assert "r" in out, "the evaluation waits on in cooldown"
+        assert out["r"].status == "aborted" and "cooling" in out["r"].reason
+    finally:
+        testbed.inject("servos", "clear", ids=[4])
+        core.command("stop", b"")
+        t.join(10.0)
+        wait_until(lambda: core.state()[0] == "idle")
+
+
+class _BrokenShape:
+    """A motion whose goals have the wrong shape: the loop's clamp raises on every tick."""
+
+    name = "broken"
+
+    def __init__(self):
+        import threading
+        self.done = threading.Event()
+        self.outcome = ""
+
+    def finish(self, outcome):
+        self.outcome = outcome
+        self.done.set()
+
+    def next_goals(self, now, goals, ctx):
+        return np.zeros(5)
+
+
+def test_a_tick_that_keeps_failing_stops_the_robot_torque_off_and_faults(core, testbed):
+    core.loop.set_motion(_BrokenShape(), "test")
+    wait_until(lambda: core.state()[0] == "fault", 3.0)
+    wait_until(lambda: torque_off_at_emulator(testbed), 3.0)
+    assert core.check_request(request()).startswith("fault")
+    assert core.command("reset", b"").ok
+    wait_until(lambda: core.state()[0] == "idle")
+    wait_until(lambda: torque_on_at_emulator(testbed))
