@@ -98,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     module, parser = subcommand_parser(argv[0])
     args = parser.parse_args(argv[1:])
+    from .lifetime import die_with_parent
+
+    die_with_parent()
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:

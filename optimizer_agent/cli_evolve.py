@@ -37,22 +37,13 @@ def configure(parser):
     add_bus_arguments(parser)
 
 
-def _set_parent_death_signal() -> None:
-    """Children die with the optimizer, even when it is SIGKILLed (Linux prctl PR_SET_PDEATHSIG)."""
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
-    except Exception:  # noqa: BLE001 - not Linux: children are stopped at exit instead
-        pass
-
-
 def start_sim_agents(count: int, surface: str, endpoint: str, prefix: str, log_dir, surfaces_config=None):
     """Start `count` simulation agents connecting to endpoint; returns the Popen objects."""
     import subprocess
     import sys
     from pathlib import Path
+
+    from common.lifetime import child_environment
 
     log_dir = Path(log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -63,8 +54,9 @@ def start_sim_agents(count: int, surface: str, endpoint: str, prefix: str, log_d
         if surfaces_config:
             cmd += ["--surfaces-config", str(surfaces_config)]
         log = open(log_dir / f"sim-{k + 1}.log", "ab")
+        # the children die with this process even when it is SIGKILLed (common.lifetime)
         procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                      preexec_fn=_set_parent_death_signal))
+                                      env=child_environment()))
         log.close()
     return procs
 

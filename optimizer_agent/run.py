@@ -137,7 +137,10 @@ class EvolutionRun:
     def _status_loop(self) -> None:
         while not self._status_stop.wait(1.0):
             self._publish_status()
-            self.on_update(self)
+            try:
+                self.on_update(self)
+            except Exception:  # noqa: BLE001 - a display error must not stop the status
+                log.exception("progress display failed")
 
     # --- the loop --------------------------------------------------------------------------------
     def execute(self) -> str:

@@ -36,6 +36,19 @@ def _counting(run_dir) -> int:
         return 0
 
 
+def _agents_alive(prefix: str) -> int:
+    """Processes whose command line names an agent id starting with prefix."""
+    n = 0
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if f"{prefix}-".encode() in f.read():
+                    n += 1
+        except OSError:
+            pass
+    return n
+
+
 def _final_population(run_dir):
     with RunStore.open(run_dir, readonly=True) as s:
         ev = Evolution.from_state(s.latest_state()[1])
@@ -59,6 +72,10 @@ def test_sigkill_at_several_points_then_resume(tmp_path):
         os.kill(p.pid, signal.SIGKILL)
         p.wait(10)
         assert _counting(run) < 12
+        deadline = time.monotonic() + 15  # its simulation agents die with it
+        while _agents_alive("killed-sim") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _agents_alive("killed-sim") == 0
         p = _evolve("--resume", str(run))
     assert p.wait(180) == 0, p.stdout.read().decode()
 
