@@ -310,6 +310,7 @@ class EvaluatorEdge:
                 reason=f"agent error: {type(e).__name__}: {e}", started_at=started,
                 compute_s=time.time() - started, parameters=request.parameters)
         result.sender = self.agent_id
+        _make_finite(result)
         with self._lock:
             self._results[eid] = result
             self._known[eid] = "done"
@@ -367,3 +368,28 @@ class EvaluatorEdge:
                     next_periodic = now + self.state_period_s
             except Exception:  # noqa: BLE001
                 log.debug("state publish failed", exc_info=True)
+
+
+def _make_finite(result: m.EvaluationResult) -> None:
+    """A result must survive JSON (which has no NaN) and the optimizer's arithmetic: non-finite
+    fitness makes the evaluation invalid, and traces holding non-finite samples are dropped (with
+    the reason said), rather than a result nobody can decode."""
+    import math
+
+    import numpy as np
+
+    if not (math.isfinite(result.speed_m_per_min) and math.isfinite(result.stability)
+            and math.isfinite(result.duration_s) and math.isfinite(result.distance_m)):
+        result.reason = (f"non-finite fitness (speed {result.speed_m_per_min}, stability {result.stability}); "
+                         + result.reason)[:2000]
+        result.status, result.speed_m_per_min, result.stability = "invalid", 0.0, -1.0
+        result.duration_s = result.duration_s if math.isfinite(result.duration_s) else 0.0
+        result.distance_m = result.distance_m if math.isfinite(result.distance_m) else 0.0
+    tr = result.traces
+    if tr is not None:
+        for name in tr.__struct_fields__:
+            values = getattr(tr, name)
+            if values and not np.isfinite(np.asarray(values, dtype=float)).all():
+                result.traces = None
+                result.reason = (result.reason + f"; traces dropped: non-finite samples in {name}")[:2000]
+                break

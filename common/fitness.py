@@ -128,6 +128,11 @@ def evaluate_fitness(
     distance = planar_distance_m(pose_pos)
     if len(imu_t) < 2 or len(pose_t) < 2:
         return Fitness("invalid", 0.0, STABILITY_FLOOR, distance, duration, reason="too few samples to score")
+    for name, values in (("AHRS time", imu_t), ("acceleration", imu_acc), ("orientation", imu_quat),
+                         ("motion-capture time", pose_t), ("position", pose_pos)):
+        if not np.isfinite(np.asarray(values, dtype=float)).all():
+            return Fitness("invalid", 0.0, STABILITY_FLOOR, 0.0, duration if np.isfinite(duration) else 0.0,
+                           reason=f"non-finite samples in the {name} trace")
     if is_fallen(imu_quat, config.fall_tilt_deg):
         tilt = float(np.degrees(np.max(tilt_rad(imu_quat))))
         return Fitness("fallen", 0.0, STABILITY_FLOOR, distance, duration,

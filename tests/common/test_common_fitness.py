@@ -234,3 +234,21 @@ def test_non_dominated_matches_brute_force(points):
 def test_non_dominated_three_objectives():
     pts = [(1, 1, 1), (2, 0, 0), (1, 1, 0), (0, 0, 2), (1, 1, 1)]
     np.testing.assert_array_equal(F.non_dominated(pts), [True, True, False, True, True])
+
+
+def test_non_finite_samples_make_the_evaluation_invalid_not_nan():
+    import numpy as np
+
+    from common.fitness import evaluate_fitness
+
+    t = np.linspace(0, 10, 101)
+    acc = np.tile([0.0, 0.0, 9.81], (101, 1))
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (101, 1))
+    pos = np.column_stack([np.zeros(101), np.linspace(0, 1, 101), np.zeros(101)])
+    assert evaluate_fitness(t, acc, quat, t, pos).status == "ok"
+    for which in ("acc", "quat", "pos"):
+        a, q, p = acc.copy(), quat.copy(), pos.copy()
+        {"acc": a, "quat": q, "pos": p}[which][50, 1] = np.nan
+        f = evaluate_fitness(t, a, q, t, p)
+        assert f.status == "invalid" and "non-finite" in f.reason
+        assert np.isfinite([f.speed_m_per_min, f.stability, f.distance_m, f.duration_s]).all()

@@ -146,3 +146,24 @@ def test_bad_command_payload_is_refused_not_fatal(agent):
     assert not rep.ok and rep.error
     info = request(client, keys.info("edge-sim"), None, m.AgentInfo)  # still alive
     assert info.agent_id == "edge-sim"
+
+
+def test_a_result_with_non_finite_values_still_reaches_the_optimizer(bus):
+    class NanCore(SimCore):  # a real agent whose sensors produced garbage once
+        def evaluate(self, request, progress, should_abort):
+            result = super().evaluate(request, progress, should_abort)
+            result.stability = float("nan")
+            result.traces.imu_acc[3][0] = float("inf")
+            return result
+
+    edge = EvaluatorEdge(bus.session, NanCore("nan-sim", "A")).start()
+    try:
+        client = bus.connect()
+        assert request(client, keys.eval_submit("nan-sim"), _request("e-nan"), m.SubmitReply).accepted
+        rep = wait_until(lambda: (r := request(client, keys.eval_result("nan-sim", "e-nan"), None,
+                                               m.ResultReply)).state == "done" and r, 60.0, 0.1)
+        res = rep.result
+        assert res.status == "invalid" and res.stability == -1.0 and "non-finite" in res.reason
+        assert res.traces is None and "imu_acc" in res.reason
+    finally:
+        edge.close()
