@@ -25,6 +25,9 @@ def configure(parser):
 
 
 def run(args) -> int:
+    import signal
+    import sys
+
     from common.bus import open_session, options_from_args
 
     from .cli_run import open_store, run_with_progress, settings_for, write_outputs
@@ -35,10 +38,15 @@ def run(args) -> int:
               f"(a finished run is never overwritten)")
         return 0
     session = open_session(options_from_args(args))
+    # SIGTERM ends the run like Ctrl-C: the store is consistent and the run resumable.
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         state, _ = run_with_progress(session, store, settings_for(store, args), args.verbose)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; continue with: dyret optimize --resume {store.run_dir}", file=sys.stderr)
+        return 130
     except RuntimeError as e:
-        print(f"dyret optimize: {e}")
+        print(f"dyret optimize: {e}", file=sys.stderr)
         return 1
     finally:
         session.close()

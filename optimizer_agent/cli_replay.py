@@ -32,6 +32,7 @@ def configure(parser):
 def run(args) -> int:
     import secrets
     import sys
+    import threading
 
     import msgspec
 
@@ -39,7 +40,7 @@ def run(args) -> int:
     from common.bus import BusOptions, free_tcp_port, open_session, options_from_args
 
     from .cli_evolve import start_sim_agents, stop_agents
-    from .dispatcher import Dispatcher, Job
+    from .dispatcher import DispatchControl, Dispatcher, Job
     from .store import RunStore, RunStoreError
 
     try:
@@ -67,6 +68,7 @@ def run(args) -> int:
     else:
         session = open_session(options_from_args(args))
     results = []
+    dispatcher = None
     try:
         dispatcher = Dispatcher(session, kind=args.kind, surface=surface, eval_timeout_s=args.timeout,
                                 on_status=lambda t: print(t, file=sys.stderr)).start()
@@ -76,11 +78,19 @@ def run(args) -> int:
         request = m.EvaluationRequest(
             sender="replay", eval_id=f"{run_id}-replay-{secrets.token_hex(4)}"[:63], run_id=run_id,
             individual_id=individual_id, parameters=parameters, surface=surface, seed=args.seed)
-        dispatcher.run([Job(request=request)], lambda job, result: results.append(result))
-        dispatcher.close()
+        control = DispatchControl()
+        timer = threading.Timer(args.timeout, control.aborted.set)  # give up after --timeout
+        timer.start()
+        dispatcher.run([Job(request=request)], lambda job, result: results.append(result), control)
+        timer.cancel()
     finally:
+        if dispatcher is not None:
+            dispatcher.close()
         stop_agents(procs)
         session.close()
+    if not results:
+        print(f"dyret replay: no result within {args.timeout:.0f} s", file=sys.stderr)
+        return 1
     result = results[0]
     if not args.traces:
         result.traces = None
