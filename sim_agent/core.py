@@ -28,6 +28,10 @@ SERVO_AMPS_PER_NM = 0.6  # rough MX-106 torque constant, for the `current` field
 
 
 
+
+SIM_TEMPERATURE_C = 30.0  # simulated servos neither heat nor sag
+SIM_VOLTAGE_V = 12.0
+
 class SimCore:
     """EvaluatorCore for a simulated DyRET on one surface.
 
@@ -131,6 +135,7 @@ class SimCore:
     def attach(self, telemetry, state_changed) -> None:
         self._telemetry = telemetry
         self._state_changed = state_changed
+        self._emit_health()
 
     def close(self) -> None:
         self._abort.set()
@@ -182,6 +187,15 @@ class SimCore:
             self._state, self._detail = state, detail
         if self._state_changed:
             self._state_changed(state, detail)
+        self._emit_health()
+
+    def _emit_health(self) -> None:
+        """Health on every state change, as the robot reports it (no hardware to fail here)."""
+        if self._telemetry:
+            self._telemetry("health", m.HealthTelemetry(
+                sender=self.agent_id, state=self._state, max_temperature_c=SIM_TEMPERATURE_C,
+                voltage_v=SIM_VOLTAGE_V, faults=["estopped"] if self._estopped else [],
+                counters={}))
 
     def _emit_legs(self, t: float) -> None:
         if self._telemetry:
@@ -199,7 +213,7 @@ class SimCore:
         emit("joints", m.JointTelemetry(
             t=t, position=q, velocity=d.qvel[sim.servo_dof].tolist(),
             current=(np.abs(d.actuator_force[: model.N_SERVOS]) * SERVO_AMPS_PER_NM).tolist(),
-            temperature=[30.0] * model.N_SERVOS, voltage=[12.0] * model.N_SERVOS,
+            temperature=[SIM_TEMPERATURE_C] * model.N_SERVOS, voltage=[SIM_VOLTAGE_V] * model.N_SERVOS,
             goal=d.ctrl[: model.N_SERVOS].tolist()))
         quat = s[model.SENSOR_QUAT].tolist()
         emit("imu", m.ImuTelemetry(t=t, sample_time=t, quaternion=quat, rate_of_turn=s[model.SENSOR_GYRO].tolist(),

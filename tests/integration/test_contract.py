@@ -92,12 +92,9 @@ def test_sim_and_robot_agents_publish_the_same_keys_and_types(bus):
         sim_edge.close()
     print("\nsim:  ", json.dumps({k: sorted(v) for k, v in sorted(sim.items())}, indent=1))
     print("robot:", json.dumps({k: sorted(v) for k, v in sorted(rob.items())}, indent=1))
-    # SimCore publishes no health telemetry (it has no hardware to watch); everything else matches.
-    only_robot = set(rob) - set(sim)
-    assert only_robot <= {"dyret/v1/agents/<id>/telemetry/health"}, only_robot
-    assert set(sim) <= set(rob), set(sim) - set(rob)
+    assert set(rob) == set(sim), set(rob) ^ set(sim)
     for key in sim:
         assert sim[key] == rob[key], (key, sim[key], rob[key])
-    for stream in ("joints", "imu", "pose", "legs"):
+    for stream in ("joints", "imu", "pose", "legs", "health"):
         assert f"dyret/v1/agents/<id>/telemetry/{stream}" in sim
     assert "dyret/v1/agents/<id>/eval/<eval_id>" in sim and "dyret/v1/agents/<id>/state" in sim

@@ -43,7 +43,7 @@ def test_evaluate_matches_the_local_runner_and_publishes_telemetry(core, mid, si
     assert res.agent_kind == "sim" and res.surface == "A"
     m.decode(m.EvaluationResult, m.encode(res))
     streams = {s for s, _ in seen}
-    assert streams == {"joints", "imu", "pose", "legs"}
+    assert streams == {"joints", "imu", "pose", "legs", "health"}
     for stream, msg in seen[:8]:
         m.decode(type(msg), m.encode(msg))
     assert phases[0] == "posing" and "walking" in phases
