@@ -55,6 +55,8 @@ def agent(bus):
 
     def on_sample(sample):
         parts = str(sample.key_expr).split("/")
+        if parts[4] == "telemetry" and parts[-1] == "health":
+            return  # health on a state change is not motion
         if parts[4] in seen:
             seen[parts[4]] += 1
 
