@@ -384,26 +384,22 @@ class ViewerCore:
 
     # --- bookkeeping ----------------------------------------------------------------------
     def _agent(self, agent_id: str) -> _Agent:
-        a = self.agents.get(agent_id)
-        if a is None:
-            try:
-                keys.check_slug(agent_id, "agent id")
-            except ValueError as e:
-                raise m.MessageError(str(e)) from None
-            a = self.agents[agent_id] = _Agent(agent_id)
-            self.layout_changed = True
-        return a
+        return self._entry(self.agents, agent_id, _Agent, "agent id")
 
     def _run(self, run_id: str) -> _Run:
-        r = self.runs.get(run_id)
-        if r is None:
+        return self._entry(self.runs, run_id, _Run, "run id")
+
+    def _entry(self, table: dict, ident: str, cls, what: str):
+        """The agent or run `ident`, created (and the layout marked changed) on first sight."""
+        entry = table.get(ident)
+        if entry is None:
             try:
-                keys.check_slug(run_id, "run id")
+                keys.check_slug(ident, what)
             except ValueError as e:
                 raise m.MessageError(str(e)) from None
-            r = self.runs[run_id] = _Run(run_id)
+            entry = table[ident] = cls(ident)
             self.layout_changed = True
-        return r
+        return entry
 
     def _done(self, key: str, msg: m.Message) -> bool:
         self.counts["logged"] += 1

@@ -51,13 +51,18 @@ def _fmt(v, digits=3) -> str:
     return f"{v:.{digits}g}" if abs(v) < 1e-3 or abs(v) >= 1e4 else f"{v:.{digits}f}"
 
 
+def _analysis_summary(d: Path, analyse, reanalyse: bool) -> dict:
+    """An experiment's analysis/summary.json, analysing first if asked or not there yet."""
+    sj = d / "analysis" / "summary.json"
+    if reanalyse or not sj.exists():
+        analyse(d)
+    return json.loads(sj.read_text())
+
+
 def _exp1_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
     from . import exp1
 
-    sj = d / "analysis" / "summary.json"
-    if reanalyse or not sj.exists():
-        exp1.analyse(d)
-    s = json.loads(sj.read_text())
+    s = _analysis_summary(d, exp1.analyse, reanalyse)
     o = s["options"]
     surfaces = o["surfaces"]
     b = [("h2", f"Experiment 1: evolution on {' and '.join(surfaces)} ({d})"),
@@ -116,10 +121,7 @@ def _exp1_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
 def _exp2_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
     from . import exp2
 
-    sj = d / "analysis" / "summary.json"
-    if reanalyse or not sj.exists():
-        exp2.analyse(d)
-    s = json.loads(sj.read_text())
+    s = _analysis_summary(d, exp2.analyse, reanalyse)
     o = s["options"]
     surfaces = s["surfaces"]
     b = [("h2", f"Experiment 2: re-evaluation on {', '.join(surfaces)} ({d})"),
