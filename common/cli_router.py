@@ -7,9 +7,7 @@ on the command line override the file. Stops cleanly on Ctrl-C or SIGTERM (syste
 from __future__ import annotations
 
 import json
-import signal
 import sys
-import threading
 
 EXAMPLES = """examples:
   dyret router --listen tcp/127.0.0.1:7447 --no-multicast-scouting
@@ -33,6 +31,7 @@ def _endpoints(session_config) -> str:
 
 def run(args) -> int:
     from .bus import open_session, options_from_args
+    from .lifetime import StopSignals
 
     options = options_from_args(args)
     options.mode = "router"  # whatever the file says: this command is a router
@@ -48,8 +47,7 @@ def run(args) -> int:
     except RuntimeError as e:  # e.g. the port is taken, a certificate file is missing
         print(f"dyret router: {e}", file=sys.stderr)
         return 1
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop = StopSignals()
     print(f"dyret router {session.zid()} listening on {_endpoints(config)}; Ctrl-C to stop", flush=True)
     try:
         while not stop.wait(0.5):

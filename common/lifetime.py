@@ -30,3 +30,57 @@ def die_with_parent() -> None:
         return
     if str(os.getppid()) != wanted:  # the parent died before prctl took effect
         os.kill(os.getpid(), signal.SIGTERM)
+
+
+class StopSignals:
+    """SIGINT and SIGTERM as a stop request that is safe to wait for in the main thread.
+
+    A handler that calls `threading.Event.set()` can deadlock: the handler runs in the main thread,
+    between two bytecodes, possibly while that thread holds the Event's own lock inside
+    `Event.wait()`, and the lock is not reentrant (an agent hung this way, orphaned, when its
+    parent died). So the handler here only records the signal number; `wait()` polls it from
+    normal code, and `is_set()` is true once a signal arrived or `set()` was called (by any thread).
+
+        stop = StopSignals()
+        while not stop.wait(0.5):
+            ...
+        stop.restore()  # optional: put back the previous handlers
+    """
+
+    POLL_S = 0.05
+
+    def __init__(self, signals=(signal.SIGINT, signal.SIGTERM)) -> None:
+        import threading
+
+        self.signum: int | None = None
+        self._event = threading.Event()
+        self._previous = {s: signal.signal(s, self._on_signal) for s in signals}
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.signum = signum  # no lock taken here, by design (see the class docstring)
+
+    def set(self) -> None:
+        """Request a stop from code (any thread)."""
+        self._event.set()
+
+    def is_set(self) -> bool:
+        if self.signum is not None and not self._event.is_set():
+            self._event.set()  # from normal code, so other threads waiting on it wake up
+        return self._event.is_set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Sleep until a stop is requested or timeout seconds pass; True if a stop was requested."""
+        import time
+
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self.is_set():
+            remaining = self.POLL_S if deadline is None else deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            time.sleep(min(self.POLL_S, remaining))
+        return True
+
+    def restore(self) -> None:
+        """Put back the handlers that were installed before."""
+        for s, h in self._previous.items():
+            signal.signal(s, h)

@@ -9,7 +9,6 @@ and a query, and turns its torque off at once.
 
 from __future__ import annotations
 
-import json
 import sys
 
 EXAMPLES = """examples:

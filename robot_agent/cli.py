@@ -68,10 +68,9 @@ def _probe(args) -> int:
 
 def _run_agent(args) -> int:
     import logging
-    import signal
-    import threading
 
     from common.bus import open_session, options_from_args
+    from common.lifetime import StopSignals
     from robot_agent.agent import RobotAgent
     from robot_agent.agent_config import ConfigError, load_agent_config
 
@@ -95,9 +94,7 @@ def _run_agent(args) -> int:
         from dataclasses import replace
 
         cfg = replace(cfg, agent=replace(cfg.agent, surface=args.surface))  # the simulated surface
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopSignals()
     speed = args.actuator_speed if args.actuator_speed is not None else (20.0 if args.physics else 1.0)
     try:
         session = open_session(options_from_args(args))

@@ -19,12 +19,13 @@ import argparse
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+
+from common.lifetime import StopSignals
 
 from .emulators.host import EmulatorHost, add_arguments, serve_commands
 from .emulators.launcher import EmulatorError, EmulatorProcess
@@ -128,9 +129,7 @@ def serve(args: argparse.Namespace) -> int:
         state = StillRobot(actuator_speed_mm_s=args.actuator_speed)
     host = TestbedHost(directory, devices, state, stuck_window_s=args.stuck_window,
                        mocap_rate_hz=args.mocap_rate, rigid_body_id=args.rigid_body_id)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopSignals()
     print(json.dumps(host.endpoints()), flush=True)
     threading.Thread(target=serve_commands, args=(host, sys.stdin, sys.stdout), daemon=True).start()
     stop.wait()

@@ -6,12 +6,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
-import threading
 import time
 
 from common.bus import add_bus_arguments, options_from_args, open_session
+from common.lifetime import StopSignals
 
 EXAMPLES = """examples:
   dyret sim --surface A --id sim-1                       # an agent on the bus (peer, multicast scouting)
@@ -163,9 +162,7 @@ def _agent(table, args, config) -> int:
         session = open_session(options_from_args(args))
     except RuntimeError as e:
         return _fail(str(e), 1)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopSignals()
     try:
         edge = EvaluatorEdge(session, core)
     except ValueError as e:

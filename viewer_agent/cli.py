@@ -11,12 +11,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
-import threading
 import time
 
 from common.bus import add_bus_arguments, open_session, options_from_args
+from common.lifetime import StopSignals
 
 SWITCH_INTERVAL_S = 0.001
 
@@ -71,12 +70,7 @@ def run(args: argparse.Namespace) -> int:
     if spec.empty():
         spec.spawn = True
 
-    stop = threading.Event()
-
-    def on_signal(signum, _frame):
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopSignals()
     try:
         from .blueprint import default_blueprint
 
@@ -120,5 +114,4 @@ def run(args: argparse.Namespace) -> int:
             print(json.dumps(summary), flush=True)
         return 0
     finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        stop.restore()

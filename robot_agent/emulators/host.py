@@ -12,10 +12,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
 import tempfile
 import threading
+
+from common.lifetime import StopSignals
 
 from .actuator_emulator import ActuatorBoardEmulator
 from .ahrs_emulator import AhrsEmulator
@@ -101,9 +102,7 @@ def serve(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"dyret emulate: {e}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = StopSignals()
     print(json.dumps(host.endpoints()), flush=True)
     threading.Thread(target=serve_commands, args=(host, sys.stdin, sys.stdout), daemon=True).start()
     stop.wait()
