@@ -80,7 +80,7 @@ def main() -> int:
               f"(one 50 Hz tick = 20 ms: ratio {np.median(lat) / 20:.3f} of a tick)")
         print(f"robot agent RSS (this process: agent core, drivers, zenoh not loaded): {_rss_mb(os.getpid()):.0f} MB")
         core.close()
-        best = 0.0
+        best, capacity = 0.0, 0.0
         for hz in (100.0, 200.0, 300.0, 400.0):
             core = _core(emu, hz)
             time.sleep(0.5)
@@ -89,9 +89,13 @@ def main() -> int:
             ok = rate >= 0.97 * hz
             print(f"  {hz:.0f} Hz requested: {rate:.1f} Hz achieved, period error p99 {np.percentile(err, 99):.2f} ms, "
                   f"tick busy p50 {np.percentile(busy, 50):.2f} ms, overruns {overruns}{'' if ok else '  (not sustained)'}")
+            capacity = max(capacity, rate)
             if ok:
                 best = hz
-        print(f"highest rate sustained: {best:.0f} Hz (P5 target >= 200 Hz: ratio {best / 200:.2f}x)")
+        print(f"highest rate sustained (>= 97% of the requested ticks): {best:.0f} Hz "
+              f"(P5 target >= 200 Hz: ratio {best / 200:.2f}x)")
+        print(f"most ticks per second at any requested rate (the loop's capacity): {capacity:.0f} Hz "
+              f"(ratio {capacity / 200:.2f}x of 200 Hz)")
     # the whole agent as `dyret robot --emulate` runs it, zenoh included (the emulators are a separate process)
     from common.bus import free_tcp_port
 
