@@ -3,8 +3,9 @@
     [servos]      port = "/dev/dyretDynamixel", baudrate = 1000000, latency_timer_ms = 16, ids = [0, ..., 11]
     [actuators]   port = "/dev/dyretActuatorBoard", baudrate = 57600
     [ahrs]        port = "/dev/dyretImu", baudrate = 115200, rate_hz = 100
-    [mocap]       source = "natnet" | "qualisys" | "zenoh" | "none", server = "udp/HOST:PORT",
-                  rigid_body_id = 1, zenoh_key = "..."
+    [mocap]       source = "natnet" | "qualisys" | "zenoh" | "none",
+                  server = "udp/HOST:PORT" (natnet) | "tcp/HOST:PORT" (qualisys: QTM's RT port, 22223),
+                  rigid_body_id = 1 (natnet), body_name = "" | body_index = 0 (qualisys), zenoh_key = "..."
 Other top-level tables (agent, safety, gait, ...) belong to the robot agent and are left alone here.
 """
 
@@ -43,7 +44,9 @@ class AhrsConfig:
 class MocapConfig:
     source: str = "natnet"
     server: str = "udp/127.0.0.1:1510"
-    rigid_body_id: int = 1
+    rigid_body_id: int = 1  # natnet
+    body_name: str = ""  # qualisys: the 6DOF body's name in QTM ("" = by body_index)
+    body_index: int = 0  # qualisys: 0-based, in the order of QTM's 6DOF bodies
     zenoh_key: str = ""
 
 
@@ -93,9 +96,30 @@ def device_config_from_dict(data: dict) -> DeviceConfig:
     cfg = DeviceConfig(**{name: _section(name, cls, data[name]) for name, cls in DEVICE_TABLES.items() if name in data})
     if cfg.mocap.source not in MOCAP_SOURCES:
         raise ConfigError(f"mocap.source {cfg.mocap.source!r} is not one of {', '.join(MOCAP_SOURCES)}")
+    _check_mocap(cfg.mocap)
     if cfg.ahrs.rate_hz <= 0 or 400 % cfg.ahrs.rate_hz:
         raise ConfigError(f"ahrs.rate_hz {cfg.ahrs.rate_hz} must divide 400")
     for name in ("servos", "actuators", "ahrs"):
         if getattr(cfg, name).baudrate <= 0:
             raise ConfigError(f"{name}.baudrate must be positive")
     return cfg
+
+
+def _check_mocap(m: MocapConfig) -> None:
+    if m.body_index < 0:
+        raise ConfigError(f"mocap.body_index {m.body_index} must be >= 0")
+    if m.source != "qualisys" and (m.body_name or m.body_index):
+        key = "body_name" if m.body_name else "body_index"
+        raise ConfigError(f"mocap.{key} is for source = 'qualisys'; "
+                          + ("NatNet selects the body with mocap.rigid_body_id" if m.source == "natnet"
+                             else f"remove it for source = {m.source!r}"))
+    if m.source == "qualisys":
+        if m.body_name and m.body_index:
+            raise ConfigError("mocap.body_name and mocap.body_index both set: give the body by one of them")
+        from robot_agent.drivers.mocap import parse_qtm_endpoint
+
+        try:
+            parse_qtm_endpoint(m.server)
+        except ValueError as e:
+            raise ConfigError(f"mocap.server {m.server!r} is not a QTM address: for source = 'qualisys' set "
+                              'server = "tcp/HOST:22223" (the QTM computer, its RT port)') from e

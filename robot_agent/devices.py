@@ -1,8 +1,8 @@
 """The robot's four devices opened from the configuration, as the control loop uses them.
 
 Only the control-loop thread touches the serial drivers (dynamixel-sdk's port is not thread-safe).
-The motion-capture source runs its own receive thread; `RecordingNatNet` also keeps every pose it
-receives (not only the latest) so an evaluation's trace has the full 100 Hz.
+The motion-capture source runs its own receive thread; the Recording sources also keep every pose
+they receive (not only the latest) so an evaluation's trace has the full 100 Hz.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from robot_agent.drivers import control_table as ct
 from robot_agent.drivers.actuator_board import ActuatorBoard
 from robot_agent.drivers.ahrs import Ahrs
-from robot_agent.drivers.mocap import NatNetSource, PoseSample, ZenohPoseSource
+from robot_agent.drivers.mocap import NatNetSource, PoseSample, QualisysSource, ZenohPoseSource
 from robot_agent.drivers.servo_bus import PidGains, ServoBus
 
 from .agent_config import AgentConfig
@@ -44,6 +44,12 @@ class _Recording:
 
 
 class RecordingNatNet(_Recording, NatNetSource):
+    def __init__(self, *a, **kw):
+        self._init_recording()
+        super().__init__(*a, **kw)
+
+
+class RecordingQualisys(_Recording, QualisysSource):
     def __init__(self, *a, **kw):
         self._init_recording()
         super().__init__(*a, **kw)
@@ -92,17 +98,22 @@ def open_devices(cfg: AgentConfig, session=None) -> Devices:
                       models={sid: ct.expected_model(k) for k, sid in enumerate(ids)},
                       latency_timer_ms=d.servos.latency_timer_ms)
     servos.open()
+    opened: list = []
     try:
         servos.check_servos()
         servos.configure(pid_for(cfg))
         servos.read_hardware_errors()
         actuators = ActuatorBoard(d.actuators.port, d.actuators.baudrate)
         actuators.open()
+        opened.append(actuators)
         actuators.wait_connected(5.0)
         ahrs = Ahrs(d.ahrs.port, d.ahrs.baudrate, d.ahrs.rate_hz)
         ahrs.open()
+        opened.append(ahrs)
         if d.mocap.source == "natnet":
             mocap = RecordingNatNet.from_endpoint(d.mocap.server, d.mocap.rigid_body_id)
+        elif d.mocap.source == "qualisys":
+            mocap = RecordingQualisys.from_endpoint(d.mocap.server, d.mocap.body_name, d.mocap.body_index)
         elif d.mocap.source == "zenoh":
             if session is None:
                 raise RuntimeError("mocap.source = 'zenoh' needs the agent's zenoh session")
@@ -110,11 +121,16 @@ def open_devices(cfg: AgentConfig, session=None) -> Devices:
         elif d.mocap.source == "none":
             mocap = NoPose()
         else:
-            raise RuntimeError(f"mocap.source {d.mocap.source!r} is not supported by the agent yet "
-                               "(use natnet, or publish poses on zenoh with mocap.source = 'zenoh')")
-        mocap.start()
+            raise RuntimeError(f"mocap.source {d.mocap.source!r} is not supported by the agent "
+                               "(use natnet, qualisys, zenoh or none)")
+        mocap.start()  # QualisysSource: raises QualisysError if QTM has no such body
     except BaseException:
         servos.close()
+        for dev in opened:
+            try:
+                dev.close()
+            except Exception:  # noqa: BLE001 - already failing: report the first error
+                pass
         raise
     return Devices(servos, actuators, ahrs, mocap)
 
