@@ -4,10 +4,16 @@ One core simulates one surface. Evaluations run one at a time (the edge calls `e
 worker thread); `stop`/`estop` abort the walk in progress at the next 50 Hz tick. Telemetry is
 produced from the simulation state every `RunConfig.telemetry_every` ticks of simulated time, so at
 50x real time it costs a few percent, not a per-step Python call.
+
+`cmd/gait` walks a manual gait as the robot does (state `walking`, detail `manual gait`): on its
+own thread and MjData, paced to real time (runner.free_walk), until its watchdog expires without
+a renewal, cmd/stop, cmd/estop, cmd/torque off, cmd/morphology, a fall, or an evaluation, which
+takes over as on the robot. Sending it again renews the watchdog and replaces the parameters.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 import zlib
@@ -18,6 +24,8 @@ import mujoco
 import numpy as np
 
 from common import messages as m
+from common.gait import Gait, gait_for
+from common.kinematics import UnreachableError
 from common.parameters import PARAMETER_SPACE_ID, ParameterError, describe
 
 from . import model, runner
@@ -25,12 +33,25 @@ from .surfaces import Surface, get_surface
 
 SOFTWARE_VERSION = "dyret-sim/0.1 mujoco-" + mujoco.__version__
 SERVO_AMPS_PER_NM = 0.6  # rough MX-106 torque constant, for the `current` field of joint telemetry
-
-
-
-
 SIM_TEMPERATURE_C = 30.0  # simulated servos neither heat nor sag
 SIM_VOLTAGE_V = 12.0
+MANUAL_DETAIL = "manual gait"  # the robot's detail while it walks a manual gait
+log = logging.getLogger(__name__)
+
+
+class _ManualWalk:
+    """One manual gait: the gait now walked, its watchdog, the stop request and why (the fields
+    change under SimCore._lock), and its own MjData, so it never shares state with an evaluation."""
+
+    def __init__(self, gait: Gait, watchdog_s: float, data: mujoco.MjData):
+        self.gait = gait
+        self.watchdog_s = watchdog_s
+        self.deadline = time.monotonic() + watchdog_s
+        self.stop = threading.Event()
+        self.why = ""
+        self.data = data
+        self.thread: threading.Thread | None = None
+
 
 class SimCore:
     """EvaluatorCore for a simulated DyRET on one surface.
@@ -60,6 +81,8 @@ class SimCore:
         self._morphology = (0.0, 0.0)  # femur, tibia extension (mm) of the last pose
         self._telemetry: Callable[[str, m.Message], None] | None = None
         self._state_changed: Callable[[str, str], None] | None = None
+        self._manual: _ManualWalk | None = None  # the manual gait being walked
+        self._manual_thread: threading.Thread | None = None  # the last one started
 
     # --- EvaluatorCore -------------------------------------------------------------------------
     def info(self) -> m.AgentInfo:
@@ -91,6 +114,7 @@ class SimCore:
         started = time.time()
         with self._lock:
             self._busy = True
+        self._stop_manual("stopped: evaluation")  # the evaluation takes over, as on the robot
         self._abort.clear()
         seed = request.seed if request.seed is not None else zlib.crc32(request.eval_id.encode())
 
@@ -139,6 +163,7 @@ class SimCore:
 
     def close(self) -> None:
         self._abort.set()
+        self._stop_manual("stopped: agent closing")
 
     # --- commands ------------------------------------------------------------------------------
     def _reply(self, name: str, ok: bool, error: str = "") -> m.CommandReply:
@@ -151,17 +176,22 @@ class SimCore:
             return self._reply(name, False, str(e))
         if name == "stop":
             self._abort.set()
+            self._stop_manual("")
             return self._reply(name, True)
         if name == "estop":
             self._abort.set()
             with self._lock:
                 self._estopped = True
+                walk, self._manual = self._manual, None  # detached: its end changes no state
+                if walk is not None:
+                    walk.why = "stopped: emergency stop"
+                    walk.stop.set()
             self._set_state("estopped", "emergency stop; send cmd/reset")
             return self._reply(name, True)
         if name == "reset":  # the simulation resets itself before every walk; this clears an estop
             with self._lock:
                 self._estopped = False
-                busy = self._busy
+                busy = self._busy or self._manual is not None
             if not busy:
                 self._set_state("idle", "")
             return self._reply(name, True)
@@ -170,21 +200,125 @@ class SimCore:
         if name == "torque":
             with self._lock:
                 self._torque = bool(msg.enabled)
+            if not msg.enabled:
+                self._stop_manual("stopped: torque off")
             return self._reply(name, True)
         if name == "morphology":
             with self._lock:
-                if self._busy:
-                    return self._reply(name, False, "busy: an evaluation sets its own leg lengths")
+                busy = self._busy
+            if busy:
+                return self._reply(name, False, "busy: an evaluation sets its own leg lengths")
+            self._stop_manual("stopped: morphology")  # the robot stands for a length change too
+            with self._lock:
                 self._morphology = (msg.femur_length, msg.tibia_length)
             self._emit_legs(time.time())
             return self._reply(name, True)
-        return self._reply(name, False, "not supported in simulation: manual gaits are a robot "
-                                        "feature; submit an evaluation (eval/submit) instead")
+        if name == "gait":
+            return self._gait(msg)
+        return self._reply(name, False, f"unknown command {name!r}")
+
+    # --- the manual gait -----------------------------------------------------------------------
+    def _refuse_gait(self) -> str | None:
+        """Why a manual gait cannot start now (the robot's refusals, in its order), or None."""
+        if self._estopped:
+            return f"estopped: {self._detail or 'emergency stop; send cmd/reset'}"
+        if self._busy:
+            return "busy with an evaluation"
+        if not self._torque:
+            return "torque is off; send cmd/torque {enabled: true}"
+        return None
+
+    def _gait(self, msg: m.GaitCommand) -> m.CommandReply:
+        """Start a manual walk, or renew the one walking (and replace its parameters)."""
+        with self._lock:
+            why = self._refuse_gait()
+            walk = self._manual
+        if why:
+            return self._reply("gait", False, why)
+        gait = gait_for(msg.parameters)  # the decoder has validated them, naming any bad one
+        if walk is None or walk.gait is not gait:
+            try:
+                runner.check_gait(gait)
+            except UnreachableError as e:
+                return self._reply("gait", False, f"rejected before moving: unreachable gait: {e}")
+        with self._lock:
+            why = self._refuse_gait()
+            walk = self._manual
+            renewed = not why and walk is not None and not walk.stop.is_set()
+            if renewed:
+                walk.gait = gait  # the walk takes it at its next tick
+                walk.watchdog_s = msg.watchdog_s
+                walk.deadline = time.monotonic() + msg.watchdog_s
+        if why or renewed:
+            return self._reply("gait", not why, why or "")
+        previous = self._manual_thread
+        if previous is not None and previous is not threading.current_thread():
+            previous.join(5.0)  # one walk at a time: the last one may still be ending
+        walk = _ManualWalk(gait, msg.watchdog_s, mujoco.MjData(self.sim.model))
+        walk.thread = threading.Thread(target=self._run_manual, args=(walk,),
+                                       name=f"{self.agent_id}-manual-gait", daemon=True)
+        with self._lock:
+            why = self._refuse_gait()  # an estop or an evaluation may have come meanwhile
+            if not why:
+                self._manual, self._manual_thread = walk, walk.thread
+                self._state, self._detail = "walking", MANUAL_DETAIL
+                walk.thread.start()
+        if why:
+            return self._reply("gait", False, why)
+        self._notify_state("walking", MANUAL_DETAIL)
+        return self._reply("gait", True)
+
+    def _run_manual(self, walk: _ManualWalk) -> None:
+        reason = ""
+        try:
+            reason = runner.free_walk(
+                self.sim, walk.data, lambda: walk.gait, wait=walk.stop.wait,
+                until=lambda: self._watchdog(walk), config=self.config, from_lengths_mm=self._morphology,
+                on_tick=self._on_tick if self._telemetry else None, on_lengths=self._manual_lengths)
+            reason = f"stopped: {reason}" if reason else ""
+        except Exception as e:  # noqa: BLE001 - a failed walk stops; the agent goes on
+            log.exception("manual gait failed")
+            reason = f"stopped: internal error: {type(e).__name__}: {e}"
+        finally:
+            with self._lock:
+                mine = self._manual is walk
+                if mine:
+                    self._manual = None
+                if walk.stop.is_set():
+                    reason = walk.why
+                to_idle = mine and not self._busy and not self._estopped
+            if to_idle:
+                self._set_state("idle", reason)
+
+    def _watchdog(self, walk: _ManualWalk) -> str | None:
+        with self._lock:
+            if time.monotonic() > walk.deadline:
+                return f"manual gait watchdog of {walk.watchdog_s:g} s expired"
+        return None
+
+    def _manual_lengths(self, lengths: tuple[float, float]) -> None:
+        with self._lock:
+            self._morphology = lengths
+
+    def _stop_manual(self, why: str) -> None:
+        """Stop the manual walk, if one runs, and wait for its thread to end (at its next tick)."""
+        with self._lock:
+            walk = self._manual
+            if walk is None:
+                return
+            if not walk.stop.is_set():
+                walk.why = why
+                walk.stop.set()
+        if walk.thread is not None and walk.thread is not threading.current_thread():
+            walk.thread.join(5.0)
 
     # --- state and telemetry -------------------------------------------------------------------
     def _set_state(self, state: str, detail: str) -> None:
         with self._lock:
             self._state, self._detail = state, detail
+        self._notify_state(state, detail)
+
+    def _notify_state(self, state: str, detail: str) -> None:
         if self._state_changed:
             self._state_changed(state, detail)
         self._emit_health()

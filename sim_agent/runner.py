@@ -252,6 +252,25 @@ def reconfigure_slowly(sim: SimModel, data: mujoco.MjData, gait: Gait, from_mm: 
     return steps
 
 
+def place(sim: SimModel, data: mujoco.MjData, gait: Gait, start: np.ndarray, rng: np.random.Generator,
+          config: RunConfig, from_lengths_mm: tuple[float, float] | None = None,
+          should_abort: Callable[[], bool] | None = None) -> int:
+    """Reset into the start pose `start` with the gait's leg lengths, as config.reconfigure says:
+    "fast" sets them at reset; "slow" resets at from_lengths_mm (default 0, 0), stands
+    config.settle_s and drives them there (reconfigure_slowly). Returns the steps simulated
+    (before the final settle, which is the caller's)."""
+    if config.reconfigure != "slow":
+        reset(sim, data, gait, start, rng, config)
+        return 0
+    from_mm = from_lengths_mm if from_lengths_mm is not None else (0.0, 0.0)
+    settle_steps = int(round(config.settle_s / TIMESTEP_S))
+    reset(sim, data, gait, standing_angles(gait, *from_mm), rng, config, lengths_mm=from_mm)
+    mujoco.mj_step(sim.model, data, nstep=settle_steps)
+    steps = settle_steps + reconfigure_slowly(sim, data, gait, from_mm, config, should_abort)
+    data.ctrl[:N_SERVOS] = start
+    return steps
+
+
 # --- the evaluation --------------------------------------------------------------------------
 def evaluate(
     sim: SimModel,
@@ -289,17 +308,9 @@ def evaluate(
     d = data if data is not None else mujoco.MjData(m)
     rng = np.random.default_rng(seed)
     settle_steps = int(round(config.settle_s / TIMESTEP_S))
-    pre_steps = 0  # steps before the final settle (slow reconfiguration)
-    if config.reconfigure == "slow":
-        from_mm = from_lengths_mm if from_lengths_mm is not None else (0.0, 0.0)
-        if progress:
-            progress("reconfiguring", 0.0, 0.0)
-        reset(sim, d, gait, standing_angles(gait, *from_mm), rng, config, lengths_mm=from_mm)
-        mujoco.mj_step(m, d, nstep=settle_steps)
-        pre_steps = settle_steps + reconfigure_slowly(sim, d, gait, from_mm, config, should_abort)
-        d.ctrl[:N_SERVOS] = start
-    else:
-        reset(sim, d, gait, start, rng, config)
+    if config.reconfigure == "slow" and progress:
+        progress("reconfiguring", 0.0, 0.0)
+    pre_steps = place(sim, d, gait, start, rng, config, from_lengths_mm, should_abort)
     if progress:
         progress("posing", 0.0, 0.0)
     if settle_steps:
@@ -362,3 +373,90 @@ def evaluate(
                    float(fit.duration_s),
                    reason=fit.reason, traces=traces, surface_parameters=surface_parameters, stop=stop,
                    sim_steps=sim_steps, wall_s=time.perf_counter() - wall0)
+
+
+# --- a manual walk ---------------------------------------------------------------------------
+PER_TICK_STEPS = STEPS_PER_SAMPLE * SAMPLES_PER_TICK  # 10 steps of 2 ms = one 50 Hz tick
+
+
+def check_gait(gait: Gait, samples: int = 200) -> None:
+    """UnreachableError (naming the leg) if the start pose or any of `samples` points of one gait
+    cycle is out of the legs' reach: checked before a manual walk starts, as the robot does."""
+    period = 1.0 / gait.frequency
+    legs_ik(gait.start_pose(), gait.femur_length, gait.tibia_length)
+    angle_plan(foot_plan(gait, np.linspace(0.0, period, samples, endpoint=False)),
+               gait.femur_length, gait.tibia_length)
+
+
+def free_walk(
+    sim: SimModel,
+    data: mujoco.MjData,
+    gait: Callable[[], Gait],
+    *,
+    wait: Callable[[float], bool],
+    until: Callable[[], str | None] = lambda: None,
+    config: RunConfig = RunConfig(),
+    seed: int = 0,
+    from_lengths_mm: tuple[float, float] | None = None,
+    on_tick: TickFn | None = None,
+    on_lengths: Callable[[tuple[float, float]], None] | None = None,
+) -> str:
+    """Walk with no end of its own (a manual gait): place the robot as an evaluation does (leg
+    lengths from from_lengths_mm as config.reconfigure says), settle config.settle_s, then tick
+    the gait gait() returns at 50 Hz of simulated time, paced by wait(seconds), which sleeps and
+    returns True to stop. gait() is asked every tick: a new gait takes over at the next tick, its
+    goals rate-limited to the servos' speed (smooth); new leg lengths place the robot again.
+    on_lengths(lengths) is called once the legs have the gait's lengths; on_tick every
+    config.telemetry_every ticks, settle included. Returns why it ended: "" (wait() said stop),
+    until()'s reason (polled every tick), "fallen: ..." or "unreachable gait: ...".
+    """
+    m = sim.model
+    d = data
+    rng = np.random.default_rng(seed)
+    settle_ticks = int(round(config.settle_s / TICK_S))
+    trunk_zz = sim.trunk_body * 9 + 8
+    cos_fall = math.cos(math.radians(config.fitness.fall_tilt_deg))
+    xmat = d.xmat.reshape(-1)
+    every = config.telemetry_every
+    lengths = from_lengths_mm
+    g = gait()
+    while True:  # once per placement (at the start and whenever the leg lengths change)
+        start = legs_ik(g.start_pose(), g.femur_length, g.tibia_length).reshape(N_SERVOS)
+        place(sim, d, g, start, rng, config, lengths, should_abort=lambda: wait(0.0))
+        if wait(0.0):
+            return ""
+        lengths = (g.femur_length, g.tibia_length)
+        if on_lengths is not None:
+            on_lengths(lengths)
+        goal = start.copy()
+        wall_next = time.monotonic()
+        tick = 0
+        walk_tick = 0
+        while True:
+            if tick >= settle_ticks:
+                g = gait()
+                if (g.femur_length, g.tibia_length) != lengths:
+                    break  # place again with the new lengths
+                try:
+                    target = legs_ik(g.foot_targets(walk_tick * TICK_S), g.femur_length,
+                                     g.tibia_length).reshape(N_SERVOS)
+                except UnreachableError as e:  # checked over a whole cycle before; belt and braces
+                    return f"unreachable gait: {e}"
+                goal = goal + np.clip(target - goal, -MAX_GOAL_STEP_RAD, MAX_GOAL_STEP_RAD)
+                d.ctrl[:N_SERVOS] = goal
+                walk_tick += 1
+            mujoco.mj_step(m, d, nstep=PER_TICK_STEPS)
+            tick += 1
+            if xmat[trunk_zz] < cos_fall:
+                return f"fallen: the body tilted more than {config.fitness.fall_tilt_deg:g} deg"
+            if on_tick is not None and tick % every == 0:
+                on_tick(d, tick, tick * TICK_S)
+            why = until()
+            if why:
+                return why
+            wall_next += TICK_S
+            now = time.monotonic()
+            if now - wall_next > 0.25:  # far behind (a loaded machine): do not race to catch up
+                wall_next = now
+            if wait(max(0.0, wall_next - now)):
+                return ""
