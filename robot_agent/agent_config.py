@@ -183,12 +183,18 @@ def load_agent_config(path: str | None) -> AgentConfig:
 
 
 def with_endpoints(cfg: AgentConfig, endpoints: dict[str, str]) -> AgentConfig:
-    """The same configuration pointed at emulated devices ({"servos": PATH, ..., "mocap": udp/H:P})."""
+    """The same configuration pointed at emulated devices ({"servos": PATH, ..., "mocap": udp/H:P
+    for the NatNet emulator or tcp/H:P for the QTM one, whose body is `qtm_body`})."""
     d = cfg.devices
+    if endpoints["mocap"].startswith("tcp/"):
+        mocap = replace(d.mocap, source="qualisys", server=endpoints["mocap"],
+                        body_name=endpoints.get("qtm_body", "dyret"), body_index=0)
+    else:
+        mocap = replace(d.mocap, source="natnet", server=endpoints["mocap"], body_name="", body_index=0)
     devices = DeviceConfig(
         servos=replace(d.servos, port=endpoints["servos"]),
         actuators=replace(d.actuators, port=endpoints["actuators"]),
         ahrs=replace(d.ahrs, port=endpoints["ahrs"]),
-        mocap=replace(d.mocap, source="natnet", server=endpoints["mocap"]),
+        mocap=mocap,
     )
     return replace(cfg, devices=devices)

@@ -128,7 +128,8 @@ def serve(args: argparse.Namespace) -> int:
     else:
         state = StillRobot(actuator_speed_mm_s=args.actuator_speed)
     host = TestbedHost(directory, devices, state, stuck_window_s=args.stuck_window,
-                       mocap_rate_hz=args.mocap_rate, rigid_body_id=args.rigid_body_id)
+                       mocap_rate_hz=args.mocap_rate, rigid_body_id=args.rigid_body_id,
+                       mocap_protocol=args.mocap_protocol, qtm_body=args.qtm_body)
     stop = StopSignals()
     print(json.dumps(host.endpoints()), flush=True)
     threading.Thread(target=serve_commands, args=(host, sys.stdin, sys.stdout), daemon=True).start()

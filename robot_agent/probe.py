@@ -72,20 +72,32 @@ def probe_ahrs(cfg) -> dict:
 def probe_mocap(cfg) -> dict:
     if cfg.source == "none":
         return {"ok": True, "source": "none"}
-    if cfg.source != "natnet":
-        return {"ok": False, "source": cfg.source, "error": f"probe supports natnet only so far, not {cfg.source}"}
-    from .drivers.mocap import NatNetSource
+    if cfg.source not in ("natnet", "qualisys"):
+        return {"ok": False, "source": cfg.source,
+                "error": f"probe reads natnet and qualisys servers, not {cfg.source} (check that one with `dyret view`)"}
+    from .drivers.mocap import NatNetSource, QualisysError, QualisysSource
 
-    src = NatNetSource.from_endpoint(cfg.server, cfg.rigid_body_id)
-    src.start()
+    if cfg.source == "natnet":
+        src = NatNetSource.from_endpoint(cfg.server, cfg.rigid_body_id)
+    else:
+        src = QualisysSource.from_endpoint(cfg.server, cfg.body_name, cfg.body_index)
+    try:
+        src.start()
+    except QualisysError as e:  # QTM answered but has no such body
+        return {"ok": False, "source": cfg.source, "server": cfg.server, "error": str(e)}
     try:
         t0 = time.monotonic()
         while time.monotonic() - t0 < 1.0 and src.frames < 20:
             time.sleep(0.01)
         rate = src.frames / (time.monotonic() - t0)
         pose = src.latest()
-        return {"ok": pose is not None, "source": "natnet", "server": cfg.server, "server_name": src.server_name,
-                "rate_hz": round(rate, 1), "position_m": list(pose.position_m) if pose else None}
+        out = {"ok": pose is not None, "source": cfg.source, "server": cfg.server,
+               "rate_hz": round(rate, 1), "position_m": list(pose.position_m) if pose else None}
+        if cfg.source == "natnet":
+            out["server_name"] = src.server_name
+        if pose is None:
+            out["error"] = "no pose within 1 s: is the server streaming, and is the body tracked?"
+        return out
     finally:
         src.stop()
 

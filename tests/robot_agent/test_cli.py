@@ -71,3 +71,26 @@ def test_config_checks():
 def test_emulate_refuses_unknown_device():
     out = dyret("emulate", "--devices", "servos,lidar")
     assert out.returncode == 2 and "lidar" in out.stderr
+
+
+def test_probe_reads_a_qualisys_server_and_names_a_missing_body(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "emulate", "--dir", str(tmp_path),
+                             "--devices", "mocap", "--mocap-protocol", "qualisys", "--qtm-body", "dyret"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        server = json.loads(proc.stdout.readline())["mocap"]
+        assert server.startswith("tcp/127.0.0.1:")
+        for body, ok in (("dyret", True), ("ghost", False)):
+            (tmp_path / "robot.toml").write_text(
+                f'[mocap]\nsource = "qualisys"\nserver = "{server}"\nbody_name = "{body}"\n')
+            out = dyret("robot", "probe", "--config", str(tmp_path / "robot.toml"), "--json",
+                        "--skip", "servos,actuators,ahrs")
+            report = json.loads(out.stdout)["mocap"]
+            assert report["ok"] is ok and out.returncode == (0 if ok else 1), out.stdout + out.stderr
+            if ok:
+                assert report["source"] == "qualisys" and report["rate_hz"] > 20 and len(report["position_m"]) == 3
+            else:
+                assert "ghost" in report["error"] and "dyret" in report["error"]  # names what QTM has
+    finally:
+        proc.terminate()
+        proc.wait(timeout=5)
