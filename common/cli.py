@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "view": ("viewer_agent.cli", "the rerun bridge: watch agents and runs live", "viewer"),
     "router": ("common.cli_router", "a zenoh router in a Python process (when zenohd is not installed)", ""),
     "status": ("common.cli_status", "list the agents on the bus with kind, surface and state", ""),
+    "command": ("common.cli_command", "send one command to an agent: walk a manual gait, set leg lengths, torque, stop, reset", ""),
     "export": ("optimizer_agent.cli_export", "CSV or Parquet of every evaluation of a run", "optimizer"),
     "report": ("optimizer_agent.cli_report", "figures and a summary for one or more runs", "optimizer"),
     "experiment": ("optimizer_agent.cli_experiment", "the paper's experiments (exp1, exp2) end to end", "all"),
@@ -36,6 +37,7 @@ EPILOG = """examples:
   dyret robot --config deploy/robot.toml
   dyret optimize --kind robot --connect tcp/192.0.2.10:7447 --out runs/robot1
   dyret view --spawn
+  dyret command --agent sim-1 gait mid --duration 10
 
 Run `dyret SUBCOMMAND --help` for the options and examples of each.
 """
