@@ -79,22 +79,30 @@ KEEP_RESULTS = 256  # unacknowledged results kept; the oldest go first beyond th
 class EvaluatorEdge:
     """The bus side of an evaluating agent (see the module docstring).
 
-    Evaluations run one at a time on a worker thread; a request that arrives while one runs is
-    rejected as busy (the optimizer keeps each agent busy by submitting the next one when the last
-    finishes). Telemetry from the core is queued (bounded, oldest dropped and counted) and published
-    by its own thread, so the core never waits for the network.
+    Evaluations run one at a time on a worker thread. With `queue_depth` N > 0 up to N more
+    accepted requests wait behind the running one (a simulation agent then starts its next
+    evaluation the moment one ends, without a bus round trip in between); beyond that a request is
+    rejected as busy. A robot keeps N = 0: every evaluation needs its operator and start pose.
+    `info` tells the optimizer N. A `cmd/stop` naming an `eval_id` stops only that evaluation (a
+    queued one is dropped and forgotten); one without stops the running evaluation and drops the
+    queue. Telemetry from the core is queued (bounded, oldest dropped and counted) and published by
+    its own thread, so the core never waits for the network.
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
-                 telemetry_queue: int = TELEMETRY_QUEUE):
+                 telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0):
         self.session = session
         self.core = core
         self.agent_id = keys.check_slug(core.agent_id, "agent id")
         self.state_period_s = state_period_s
+        if not 0 <= queue_depth <= m.MAX_QUEUE_DEPTH:
+            raise ValueError(f"queue depth {queue_depth} is outside 0..{m.MAX_QUEUE_DEPTH}")
+        self.queue_depth = queue_depth
         self._lock = threading.Lock()
         self._known: OrderedDict[str, str] = OrderedDict()  # eval_id -> accepted|running|done|acknowledged
         self._results: OrderedDict[str, m.EvaluationResult] = OrderedDict()
-        self._current: m.EvaluationRequest | None = None
+        self._current: m.EvaluationRequest | None = None  # running, or next to run
+        self._queued: list[m.EvaluationRequest] = []  # accepted behind _current (never without it)
         self._abort = threading.Event()
         self._closing = threading.Event()
         self._jobs: queue.Queue[m.EvaluationRequest | None] = queue.Queue()
@@ -168,6 +176,7 @@ class EvaluatorEdge:
         try:
             info = self.core.info()
             info.sender = self.agent_id
+            info.queue_depth = self.queue_depth
             reply(query, info)
         except Exception as e:  # noqa: BLE001 - a handler must never die
             reply_error(query, f"info failed: {e}", "internal", self.agent_id)
@@ -208,14 +217,18 @@ class EvaluatorEdge:
                                      reason="already known", result=self._results.get(eid))
             if self._closing.is_set():
                 return self._rejected(eid, "agent is shutting down")
-            if self._current is not None:
-                return self._rejected(eid, f"busy with evaluation {self._current.eval_id}")
+            if self._current is not None and len(self._queued) >= self.queue_depth:
+                return self._rejected(eid, f"busy with evaluation {self._current.eval_id}"
+                                      + (f" and {len(self._queued)} queued" if self._queued else ""))
             why = self.core.check_request(request)
             if why:
                 return self._rejected(eid, why, permanent=isinstance(why, Rejection))
             self._known[eid] = "accepted"
-            self._current = request
-            self._abort.clear()
+            if self._current is None:
+                self._current = request
+                self._abort.clear()
+            else:
+                self._queued.append(request)
         self._jobs.put(request)
         return m.SubmitReply(sender=self.agent_id, eval_id=eid, accepted=True, state="accepted")
 
@@ -254,8 +267,14 @@ class EvaluatorEdge:
         return handle
 
     def _command(self, name: str, payload: bytes) -> m.CommandReply:
-        if name in ("stop", "estop"):
-            self._abort.set()  # the walk in progress ends whatever the core replies
+        if name == "stop":
+            not_running = self._stop(payload)
+            if not_running is not None:
+                return not_running
+        elif name == "estop":
+            with self._lock:
+                self._drop_queued()
+                self._abort.set()  # the walk in progress ends whatever the core replies
         try:
             answer = self.core.command(name, payload)
         except Exception as e:  # noqa: BLE001 - the core promised not to raise; belt and braces
@@ -266,6 +285,37 @@ class EvaluatorEdge:
         answer.sender = self.agent_id
         self._state_event.set()
         return answer
+
+    def _stop(self, payload: bytes) -> m.CommandReply | None:
+        """cmd/stop on the edge's side. Naming a queued evaluation drops it (and the reply is
+        returned here: the core has nothing to stop); naming one that is neither queued nor
+        running stops nothing. Naming the running one, or none, aborts the running one (no eval_id
+        also drops the queue); then None, and the core stops its motion."""
+        try:
+            eid = m.decode_command("stop", payload).eval_id
+        except m.MessageError:
+            eid = ""  # the core replies with the decoding error; stopping anyway is the safe side
+        with self._lock:
+            if not eid or (self._current is not None and self._current.eval_id == eid):
+                if not eid:
+                    self._drop_queued()
+                self._abort.set()  # under the lock: never the next evaluation by mistake
+                return None
+            queued = next((r for r in self._queued if r.eval_id == eid), None)
+            if queued is not None:
+                self._queued.remove(queued)
+                self._known.pop(eid, None)  # forgotten: never runs; a new submit may run it
+        self._state_event.set()
+        return m.CommandReply(sender=self.agent_id, command="stop", ok=queued is not None,
+                              state=self.core.state()[0],
+                              error="" if queued is not None else f"{eid} is neither running nor queued here; "
+                                                                  "nothing stopped")
+
+    def _drop_queued(self) -> None:
+        """Forget every queued request (lock held)."""
+        for r in self._queued:
+            self._known.pop(r.eval_id, None)
+        self._queued.clear()
 
     def _on_estop_put(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
@@ -280,7 +330,10 @@ class EvaluatorEdge:
             request = self._jobs.get()
             if request is None:
                 return
-            self._run_one(request)
+            with self._lock:
+                runnable = request is self._current and not self._closing.is_set()
+            if runnable:  # else stopped while queued, or the agent is closing
+                self._run_one(request)
 
     def _run_one(self, request: m.EvaluationRequest) -> None:
         eid = request.eval_id
@@ -317,7 +370,11 @@ class EvaluatorEdge:
             while len(self._results) > KEEP_RESULTS:
                 old, _ = self._results.popitem(last=False)
                 self._known[old] = "acknowledged"
-            self._current = None
+            # the next queued request becomes current at once, so a submit arriving now queues
+            # behind it instead of jumping ahead
+            self._current = self._queued.pop(0) if self._queued else None
+            if self._current is not None:
+                self._abort.clear()
             self.counters["evaluations"] += 1
         try:
             put(self.session, key, result)

@@ -21,9 +21,11 @@ ENCODING_JSON = "application/json"
 ENCODING_MSGPACK = "application/msgpack"
 MAX_CONTROL_BYTES = 64 * 1024  # requests, commands, operator actions
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024  # results with traces
+MAX_QUEUE_DEPTH = 8  # evaluations an agent may accept behind the running one (AgentInfo.queue_depth)
 
 # (?!\n): Python's `$` also matches before a final newline, which must not pass as a slug.
 Slug = Annotated[str, Meta(pattern=r"^[a-z0-9][a-z0-9_-]{0,62}(?!\n)$", max_length=63)]
+SlugOrEmpty = Annotated[str, Meta(pattern=r"^([a-z0-9][a-z0-9_-]{0,62})?(?!\n)$", max_length=63)]
 Text = Annotated[str, Meta(max_length=2000)]
 Finite = Annotated[float, Meta(ge=-1e12, le=1e12)]
 Vec3 = Annotated[list[Finite], Meta(min_length=3, max_length=3)]
@@ -74,6 +76,8 @@ class AgentInfo(Message, kw_only=True):
     can_self_reset: bool = False
     software_version: str = ""
     surface_parameters: dict[str, Scalar] = {}
+    # accepted evaluations that may wait behind the running one (0: submit the next when one ends)
+    queue_depth: Annotated[int, Meta(ge=0, le=MAX_QUEUE_DEPTH)] = 0
 
 
 class AgentState(Message, kw_only=True):
@@ -219,9 +223,11 @@ class TorqueCommand(Message, kw_only=True):
 
 
 class SimpleCommand(Message, kw_only=True):
-    """stop, estop, reset, reboot, ready: no arguments but a reason for the log."""
+    """stop, estop, reset, reboot, ready: a reason for the log. `eval_id` (stop only) stops just
+    that evaluation: a queued one is dropped, one not running here is left alone."""
 
     reason: Text = ""
+    eval_id: SlugOrEmpty = ""
 
 
 class CommandReply(Message, kw_only=True):

@@ -52,7 +52,7 @@ class AgentEntry:
     agent_id: str
     info: m.AgentInfo
     alive: bool = True
-    job: Job | None = None
+    jobs: list[Job] = field(default_factory=list)  # submitted: the running one first, then queued
     state: str = "idle"
     state_detail: str = ""
     rejected_until: float = 0.0  # back off after a rejection (cooling down, fault)
@@ -85,7 +85,7 @@ class Dispatcher:
         self.ignored: dict[str, str] = {}  # agent_id -> why it is not used
         self._events: queue.Queue = queue.Queue()
         self._entities: list = []
-        self.counters = {"requeued": 0, "timeouts": 0, "rejections": 0, "bad_messages": 0,
+        self.counters = {"requeued": 0, "timeouts": 0, "rejections": 0, "bad_messages": 0, "queued_on_agents": 0,
                          "duplicate_results": 0, "polls": 0}
 
     # --- lifecycle ----------------------------------------------------------------------------
@@ -148,7 +148,7 @@ class Dispatcher:
                 notes.append(f"operator `ready`: {a.agent_id} is at the start pose")
             elif a.state in ("cooldown", "fault", "estopped"):
                 notes.append(f"{a.agent_id} {a.state}" + (f" ({a.state_detail})" if a.state_detail else ""))
-            elif a.job is None and now - a.rejected_at < 3.0 and a.last_reason:
+            elif not a.jobs and now - a.rejected_at < 3.0 and a.last_reason:
                 notes.append(f"{a.agent_id} refuses work: {a.last_reason}")
         return "; ".join(notes)
 
@@ -175,9 +175,7 @@ class Dispatcher:
                 return
             done.add(job.eval_id)
             inflight.pop(job.eval_id, None)
-            agent = self.agents.get(job.agent_id)
-            if agent is not None and agent.job is job:
-                agent.job = None
+            self._release(job)
             # The agent is free: give it its next evaluation before we spend time committing this
             # one, so agents never wait for the store. The result is committed before the caller's
             # algorithm can use it, and acknowledged to the agent only once committed.
@@ -226,9 +224,7 @@ class Dispatcher:
             elif kind == "forgotten":  # the agent restarted and lost it: run it again
                 job = inflight.pop(payload, None)
                 if job is not None and pending is not None:
-                    entry = self.agents.get(aid)
-                    if entry is not None and entry.job is job:
-                        entry.job = None
+                    self._release(job)
                     job.agent_id = None
                     pending.insert(0, job)
                     self.counters["requeued"] += 1
@@ -265,7 +261,7 @@ class Dispatcher:
         else:
             entry.alive, entry.info = True, info
             self.on_status(f"agent {aid} is back")
-            if entry.job is not None:  # a robot that returned: ask for the result it kept
+            if entry.jobs:  # a robot that returned: ask for the result it kept
                 self._recover(entry)
 
     def _agent_down(self, aid: str, pending, inflight) -> None:
@@ -274,20 +270,20 @@ class Dispatcher:
             return
         entry.alive = False
         self.on_status(f"agent {aid} left")
-        job = entry.job
-        if job is None or pending is None:
+        if not entry.jobs or pending is None:
             return
-        if entry.info.kind == "sim":  # re-queue at once on another agent, same eval_id
-            entry.job = None
-            inflight.pop(job.eval_id, None)
-            job.agent_id = None
-            pending.insert(0, job)
-            self.counters["requeued"] += 1
-            self.on_status(f"evaluation {job.eval_id} re-queued: agent {aid} disappeared")
+        if entry.info.kind == "sim":  # re-queue at once on another agent, same eval_ids, same order
+            jobs, entry.jobs = entry.jobs, []
+            for job in reversed(jobs):
+                inflight.pop(job.eval_id, None)
+                job.agent_id = None
+                pending.insert(0, job)
+                self.counters["requeued"] += 1
+                self.on_status(f"evaluation {job.eval_id} re-queued: agent {aid} disappeared")
         # a robot keeps its job: we wait for it to come back
 
     def _recover(self, entry: AgentEntry) -> None:
-        job = entry.job
+        job = entry.jobs[0]
         try:
             rep = request(self.session, keys.eval_result(entry.agent_id, job.eval_id), None,
                           m.ResultReply, self.query_timeout_s)
@@ -305,10 +301,11 @@ class Dispatcher:
             control.waiting_for = "paused by the operator"
             return
         now = time.monotonic()
-        for agent in self.usable_agents():
+        agents = self.usable_agents()
+        for agent in agents:  # first every idle agent gets a job...
             if not pending:
                 break
-            if agent.job is not None or agent.rejected_until > now:
+            if agent.jobs or agent.rejected_until > now:
                 continue
             job = pending[0]
             if job.needs_ready and not agent.info.can_self_reset:
@@ -321,6 +318,18 @@ class Dispatcher:
             if self._submit(agent, job):
                 pending.pop(0)
                 inflight[job.eval_id] = job
+        # ...then agents that queue get the next ones behind their running one, but only while
+        # more jobs wait than there are agents: the last of a batch go to whichever agent frees
+        # first, so no agent idles at the end while another still has a queue.
+        for agent in agents:
+            while (len(pending) > len(agents) and agent.jobs and agent.rejected_until <= now
+                   and len(agent.jobs) <= agent.info.queue_depth and not pending[0].needs_ready):
+                job = pending[0]
+                if not self._submit(agent, job):
+                    break
+                pending.pop(0)
+                inflight[job.eval_id] = job
+                self.counters["queued_on_agents"] += 1
         if pending and not self.usable_agents():
             control.waiting_for = f"an agent of kind {self.kind}" + (
                 f" on surface {self.surface}" if self.surface else "")
@@ -341,7 +350,7 @@ class Dispatcher:
             # invalid instead of being offered again and again.
             self.on_status(f"{agent.agent_id} refused {job.eval_id} for good: {rep.reason}")
             job.agent_id, job.submitted_at = agent.agent_id, time.monotonic()
-            agent.job = job
+            agent.jobs.append(job)
             self._events.put(("update", agent.agent_id, m.EvaluationResult(
                 sender=agent.agent_id, eval_id=job.eval_id, run_id=job.request.run_id,
                 individual_id=job.request.individual_id, agent_id=agent.agent_id,
@@ -358,23 +367,28 @@ class Dispatcher:
             self.on_status(f"{agent.agent_id} rejected {job.eval_id}: {rep.reason}")
             return False
         job.agent_id, job.submitted_at, job.last_progress = agent.agent_id, time.monotonic(), time.monotonic()
-        agent.job = job
+        agent.jobs.append(job)
         if rep.state == "done" and rep.result is not None:  # it already ran (idempotent resubmit)
             self._events.put(("update", agent.agent_id, rep.result))
         return True
 
     def _stop(self, job: Job) -> None:
+        """Stop this job on its agent (running: aborted; queued: dropped), nothing else there."""
         if job.agent_id is None:
             return
         try:
-            request(self.session, keys.command(job.agent_id, "stop"), m.SimpleCommand(reason="operator"),
-                    m.CommandReply, self.query_timeout_s)
+            request(self.session, keys.command(job.agent_id, "stop"),
+                    m.SimpleCommand(reason="operator", eval_id=job.eval_id), m.CommandReply, self.query_timeout_s)
         except (TimeoutError, RemoteError, m.MessageError):
             pass
-        agent = self.agents.get(job.agent_id)
-        if agent is not None and agent.job is job:
-            agent.job = None
+        self._release(job)
         job.agent_id = None
+
+    def _release(self, job: Job) -> None:
+        """The job no longer occupies its agent."""
+        agent = self.agents.get(job.agent_id) if job.agent_id else None
+        if agent is not None:
+            agent.jobs = [j for j in agent.jobs if j is not job]
 
     def _ack(self, aid: str | None, eval_id: str) -> None:
         """Tell the agent it may forget the result (fire and forget: an agent that misses it keeps

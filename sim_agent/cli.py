@@ -46,6 +46,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reconfigure", choices=["fast", "slow"], default="fast",
                         help="leg-length change: set at reset (fast) or driven at the actuators' ~1 mm/s "
                              "from the previous lengths (slow; --evaluate starts from 0/0)")
+    parser.add_argument("--queue-depth", type=int, default=1, metavar="N",
+                        help="agent mode: accept up to N evaluations behind the running one, so the next "
+                             "starts without waiting for the optimizer (0 = one at a time, like the robot)")
     parser.add_argument("--view", action="store_true",
                         help="open the MuJoCo viewer and show the evaluation in real time (needs a display)")
     add_bus_arguments(parser)
@@ -164,7 +167,7 @@ def _agent(table, args, config) -> int:
         return _fail(str(e), 1)
     stop = StopSignals()
     try:
-        edge = EvaluatorEdge(session, core)
+        edge = EvaluatorEdge(session, core, queue_depth=args.queue_depth)
     except ValueError as e:
         session.close()
         return _fail(str(e))

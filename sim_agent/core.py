@@ -106,8 +106,7 @@ class SimCore:
                 return "emergency-stopped; send cmd/reset to clear it"
             if not self._torque:
                 return "torque is off; send cmd/torque {enabled: true}"
-            if self._busy:
-                return "busy with another evaluation"
+        # one evaluation at a time is the edge's rule (it may queue behind the running one)
         return None
 
     def evaluate(self, request: m.EvaluationRequest, progress, should_abort) -> m.EvaluationResult:

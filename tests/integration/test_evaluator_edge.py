@@ -167,3 +167,90 @@ def test_a_result_with_non_finite_values_still_reaches_the_optimizer(bus):
         assert res.traces is None and "imu_acc" in res.reason
     finally:
         edge.close()
+
+
+# --- an agent that queues one evaluation behind the running one (queue_depth=1) ---------------
+SLOW = m.EvaluationLimits(distance_m=50, duration_s=60)  # about a second of wall time
+
+
+@pytest.fixture
+def queuing(bus):
+    core = SimCore("edge-q", "A")
+    edge = EvaluatorEdge(bus.session, core, queue_depth=1).start()
+    client = bus.connect()
+    wait_until(lambda: list(client.liveliness().get(keys.agent("edge-q"), timeout=1.0)))
+    yield edge, client
+    edge.close()
+
+
+def _submit(client, eval_id, **kw):
+    return request(client, keys.eval_submit("edge-q"), _request(eval_id, **kw), m.SubmitReply)
+
+
+def _state_of(client, eval_id):
+    return request(client, keys.eval_result("edge-q", eval_id), None, m.ResultReply)
+
+
+def _stop(client, eval_id=""):
+    return request(client, keys.command("edge-q", "stop"), m.SimpleCommand(eval_id=eval_id), m.CommandReply)
+
+
+def test_a_queued_evaluation_starts_when_the_running_one_ends(queuing):
+    edge, client = queuing
+    assert request(client, keys.info("edge-q"), None, m.AgentInfo).queue_depth == 1
+    assert _submit(client, "q-1", limits=SLOW).accepted
+    second = _submit(client, "q-2")
+    assert second.accepted and second.state == "accepted"
+    third = _submit(client, "q-3")
+    assert not third.accepted and "busy" in third.reason and "1 queued" in third.reason
+    assert _state_of(client, "q-2").state == "accepted"  # waiting, not running
+    wait_until(lambda: _state_of(client, "q-2").state == "done", 60.0, 0.1)
+    first, then = _state_of(client, "q-1").result, _state_of(client, "q-2").result
+    assert first.status == "ok" and then.status == "ok"
+    assert then.started_at >= first.started_at + first.compute_s - 1e-3  # one after the other
+    assert edge.counters["evaluations"] == 2
+
+
+def test_stopping_a_queued_evaluation_drops_only_that_one(queuing):
+    edge, client = queuing
+    assert _submit(client, "q-run", limits=SLOW).accepted
+    assert _submit(client, "q-wait").accepted
+    reply = _stop(client, "q-wait")
+    assert reply.ok
+    assert _state_of(client, "q-wait").state == "unknown"  # forgotten: it will never run
+    assert _state_of(client, "q-run").state == "running"  # the running one goes on
+    nothing = _stop(client, "q-elsewhere")
+    assert not nothing.ok and "nothing stopped" in nothing.error
+    wait_until(lambda: _state_of(client, "q-run").state == "done", 60.0, 0.1)
+    assert _state_of(client, "q-run").result.status == "ok"  # neither stop touched it
+    time.sleep(0.3)
+    assert _state_of(client, "q-wait").state == "unknown" and edge.counters["evaluations"] == 1
+    again = _submit(client, "q-wait")  # a dropped evaluation can be submitted again and runs
+    assert again.accepted and again.state == "accepted"
+    wait_until(lambda: _state_of(client, "q-wait").state == "done", 60.0, 0.1)
+
+
+def test_a_stop_naming_the_running_evaluation_keeps_the_queue(queuing):
+    _, client = queuing
+    assert _submit(client, "q-a", limits=SLOW).accepted
+    assert _submit(client, "q-b").accepted
+    assert _stop(client, "q-a").ok
+    wait_until(lambda: _state_of(client, "q-b").state == "done", 60.0, 0.1)
+    assert _state_of(client, "q-a").result.status == "aborted"
+    assert _state_of(client, "q-b").result.status == "ok"  # not aborted by the stop of q-a
+
+
+def test_a_plain_stop_aborts_the_running_one_and_drops_the_queue(queuing):
+    edge, client = queuing
+    assert _submit(client, "q-x", limits=SLOW).accepted
+    assert _submit(client, "q-y").accepted
+    assert _stop(client).ok
+    wait_until(lambda: _state_of(client, "q-x").state == "done", 30.0, 0.1)
+    assert _state_of(client, "q-x").result.status == "aborted"
+    time.sleep(0.3)
+    assert _state_of(client, "q-y").state == "unknown" and edge.counters["evaluations"] == 1
+
+
+def test_queue_depth_outside_its_range_is_refused(bus):
+    with pytest.raises(ValueError, match="queue depth"):
+        EvaluatorEdge(bus.session, SimCore("edge-bad", "A"), queue_depth=m.MAX_QUEUE_DEPTH + 1)

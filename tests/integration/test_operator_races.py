@@ -54,8 +54,8 @@ def test_retry_while_paused_between_evaluations_retries_the_last_finished(bus, t
         run = EvolutionRun(bus.connect(), store, RunSettings(agents_timeout_s=60),
                            on_message=messages.append)
         t, out = _start(run)
-        wait_until(lambda: any(a.job is not None for a in run.dispatcher.agents.values()), 30.0)
-        first = next(a.job.eval_id for a in run.dispatcher.agents.values() if a.job is not None)
+        wait_until(lambda: any(a.jobs for a in run.dispatcher.agents.values()), 30.0)
+        first = next(a.jobs[0].eval_id for a in run.dispatcher.agents.values() if a.jobs)
         assert run.operator_action("pause", "") is None
         core.gate.set()
         wait_until(lambda: run.evaluations_done == 1, 60.0)

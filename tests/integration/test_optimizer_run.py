@@ -117,8 +117,43 @@ def test_killed_agent_mid_evaluation_is_requeued_within_2_s(bus, agents, tmp_pat
     assert counts["ok"] + counts["fallen"] + counts["invalid"] == 4 and counts["pending"] == 0
     survivor = {"r2-1", "r2-2"} - {victim_id}
     assert {e["agent_id"] for e in store.evaluations()[-1:]} <= survivor | {victim_id}
-    assert r.run.dispatcher.counters["requeued"] == 1
+    # its running evaluation, and the one queued behind it if it had one (an agent that joined
+    # first may queue while the other is still starting)
+    assert r.run.dispatcher.counters["requeued"] in (1, 2)
     sub.undeclare()
+
+
+def test_agents_queue_the_next_evaluation_and_lose_none_when_killed(bus, agents, tmp_path):
+    """Simulation agents accept one evaluation behind the running one (`dyret sim --queue-depth`,
+    default 1): each starts its next evaluation without waiting for the optimizer. An agent killed
+    with one running and one queued gives both back; every individual is scored exactly once."""
+    procs = agents(2, "qd")
+    store = _store(tmp_path, "qd", population=8, generations=1)
+    watcher = bus.connect()
+    walking = {}
+
+    def on_state(sample):
+        st = m.decode(m.AgentState, sample.payload)
+        if st.state == "walking":
+            walking.setdefault(st.agent_id, time.monotonic())
+
+    sub = watcher.declare_subscriber(keys.ALL_STATES, on_state)
+    r = Running(bus.session, store, RunSettings(distance_m=100.0, duration_s=60.0, agents_timeout_s=60))
+    victim_id = wait_until(lambda: next(iter(walking), None), 60.0)
+    wait_until(lambda: r.run.dispatcher.counters["queued_on_agents"] >= 2, 30.0)  # both agents queue
+    victim = procs[int(victim_id.rsplit("-", 1)[1]) - 1]
+    victim.kill()
+    assert r.join(240.0) == "finished"
+    sub.undeclare()
+    rows = store.evaluations()
+    counting = [e for e in rows if e["status"] in ("ok", "fallen", "invalid")]
+    assert len(counting) == 8 and len({e["individual_id"] for e in counting}) == 8
+    assert len({e["eval_id"] for e in rows}) == len(rows)
+    assert r.run.dispatcher.counters["requeued"] >= 1
+    survivor = ({"qd-1", "qd-2"} - {victim_id}).pop()
+    mine = sorted((e["started_at"], e["started_at"] + e["compute_s"]) for e in counting
+                  if e["agent_id"] == survivor)
+    assert all(b[0] >= a[1] - 1e-3 for a, b in zip(mine, mine[1:]))  # one at a time on each agent
 
 
 def test_operator_pause_retry_discard_resume(bus, agents, tmp_path):
