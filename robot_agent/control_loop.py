@@ -1,7 +1,8 @@
 """The 50 Hz control loop on its own thread: every bus transaction of the robot happens here.
 
-Each tick (absolute monotonic deadlines start + k * period, so no drift accumulates; a late tick
-is counted, the next deadline is the next one in the future):
+Each tick (absolute monotonic deadlines start + k * period, so no drift accumulates; a tick that
+overran is followed at once by the next, and only deadlines more than a whole period in the past
+are skipped and counted as overruns, see `next_tick`):
   1. run the requests other threads queued (new motion, torque, lengths, reboot...);
   2. next goals from the current motion, clamped to the joint limits and the servos' per-tick
      speed, then one SyncWrite of Goal Position (only while torque is on);
@@ -112,6 +113,19 @@ class Recorder:
                             pose_quat=list(self.pose_quat))
 
 
+def next_tick(k: int, t1: float, start: float, period_s: float) -> tuple[int, int]:
+    """After tick k ended at t1: the index of the next tick on the grid start + k * period, and how
+    many deadlines were skipped. A tick that ran past the next deadline is followed at once by the
+    next (late, but on the grid, so a slow tick costs no tick); only when more than a whole period
+    behind are the deadlines missed skipped, rather than run in a burst."""
+    k += 1
+    behind = t1 - (start + k * period_s)
+    if behind < period_s:
+        return k, 0
+    skipped = int(behind // period_s)
+    return k + skipped, skipped
+
+
 class ControlLoop:
     """Owns the devices on one thread. Other threads call the public methods, which queue work."""
 
@@ -125,7 +139,7 @@ class ControlLoop:
         self.period_s = 1.0 / cfg.control.rate_hz
         lim = np.array(cfg.joint_limits())
         self.lo, self.hi = lim[:, 0], lim[:, 1]
-        self.max_step = MAX_SPEED_RAD_S * self.period_s
+        self._last_goals_at = -math.inf  # when goals were last written (the slew limit's clock)
         self.timing = TimingStats()
         self.counters = {"tick_overruns": 0, "failed_reads": 0, "write_failures": 0, "actuator_errors": 0,
                          "ahrs_errors": 0, "requests": 0}
@@ -265,11 +279,8 @@ class ControlLoop:
                 self._tick_failed(e)
             t1 = time.monotonic()
             self.timing.add(t0 - deadline, t1 - t0)
-            k += 1
-            next_deadline = start + k * self.period_s
-            if next_deadline < t1:  # late by more than a period: skip to the next deadline ahead
-                skipped = int((t1 - next_deadline) // self.period_s) + 1
-                k += skipped
+            k, skipped = next_tick(k, t1, start, self.period_s)
+            if skipped:
                 self.timing.overruns += 1
                 self.counters["tick_overruns"] += 1
 
@@ -318,7 +329,11 @@ class ControlLoop:
             self.motion = Hold()
         if not np.all(np.isfinite(target)):
             target = self.goals  # never NaN to a servo
-        step = np.clip(np.clip(target, self.lo, self.hi) - self.goals, -self.max_step, self.max_step)
+        # the servos' speed over the time since the last goals, never more than one period's worth
+        # (a tick run late to catch up moves less, one after a skipped deadline no more)
+        limit = MAX_SPEED_RAD_S * min(self.period_s, max(0.0, now - self._last_goals_at))
+        self._last_goals_at = now
+        step = np.clip(np.clip(target, self.lo, self.hi) - self.goals, -limit, limit)
         self.goals = np.clip(self.goals + step, self.lo, self.hi)
         try:
             self.dev.servos.write_goal_positions(dict(zip(self.ids, self.goals.tolist())))
