@@ -81,7 +81,7 @@ def main() -> int:
         print(f"robot agent RSS (this process: agent core, drivers, zenoh not loaded): {_rss_mb(os.getpid()):.0f} MB")
         core.close()
         best, capacity = 0.0, 0.0
-        for hz in (100.0, 200.0, 300.0, 400.0):
+        for hz in (100.0, 200.0, 300.0, 400.0, 600.0, 800.0):
             core = _core(emu, hz)
             time.sleep(0.5)
             rate, err, busy, overruns = _walk(core, 3.0)
