@@ -106,7 +106,7 @@ class EvaluatorEdge:
         self._abort = threading.Event()
         self._closing = threading.Event()
         self._jobs: queue.Queue[m.EvaluationRequest | None] = queue.Queue()
-        self._telemetry: queue.Queue[tuple[str, m.Message]] = queue.Queue(maxsize=telemetry_queue)
+        self._telemetry: queue.Queue[tuple[str, m.Message] | None] = queue.Queue(maxsize=telemetry_queue)
         self._state_event = threading.Event()
         self.counters = {"telemetry_dropped": 0, "bad_requests": 0, "bad_commands": 0,
                          "evaluations": 0, "evaluation_errors": 0}
@@ -149,6 +149,10 @@ class EvaluatorEdge:
         self._abort.set()
         self._jobs.put(None)
         self._state_event.set()
+        try:
+            self._telemetry.put_nowait(None)  # wake the publisher now rather than at its next poll
+        except queue.Full:
+            pass
         for t in self._threads:
             t.join(timeout_s)
         try:
@@ -392,9 +396,12 @@ class EvaluatorEdge:
     def _publish_telemetry(self) -> None:
         while not self._closing.is_set():
             try:
-                stream, message = self._telemetry.get(timeout=0.2)
+                item = self._telemetry.get(timeout=0.2)
             except queue.Empty:
                 continue
+            if item is None:
+                return
+            stream, message = item
             pub = self._publishers.get(stream)
             if pub is None:
                 continue

@@ -106,6 +106,7 @@ def run(args) -> int:
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     procs = start_sim_agents(count, settings.surface or "A", endpoint, f"{store.run_id}-sim",
                              run_dir / "agents", args.surfaces_config)
+    from . import algorithm  # noqa: F401 - pymoo loads while the agents start, not after
     bridge = None
     if not args.no_rrd:
         bridge = _start_recording(session, args.rrd or run_dir / "recording.rrd", store.run_id,

@@ -43,7 +43,7 @@ def synchronous_for(kind: str) -> str:
 
 def open_store(args):
     """The run store for these arguments: resumed, or created (never overwriting a run)."""
-    from .algorithm import AlgorithmConfig
+    from .algorithm_config import AlgorithmConfig
     from .store import RunExistsError, RunStore, RunStoreError, new_run_id
 
     if args.resume:

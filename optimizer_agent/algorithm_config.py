@@ -1,0 +1,69 @@
+"""The optimiser's settings (defaults = the paper), without importing pymoo, so a command can
+read or check a run's configuration quickly; `algorithm.py` builds the algorithm from them."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+from common.parameters import N_PARAMETERS
+
+ALGORITHMS = ("nsga2", "nsga3", "random")
+
+
+@dataclass(frozen=True)
+class AlgorithmConfig:
+    """Every setting of the optimiser (defaults = the paper).
+
+    population: individuals per generation (and survivors kept).
+    generations: generations including the random first one; evaluations = population * generations.
+    sigma: standard deviation of the Gaussian mutation, in genome units (1 = the whole range).
+    seed: seed of the numpy Generator that drives sampling, selection and mutation.
+    algorithm: "nsga2" (the paper), "nsga3" (reference directions, same operators) or "random"
+        (every generation sampled uniformly, the best `population` kept by rank and crowding; a
+        baseline).
+    tournament: "rank_and_crowding" (method.md) or "dominance_and_crowding" (Sferes2's rule).
+    n_var: genes per genome (the 18 parameters).
+    """
+
+    population: int = 8
+    generations: int = 32
+    sigma: float = 1.0 / 6.0
+    seed: int = 0
+    algorithm: str = "nsga2"
+    tournament: str = "rank_and_crowding"
+    n_var: int = N_PARAMETERS
+
+    def __post_init__(self):
+        if not isinstance(self.population, int) or self.population < 2:
+            raise ValueError(f"population must be an integer >= 2, got {self.population!r}")
+        if not isinstance(self.generations, int) or self.generations < 1:
+            raise ValueError(f"generations must be an integer >= 1, got {self.generations!r}")
+        if not (0.0 < float(self.sigma) <= 1.0):
+            raise ValueError(f"sigma must be in (0, 1] (genome units), got {self.sigma!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
+        if self.tournament not in ("rank_and_crowding", "dominance_and_crowding"):
+            raise ValueError(
+                f"tournament must be rank_and_crowding or dominance_and_crowding, got {self.tournament!r}"
+            )
+        if not isinstance(self.n_var, int) or self.n_var < 1:
+            raise ValueError(f"n_var must be a positive integer, got {self.n_var!r}")
+
+    @property
+    def evaluations(self) -> int:
+        """Planned evaluations of a run (not counting retries)."""
+        return self.population * self.generations
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "AlgorithmConfig":
+        """Build from a dict (e.g. the run store's frozen JSON); unknown keys are an error."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown algorithm setting {unknown[0]!r}; settings: {', '.join(sorted(names))}")
+        return cls(**data)
