@@ -8,21 +8,16 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
+
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):
     """Poll predicate() until it returns something truthy; fail the test with `what` otherwise."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval_s)
-    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+    return wait_until(predicate, timeout_s, interval_s, what)
 
 
 def port_open(port: int) -> bool:

@@ -8,6 +8,7 @@ import time
 import pytest
 
 from common.bus import free_tcp_port, loopback_options, open_session
+from tests.waiting import wait_until as _wait_until
 
 
 class Bus:
@@ -39,10 +40,4 @@ def bus():
 
 
 def wait_until(predicate, timeout_s: float = 30.0, interval_s: float = 0.05):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval_s)
-    raise AssertionError(f"condition not met within {timeout_s} s")
+    return _wait_until(predicate, timeout_s, interval_s)

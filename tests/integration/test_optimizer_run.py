@@ -67,6 +67,18 @@ def _operator(session, run_id, action, reason=""):
                    m.OperatorReply, 5.0)
 
 
+def _watch_walking(session):
+    """{agent_id: when it was first seen walking}, filled by a state subscriber (also returned)."""
+    walking = {}
+
+    def on_state(sample):
+        st = m.decode(m.AgentState, sample.payload)
+        if st.state == "walking":
+            walking.setdefault(st.agent_id, time.monotonic())
+
+    return walking, session.declare_subscriber(keys.ALL_STATES, on_state)
+
+
 def test_short_run_over_zenoh_with_two_agents(bus, agents, tmp_path):
     agents(2, "short")
     store = _store(tmp_path, "short")
@@ -95,14 +107,7 @@ def test_killed_agent_mid_evaluation_is_requeued_within_2_s(bus, agents, tmp_pat
     procs = agents(2, "r2")
     store = _store(tmp_path, "r2", population=4, generations=1)
     watcher = bus.connect()
-    walking = {}
-
-    def on_state(sample):
-        st = m.decode(m.AgentState, sample.payload)
-        if st.state == "walking":
-            walking.setdefault(st.agent_id, time.monotonic())
-
-    sub = watcher.declare_subscriber(keys.ALL_STATES, on_state)
+    walking, sub = _watch_walking(watcher)
     # long walks (60 s simulated, about 1-2 s of wall time) so the kill lands mid-evaluation
     r = Running(bus.session, store, RunSettings(distance_m=100.0, duration_s=60.0, agents_timeout_s=60))
     victim_id = wait_until(lambda: next(iter(walking), None), 60.0)
@@ -130,14 +135,7 @@ def test_agents_queue_the_next_evaluation_and_lose_none_when_killed(bus, agents,
     procs = agents(2, "qd")
     store = _store(tmp_path, "qd", population=8, generations=1)
     watcher = bus.connect()
-    walking = {}
-
-    def on_state(sample):
-        st = m.decode(m.AgentState, sample.payload)
-        if st.state == "walking":
-            walking.setdefault(st.agent_id, time.monotonic())
-
-    sub = watcher.declare_subscriber(keys.ALL_STATES, on_state)
+    walking, sub = _watch_walking(watcher)
     r = Running(bus.session, store, RunSettings(distance_m=100.0, duration_s=60.0, agents_timeout_s=60))
     victim_id = wait_until(lambda: next(iter(walking), None), 60.0)
     wait_until(lambda: r.run.dispatcher.counters["queued_on_agents"] >= 2, 30.0)  # both agents queue

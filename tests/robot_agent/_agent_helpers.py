@@ -3,7 +3,6 @@ pseudo-device to inspect servo goals and inject falls), and a RobotCore on them 
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import pytest
@@ -14,6 +13,7 @@ from robot_agent.agent_config import AgentConfig, config_from_dict, with_endpoin
 from robot_agent.core import RobotCore
 from robot_agent.devices import open_devices
 from robot_agent.emulation import TestbedProcess
+from tests.waiting import wait_until  # noqa: F401 - the robot tests import it from here
 
 # as tests/robot_agent/conftest.py: loaded machines miss the SDK's default reply window
 LATENCY_TIMER_MS = 100.0
@@ -60,14 +60,6 @@ def core(testbed):
     c.close()
 
 
-def wait_until(predicate, timeout_s: float = 10.0, interval_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval_s)
-    raise AssertionError(f"condition not met within {timeout_s} s")
 
 
 def request(eval_id: str = "e-1", duration_s: float = 1.0, **params) -> m.EvaluationRequest:

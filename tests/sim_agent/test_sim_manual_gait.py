@@ -16,19 +16,12 @@ from common.gait import gait_for
 from common.kinematics import legs_ik
 from common.parameters import mid_parameters
 from sim_agent import runner
+from tests.waiting import wait_until
 from sim_agent.core import SimCore
 
 pytestmark = pytest.mark.timeout(60)
 
 
-def wait_until(predicate, timeout_s: float = 10.0, interval_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval_s)
-    raise AssertionError(f"condition not met within {timeout_s} s")
 
 
 class Recorder:

@@ -6,13 +6,13 @@ import math
 import os
 import subprocess
 import sys
-import time
 from collections import defaultdict
 
 import zenoh
 
 from common import bus, keys
 from common import messages as m
+from tests.waiting import wait_until
 
 def parameters() -> dict:
     from common.parameters import mid_parameters
@@ -25,13 +25,7 @@ def open_loopback(listen_port: int | None = None, connect_ports=()) -> zenoh.Ses
 
 
 def wait_for(cond, timeout: float = 10.0, interval: float = 0.02, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = cond()
-        if v:
-            return v
-        time.sleep(interval)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    return wait_until(cond, timeout, interval, what)
 
 
 def wait_subscribed(session: zenoh.Session, key: str, timeout: float = 15.0) -> None:
