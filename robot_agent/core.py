@@ -110,7 +110,10 @@ class RobotCore:
             return "torque is off; send cmd/torque {enabled: true}"
         with self._lock:
             if self._busy:
-                return "busy with a manual gait or another evaluation; send cmd/stop"
+                return "busy with another evaluation"
+        motion = self.loop.motion
+        if isinstance(motion, LiveGait) and not motion.done.is_set():
+            return "busy with a manual gait; send cmd/stop to end it"  # someone walks it by hand
         try:
             gait = gait_for(request.parameters)
             plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.plan_limits())

@@ -7,8 +7,9 @@ produced from the simulation state every `RunConfig.telemetry_every` ticks of si
 
 `cmd/gait` walks a manual gait as the robot does (state `walking`, detail `manual gait`): on its
 own thread and MjData, paced to real time (runner.free_walk), until its watchdog expires without
-a renewal, cmd/stop, cmd/estop, cmd/torque off, cmd/morphology, a fall, or an evaluation, which
-takes over as on the robot. Sending it again renews the watchdog and replaces the parameters.
+a renewal, cmd/stop, cmd/estop, cmd/torque off, cmd/morphology or a fall. Evaluations are refused
+meanwhile, as on the robot (one that starts anyway, in a race, takes over). Sending it again
+renews the watchdog and replaces the parameters.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ SERVO_AMPS_PER_NM = 0.6  # rough MX-106 torque constant, for the `current` field
 SIM_TEMPERATURE_C = 30.0  # simulated servos neither heat nor sag
 SIM_VOLTAGE_V = 12.0
 MANUAL_DETAIL = "manual gait"  # the robot's detail while it walks a manual gait
+MANUAL_BUSY = "busy with a manual gait; send cmd/stop to end it"  # the robot's refusal of an evaluation then
 log = logging.getLogger(__name__)
 
 
@@ -106,6 +108,8 @@ class SimCore:
                 return "emergency-stopped; send cmd/reset to clear it"
             if not self._torque:
                 return "torque is off; send cmd/torque {enabled: true}"
+            if self._manual is not None:
+                return MANUAL_BUSY
         # one evaluation at a time is the edge's rule (it may queue behind the running one)
         return None
 
@@ -113,7 +117,7 @@ class SimCore:
         started = time.time()
         with self._lock:
             self._busy = True
-        self._stop_manual("stopped: evaluation")  # the evaluation takes over, as on the robot
+        self._stop_manual("stopped: evaluation")  # refused by check_request; a race: it takes over
         self._abort.clear()
         seed = request.seed if request.seed is not None else zlib.crc32(request.eval_id.encode())
 

@@ -196,6 +196,19 @@ def test_manual_gait_stops_when_its_watchdog_is_not_renewed(core, testbed):
     assert testbed.inject("body", "inspect")["goal_changes"] > changes
 
 
+def test_an_evaluation_is_refused_while_a_manual_gait_walks(core, testbed):
+    """Someone walking the robot by hand is in charge: evaluations wait (a retryable refusal that
+    names the way out) until the walk is stopped."""
+    assert core.command("gait", gait_payload(watchdog_s=5.0)).ok
+    assert core.state() == ("walking", "manual gait")
+    why = core.check_request(request())
+    assert why and "manual gait" in why and "cmd/stop" in why and not getattr(why, "permanent", False)
+    assert core.state() == ("walking", "manual gait")  # the refusal did not stop the walk
+    assert core.command("stop", m.encode(m.SimpleCommand())).ok
+    wait_until(lambda: core.state()[0] == "idle", 3.0)
+    assert core.check_request(request()) is None
+
+
 def test_walk_goals_are_clamped_to_the_configured_joint_limits(testbed):
     c = start_core(testbed, agent_config_for(limits={"joints": {"FL_femur": [-0.2, 0.2]}}))
     try:

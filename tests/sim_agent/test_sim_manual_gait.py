@@ -188,22 +188,25 @@ def test_gait_is_refused_while_an_evaluation_runs(core):
     assert ("walking", "manual gait") not in rec.states
 
 
-def test_an_evaluation_takes_over_a_manual_walk_as_on_the_robot(core):
-    """The robot accepts an evaluation while it walks a manual gait (check_request refuses only
-    while an evaluation runs) and the evaluation replaces the manual gait; the sim does the same."""
+def test_an_evaluation_is_refused_while_a_manual_gait_walks_as_on_the_robot(core):
+    """Someone walking the robot by hand is in charge: an evaluation is refused (not permanently,
+    so the optimizer retries) until the walk ends; if one starts anyway (a race), it takes over."""
     rec = Recorder(core)
     assert core.command("gait", gait()).ok
     wait_until(lambda: len(rec.stream("pose")) > 3)
     request = m.EvaluationRequest(eval_id="e-take", run_id="r", individual_id="i", parameters=mid_parameters(),
                                   limits=m.EvaluationLimits(duration_s=2.0), seed=4)
-    assert core.check_request(request) is None
-    result = core.evaluate(request, lambda *a: None, lambda: False)
+    why = core.check_request(request)
+    assert why and "manual gait" in why and "cmd/stop" in why and not getattr(why, "permanent", False)
+    assert core.state() == ("walking", "manual gait")
+    result = core.evaluate(request, lambda *a: None, lambda: False)  # the race: it takes over
     assert result.status == "ok" and result.distance_m > 0.1
     assert core.state() == ("idle", "")
     assert ("walking", "eval e-take") in rec.states
     n = len(rec.stream("pose"))
     time.sleep(0.3)
     assert len(rec.stream("pose")) == n  # the manual walk did not resume
+    assert core.check_request(request) is None  # walk over: evaluations are welcome again
 
 
 def _info(client):
