@@ -106,6 +106,7 @@ class EvaluatorEdge:
         self._abort = threading.Event()
         self._closing = threading.Event()
         self._jobs: queue.Queue[m.EvaluationRequest | None] = queue.Queue()
+        self._outbox: queue.Queue[tuple[str, m.EvaluationResult] | None] = queue.Queue()  # results to put
         self._telemetry: queue.Queue[tuple[str, m.Message] | None] = queue.Queue(maxsize=telemetry_queue)
         self._state_event = threading.Event()
         self.counters = {"telemetry_dropped": 0, "bad_requests": 0, "bad_commands": 0,
@@ -132,7 +133,8 @@ class EvaluatorEdge:
         # estop also as a plain put, so a bare `z_put` from any tool stops the robot.
         self._entities.append(s.declare_subscriber(keys.command(aid, "estop"), self._on_estop_put))
         self.core.attach(self._enqueue_telemetry, self._on_state_changed)
-        for target, name in ((self._work, "eval"), (self._publish_telemetry, "telemetry"),
+        for target, name in ((self._work, "eval"), (self._publish_results, "results"),
+                             (self._publish_telemetry, "telemetry"),
                              (self._publish_state, "state")):
             t = threading.Thread(target=target, name=f"{aid}-{name}", daemon=True)
             t.start()
@@ -148,6 +150,7 @@ class EvaluatorEdge:
         self._closing.set()
         self._abort.set()
         self._jobs.put(None)
+        self._outbox.put(None)  # after the results already queued: they still go out
         self._state_event.set()
         try:
             self._telemetry.put_nowait(None)  # wake the publisher now rather than at its next poll
@@ -380,11 +383,17 @@ class EvaluatorEdge:
             if self._current is not None:
                 self._abort.clear()
             self.counters["evaluations"] += 1
-        try:
-            put(self.session, key, result)
-        except Exception:  # noqa: BLE001 - the result stays queryable
-            log.warning("result publish failed for %s; it stays queryable", eid, exc_info=True)
+        # published by its own thread: the next queued evaluation starts now, not after the put
+        self._outbox.put((key, result))
         self._state_event.set()
+
+    def _publish_results(self) -> None:
+        while (item := self._outbox.get()) is not None:
+            key, result = item
+            try:
+                put(self.session, key, result)
+            except Exception:  # noqa: BLE001 - the result stays queryable
+                log.warning("result publish failed for %s; it stays queryable", result.eval_id, exc_info=True)
 
     # --- telemetry and state ------------------------------------------------------------------
     def _enqueue_telemetry(self, stream: str, message: m.Message) -> None:
