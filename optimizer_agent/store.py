@@ -8,7 +8,7 @@ What it holds:
   generation ARE its asked population, stored before any of them is evaluated;
 - `evaluations`: every evaluation attempt (eval_id unique, eval_index = order of planning across
   the run, status pending | ok | fallen | invalid | discarded | retried | aborted, fitness, agent,
-  surface, timing, reason, surface parameters JSON, traces as zlib-compressed MessagePack);
+  surface, timing, reason, surface parameters JSON, traces as MessagePack);
 - `algorithm_state`: the pickled Evolution (algorithm + RNG) after each generation was told.
 
 Durability: every write is one explicit transaction (BEGIN IMMEDIATE ... COMMIT) with
@@ -122,24 +122,29 @@ def _enc_hook(obj):
     raise TypeError(f"cannot store {type(obj).__name__} in traces")
 
 
+ZLIB_HEADER = 0x78  # traces written by earlier versions were zlib-compressed; MessagePack never starts so
+
+
 def encode_traces(traces: Any) -> bytes | None:
-    """zlib(MessagePack(traces)); traces may be a msgspec Struct (common.messages.Traces), a dict
-    of lists or numpy arrays, or None."""
+    """MessagePack(traces); traces may be a msgspec Struct (common.messages.Traces), a dict of
+    lists or numpy arrays, or None. Not compressed: float samples shrink by under 20% with zlib,
+    which cost about 3 ms per evaluation on the optimizer's critical path."""
     if traces is None:
         return None
     import msgspec
 
-    # Level 1: float traces barely compress further at higher levels, which cost 2.5x the time.
-    return zlib.compress(msgspec.msgpack.encode(traces, enc_hook=_enc_hook), 1)
+    return msgspec.msgpack.encode(traces, enc_hook=_enc_hook)
 
 
 def decode_traces(blob: bytes | None) -> Any:
-    """The traces as plain data (dicts and lists), or None."""
+    """The traces as plain data (dicts and lists), or None; reads compressed ones too."""
     if blob is None:
         return None
     import msgspec
 
-    return msgspec.msgpack.decode(zlib.decompress(blob))
+    if blob[0] == ZLIB_HEADER:
+        blob = zlib.decompress(blob)
+    return msgspec.msgpack.decode(blob)
 
 
 # --- the store -------------------------------------------------------------------------------
@@ -407,7 +412,7 @@ class RunStore:
         """
         if status not in ("ok", "fallen", "invalid", "aborted"):
             raise ValueError(f"result status must be ok, fallen, invalid or aborted, got {status!r}")
-        blob = encode_traces(traces)  # outside the transaction: compression takes time
+        blob = encode_traces(traces)  # outside the transaction
         sp = json.dumps(dict(surface_parameters)) if surface_parameters else None
         with self._tx() as c:
             row = c.execute("SELECT status FROM evaluations WHERE eval_id=?", (eval_id,)).fetchone()

@@ -207,3 +207,23 @@ def test_invariants_hold_under_any_operator_sequence(tmp_path_factory, ops):
         1 for e in ev if e["result_seq"])))
     assert sum(s.counts().values()) == len(ev)
     s.close()
+
+
+def test_traces_round_trip_and_stores_written_compressed_still_read():
+    import zlib
+
+    import msgspec
+
+    from common import messages as m
+    from optimizer_agent.store import decode_traces, encode_traces
+
+    tr = m.Traces(imu_t=[0.0, 0.01], imu_quat=[[1.0, 0.0, 0.0, 0.0]] * 2, imu_acc=[[0.0, 0.0, 9.81]] * 2,
+                  imu_gyro=[[0.0, 0.0, 0.1]] * 2, pose_t=[0.0], pose_pos=[[0.1, -0.2, 0.15]],
+                  pose_quat=[[1.0, 0.0, 0.0, 0.0]])
+    expected = msgspec.to_builtins(tr)
+    blob = encode_traces(tr)
+    assert decode_traces(blob) == expected
+    assert decode_traces(zlib.compress(blob, 1)) == expected  # how earlier versions stored them
+    assert decode_traces(zlib.compress(blob, 9)) == expected
+    assert decode_traces(encode_traces({"x": np.arange(3.0)})) == {"x": [0.0, 1.0, 2.0]}
+    assert encode_traces(None) is None and decode_traces(None) is None
