@@ -11,6 +11,8 @@ P1 overhead_ratio: wall time of one evaluation (mid genome, surface A: plan, res
 P2 realtime_factor: simulated seconds per wall second of that evaluation on one core (target >= 50).
 P3 scaling: throughput of os.cpu_count() evaluating processes / (cpu_count x one process's
    throughput) (target >= 0.9). Best of several repeats each, to shed noise from other load.
+P8: resident and peak memory of a `dyret sim` agent process after --rss-evals evaluations submitted
+   over a real zenoh session (target <= 300 MB).
 
 Usage: python benchmarks/bench_sim.py [--surface A] [--repeats 5] [--evals 6]
 """
@@ -124,11 +126,49 @@ def p3(surface: str, evals: int) -> float:
     return many / (n * one)
 
 
+def p8_agent_rss(evals: int, ack: bool = True) -> tuple[float, float]:
+    """RSS and peak RSS (MB) of a `dyret sim` agent process after `evals` evaluations over the bus,
+    each result acknowledged (ack=True) or all kept by the agent, traces included (ack=False)."""
+    import subprocess
+    import sys
+
+    from common import keys
+    from common import messages as m
+    from common.bus import BusOptions, free_tcp_port, open_session, request
+    from common.parameters import mid_parameters
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "sim", "--id", "bench-rss", "--listen", endpoint,
+                             "--no-multicast-scouting"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    session = open_session(BusOptions(mode="peer", connect=[endpoint], multicast_scouting=False))
+    try:
+        for k in range(evals):
+            eid = f"rss-{k}"
+            req = m.EvaluationRequest(eval_id=eid, run_id="bench", individual_id=f"i{k}",
+                                      parameters=mid_parameters(), seed=k)
+            request(session, keys.eval_submit("bench-rss"), req, m.SubmitReply, 30.0)
+            while request(session, keys.eval_result("bench-rss", eid), None, m.ResultReply, 30.0).state != "done":
+                time.sleep(0.05)
+            if ack:  # as the optimizer does once it has committed the result
+                request(session, keys.eval_result("bench-rss", eid), m.ResultQuery(ack=True), m.ResultReply, 30.0)
+        fields = {}
+        with open(f"/proc/{proc.pid}/status") as f:
+            for line in f:
+                if line.startswith(("VmRSS:", "VmHWM:")):
+                    fields[line.split(":")[0]] = int(line.split()[1]) / 1024
+        return fields["VmRSS"], fields["VmHWM"]
+    finally:
+        session.close()
+        proc.terminate()
+        proc.wait(10)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--surface", default="A")
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--evals", type=int, default=6, help="evaluations per process for P3")
+    ap.add_argument("--rss-evals", type=int, default=20, help="evaluations of the agent whose memory P8 reads")
     a = ap.parse_args()
     ratio, rtf, t_eval, t_raw = p1_p2(a.surface, a.repeats)
     print(f"P1: evaluation {t_eval * 1e3:.1f} ms vs raw mj_step {t_raw * 1e3:.1f} ms")
@@ -138,6 +178,11 @@ def main() -> None:
     raw = raw_scaling(a.surface)
     print(f"reference: raw mj_step in {os.cpu_count()} processes scales at {raw:.2f} on this machine "
           f"(so agents reach {scaling / raw:.2f} of what the machine allows)")
+    rss, peak = p8_agent_rss(a.rss_evals)
+    print(f"P8: `dyret sim` agent after {a.rss_evals} acknowledged evaluations over the bus: RSS {rss:.0f} MB, "
+          f"peak {peak:.0f} MB (target <= 300 MB: ratio {peak / 300:.2f}x)")
+    rss, peak = p8_agent_rss(a.rss_evals, ack=False)
+    print(f"    the same with every result kept unacknowledged (an optimizer gone away): peak {peak:.0f} MB")
     print(f"overhead_ratio={ratio:.3f} realtime_factor={rtf:.1f} scaling={scaling:.2f}")
 
 

@@ -73,7 +73,10 @@ from .bus import put, query_payload, reply, reply_error  # noqa: E402
 log = logging.getLogger(__name__)
 
 TELEMETRY_QUEUE = 2048
-KEEP_RESULTS = 256  # unacknowledged results kept; the oldest go first beyond this
+# Unacknowledged results kept (the oldest go first beyond this). Results pile up only when an
+# optimizer submits and then does not acknowledge (it died in between: one or two each time); at
+# about 0.8 MB of traces each, 64 keep a simulation agent well inside its 300 MB (P8).
+KEEP_RESULTS = 64
 
 
 class EvaluatorEdge:

@@ -254,3 +254,28 @@ def test_a_plain_stop_aborts_the_running_one_and_drops_the_queue(queuing):
 def test_queue_depth_outside_its_range_is_refused(bus):
     with pytest.raises(ValueError, match="queue depth"):
         EvaluatorEdge(bus.session, SimCore("edge-bad", "A"), queue_depth=m.MAX_QUEUE_DEPTH + 1)
+
+
+def test_only_the_newest_unacknowledged_results_are_kept(bus, monkeypatch):
+    from common import evaluator_edge
+
+    monkeypatch.setattr(evaluator_edge, "KEEP_RESULTS", 2)
+    core = SimCore("edge-keep", "A")
+    edge = EvaluatorEdge(bus.session, core).start()
+    client = bus.connect()
+    try:
+        wait_until(lambda: list(client.liveliness().get(keys.agent("edge-keep"), timeout=1.0)))
+        short = m.EvaluationLimits(distance_m=1.0, duration_s=1.0)
+        for k in range(3):
+            eid = f"keep-{k}"
+            assert request(client, keys.eval_submit("edge-keep"), _request(eid, limits=short), m.SubmitReply).accepted
+            wait_until(lambda: request(client, keys.eval_result("edge-keep", eid), None,
+                                       m.ResultReply).state == "done", 60.0, 0.05)
+        states = [request(client, keys.eval_result("edge-keep", f"keep-{k}"), None, m.ResultReply) for k in range(3)]
+        assert [s.state for s in states] == ["acknowledged", "done", "done"]  # the oldest went first
+        assert states[0].result is None and states[2].result.eval_id == "keep-2"
+        again = request(client, keys.eval_submit("edge-keep"), _request("keep-0", limits=short), m.SubmitReply)
+        assert again.accepted and again.reason == "already known"  # never run twice, even when dropped
+        assert edge.counters["evaluations"] == 3
+    finally:
+        edge.close()
