@@ -23,6 +23,9 @@ EXAMPLES = """examples:
   dyret experiment exp2 --from experiments/exp1          # 6 + 6 individuals x 20 x 4 -> experiments/exp2
   dyret experiment exp2 --from /tmp/e1 --individuals 2 --repeats 2 --out /tmp/e2
   dyret experiment exp1 --agents 0 --connect tcp/127.0.0.1:7447   # only agents already on that bus
+  dyret experiment exp1 --kind robot --connect tls/192.0.2.10:7447 --zenoh-config optimizer.json5 --out exp1-robot
+      # on the robot: A1, B1, A2, ... one after the other; each run waits for a robot agent on its
+      # surface (change the floor, restart the robot agent with that surface); `dyret operator ready --run ID`
   dyret report experiments/exp1 experiments/exp2         # both verdicts in one report
 """
 
@@ -59,10 +62,16 @@ def configure(parser) -> None:
 
 
 def _common(p) -> None:
+    p.add_argument("--kind", choices=("sim", "robot"), default="sim",
+                   help="who evaluates: simulation agents, or the robot agent on the --connect bus (then "
+                   "the work goes one surface at a time, waiting for a robot agent on each surface: change "
+                   "the floor and restart the robot agent with that surface when the run asks for it)")
     p.add_argument("--agents", type=int, default=None,
                    help="embedded simulation agents in all, split evenly over the surfaces, at least one "
-                   "each (default: one per core; 0: only agents on the --connect bus)")
-    p.add_argument("--eval-timeout", type=float, default=60.0, help="re-queue an evaluation stuck this long (s)")
+                   "each (default: one per core; 0: only agents on the --connect bus; none with --kind robot)")
+    p.add_argument("--eval-timeout", type=float, default=None,
+                   help="re-queue an evaluation with no progress for this long (s; default 60 in simulation, "
+                   "600 on the robot)")
     p.add_argument("--agents-timeout", type=float, default=None,
                    help="give up on a surface if no agent appears within this time (s; default 120 with "
                    "embedded agents, wait forever with --agents 0)")
@@ -78,6 +87,17 @@ def run(args) -> int:
     from .experiments.layout import ExperimentError
 
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    if args.kind == "robot":
+        if args.agents:
+            print("--kind robot evaluates on the robot agent of the --connect bus; drop --agents", file=sys.stderr)
+            return 2
+        if not args.connect:
+            print("--kind robot needs --connect ENDPOINT (the bus of the robot agent, e.g. its router)",
+                  file=sys.stderr)
+            return 2
+        args.agents = 0
+    if args.eval_timeout is None:
+        args.eval_timeout = 600.0 if args.kind == "robot" else 60.0
     total = (os.cpu_count() or 1) if args.agents is None else args.agents
     if total < 0:
         print("--agents must be >= 0", file=sys.stderr)
@@ -122,14 +142,16 @@ def _exp1(args, total: int, timeout) -> int:
             return 2
     options = exp1.Exp1Options(runs_per_surface=args.runs_per_surface, population=args.population,
                                generations=args.generations, seed=args.seed, distance_m=args.distance,
-                               duration_s=args.duration)
+                               duration_s=args.duration, kind=args.kind)
     meta = exp1.start(args.out, options)
     out = Path(args.out)
     console = Console(stderr=True)
     per = agents_per_surface(total, options.surfaces)
     console.print(f"Experiment 1 [bold]{meta['id']}[/] in {out}: {options.runs_per_surface} runs on each of "
                   f"{', '.join(options.surfaces)}, {options.population} x {options.generations}; "
-                  f"{per} embedded agent(s) per surface" + (f", bus {', '.join(args.connect)}" if args.connect else ""))
+                  + ("on the robot, one run after the other (A1, B1, ...): each waits for a robot agent on its "
+                   "surface" if args.kind == "robot" else f"{per} embedded agent(s) per surface")
+                  + (f", bus {', '.join(args.connect)}" if args.connect else ""))
     need = sorted({p.surface for p in exp1.plan_runs(out, options, meta["id"]) if not exp1.run_finished(p)})
     bus = open_bus(need, per, f"e1-{meta['id']}", out / "agents", args.connect, args.mode,
                    args.zenoh_config, multicast=not args.no_multicast_scouting)
@@ -141,7 +163,7 @@ def _exp1(args, total: int, timeout) -> int:
         runner = exp1.Exp1Runner(
             bus.session, out, options, meta["id"], eval_timeout_s=args.eval_timeout, agents_timeout_s=timeout,
             on_progress=lambda s, done, tot, note: progress.update(tasks[s], completed=done, total=tot, note=note),
-            on_message=(lambda text: progress.console.print(f"[dim]{text}")) if args.verbose else
+            on_message=(lambda text: progress.console.print(f"[dim]{text}")) if args.verbose or args.kind == "robot" else
             (lambda text: progress.console.print(f"[dim]{text}") if "failed" in text else None))
         with progress:
             outcomes = runner.execute()
@@ -178,7 +200,7 @@ def _exp2(args, total: int, timeout) -> int:
         print("--individuals and --repeats must be >= 1 and --surfaces not empty", file=sys.stderr)
         return 2
     options = exp2.Exp2Options(source=str(Path(args.source).resolve()), individuals=args.individuals,
-                               repeats=args.repeats, surfaces=surfaces, seed=args.seed)
+                               repeats=args.repeats, surfaces=surfaces, seed=args.seed, kind=args.kind)
     out = Path(args.out)
     console = Console(stderr=True)
     try:
@@ -204,7 +226,8 @@ def _exp2(args, total: int, timeout) -> int:
         try:
             with progress:
                 failed = exp2.evaluate(
-                    bus.session, store, todo, eval_timeout_s=args.eval_timeout, agents_timeout_s=timeout,
+                    bus.session, store, todo, kind=args.kind, eval_timeout_s=args.eval_timeout,
+                    agents_timeout_s=timeout,
                     distance_m=float(source.get("distance_m", 1.0)), duration_s=float(source.get("duration_s", 10.0)),
                     on_result=lambda row: progress.update(
                         task, advance=1, note=f"{row['individual']} on {row['surface']}: {row['status']}"),

@@ -156,7 +156,8 @@ class EvolutionRun:
         status_thread.start()
         try:
             self.state = "waiting"
-            self.control.waiting_for = f"agents of kind {self.settings.kind}"
+            self.control.waiting_for = f"an agent of kind {self.settings.kind}" + (
+                f" on surface {self.settings.surface}" if self.settings.surface else "")
             n = self.dispatcher.wait_for_agents(1, self.settings.agents_timeout_s or 1e9)
             if n == 0:
                 raise RuntimeError(

@@ -1,8 +1,11 @@
 """Experiment 1 (the paper's "evolutionary runs"): runs on surfaces A and B, alternating, each a
 normal run directory under OUT/runs/ (A1, B1, A2, B2, ...), then the analysis into OUT/analysis/.
 
-Runs of different surfaces go at the same time (one worker per surface), each on the agents of its
-surface: embedded agents (split evenly between the surfaces) and/or agents already on a bus.
+In simulation, runs of different surfaces go at the same time (one worker per surface), each on
+the agents of its surface: embedded agents (split evenly between the surfaces) and/or agents
+already on a bus. On the robot (`kind="robot"`) the runs go one after the other in the alternating
+order, each waiting for a robot agent on its surface: between runs the lab changes the floor and
+restarts the robot agent with the new surface, and the waiting run says so.
 Re-running the same command on the same OUT continues unfinished runs and skips finished ones (each
 run's store is crash-safe, so a killed experiment loses nothing).
 
@@ -30,6 +33,8 @@ from common.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES
 from . import stats
 from .layout import open_experiment, read_experiment
 
+AGENT_KINDS = ("sim", "robot")
+ADDED_LATER = {"kind": "sim"}  # options that experiment files written before them lack
 FIGURE_LOCK = threading.Lock()  # pyplot is not thread-safe: one figure at a time in this process
 RAINCLOUD_PARAMETERS = ("air_back_cranial", "air_back_dorsal", "femur_length", "tibia_length")
 
@@ -43,6 +48,11 @@ class Exp1Options:
     surfaces: tuple[str, ...] = ("A", "B")
     distance_m: float = 1.0
     duration_s: float = 10.0
+    kind: str = "sim"  # the agents that evaluate: "sim" or "robot"
+
+    def __post_init__(self):
+        if self.kind not in AGENT_KINDS:
+            raise ValueError(f"kind must be one of {', '.join(AGENT_KINDS)}, got {self.kind!r}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -80,16 +90,18 @@ def plan_runs(out, options: Exp1Options, exp_id: str) -> list[RunPlan]:
 
 def _open_run(plan: RunPlan, options: Exp1Options):
     from ..algorithm import AlgorithmConfig
+    from ..cli_run import synchronous_for
     from ..store import RunStore
 
+    sync = synchronous_for(options.kind)  # a robot's evaluations are too dear to lose to a power cut
     if (plan.run_dir / "run.sqlite").exists():
-        return RunStore.open(plan.run_dir)
+        return RunStore.open(plan.run_dir, synchronous=sync)
     algorithm = AlgorithmConfig(population=options.population, generations=options.generations,
                                 seed=plan.seed)
-    config = {"algorithm": algorithm.to_dict(), "kind": "sim", "surface": plan.surface,
+    config = {"algorithm": algorithm.to_dict(), "kind": options.kind, "surface": plan.surface,
               "distance_m": options.distance_m, "duration_s": options.duration_s,
               "experiment": {"kind": "exp1", "run": plan.name}}
-    return RunStore.create(plan.run_dir, config, run_id=plan.run_id)
+    return RunStore.create(plan.run_dir, config, run_id=plan.run_id, synchronous=sync)
 
 
 def run_finished(plan: RunPlan) -> bool:
@@ -134,9 +146,13 @@ class Exp1Runner:
         return self.options.population * self.options.generations
 
     def execute(self) -> dict[str, RunOutcome]:
+        if self.options.kind == "robot":  # one robot: the runs in the alternating order
+            groups = [self.plans]
+        else:  # simulation: the surfaces at the same time
+            groups = [[p for p in self.plans if p.surface == s] for s in self.options.surfaces]
         threads = []
-        for s in self.options.surfaces:
-            t = threading.Thread(target=self._worker, args=(s,), name=f"exp1-{s}", daemon=True)
+        for plans in groups:
+            t = threading.Thread(target=self._worker, args=(plans,), name=f"exp1-{plans[0].surface}", daemon=True)
             t.start()
             threads.append(t)
         for t in threads:
@@ -144,21 +160,20 @@ class Exp1Runner:
                 t.join(0.5)
         return self.outcomes
 
-    def _worker(self, surface: str) -> None:
-        plans = [p for p in self.plans if p.surface == surface]
-        total = len(plans) * self.per_run
-        finished_evals = 0
+    def _worker(self, plans: Sequence[RunPlan]) -> None:
+        total = {s: sum(1 for p in self.plans if p.surface == s) * self.per_run for s in self.options.surfaces}
+        done = dict.fromkeys(self.options.surfaces, 0)  # evaluations of the finished runs, per surface
         for plan in plans:
-            outcome = self.outcomes[plan.name]
+            surface, outcome = plan.surface, self.outcomes[plan.name]
             t0 = time.monotonic()
             try:
-                outcome.state = self._one(plan, surface, finished_evals, total)
+                outcome.state = self._one(plan, surface, done[surface], total[surface])
             except Exception as e:  # noqa: BLE001 - one failed run must not stop the others
                 outcome.state, outcome.error = "failed", f"{type(e).__name__}: {e}"
                 self.on_message(f"run {plan.name} failed: {outcome.error}")
             outcome.seconds = time.monotonic() - t0
-            finished_evals += self.per_run
-            self.on_progress(surface, finished_evals, total, f"{plan.name} {outcome.state}")
+            done[surface] += self.per_run
+            self.on_progress(surface, done[surface], total[surface], f"{plan.name} {outcome.state}")
 
     def _one(self, plan: RunPlan, surface: str, before: int, total: int) -> str:
         from ..run import EvolutionRun, RunSettings
@@ -167,7 +182,7 @@ class Exp1Runner:
         try:
             if store.finished:
                 return "skipped" if store.state == "finished" else store.state
-            settings = RunSettings(kind="sim", surface=surface, distance_m=self.options.distance_m,
+            settings = RunSettings(kind=self.options.kind, surface=surface, distance_m=self.options.distance_m,
                                    duration_s=self.options.duration_s, eval_timeout_s=self.eval_timeout_s,
                                    agents_timeout_s=self.agents_timeout_s)
 
@@ -183,6 +198,9 @@ class Exp1Runner:
                     self.on_message(f"{plan.name}: {text}")
 
             run = EvolutionRun(self.session, store, settings, on_update=on_update, on_message=on_message)
+            if self.options.kind == "robot":
+                self.on_message(f"run {plan.name} ({plan.run_id}) needs the robot on surface {surface}; "
+                                f"operator: dyret operator ready|pause|status --run {plan.run_id}")
             state = run.execute()
             if state == "finished" and self.write_run_outputs:
                 with FIGURE_LOCK:
@@ -366,4 +384,4 @@ def _json_default(o):
 
 def start(out, options: Exp1Options) -> dict:
     """Create or continue the experiment directory (raises ExperimentError on other options)."""
-    return open_experiment(out, "exp1", options.to_dict())
+    return open_experiment(out, "exp1", options.to_dict(), added_later=ADDED_LATER)

@@ -43,6 +43,13 @@ class Exp2Options:
     repeats: int = 20
     surfaces: tuple[str, ...] = ("A", "B", "C", "D")
     seed: int = 0
+    kind: str = "sim"  # the agents that evaluate: "sim" or "robot"
+
+    def __post_init__(self):
+        from .exp1 import AGENT_KINDS
+
+        if self.kind not in AGENT_KINDS:
+            raise ValueError(f"kind must be one of {', '.join(AGENT_KINDS)}, got {self.kind!r}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -76,7 +83,9 @@ def select_individuals(exp1_dir, per_surface: int, seed: int) -> list[dict]:
 def start(out, options: Exp2Options) -> tuple[dict, list[dict]]:
     """Create or continue the experiment; the selection is drawn on the first start only."""
     out = Path(out)
-    meta = open_experiment(out, "exp2", options.to_dict())
+    from .exp1 import ADDED_LATER
+
+    meta = open_experiment(out, "exp2", options.to_dict(), added_later=ADDED_LATER)
     path = out / "selection.json"
     if path.exists():
         return meta, json.loads(path.read_text())
@@ -174,12 +183,13 @@ class Exp2Store:
         self._conn.close()
 
 
-def evaluate(session, store: Exp2Store, jobs: Sequence[Exp2Job], *, eval_timeout_s: float = 60.0,
+def evaluate(session, store: Exp2Store, jobs: Sequence[Exp2Job], *, kind: str = "sim", eval_timeout_s: float = 60.0,
              agents_timeout_s: float | None = None, distance_m: float = 1.0, duration_s: float = 10.0,
              on_result: Callable[[dict], None] | None = None,
              on_message: Callable[[str], None] | None = None) -> dict[str, str]:
-    """Run the jobs on the agents of their surfaces (one Dispatcher and thread per surface), storing
-    each result. Returns {surface: why it failed} for surfaces that could not be done."""
+    """Run the jobs on the agents (of `kind`) of their surfaces (one Dispatcher and thread per
+    surface, so a robot moved from floor to floor serves each in turn), storing each result.
+    Returns {surface: why it failed} for surfaces that could not be done."""
     from common import messages as m
 
     from ..dispatcher import Dispatcher, Job
@@ -191,11 +201,11 @@ def evaluate(session, store: Exp2Store, jobs: Sequence[Exp2Job], *, eval_timeout
     failed: dict[str, str] = {}
 
     def work(surface: str, todo: list[Exp2Job]) -> None:
-        d = Dispatcher(session, kind="sim", surface=surface, eval_timeout_s=eval_timeout_s,
+        d = Dispatcher(session, kind=kind, surface=surface, eval_timeout_s=eval_timeout_s,
                        on_status=on_message or (lambda t: None)).start()
         try:
             if d.wait_for_agents(1, agents_timeout_s or 1e9) == 0:
-                failed[surface] = (f"no simulation agent on surface {surface} within {agents_timeout_s:.0f} s "
+                failed[surface] = (f"no {kind} agent on surface {surface} within {agents_timeout_s:.0f} s "
                                    f"(ignored: {d.ignored or 'none'})")
                 return
             index = {j.eval_id: j for j in todo}

@@ -36,9 +36,10 @@ def experiment_kind(path) -> str | None:
     return meta.get("experiment") if meta else None
 
 
-def open_experiment(out, kind: str, options: Mapping) -> dict:
+def open_experiment(out, kind: str, options: Mapping, added_later: Mapping | None = None) -> dict:
     """The experiment in `out`: created with these options, or the existing one if its options are
-    the same (resuming); raises ExperimentError if `out` holds another experiment or other options."""
+    the same (resuming); raises ExperimentError if `out` holds another experiment or other options.
+    `added_later`: options newer than some experiment files, with the value those implicitly had."""
     out = Path(out)
     meta = read_experiment(out)
     if meta is None:
@@ -50,7 +51,7 @@ def open_experiment(out, kind: str, options: Mapping) -> dict:
         return meta
     if meta.get("experiment") != kind:
         raise ExperimentError(f"{out} holds experiment {meta.get('experiment')!r}, not {kind}; choose another --out")
-    old = meta.get("options", {})
+    old = {**(added_later or {}), **meta.get("options", {})}
     diff = {k: (old.get(k), v) for k, v in options.items() if old.get(k) != v}
     if diff:
         what = ", ".join(f"{k} {a!r} (now {b!r})" for k, (a, b) in diff.items())

@@ -90,3 +90,54 @@ def test_robot_without_self_reset_waits_for_the_operators_ready(bus, tmp_path):
             robot.wait(15)
         except subprocess.TimeoutExpired:
             robot.kill()
+
+
+def _hil_robot(bus, agent_id: str, surface: str):
+    flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
+    return subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--physics", "--surface",
+                             surface, "--actuator-speed", "50", "--id", agent_id, *flags],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _stop(proc):
+    proc.terminate()
+    try:
+        proc.wait(15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
+def test_experiment_1_on_the_robot_runs_in_order_and_waits_for_the_floor_change(bus, tmp_path):
+    """`dyret experiment exp1 --kind robot`: the runs go one after the other in the alternating
+    order; after A1 the experiment waits for a robot on surface B, which the lab provides by
+    changing the floor and restarting the robot agent with surface B."""
+    import threading
+
+    from optimizer_agent.experiments import exp1
+
+    options = exp1.Exp1Options(runs_per_surface=1, population=2, generations=1, duration_s=2.0, kind="robot")
+    meta = exp1.start(tmp_path / "e1", options)
+    notes = []
+    runner = exp1.Exp1Runner(bus.session, tmp_path / "e1", options, meta["id"], eval_timeout_s=120.0,
+                             write_run_outputs=False, on_progress=lambda s, done, total, note: notes.append((s, note)))
+    client = bus.connect()
+    robot = _hil_robot(bus, "hil-floor-a", "A")
+    outcomes = {}
+    t = threading.Thread(target=lambda: outcomes.update(runner.execute()), daemon=True)
+    try:
+        wait_until(lambda: list(client.liveliness().get(keys.agent("hil-floor-a"), timeout=1.0)), 60.0, 0.5)
+        t.start()
+        wait_until(lambda: any(s == "B" and "surface B" in n for s, n in notes), 180.0, 0.2)  # A1 done
+        assert runner.outcomes["A1"].state == "finished" and runner.outcomes["B1"].state == "pending"
+        _stop(robot)  # the lab changes the floor...
+        robot = _hil_robot(bus, "hil-floor-b", "B")  # ...and restarts the robot agent on B
+        t.join(240.0)
+        assert not t.is_alive() and {n: o.state for n, o in outcomes.items()} == {"A1": "finished", "B1": "finished"}
+    finally:
+        _stop(robot)
+    for name, agent in (("A1", "hil-floor-a"), ("B1", "hil-floor-b")):
+        with RunStore.open(tmp_path / "e1" / "runs" / name, readonly=True) as store:
+            rows = store.evaluations()
+            assert store.config["kind"] == "robot" and store.finished
+        assert len(rows) == 2 and all(e["status"] == "ok" for e in rows), rows
+        assert all(e["agent_kind"] == "robot" and e["agent_id"] == agent and e["surface"] == name[0] for e in rows)

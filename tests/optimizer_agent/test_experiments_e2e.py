@@ -162,3 +162,31 @@ def test_exp2_rerun_evaluates_nothing_and_report_has_both_verdicts(exp1_dir, exp
     # a run directory alone still gives the per-run report
     assert dyret(["report", str(exp1_dir / "runs" / "B1"), "--out", str(tmp_path / "r1")]) == 0
     assert (tmp_path / "r1" / "summary.md").exists() and (tmp_path / "r1" / "pareto.png").exists()
+
+
+def test_robot_experiments_need_the_robots_bus_and_no_embedded_agents(tmp_path, capsys):
+    assert dyret(["experiment", "exp1", "--kind", "robot", "--out", str(tmp_path / "r1")]) == 2
+    assert "--kind robot needs --connect" in capsys.readouterr().err
+    assert dyret(["experiment", "exp1", "--kind", "robot", "--agents", "2", "--connect", "tcp/127.0.0.1:9",
+                  "--out", str(tmp_path / "r2")]) == 2
+    assert "drop --agents" in capsys.readouterr().err
+    assert not (tmp_path / "r1").exists() and not (tmp_path / "r2").exists()  # nothing started
+
+
+def test_experiment_kind_is_checked_and_older_experiments_still_resume(exp1_dir, tmp_path, capsys):
+    from optimizer_agent.experiments import exp1
+
+    with pytest.raises(ValueError, match="kind must be one of sim, robot"):
+        exp1.Exp1Options(kind="boat")
+    # an experiment file written before `kind` existed continues as the simulation it was
+    old = tmp_path / "old"
+    old.mkdir()
+    meta = json.loads((exp1_dir / "experiment.json").read_text())
+    del meta["options"]["kind"]
+    (old / "experiment.json").write_text(json.dumps(meta))
+    opts = dict(meta["options"], surfaces=tuple(meta["options"]["surfaces"]))
+    assert exp1.start(old, exp1.Exp1Options(**opts))["id"] == meta["id"]
+    from optimizer_agent.experiments.layout import ExperimentError
+
+    with pytest.raises(ExperimentError, match="kind 'sim' \\(now 'robot'\\)"):
+        exp1.start(old, exp1.Exp1Options(**opts, kind="robot"))
