@@ -141,3 +141,25 @@ def test_experiment_1_on_the_robot_runs_in_order_and_waits_for_the_floor_change(
             assert store.config["kind"] == "robot" and store.finished
         assert len(rows) == 2 and all(e["status"] == "ok" for e in rows), rows
         assert all(e["agent_kind"] == "robot" and e["agent_id"] == agent and e["surface"] == name[0] for e in rows)
+
+
+def test_experiment_2_evaluations_on_the_robot(bus, tmp_path):
+    """exp2's evaluations with kind="robot" go to the robot agent of their surface and are stored."""
+    from common.parameters import mid_parameters
+    from optimizer_agent.experiments import exp2
+
+    store = exp2.Exp2Store(tmp_path)
+    jobs = [exp2.Exp2Job(f"e2-t-a1-a-r{r:03d}", "a1", "A", "A", r, 7 + r, mid_parameters()) for r in range(2)]
+    client = bus.connect()
+    robot = _hil_robot(bus, "hil-e2", "A")
+    try:
+        wait_until(lambda: list(client.liveliness().get(keys.agent("hil-e2"), timeout=1.0)), 60.0, 0.5)
+        failed = exp2.evaluate(bus.session, store, jobs, kind="robot", eval_timeout_s=120.0, agents_timeout_s=60.0,
+                               duration_s=2.0)
+    finally:
+        _stop(robot)
+    assert failed == {}
+    rows = store.rows()
+    store.close()
+    assert [(r["eval_id"], r["status"], r["agent_id"]) for r in rows] == [(j.eval_id, "ok", "hil-e2") for j in jobs]
+    assert all(r["distance_m"] > 0.05 for r in rows)  # the robot walked
