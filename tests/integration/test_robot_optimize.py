@@ -21,6 +21,21 @@ pytest.importorskip("pymoo")
 from optimizer_agent.store import RunStore  # noqa: E402
 
 
+def _hil_robot(bus, agent_id: str, surface: str):
+    flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
+    return subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--physics", "--surface",
+                             surface, "--actuator-speed", "50", "--id", agent_id, *flags],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _stop(proc):
+    proc.terminate()
+    try:
+        proc.wait(15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
 def test_optimize_kind_robot_evolves_the_hil_robot_then_estop(bus, tmp_path):
     flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
     robot = subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--physics",
@@ -45,11 +60,7 @@ def test_optimize_kind_robot_evolves_the_hil_robot_then_estop(bus, tmp_path):
         assert stop.returncode == 0, stop.stderr
         wait_until(lambda: request(client, keys.state("hil-opt"), None, m.AgentState).state == "estopped", 10.0)
     finally:
-        robot.terminate()
-        try:
-            robot.wait(15)
-        except subprocess.TimeoutExpired:
-            robot.kill()
+        _stop(robot)
 
 
 def test_robot_without_self_reset_waits_for_the_operators_ready(bus, tmp_path):
@@ -85,26 +96,7 @@ def test_robot_without_self_reset_waits_for_the_operators_ready(bus, tmp_path):
         assert outcome == ["finished"]
         assert [e["status"] for e in store.evaluations()] == ["ok", "ok"]
     finally:
-        robot.terminate()
-        try:
-            robot.wait(15)
-        except subprocess.TimeoutExpired:
-            robot.kill()
-
-
-def _hil_robot(bus, agent_id: str, surface: str):
-    flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
-    return subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--physics", "--surface",
-                             surface, "--actuator-speed", "50", "--id", agent_id, *flags],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-
-def _stop(proc):
-    proc.terminate()
-    try:
-        proc.wait(15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+        _stop(robot)
 
 
 def test_experiment_1_on_the_robot_runs_in_order_and_waits_for_the_floor_change(bus, tmp_path):
