@@ -99,6 +99,15 @@ def put(session_or_publisher, key_or_message, message: messages.Message | None =
                                  encoding=messages.encoding_for(type(message)), **kw)
 
 
+def put_estop(session: zenoh.Session, agent_id: str, message: messages.Message) -> None:
+    """The emergency stop as a put: express, real-time priority, never dropped (the agent's estop
+    subscriber acts on it even while its queryables are busy)."""
+    from . import keys
+
+    put(session, keys.command(agent_id, "estop"), message, priority=zenoh.Priority.REAL_TIME, express=True,
+        congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 def reply(query: zenoh.Query, message: messages.Message) -> None:
     """Reply to a query with a message, on the query's own key."""
     query.reply(query.key_expr, messages.encode(message), encoding=messages.encoding_for(type(message)))

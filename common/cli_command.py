@@ -63,9 +63,9 @@ def load_parameters(spec: str) -> dict[str, float]:
         with open(spec) as f:
             data = json.load(f)
     except OSError as e:
-        raise BadInput(f"cannot read {spec}: {e.strerror or e}") from None
+        raise BadInput(f"cannot read parameters from {spec}: {e.strerror or e}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise BadInput(f"{spec} is not valid JSON: {e}") from None
+        raise BadInput(f"cannot read parameters from {spec}: not valid JSON ({e})") from None
     if isinstance(data, dict) and isinstance(data.get("parameters"), dict):
         data = data["parameters"]  # a stored evaluation record
     try:
@@ -135,13 +135,9 @@ def run(args) -> int:
         if args.action == "gait":
             return _walk(session, args, message)
         if args.action == "estop":  # also as an express put, as `dyret operator estop` sends it
-            import zenoh
+            from .bus import put_estop
 
-            from . import keys
-            from .bus import put
-
-            put(session, keys.command(args.agent, "estop"), message, priority=zenoh.Priority.REAL_TIME,
-                express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            put_estop(session, args.agent, message)
         return _send(session, args, args.action, message)[0]
     finally:
         session.close()

@@ -36,11 +36,10 @@ def configure(parser):
 
 def run(args) -> int:
     import msgspec
-    import zenoh
 
     from common import keys
     from common import messages as m
-    from common.bus import RemoteError, open_session, options_from_args, put, request
+    from common.bus import RemoteError, open_session, options_from_args, put_estop, request
 
     if args.action == "estop":
         if not args.agent:
@@ -55,8 +54,7 @@ def run(args) -> int:
     session = open_session(options_from_args(args))
     try:
         if args.action == "estop":
-            put(session, target, m.SimpleCommand(sender="operator", reason=args.reason),
-                priority=zenoh.Priority.REAL_TIME, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            put_estop(session, args.agent, m.SimpleCommand(sender="operator", reason=args.reason))
             reply = request(session, target, m.SimpleCommand(sender="operator", reason=args.reason),
                             m.CommandReply, args.timeout)
             ok = reply.ok

@@ -59,23 +59,10 @@ def _fail(message: str, code: int = 2) -> int:
     return code
 
 
-def _load_parameters(spec: str) -> dict[str, float]:
-    from common.parameters import mid_parameters, validate_parameters
-
-    if spec == "mid":
-        return mid_parameters()
-    with open(spec) as f:
-        data = json.load(f)
-    if isinstance(data, dict) and isinstance(data.get("parameters"), dict):
-        data = data["parameters"]  # also accept a stored evaluation record
-    return validate_parameters(data)
-
-
 def run(args: argparse.Namespace) -> int:
     import msgspec
 
     from common.messages import EvaluationLimits
-    from common.parameters import ParameterError
 
     from . import runner, sensors
     from .surfaces import SurfaceError, get_surface, load_surfaces
@@ -98,12 +85,12 @@ def run(args: argparse.Namespace) -> int:
                               reconfigure=args.reconfigure)
 
     if args.evaluate is not None or args.view:
+        from common.cli_command import BadInput, load_parameters
+
         try:
-            parameters = _load_parameters(args.evaluate or "mid")
-        except ParameterError as e:
-            return _fail(f"invalid parameters in {args.evaluate}: {e}")
-        except (OSError, json.JSONDecodeError) as e:
-            return _fail(f"cannot read parameters from {args.evaluate}: {e}")
+            parameters = load_parameters(args.evaluate or "mid")
+        except BadInput as e:  # names the file, or the parameter and its range
+            return _fail(str(e))
         return _evaluate(surface, parameters, limits, args, config)
     return _agent(table, args, config)
 
