@@ -32,6 +32,16 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
+def interrupt_on_sigterm() -> None:
+    """SIGTERM ends the process like Ctrl-C: KeyboardInterrupt in the main thread, so a command
+    that already stops cleanly on Ctrl-C (store consistent, children stopped) does so on SIGTERM."""
+
+    def _raise(*_):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _raise)
+
+
 class StopSignals:
     """SIGINT and SIGTERM as a stop request that is safe to wait for in the main thread.
 

@@ -74,11 +74,11 @@ def stop_agents(procs, timeout_s: float = 5.0) -> None:
 
 def run(args) -> int:
     import os
-    import signal
     import sys
     from pathlib import Path
 
     from common.bus import BusOptions, free_tcp_port, open_session
+    from common.lifetime import interrupt_on_sigterm
 
     from .cli_run import open_store, run_with_progress, settings_for, write_outputs
 
@@ -103,7 +103,7 @@ def run(args) -> int:
                          multicast_scouting=not args.no_multicast_scouting and bool(args.connect))
     session = open_session(options)
     # SIGTERM ends the run like Ctrl-C: children stopped, store consistent, resumable.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    interrupt_on_sigterm()
     procs = start_sim_agents(count, settings.surface or "A", endpoint, f"{store.run_id}-sim",
                              run_dir / "agents", args.surfaces_config)
     from . import algorithm  # noqa: F401 - pymoo loads while the agents start, not after

@@ -81,12 +81,13 @@ def _common(p) -> None:
 
 def run(args) -> int:
     import os
-    import signal
     import sys
+
+    from common.lifetime import interrupt_on_sigterm
 
     from .experiments.layout import ExperimentError
 
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    interrupt_on_sigterm()
     if args.kind == "robot":
         if args.agents:
             print("--kind robot evaluates on the robot agent of the --connect bus; drop --agents", file=sys.stderr)

@@ -25,10 +25,10 @@ def configure(parser):
 
 
 def run(args) -> int:
-    import signal
     import sys
 
     from common.bus import open_session, options_from_args
+    from common.lifetime import interrupt_on_sigterm
 
     from .cli_run import open_store, run_with_progress, settings_for, write_outputs
 
@@ -39,7 +39,7 @@ def run(args) -> int:
         return 0
     session = open_session(options_from_args(args))
     # SIGTERM ends the run like Ctrl-C: the store is consistent and the run resumable.
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    interrupt_on_sigterm()
     try:
         state, _ = run_with_progress(session, store, settings_for(store, args), args.verbose)
     except KeyboardInterrupt:
