@@ -31,10 +31,8 @@ import numpy as np
 from common.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES
 
 from . import stats
-from .layout import open_experiment, read_experiment
+from .layout import ADDED_LATER, check_kind, open_experiment, read_experiment
 
-AGENT_KINDS = ("sim", "robot")
-ADDED_LATER = {"kind": "sim"}  # options that experiment files written before them lack
 FIGURE_LOCK = threading.Lock()  # pyplot is not thread-safe: one figure at a time in this process
 RAINCLOUD_PARAMETERS = ("air_back_cranial", "air_back_dorsal", "femur_length", "tibia_length")
 
@@ -51,8 +49,7 @@ class Exp1Options:
     kind: str = "sim"  # the agents that evaluate: "sim" or "robot"
 
     def __post_init__(self):
-        if self.kind not in AGENT_KINDS:
-            raise ValueError(f"kind must be one of {', '.join(AGENT_KINDS)}, got {self.kind!r}")
+        check_kind(self.kind)
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -31,7 +31,7 @@ import numpy as np
 from common.parameters import PARAMETER_NAMES
 
 from . import stats
-from .layout import open_experiment, read_experiment
+from .layout import ADDED_LATER, check_kind, open_experiment, read_experiment
 
 USED_STATUSES = ("ok", "fallen")  # invalid walks measured nothing
 
@@ -46,10 +46,7 @@ class Exp2Options:
     kind: str = "sim"  # the agents that evaluate: "sim" or "robot"
 
     def __post_init__(self):
-        from .exp1 import AGENT_KINDS
-
-        if self.kind not in AGENT_KINDS:
-            raise ValueError(f"kind must be one of {', '.join(AGENT_KINDS)}, got {self.kind!r}")
+        check_kind(self.kind)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -83,8 +80,6 @@ def select_individuals(exp1_dir, per_surface: int, seed: int) -> list[dict]:
 def start(out, options: Exp2Options) -> tuple[dict, list[dict]]:
     """Create or continue the experiment; the selection is drawn on the first start only."""
     out = Path(out)
-    from .exp1 import ADDED_LATER
-
     meta = open_experiment(out, "exp2", options.to_dict(), added_later=ADDED_LATER)
     path = out / "selection.json"
     if path.exists():

@@ -11,6 +11,13 @@ from pathlib import Path
 from typing import Mapping
 
 EXPERIMENT_FILE = "experiment.json"
+AGENT_KINDS = ("sim", "robot")  # who evaluates an experiment's individuals
+ADDED_LATER = {"kind": "sim"}  # options that experiment files written before them lack, as they were
+
+
+def check_kind(kind: str) -> None:
+    if kind not in AGENT_KINDS:
+        raise ValueError(f"kind must be one of {', '.join(AGENT_KINDS)}, got {kind!r}")
 
 
 class ExperimentError(RuntimeError):
