@@ -12,8 +12,8 @@ import argparse
 import statistics
 import time
 
-from robot_agent.drivers.servo_bus import ServoBus
-from robot_agent.emulators.launcher import EmulatorProcess
+from robot_agent.devices.servos.bus import ServoBus
+from testbed.launcher import EmulatorProcess
 
 TARGET_HZ = 200.0
 

@@ -32,7 +32,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "bench"
         t0 = time.perf_counter()
-        p = subprocess.run([sys.executable, "-m", "common.cli", "evolve", "--population", str(a.population),
+        p = subprocess.run([sys.executable, "-m", "dyret.cli", "evolve", "--population", str(a.population),
                             "--generations", str(a.generations), "--agents", str(a.agents), "--seed", str(a.seed),
                             "--out", str(run_dir), "--no-rrd", "--no-report"],
                            capture_output=True, text=True)

@@ -56,7 +56,7 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--estops", type=int, default=20)
     args = parser.parse_args()
-    from robot_agent.emulation import TestbedProcess
+    from testbed.emulation import TestbedProcess
 
     with TestbedProcess(actuator_speed_mm_s=50.0) as emu:
         core = _core(emu, 50.0)
@@ -99,7 +99,7 @@ def main() -> int:
     # the whole agent as `dyret robot --emulate` runs it, zenoh included (the emulators are a separate process)
     from common.bus import free_tcp_port
 
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--id", "bench-robot",
+    proc = subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--id", "bench-robot",
                              "--listen", f"tcp/127.0.0.1:{free_tcp_port()}", "--no-multicast-scouting"],
                             stdout=subprocess.PIPE, text=True)
     try:

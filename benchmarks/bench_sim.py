@@ -138,7 +138,7 @@ def p8_agent_rss(evals: int, ack: bool = True) -> tuple[float, float]:
     from common.parameters import mid_parameters
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "sim", "--id", "bench-rss", "--listen", endpoint,
+    proc = subprocess.Popen([sys.executable, "-m", "dyret.cli", "sim", "--id", "bench-rss", "--listen", endpoint,
                              "--no-multicast-scouting"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     session = open_session(BusOptions(mode="peer", connect=[endpoint], multicast_scouting=False))
     try:

@@ -135,7 +135,7 @@ def run_side(mode: str, args, rates) -> tuple[dict, Probe, dict]:
     tmp = tempfile.mkdtemp(prefix="bench-telemetry-")
     if mode == "viewer":
         from viewer_agent.bridge import ViewerBridge
-        from viewer_agent.cli import SWITCH_INTERVAL_S
+        from dyret.view import SWITCH_INTERVAL_S
 
         sys.setswitchinterval(args.switch_interval or SWITCH_INTERVAL_S)  # as `dyret view` runs
 

@@ -165,14 +165,3 @@ def make_report(run_dirs: Sequence, out_dir=None) -> Report:
 
 def is_run_dir(path) -> bool:
     return (Path(path) / "run.sqlite").exists()
-
-
-def make_any_report(dirs: Sequence, out_dir=None, reanalyse: bool = True):
-    """`dyret report` on any mix of run and experiment directories: only runs -> make_report (the
-    per-run figures and summary.md); any experiment directory -> report.md and report.html across
-    the experiments (and runs) with the verdicts on H1 and H2 (experiments.summary)."""
-    if dirs and all(is_run_dir(d) for d in dirs):
-        return make_report(dirs, out_dir)
-    from .experiments.summary import experiment_report
-
-    return experiment_report(dirs, out_dir, reanalyse=reanalyse)

@@ -91,6 +91,14 @@ CREATE TABLE IF NOT EXISTS algorithm_state (
 """
 
 
+
+def synchronous_for(kind: str) -> str:
+    """SQLite durability: every commit reaches the disk (FULL) on the robot, where one evaluation
+    costs minutes; on simulation runs commits survive any process crash but a power cut may lose
+    the last few, which are recomputed deterministically on resume (NORMAL, WAL)."""
+    return "FULL" if kind == "robot" else "NORMAL"
+
+
 class RunStoreError(RuntimeError):
     """A run store is missing, damaged, or used against its rules; the message says which."""
 

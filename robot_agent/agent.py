@@ -1,7 +1,7 @@
 """Assemble and run the robot agent: devices -> RobotCore -> EvaluatorEdge on a zenoh session.
 
 `RobotAgent` is what `dyret robot` runs and what the tests start in-process: with `emulate` the
-devices are the project's emulators in a subprocess (robot_agent.emulation), with `physics` their
+devices are the project's emulators in a subprocess (testbed.emulation), with `physics` their
 physical state is the MuJoCo model and the robot resets itself (can_self_reset).
 """
 
@@ -20,16 +20,12 @@ log = logging.getLogger(__name__)
 
 
 class RobotAgent:
-    def __init__(self, cfg: AgentConfig, session, *, emulate: bool = False, physics: bool = False,
-                 agent_id: str | None = None, emulator=None, emulator_options: dict | None = None) -> None:
+    def __init__(self, cfg: AgentConfig, session, *, physics: bool = False, agent_id: str | None = None,
+                 emulator=None, own_emulator: bool = False) -> None:
+        """own_emulator: stop the emulator when the agent closes."""
         self.session = session
         self.emulator = emulator
-        self._own_emulator = False
-        if (emulate or physics) and emulator is None:
-            from .emulation import TestbedProcess
-
-            self.emulator = TestbedProcess(physics=physics, **(emulator_options or {}))
-            self._own_emulator = True
+        self._own_emulator = own_emulator and emulator is not None
         if self.emulator is not None:
             cfg = with_endpoints(cfg, self.emulator.paths)
             if physics:

@@ -116,7 +116,7 @@ def _check_mocap(m: MocapConfig) -> None:
     if m.source == "qualisys":
         if m.body_name and m.body_index:
             raise ConfigError("mocap.body_name and mocap.body_index both set: give the body by one of them")
-        from robot_agent.drivers.mocap import parse_qtm_endpoint
+        from robot_agent.devices.mocap.sources import parse_qtm_endpoint
 
         try:
             parse_qtm_endpoint(m.server)

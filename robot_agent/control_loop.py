@@ -28,12 +28,12 @@ import numpy as np
 from common import geometry as geo
 from common import messages as m
 from common.fitness import tilt_rad
-from robot_agent.drivers import control_table as ct
-from robot_agent.drivers.actuator_board import ActuatorBoardError
-from robot_agent.drivers.ahrs import AhrsError
-from robot_agent.drivers.servo_bus import ServoBusError, ServoPortLost
-from robot_agent.protocols import rosserial as rs
-from robot_agent.protocols import xbus
+from robot_agent.devices.servos import control_table as ct
+from robot_agent.devices.actuators.board import ActuatorBoardError
+from robot_agent.devices.ahrs.driver import AhrsError
+from robot_agent.devices.servos.bus import ServoBusError, ServoPortLost
+from robot_agent.devices.actuators import protocol as rs
+from robot_agent.devices.ahrs import protocol as xbus
 
 from .agent_config import AgentConfig
 from .devices import Devices, pid_for

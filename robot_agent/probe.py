@@ -8,8 +8,8 @@ from .config import DeviceConfig
 
 
 def probe_servos(cfg) -> dict:
-    from .drivers.servo_bus import ServoBus, ServoBusError
-    from .drivers import control_table as ct
+    from robot_agent.devices.servos.bus import ServoBus, ServoBusError
+    from robot_agent.devices.servos import control_table as ct
 
     bus = ServoBus(cfg.port, cfg.baudrate, retries=1, latency_timer_ms=cfg.latency_timer_ms)
     try:
@@ -39,7 +39,7 @@ def probe_servos(cfg) -> dict:
 
 
 def probe_actuators(cfg) -> dict:
-    from .drivers.actuator_board import ActuatorBoard, ActuatorBoardError
+    from robot_agent.devices.actuators.board import ActuatorBoard, ActuatorBoardError
 
     board = ActuatorBoard(cfg.port, cfg.baudrate)
     try:
@@ -54,7 +54,7 @@ def probe_actuators(cfg) -> dict:
 
 
 def probe_ahrs(cfg) -> dict:
-    from .drivers.ahrs import Ahrs, AhrsError
+    from robot_agent.devices.ahrs.driver import Ahrs, AhrsError
 
     ahrs = Ahrs(cfg.port, cfg.baudrate, cfg.rate_hz)
     try:
@@ -75,7 +75,7 @@ def probe_mocap(cfg) -> dict:
     if cfg.source not in ("natnet", "qualisys"):
         return {"ok": False, "source": cfg.source,
                 "error": f"probe reads natnet and qualisys servers, not {cfg.source} (check that one with `dyret view`)"}
-    from .drivers.mocap import NatNetSource, QualisysError, QualisysSource
+    from robot_agent.devices.mocap.sources import NatNetSource, QualisysError, QualisysSource
 
     if cfg.source == "natnet":
         src = NatNetSource.from_endpoint(cfg.server, cfg.rigid_body_id)

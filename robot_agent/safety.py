@@ -18,7 +18,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
-from robot_agent.drivers import control_table as ct
+from robot_agent.devices.servos import control_table as ct
 
 from .agent_config import SafetySection
 

@@ -16,7 +16,7 @@ class ExperimentBus:
     procs: list = field(default_factory=list)
 
     def close(self) -> None:
-        from ..cli_evolve import stop_agents
+        from ..local_agents import stop_agents
 
         stop_agents(self.procs)
         self.procs = []
@@ -39,7 +39,7 @@ def open_bus(surfaces: Sequence[str], per_surface: int, prefix: str, log_dir, co
     simulation agents for each surface, connected to it."""
     from common.bus import BusOptions, free_tcp_port, open_session
 
-    from ..cli_evolve import start_sim_agents
+    from ..local_agents import start_sim_agents
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     options = BusOptions(mode=mode or "peer", listen=[endpoint], connect=list(connect), config_file=zenoh_config,

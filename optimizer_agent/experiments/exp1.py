@@ -87,8 +87,7 @@ def plan_runs(out, options: Exp1Options, exp_id: str) -> list[RunPlan]:
 
 def _open_run(plan: RunPlan, options: Exp1Options):
     from ..algorithm import AlgorithmConfig
-    from ..cli_run import synchronous_for
-    from ..store import RunStore
+    from ..store import RunStore, synchronous_for
 
     sync = synchronous_for(options.kind)  # a robot's evaluations are too dear to lose to a power cut
     if (plan.run_dir / "run.sqlite").exists():
@@ -203,7 +202,7 @@ class Exp1Runner:
                 with FIGURE_LOCK:
                     import io
 
-                    from ..cli_run import write_outputs
+                    from ..outputs import write_outputs
 
                     write_outputs(store, console_file=io.StringIO())
             return state

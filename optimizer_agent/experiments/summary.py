@@ -14,6 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..report import is_run_dir, load_run, make_report
 from . import stats
 from .layout import experiment_kind
 
@@ -162,7 +163,6 @@ def _exp2_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
 
 
 def _run_blocks(run_dirs: Sequence[Path]) -> list:
-    from ..report import load_run
 
     runs = [load_run(d) for d in run_dirs]
     return [("h2", "Runs"),
@@ -268,3 +268,12 @@ def experiment_report(dirs: Sequence, out_dir=None, reanalyse: bool = False) -> 
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(_html(blocks, "DyRET experiments report"))
     return ExperimentReport(out, out / "report.md", out / "report.html", md, verdicts)
+
+
+def make_any_report(dirs: Sequence, out_dir=None, reanalyse: bool = True):
+    """`dyret report` on any mix of run and experiment directories: only runs -> make_report (the
+    per-run figures and summary.md); any experiment directory -> report.md and report.html across
+    the experiments (and runs) with the verdicts on H1 and H2 (experiments.summary)."""
+    if dirs and all(is_run_dir(d) for d in dirs):
+        return make_report(dirs, out_dir)
+    return experiment_report(dirs, out_dir, reanalyse=reanalyse)

@@ -7,11 +7,11 @@ import sys
 
 import pytest
 
-from common import cli
+from dyret import cli
 
 
 def dyret(*args):
-    return subprocess.run([sys.executable, "-m", "common.cli", *args], capture_output=True, text=True, timeout=60)
+    return subprocess.run([sys.executable, "-m", "dyret.cli", *args], capture_output=True, text=True, timeout=60)
 
 
 def test_help_lists_every_subcommand():

@@ -287,7 +287,7 @@ def test_mutated_valid_documents_only_raise_message_error(mtype, data):
 
 # --- dyret schema --------------------------------------------------------------------------------
 def test_schema_command_prints_every_message():
-    out = subprocess.run([sys.executable, "-m", "common.cli", "schema"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run([sys.executable, "-m", "dyret.cli", "schema"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     schemas = json.loads(out.stdout)
     assert isinstance(schemas, dict)
@@ -296,9 +296,9 @@ def test_schema_command_prints_every_message():
         assert "$ref" in schema or "properties" in schema, name
         body = schema["$defs"][name] if "$defs" in schema and name in schema["$defs"] else schema
         assert "schema" in body["properties"] and "schema" in body.get("required", []), name
-    one = subprocess.run([sys.executable, "-m", "common.cli", "schema", "--message", "EvaluationRequest"],
+    one = subprocess.run([sys.executable, "-m", "dyret.cli", "schema", "--message", "EvaluationRequest"],
                          capture_output=True, text=True, timeout=60)
     assert one.returncode == 0 and list(json.loads(one.stdout)) == ["EvaluationRequest"]
-    bad = subprocess.run([sys.executable, "-m", "common.cli", "schema", "--message", "Nope"],
+    bad = subprocess.run([sys.executable, "-m", "dyret.cli", "schema", "--message", "Nope"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "Nope" in bad.stderr

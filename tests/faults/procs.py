@@ -38,7 +38,7 @@ class Procs:
         """Start `dyret ARGS` (this interpreter, this source tree); output goes to LOG_DIR/name.log."""
         log = open(self.log_dir / f"{name}.log", "ab")
         env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1", "NO_COLOR": "1"}
-        p = subprocess.Popen([sys.executable, "-m", "common.cli", *args], cwd=cwd or ROOT, stdout=log,
+        p = subprocess.Popen([sys.executable, "-m", "dyret.cli", *args], cwd=cwd or ROOT, stdout=log,
                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
         log.close()
         self.started.append((name, p))

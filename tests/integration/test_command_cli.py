@@ -33,7 +33,7 @@ class Agent:
         self.port = free_tcp_port()
         self.flags = ["--connect", f"tcp/127.0.0.1:{self.port}", "--no-multicast-scouting"]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "common.cli", "sim", "--id", AGENT, "--listen", f"tcp/127.0.0.1:{self.port}",
+            [sys.executable, "-m", "dyret.cli", "sim", "--id", AGENT, "--listen", f"tcp/127.0.0.1:{self.port}",
              "--no-multicast-scouting"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self.session = open_session(loopback_options(connect_ports=(self.port,)))
         self.lock = threading.Lock()
@@ -97,7 +97,7 @@ def agent():
 
 
 def dyret_command(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "common.cli", "command", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "dyret.cli", "command", *args], capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -148,7 +148,7 @@ def test_an_unknown_agent_gets_a_clear_message(agent):
 
 def test_sigint_during_a_gait_sends_stop(agent):
     agent.clear()
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "command", "--agent", AGENT, "gait", "mid",
+    proc = subprocess.Popen([sys.executable, "-m", "dyret.cli", "command", "--agent", AGENT, "gait", "mid",
                              "--watchdog", "3", *agent.flags], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:

@@ -72,7 +72,7 @@ def _exercise(client, agent_id: str, eval_id: str, surface: str | None) -> dict[
 
 def test_sim_and_robot_agents_publish_the_same_keys_and_types(bus):
     robot_agent = pytest.importorskip("robot_agent.agent")
-    from robot_agent.emulation import TestbedProcess
+    from testbed.emulation import TestbedProcess
     from tests.robot_agent._agent_helpers import agent_config_for
 
     sim_edge = EvaluatorEdge(bus.session, SimCore("contract-sim", "A")).start()

@@ -23,7 +23,7 @@ ARGS = ["--population", "4", "--generations", "3", "--seed", "11", "--agents", "
 
 
 def _evolve(*extra):
-    return subprocess.Popen([sys.executable, "-m", "common.cli", "evolve", *ARGS, *extra],
+    return subprocess.Popen([sys.executable, "-m", "dyret.cli", "evolve", *ARGS, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
 
 
@@ -98,10 +98,10 @@ def test_finished_run_is_never_overwritten(tmp_path):
     p = _evolve("--out", str(run), "--run-id", "done", "--generations", "1")
     assert p.wait(180) == 0
     before = (run / "run.sqlite").stat().st_mtime_ns
-    again = subprocess.run([sys.executable, "-m", "common.cli", "evolve", *ARGS, "--out", str(run)],
+    again = subprocess.run([sys.executable, "-m", "dyret.cli", "evolve", *ARGS, "--out", str(run)],
                            capture_output=True, text=True, timeout=60)
     assert again.returncode != 0 and "never overwrites" in (again.stdout + again.stderr)
-    resumed = subprocess.run([sys.executable, "-m", "common.cli", "evolve", "--resume", str(run)],
+    resumed = subprocess.run([sys.executable, "-m", "dyret.cli", "evolve", "--resume", str(run)],
                              capture_output=True, text=True, timeout=60)
     assert resumed.returncode == 0 and "already finished" in resumed.stdout
     assert (run / "run.sqlite").stat().st_mtime_ns == before
@@ -111,17 +111,17 @@ def test_replay_evaluates_a_stored_individual_on_another_surface(tmp_path):
     import json
 
     run = tmp_path / "rp"
-    p = subprocess.run([sys.executable, "-m", "common.cli", "evolve", "--population", "2", "--generations", "1",
+    p = subprocess.run([sys.executable, "-m", "dyret.cli", "evolve", "--population", "2", "--generations", "1",
                         "--agents", "1", "--no-rrd", "--no-report", "--out", str(run), "--run-id", "rp"],
                        capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stderr
-    out = subprocess.run([sys.executable, "-m", "common.cli", "replay", str(run), "g000-i01", "--embedded",
+    out = subprocess.run([sys.executable, "-m", "dyret.cli", "replay", str(run), "g000-i01", "--embedded",
                           "--surface", "B"], capture_output=True, text=True, timeout=180)
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["surface"] == "B" and result["individual_id"] == "g000-i01" and result["status"] in ("ok", "fallen")
     with RunStore.open(run, readonly=True) as s:
         assert len(s.evaluations()) == 2  # the run itself is unchanged
-    bad = subprocess.run([sys.executable, "-m", "common.cli", "replay", str(run), "g009-i09", "--embedded"],
+    bad = subprocess.run([sys.executable, "-m", "dyret.cli", "replay", str(run), "g009-i09", "--embedded"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "g009-i09" in bad.stderr

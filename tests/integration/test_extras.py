@@ -15,7 +15,7 @@ from common import keys
 from .conftest import wait_until
 
 BLOCK = "import sys\nfor name in {names!r}: sys.modules[name] = None  # import now raises ImportError\n"
-RUN = "from common.cli import main\nraise SystemExit(main({argv!r}))\n"
+RUN = "from dyret.cli import main\nraise SystemExit(main({argv!r}))\n"
 
 
 def _python(blocked, argv):

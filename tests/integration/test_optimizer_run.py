@@ -18,7 +18,7 @@ pytest.importorskip("mujoco")
 pytest.importorskip("pymoo")
 
 from optimizer_agent.algorithm import AlgorithmConfig  # noqa: E402
-from optimizer_agent.cli_evolve import start_sim_agents, stop_agents  # noqa: E402
+from optimizer_agent.local_agents import start_sim_agents, stop_agents  # noqa: E402
 from optimizer_agent.run import EvolutionRun, RunSettings  # noqa: E402
 from optimizer_agent.store import RunStore  # noqa: E402
 

@@ -23,7 +23,7 @@ from optimizer_agent.store import RunStore  # noqa: E402
 
 def _hil_robot(bus, agent_id: str, surface: str):
     flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
-    return subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--physics", "--surface",
+    return subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--physics", "--surface",
                              surface, "--actuator-speed", "50", "--id", agent_id, *flags],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
@@ -38,14 +38,14 @@ def _stop(proc):
 
 def test_optimize_kind_robot_evolves_the_hil_robot_then_estop(bus, tmp_path):
     flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
-    robot = subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--physics",
+    robot = subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--physics",
                               "--actuator-speed", "50", "--id", "hil-opt", *flags],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         client = bus.connect()
         wait_until(lambda: list(client.liveliness().get(keys.agent("hil-opt"), timeout=1.0)), 60.0, 0.5)
         run = tmp_path / "hil"
-        opt = subprocess.run([sys.executable, "-m", "common.cli", "optimize", "--kind", "robot", "--surface", "A",
+        opt = subprocess.run([sys.executable, "-m", "dyret.cli", "optimize", "--kind", "robot", "--surface", "A",
                               "--population", "2", "--generations", "1", "--duration", "4", "--run-id", "hil",
                               "--out", str(run), "--no-report", "--agents-timeout", "60", *flags],
                              capture_output=True, text=True, timeout=300)
@@ -55,7 +55,7 @@ def test_optimize_kind_robot_evolves_the_hil_robot_then_estop(bus, tmp_path):
         assert [e["status"] for e in rows] == ["ok", "ok"]
         assert all(e["agent_kind"] == "robot" and e["agent_id"] == "hil-opt" for e in rows)
         assert all(e["has_traces"] and e["distance_m"] > 0.05 for e in rows)  # it walked
-        stop = subprocess.run([sys.executable, "-m", "common.cli", "operator", "estop", "--agent", "hil-opt", *flags],
+        stop = subprocess.run([sys.executable, "-m", "dyret.cli", "operator", "estop", "--agent", "hil-opt", *flags],
                               capture_output=True, text=True, timeout=60)
         assert stop.returncode == 0, stop.stderr
         wait_until(lambda: request(client, keys.state("hil-opt"), None, m.AgentState).state == "estopped", 10.0)
@@ -71,7 +71,7 @@ def test_robot_without_self_reset_waits_for_the_operators_ready(bus, tmp_path):
     from optimizer_agent.run import EvolutionRun, RunSettings
 
     flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
-    robot = subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--actuator-speed", "50",
+    robot = subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--actuator-speed", "50",
                               "--id", "rb-ready", *flags], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         client = bus.connect()

@@ -20,7 +20,7 @@ from sim_agent.core import SimCore  # noqa: E402
 
 
 def _dyret(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "common.cli", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "dyret.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
 def test_status_lists_agents_and_estop_stops_one(bus):

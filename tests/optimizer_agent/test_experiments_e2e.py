@@ -10,7 +10,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from common.cli import main as dyret
+from dyret.cli import main as dyret
 from common.parameters import PARAMETER_NAMES
 from optimizer_agent.store import RunStore
 

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from common.cli import main as dyret
+from dyret.cli import main as dyret
 from common.parameters import PARAMETER_NAMES
 from optimizer_agent.export import COLUMNS, ExportError, export_run
 from optimizer_agent.store import RunStore
@@ -108,7 +108,7 @@ def test_report_writes_pngs_and_summary(run_dir, tmp_path, capsys):
 
 def test_cli_modules_are_light_and_documented():
     # --help works and neither pymoo nor matplotlib is imported for it
-    code = ("import sys; from common.cli import subcommand_parser\n"
+    code = ("import sys; from dyret.cli import subcommand_parser\n"
             "for n in ('export', 'report'):\n"
             "    m, p = subcommand_parser(n); assert m.EXAMPLES and m.__doc__; p.format_help()\n"
             "assert 'pymoo' not in sys.modules and 'matplotlib' not in sys.modules, sorted(sys.modules)")

@@ -12,7 +12,7 @@ from common.parameters import mid_parameters
 from robot_agent.agent_config import AgentConfig, config_from_dict, with_endpoints
 from robot_agent.core import RobotCore
 from robot_agent.devices import open_devices
-from robot_agent.emulation import TestbedProcess
+from testbed.emulation import TestbedProcess
 from tests.waiting import wait_until  # noqa: F401 - the robot tests import it from here
 
 # as tests/robot_agent/conftest.py: loaded machines miss the SDK's default reply window

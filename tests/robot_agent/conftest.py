@@ -1,6 +1,6 @@
 import pytest
 
-from robot_agent.emulators.launcher import EmulatorProcess
+from testbed.launcher import EmulatorProcess
 
 # The reply allowance on the emulated bus: these machines are shared and often loaded, and a
 # busy-waiting SDK plus an emulator process can miss the SDK's default 34 ms window.

@@ -5,9 +5,9 @@ import time
 import pytest
 import serial
 
-from robot_agent.drivers.actuator_board import ActuatorBoard, ActuatorBoardError
-from robot_agent.emulators.actuator_emulator import expand_command
-from robot_agent.protocols import rosserial as rs
+from robot_agent.devices.actuators.board import ActuatorBoard, ActuatorBoardError
+from testbed.actuator_emulator import expand_command
+from robot_agent.devices.actuators import protocol as rs
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -115,7 +115,7 @@ def test_estop_as_a_bare_put_and_status_shows_estopped(bus_agent):
 
 def test_dyret_robot_emulate_runs_and_sigterm_turns_torque_off(tmp_path):
     port = free_tcp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "robot", "--emulate", "--id", "robot-proc",
+    proc = subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--id", "robot-proc",
                              "--listen", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})

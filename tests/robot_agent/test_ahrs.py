@@ -4,8 +4,8 @@ import time
 
 import pytest
 
-from robot_agent.drivers.ahrs import Ahrs, AhrsError, output_configuration
-from robot_agent.protocols import xbus
+from robot_agent.devices.ahrs.driver import Ahrs, AhrsError, output_configuration
+from robot_agent.devices.ahrs import protocol as xbus
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -12,11 +12,11 @@ pytestmark = pytest.mark.timeout(60)
 
 
 def dyret(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "common.cli", *args], capture_output=True, text=True, timeout=40, **kw)
+    return subprocess.run([sys.executable, "-m", "dyret.cli", *args], capture_output=True, text=True, timeout=40, **kw)
 
 
 def test_emulate_prints_endpoints_and_probe_finds_every_device(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "emulate", "--dir", str(tmp_path)],
+    proc = subprocess.Popen([sys.executable, "-m", "dyret.cli", "emulate", "--dir", str(tmp_path)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         paths = json.loads(proc.stdout.readline())
@@ -74,7 +74,7 @@ def test_emulate_refuses_unknown_device():
 
 
 def test_probe_reads_a_qualisys_server_and_names_a_missing_body(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "common.cli", "emulate", "--dir", str(tmp_path),
+    proc = subprocess.Popen([sys.executable, "-m", "dyret.cli", "emulate", "--dir", str(tmp_path),
                              "--devices", "mocap", "--mocap-protocol", "qualisys", "--qtm-body", "dyret"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from robot_agent.drivers import control_table as ct
+from robot_agent.devices.servos import control_table as ct
 
 
 def test_position_conversion_anchors():

@@ -9,7 +9,7 @@ pytest.importorskip("mujoco")
 
 from common.bus import free_tcp_port, loopback_options, open_session  # noqa: E402
 from robot_agent.agent import RobotAgent  # noqa: E402
-from robot_agent.emulation import TestbedProcess  # noqa: E402
+from testbed.emulation import TestbedProcess  # noqa: E402
 
 from ._agent_helpers import agent_config_for, request, wait_until  # noqa: E402
 

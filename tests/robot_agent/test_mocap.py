@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from robot_agent.drivers.mocap import NatNetSource, ZenohPoseSource, pose_from_6d
+from robot_agent.devices.mocap.sources import NatNetSource, ZenohPoseSource, pose_from_6d
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robot_agent.protocols import dynamixel2 as p2
-from robot_agent.protocols import natnet
-from robot_agent.protocols import rosserial as rs
-from robot_agent.protocols import xbus
+from robot_agent.devices.servos import protocol as p2
+from robot_agent.devices.mocap import natnet
+from robot_agent.devices.actuators import protocol as rs
+from robot_agent.devices.ahrs import protocol as xbus
 
 H = bytes.fromhex
 

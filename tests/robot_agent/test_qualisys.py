@@ -21,10 +21,10 @@ from hypothesis import example, given, settings, strategies as st  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from robot_agent.config import ConfigError, device_config_from_dict  # noqa: E402
-from robot_agent.drivers.mocap import (QualisysError, QualisysSource, body_names_from_xml,  # noqa: E402
+from robot_agent.devices.mocap.sources import (QualisysError, QualisysSource, body_names_from_xml,  # noqa: E402
                                        parse_qtm_endpoint, pose_from_6d)
-from robot_agent.emulators.physical_state import BodyPose, StillRobot  # noqa: E402
-from robot_agent.emulators.qtm_emulator import (QtmEmulator, data_packet,  # noqa: E402
+from testbed.physical_state import BodyPose, StillRobot  # noqa: E402
+from testbed.qtm_emulator import (QtmEmulator, data_packet,  # noqa: E402
                                                 matrix_from_quaternion)
 
 from ._agent_helpers import Running, agent_config_for, clear_faults, request, testbed, wait_until  # noqa: E402,F401
@@ -354,7 +354,7 @@ def test_qualisys_configuration_and_its_errors_name_the_key():
 
 
 def test_emulator_host_can_serve_qtm_as_the_mocap_device(tmp_path):
-    from robot_agent.emulators.host import EmulatorHost
+    from testbed.host import EmulatorHost
 
     host = EmulatorHost(str(tmp_path), devices=("mocap",), state=Posed(), mocap_protocol="qualisys", qtm_body="robot")
     try:

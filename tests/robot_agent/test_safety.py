@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from common import messages as m
-from robot_agent.drivers import control_table as ct
+from robot_agent.devices.servos import control_table as ct
 
 from ._agent_helpers import (Running, core, gait_payload, goals_at_emulator, request, start_core,  # noqa: F401
                              agent_config_for, testbed, wait_until)

@@ -9,8 +9,8 @@ import pytest
 
 from .conftest import TEST_LATENCY_TIMER_MS
 
-from robot_agent.drivers import control_table as ct
-from robot_agent.drivers.servo_bus import (DYRET_PID, ServoBus, ServoBusError, ServoModelMismatch, ServoPortLost,
+from robot_agent.devices.servos import control_table as ct
+from robot_agent.devices.servos.bus import (DYRET_PID, ServoBus, ServoBusError, ServoModelMismatch, ServoPortLost,
                                             ServoTimeout)
 
 pytestmark = pytest.mark.timeout(60)

@@ -7,10 +7,10 @@ import pytest
 
 from .conftest import TEST_LATENCY_TIMER_MS
 
-from robot_agent.drivers import control_table as ct
-from robot_agent.drivers.servo_bus import ServoBus, ServoPortLost, ServoTimeout
-from robot_agent.emulators.servo_emulator import ServoBusEmulator
-from robot_agent.protocols import dynamixel2 as p2
+from robot_agent.devices.servos import control_table as ct
+from robot_agent.devices.servos.bus import ServoBus, ServoPortLost, ServoTimeout
+from testbed.servo_emulator import ServoBusEmulator
+from robot_agent.devices.servos import protocol as p2
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -158,7 +158,7 @@ def test_unknown_instruction_and_crc_error_are_answered():
 
 
 def test_unknown_fault_is_refused(emulators):
-    from robot_agent.emulators.launcher import EmulatorError
+    from testbed.launcher import EmulatorError
 
     with pytest.raises(EmulatorError, match="unknown servo fault"):
         emulators.inject("servos", "melt")

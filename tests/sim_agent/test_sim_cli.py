@@ -12,7 +12,7 @@ KEYS = {"status", "speed_m_per_min", "stability", "duration_s", "distance_m"}
 
 
 def _dyret(*args):
-    return subprocess.run([sys.executable, "-m", "common.cli", "sim", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "dyret.cli", "sim", *args], capture_output=True, text=True,
                           timeout=60)
 
 

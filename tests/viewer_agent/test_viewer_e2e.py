@@ -56,7 +56,7 @@ def test_dyret_evolve_watched_by_dyret_view(tmp_path):
         wait_for(listening, 30, what="dyret view listening")
         time.sleep(0.3)  # its subscriptions are declared right after the session opens
         evolve = subprocess.run(
-            [sys.executable, "-m", "common.cli", "evolve", "--population", str(POP), "--generations", str(GENS),
+            [sys.executable, "-m", "dyret.cli", "evolve", "--population", str(POP), "--generations", str(GENS),
              "--agents", "1", "--duration", "2", "--run-id", RUN, "--out", str(tmp_path / "run"),
              "--rrd", str(evolve_rrd), "--no-report", "--connect", f"tcp/127.0.0.1:{port}",
              "--no-multicast-scouting"], capture_output=True, text=True, timeout=180)

@@ -172,5 +172,5 @@ def dyret_view(*args, env=None) -> subprocess.Popen:
     e.setdefault("PYTHONUNBUFFERED", "1")
     if env:
         e.update(env)
-    return subprocess.Popen([sys.executable, "-m", "common.cli", "view", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "dyret.cli", "view", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=e)

@@ -1,0 +1,26 @@
+"""Serve every device emulator (servos, leg actuators, AHRS, NatNet motion capture) until stopped.
+
+Prints one JSON line {"servos": PATH, "actuators": PATH, "ahrs": PATH, "mocap": ENDPOINT}; the
+paths are symlinks to pseudo-terminals, the endpoint a loopback UDP NatNet server. Faults are
+injected by writing JSON lines to stdin, e.g. {"device": "servos", "fault": "overheat", "ids": [3]}.
+"""
+
+from __future__ import annotations
+
+EXAMPLES = """examples:
+  dyret emulate
+  dyret emulate --dir /tmp/dyret-dev --devices servos,ahrs
+  echo '{"device": "servos", "fault": "hardware_error", "ids": [4], "bits": 32}' | dyret emulate
+"""
+
+
+def configure(parser) -> None:
+    from testbed.host import add_arguments
+
+    add_arguments(parser)
+
+
+def run(args) -> int:
+    from testbed.host import serve
+
+    return serve(args)

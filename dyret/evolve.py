@@ -1,0 +1,124 @@
+"""The main job: a full NSGA-II evolution of gait and leg lengths in simulation, in one process tree.
+
+It starts simulation agents (one per core by default) as child processes, the optimizer in this
+process, and Zenoh peers on loopback (no router, multicast scouting off); shows a progress bar with
+the generation, the evaluations and the hypervolume; and leaves a run directory with the database
+(run.sqlite), the export (evaluations.csv), the figures (report/) and a rerun recording
+(recording.rrd). Kill it at any time and continue with --resume RUN_DIR: nothing is lost and
+nothing is evaluated twice. With --connect it joins an existing bus as well.
+"""
+
+from __future__ import annotations
+
+EXAMPLES = """examples:
+  dyret evolve                                   # surface A, 8 x 32, seed 0, one agent per core
+  dyret evolve --surface B --seed 3 --out runs/b3
+  dyret evolve --population 8 --generations 4 --agents 2   # a quick look
+  dyret evolve --resume runs/b3                  # continue a killed run
+  dyret evolve --agents 0 --connect tcp/127.0.0.1:7447     # only agents already on that bus
+"""
+
+
+def configure(parser):
+    from common.bus import add_bus_arguments
+
+    from dyret.run_options import add_run_arguments
+
+    add_run_arguments(parser)
+    g = parser.add_argument_group("embedded agents and recording")
+    g.add_argument("--agents", type=int, default=None,
+                   help="simulation agents to start (default: one per core)")
+    g.add_argument("--rrd", default=None, metavar="FILE",
+                   help="rerun recording of the run (default RUN_DIR/recording.rrd)")
+    g.add_argument("--no-rrd", action="store_true", help="do not record a rerun file")
+    g.add_argument("--rrd-decimate", type=int, default=4, metavar="N",
+                   help="keep 1 in N high-rate telemetry samples in the recording (1 = all)")
+    g.add_argument("--surfaces-config", default=None, metavar="FILE", help="extra surfaces for the agents")
+    add_bus_arguments(parser)
+
+
+def run(args) -> int:
+    import os
+    import sys
+    from pathlib import Path
+
+    from common.bus import BusOptions, free_tcp_port, open_session
+    from common.lifetime import interrupt_on_sigterm
+
+    from dyret.run_options import open_store, run_with_progress, settings_for
+    from optimizer_agent.local_agents import start_sim_agents, stop_agents
+    from optimizer_agent.outputs import write_outputs
+
+    if args.kind != "sim":
+        print("dyret evolve runs in simulation; for the robot use `dyret optimize --kind robot`", file=sys.stderr)
+        return 2
+    store = open_store(args)
+    if store.finished:
+        print(f"run {store.run_id} in {store.run_dir} is already {store.state}; nothing to do "
+              f"(a finished run is never overwritten; see {store.run_dir}/report)")
+        return 0
+    settings = settings_for(store, args)
+    run_dir = Path(store.run_dir)
+    count = (os.cpu_count() or 1) if args.agents is None else args.agents
+    if count < 0:
+        print("--agents must be >= 0", file=sys.stderr)
+        return 2
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    options = BusOptions(mode=args.mode or "peer", listen=[endpoint] + list(args.listen),
+                         connect=list(args.connect), config_file=args.zenoh_config,
+                         multicast_scouting=not args.no_multicast_scouting and bool(args.connect))
+    session = open_session(options)
+    # SIGTERM ends the run like Ctrl-C: children stopped, store consistent, resumable.
+    interrupt_on_sigterm()
+    procs = start_sim_agents(count, settings.surface or "A", endpoint, f"{store.run_id}-sim",
+                             run_dir / "agents", args.surfaces_config)
+    from optimizer_agent import algorithm  # noqa: F401 - pymoo loads while the agents start, not after
+    bridge = None
+    if not args.no_rrd:
+        bridge = _start_recording(session, args.rrd or run_dir / "recording.rrd", store.run_id,
+                                  max(1, args.rrd_decimate))
+    try:
+        state, run = run_with_progress(session, store, settings, args.verbose)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; continue with: dyret evolve --resume {run_dir}", file=sys.stderr)
+        return 130
+    except RuntimeError as e:
+        print(f"dyret evolve: {e}", file=sys.stderr)
+        return 1
+    finally:
+        if bridge is not None:
+            try:
+                bridge.close()
+            except Exception:  # noqa: BLE001
+                pass
+        stop_agents(procs)
+        session.close()
+    if run.optimizer_ms:
+        import statistics
+
+        print(f"optimizer time per generation (ask + tell + store): median "
+              f"{statistics.median(run.optimizer_ms):.1f} ms wall, "
+              f"{statistics.median(run.optimizer_cpu_ms):.1f} ms CPU", file=sys.stderr)
+    if state == "finished" and not args.no_report:
+        write_outputs(store)
+    store.close()
+    return 0 if state == "finished" else 3
+
+
+def _start_recording(session, path, run_id: str, decimate: int = 1):
+    """Record the run's bus traffic into a rerun file through the viewer's bridge, in-process."""
+    import sys
+
+    try:
+        from viewer_agent.bridge import ViewerBridge
+    except ImportError as e:
+        print(f"no rerun recording ({e}); install dyret[viewer] or pass --no-rrd", file=sys.stderr)
+        return None
+    try:
+        # Nobody watches this file live: batch a second of rows per chunk (far smaller files).
+        return ViewerBridge(session, str(path), application_id="dyret", recording_id=run_id,
+                            decimate=decimate, flush_interval_s=1.0).start()
+    except Exception as e:  # noqa: BLE001 - a recording is never worth losing the run
+        print(f"no rerun recording: {e}", file=sys.stderr)
+        return None

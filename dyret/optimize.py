@@ -1,0 +1,57 @@
+"""Run the optimizer against the agents already on the bus (the robot, or simulation agents).
+
+It finds agents by liveliness, keeps those of --kind on --surface, dispatches NSGA-II's
+individuals to them, records every evaluation in RUN_DIR/run.sqlite and can be killed and resumed
+with --resume RUN_DIR without losing or repeating an evaluation. While it runs, `dyret operator`
+pauses, resumes, retries, discards, aborts or signals `ready`.
+"""
+
+from __future__ import annotations
+
+EXAMPLES = """examples:
+  dyret optimize --kind sim --surface A --connect tcp/127.0.0.1:7447 --out runs/a1
+  dyret optimize --kind robot --surface A --connect tls/192.0.2.10:7447 --zenoh-config optimizer.json5
+  dyret optimize --resume runs/a1 --connect tcp/127.0.0.1:7447
+"""
+
+
+def configure(parser):
+    from common.bus import add_bus_arguments
+
+    from dyret.run_options import add_run_arguments
+
+    add_run_arguments(parser)
+    add_bus_arguments(parser)
+
+
+def run(args) -> int:
+    import sys
+
+    from common.bus import open_session, options_from_args
+    from common.lifetime import interrupt_on_sigterm
+
+    from dyret.run_options import open_store, run_with_progress, settings_for
+    from optimizer_agent.outputs import write_outputs
+
+    store = open_store(args)
+    if store.finished:
+        print(f"run {store.run_id} in {store.run_dir} is already {store.state}; nothing to do "
+              f"(a finished run is never overwritten)")
+        return 0
+    session = open_session(options_from_args(args))
+    # SIGTERM ends the run like Ctrl-C: the store is consistent and the run resumable.
+    interrupt_on_sigterm()
+    try:
+        state, _ = run_with_progress(session, store, settings_for(store, args), args.verbose)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; continue with: dyret optimize --resume {store.run_dir}", file=sys.stderr)
+        return 130
+    except RuntimeError as e:
+        print(f"dyret optimize: {e}", file=sys.stderr)
+        return 1
+    finally:
+        session.close()
+    if state == "finished" and not args.no_report:
+        write_outputs(store)
+    store.close()
+    return 0 if state == "finished" else 3

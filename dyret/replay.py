@@ -1,0 +1,100 @@
+"""Evaluate a stored individual again on an agent (the robot, or a simulation agent).
+
+The individual's parameters come from the run store (opened read-only: the run is not changed);
+the evaluation goes to the first agent on the bus of --kind (and --surface, if given) and its
+result is printed as one JSON object. With --embedded a simulation agent is started for it.
+"""
+
+from __future__ import annotations
+
+EXAMPLES = """examples:
+  dyret replay runs/a1 g031-i03 --embedded --surface B       # how does it do on sand?
+  dyret replay runs/a1 g031-i03 --kind robot --connect tcp/192.0.2.10:7447
+  dyret replay runs/a1 best --embedded                        # the fastest individual of the front
+"""
+
+
+def configure(parser):
+    from common.bus import add_bus_arguments
+
+    parser.add_argument("run_dir", metavar="RUN_DIR", help="the run directory")
+    parser.add_argument("individual", metavar="INDIVIDUAL",
+                        help="individual id (e.g. g031-i03), or 'best' for the fastest front member")
+    parser.add_argument("--kind", choices=["sim", "robot"], default="sim", help="which kind of agent")
+    parser.add_argument("--surface", default=None, help="surface (default: the run's)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of a simulated evaluation")
+    parser.add_argument("--embedded", action="store_true", help="start a simulation agent for this replay")
+    parser.add_argument("--timeout", type=float, default=600.0, help="give up after this long (s)")
+    parser.add_argument("--traces", action="store_true", help="include the raw traces in the output")
+    add_bus_arguments(parser)
+
+
+def run(args) -> int:
+    import secrets
+    import sys
+    import threading
+
+    import msgspec
+
+    from common import messages as m
+    from common.bus import BusOptions, free_tcp_port, open_session, options_from_args
+
+    from optimizer_agent.local_agents import start_sim_agents, stop_agents
+    from optimizer_agent.dispatcher import DispatchControl, Dispatcher, Job
+    from optimizer_agent.store import RunStore, RunStoreError
+
+    try:
+        with RunStore.open(args.run_dir, readonly=True) as store:
+            if args.individual == "best":
+                front = store.best_front()
+                if not front:
+                    print(f"run {store.run_id} has no evaluated individual yet", file=sys.stderr)
+                    return 2
+                individual_id = front[0]["individual_id"]
+            else:
+                individual_id = args.individual
+            parameters = store.individual(individual_id)["parameters"]
+            surface = args.surface or store.config.get("surface")
+            run_id = store.run_id
+    except (RunStoreError, KeyError) as e:
+        print(f"dyret replay: {e}", file=sys.stderr)
+        return 2
+    procs = []
+    if args.embedded:
+        port = free_tcp_port()
+        session = open_session(BusOptions(listen=[f"tcp/127.0.0.1:{port}"], multicast_scouting=False))
+        procs = start_sim_agents(1, surface or "A", f"tcp/127.0.0.1:{port}", f"replay-{secrets.token_hex(3)}",
+                                 f"{args.run_dir}/agents")
+    else:
+        session = open_session(options_from_args(args))
+    results = []
+    dispatcher = None
+    try:
+        dispatcher = Dispatcher(session, kind=args.kind, surface=surface, eval_timeout_s=args.timeout,
+                                on_status=lambda t: print(t, file=sys.stderr)).start()
+        if dispatcher.wait_for_agents(1, 60.0 if args.embedded else args.timeout) == 0:
+            print(f"no {args.kind} agent on surface {surface} found", file=sys.stderr)
+            return 1
+        request = m.EvaluationRequest(
+            sender="replay", eval_id=f"{run_id}-replay-{secrets.token_hex(4)}"[:63], run_id=run_id,
+            individual_id=individual_id, parameters=parameters, surface=surface, seed=args.seed)
+        control = DispatchControl()
+        timer = threading.Timer(args.timeout, control.aborted.set)  # give up after --timeout
+        timer.start()
+        dispatcher.run([Job(request=request)], lambda job, result: results.append(result), control)
+        timer.cancel()
+    finally:
+        if dispatcher is not None:
+            dispatcher.close()
+        stop_agents(procs)
+        session.close()
+    if not results:
+        print(f"dyret replay: no result within {args.timeout:.0f} s", file=sys.stderr)
+        return 1
+    result = results[0]
+    if not args.traces:
+        result.traces = None
+    out = msgspec.to_builtins(result)
+    out["individual_id"] = individual_id
+    print(msgspec.json.encode(out).decode())
+    return 0 if result.status in ("ok", "fallen") else 1

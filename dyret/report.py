@@ -1,0 +1,47 @@
+"""Figures and a summary for runs, or a report across experiments.
+
+Run directories only: the Pareto front (speed vs stability) and the hypervolume against
+evaluations as PNG, and summary.md (also printed), in the first run's RUN_DIR/report/.
+
+With experiment directories (`dyret experiment exp1|exp2 --out DIR`): each experiment's analysis is
+brought up to date, then report.md and report.html (figures embedded) with the figures, the tables
+(Mann-Whitney U per parameter, the distance matrix) and the verdicts on H1 and H2 in plain words
+next to the paper's findings, in the first directory's report/.
+"""
+
+from __future__ import annotations
+
+import sys
+
+EXAMPLES = """examples:
+  dyret report runs/a1                          # runs/a1/report/{pareto,hypervolume}.png, summary.md
+  dyret report runs/a1 runs/b1 --out figures/   # two runs in one figure, each its colour
+  dyret report experiments/exp1 experiments/exp2 --out report/   # report.md, report.html: H1 and H2
+"""
+
+
+def configure(parser) -> None:
+    parser.add_argument("run_dirs", metavar="DIR", nargs="+",
+                        help="run directories (hold run.sqlite) or experiment directories (hold experiment.json)")
+    parser.add_argument("--out", metavar="DIR", default=None, help="output directory (default: first DIR/report)")
+    parser.add_argument("--no-reanalyse", action="store_true",
+                        help="use the experiments' stored analysis as it is (default: redo it first)")
+
+
+def run(args) -> int:
+    from optimizer_agent.experiments.summary import make_any_report
+    from optimizer_agent.report import Report
+    from optimizer_agent.store import RunStoreError
+
+    try:
+        rep = make_any_report(args.run_dirs, args.out, reanalyse=not args.no_reanalyse)
+    except (RunStoreError, OSError, ValueError) as e:
+        print(f"dyret report: {e}", file=sys.stderr)
+        return 1
+    if isinstance(rep, Report):
+        print(rep.summary)
+        print(f"wrote {rep.pareto_png}, {rep.hypervolume_png}, {rep.summary_md}", file=sys.stderr)
+        return 0
+    print(rep.text)
+    print(f"wrote {rep.markdown}, {rep.html}", file=sys.stderr)
+    return 0

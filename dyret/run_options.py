@@ -1,0 +1,112 @@
+"""What `dyret evolve` and `dyret optimize` share: the run options, the run directory, the progress
+display and the outputs written when a run ends (export, figures)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+RUN_OPTIONS_HELP = "run options (frozen in the run directory; --resume takes them from there)"
+
+
+def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim") -> None:
+    g = parser.add_argument_group(RUN_OPTIONS_HELP)
+    g.add_argument("--kind", choices=["sim", "robot"], default=default_kind,
+                   help="which agents evaluate: simulation agents or the robot")
+    g.add_argument("--surface", default="A", help="surface the run evolves on (agents on other surfaces are ignored)")
+    g.add_argument("--population", type=int, default=8, help="individuals per generation")
+    g.add_argument("--generations", type=int, default=32, help="generations, the random first one included")
+    g.add_argument("--seed", type=int, default=0, help="seed of the algorithm and of every simulated evaluation")
+    g.add_argument("--sigma", type=float, default=1 / 6, help="Gaussian mutation sigma, in genome units")
+    g.add_argument("--algorithm", default="nsga2", choices=["nsga2", "nsga3", "random"], help="pymoo algorithm")
+    g.add_argument("--distance", type=float, default=1.0, help="an evaluation walks until this planar distance (m)")
+    g.add_argument("--duration", type=float, default=10.0, help="... or until this time (s)")
+    g.add_argument("--eval-timeout", type=float, default=None,
+                   help="re-queue an evaluation with no progress for this long (s; default 60 sim, 600 robot)")
+    g.add_argument("--agents-timeout", type=float, default=None,
+                   help="give up if no agent appears within this time (s; default: wait forever)")
+    g.add_argument("--run-id", default=None, help="the run's id (a slug; default: generated)")
+    g.add_argument("--out", default=None, metavar="RUN_DIR", help="run directory (default runs/<run_id>)")
+    g.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    g.add_argument("--no-report", action="store_true", help="do not write the export and figures at the end")
+    g.add_argument("-v", "--verbose", action="store_true", help="print every evaluation")
+
+
+def open_store(args):
+    """The run store for these arguments: resumed, or created (never overwriting a run)."""
+    from optimizer_agent.algorithm_config import AlgorithmConfig
+    from optimizer_agent.store import RunExistsError, RunStore, RunStoreError, new_run_id, synchronous_for
+
+    if args.resume:
+        try:
+            store = RunStore.open(args.resume, readonly=True)
+            kind = store.config.get("kind", "sim")
+            store.close()
+            store = RunStore.open(args.resume, synchronous=synchronous_for(kind))
+        except RunStoreError as e:
+            raise SystemExit(f"cannot resume: {e}")
+        return store
+    run_id = args.run_id or new_run_id()
+    run_dir = Path(args.out or os.path.join("runs", run_id))
+    try:
+        algorithm = AlgorithmConfig(population=args.population, generations=args.generations,
+                                    sigma=args.sigma, seed=args.seed, algorithm=args.algorithm)
+    except ValueError as e:
+        raise SystemExit(f"bad run option: {e}")
+    config = {"algorithm": algorithm.to_dict(), "kind": args.kind, "surface": args.surface,
+              "distance_m": args.distance, "duration_s": args.duration}
+    try:
+        return RunStore.create(run_dir, config, run_id=run_id, synchronous=synchronous_for(args.kind))
+    except RunExistsError as e:
+        raise SystemExit(f"{e} (dyret never overwrites a run: use --resume {run_dir} or another --out)")
+    except ValueError as e:
+        raise SystemExit(f"bad run option: {e}")
+
+
+def settings_for(store, args):
+    from optimizer_agent.run import RunSettings
+
+    c = store.config
+    kind = c.get("kind", "sim")
+    timeout = args.eval_timeout or (60.0 if kind == "sim" else 600.0)
+    return RunSettings(kind=kind, surface=c.get("surface"), distance_m=float(c.get("distance_m", 1.0)),
+                       duration_s=float(c.get("duration_s", 10.0)), eval_timeout_s=timeout,
+                       agents_timeout_s=args.agents_timeout)
+
+
+def run_with_progress(session, store, settings, verbose: bool = False) -> tuple[str, object]:
+    """Execute the run with a progress bar (generation, evaluations, hypervolume)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from optimizer_agent.run import EvolutionRun
+
+    console = Console(stderr=True)
+    progress = Progress(
+        TextColumn("[bold]{task.fields[gen]}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("evaluations  HV {task.fields[hv]:.3f}  {task.fields[note]}"),
+        TimeElapsedColumn(), TimeRemainingColumn(), console=console, transient=False,
+    )
+    task = progress.add_task("run", total=1, gen="starting", hv=0.0, note="")
+
+    def on_update(run):
+        st = run.status()
+        note = f"[yellow]waiting for {st.waiting_for}" if st.waiting_for else (
+            "[yellow]paused" if st.paused else f"{len(st.agents)} agents")
+        progress.update(task, total=st.evaluations_planned, completed=st.evaluations_done,
+                        gen=f"gen {min(st.generation + 1, st.generations)}/{st.generations}",
+                        hv=st.hypervolume, note=note)
+
+    def on_message(text: str):
+        interesting = verbose or not (": ok," in text)
+        if interesting:
+            progress.console.print(f"[dim]{text}")
+
+    run = EvolutionRun(session, store, settings, on_update=on_update, on_message=on_message)
+    console.print(f"run [bold]{store.run_id}[/] in {store.run_dir}  ({settings.kind}, surface {settings.surface}); "
+                  f"operator: dyret operator status --run {store.run_id}")
+    with progress:
+        state = run.execute()
+    return state, run

@@ -1,0 +1,29 @@
+"""Print the JSON Schema of every bus message as one JSON object keyed by message name."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+EXAMPLES = """examples:
+  dyret schema > dyret-messages.schema.json
+  dyret schema --message EvaluationRequest
+"""
+
+
+def configure(parser):
+    parser.add_argument("--message", default=None, help="print only this message's schema")
+
+
+def run(args) -> int:
+    from common.messages import json_schemas
+
+    schemas = json_schemas()
+    if args.message:
+        if args.message not in schemas:
+            print(f"unknown message {args.message!r}; one of: {', '.join(schemas)}", file=sys.stderr)
+            return 2
+        schemas = {args.message: schemas[args.message]}
+    json.dump(schemas, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 0

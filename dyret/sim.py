@@ -1,0 +1,171 @@
+"""Run one simulation agent on the Zenoh bus (DyRET in MuJoCo on one surface), or evaluate one
+individual locally with --evaluate and print the result as one JSON object on stdout."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+from common.bus import add_bus_arguments, options_from_args, open_session
+from common.lifetime import StopSignals
+
+EXAMPLES = """examples:
+  dyret sim --surface A --id sim-1                       # an agent on the bus (peer, multicast scouting)
+  dyret sim --surface B --id sim-b1 -e tcp/127.0.0.1:7447 --mode client
+  dyret sim --evaluate mid --surface A --seed 1          # the mid-range genome, one JSON line
+  dyret sim --evaluate params.json --surface D --seed 3 --traces
+  dyret sim --evaluate mid --surface E --surfaces-config my_surfaces.toml
+  dyret sim --evaluate mid --view                        # watch it in the MuJoCo viewer
+
+PARAMS.json is an object of the 18 named parameters (see `dyret schema` / method.md).
+A surfaces config (.toml or .json) adds or overrides surfaces:
+  [surfaces.E]
+  base = "B"
+  solref_timeconst = 0.06
+  friction = 0.8
+"""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--surface", default="A", help="surface to simulate: A, B, C, D or one from --surfaces-config")
+    parser.add_argument("--id", default="sim-1", dest="agent_id", help="agent id on the bus (a slug)")
+    parser.add_argument("--surfaces-config", metavar="FILE", default=None,
+                        help="TOML or JSON file of extra surfaces (table 'surfaces')")
+    parser.add_argument("--evaluate", metavar="PARAMS.json|mid", default=None,
+                        help="evaluate one individual locally and print one JSON object ('mid' = every gene 0.5)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation (placement, sensor noise)")
+    parser.add_argument("--distance", type=float, default=1.0, help="walk until this planar distance (m)")
+    parser.add_argument("--duration", type=float, default=10.0, help="or until this time (s)")
+    parser.add_argument("--traces", action="store_true", help="include the raw traces in the --evaluate output")
+    parser.add_argument("--no-noise", action="store_true", help="exact sensors (no AHRS/mocap noise)")
+    parser.add_argument("--telemetry-every", type=int, default=5, metavar="TICKS",
+                        help="agent mode: publish telemetry every N control ticks (50 Hz simulated)")
+    parser.add_argument("--reconfigure", choices=["fast", "slow"], default="fast",
+                        help="leg-length change: set at reset (fast) or driven at the actuators' ~1 mm/s "
+                             "from the previous lengths (slow; --evaluate starts from 0/0)")
+    parser.add_argument("--queue-depth", type=int, default=1, metavar="N",
+                        help="agent mode: accept up to N evaluations behind the running one, so the next "
+                             "starts without waiting for the optimizer (0 = one at a time, like the robot)")
+    parser.add_argument("--view", action="store_true",
+                        help="open the MuJoCo viewer and show the evaluation in real time (needs a display)")
+    add_bus_arguments(parser)
+
+
+def _fail(message: str, code: int = 2) -> int:
+    print(f"dyret sim: {message}", file=sys.stderr)
+    return code
+
+
+def run(args: argparse.Namespace) -> int:
+    import msgspec
+
+    from common.messages import EvaluationLimits
+
+    from sim_agent import runner
+    from sim_agent import sensors
+    from sim_agent.surfaces import SurfaceError, get_surface, load_surfaces
+
+    try:
+        table = load_surfaces(args.surfaces_config)
+        surface = get_surface(args.surface, table)
+    except SurfaceError as e:
+        return _fail(str(e))
+    try:
+        limits = msgspec.convert({"distance_m": args.distance, "duration_s": args.duration}, EvaluationLimits)
+    except msgspec.ValidationError as e:
+        return _fail(f"invalid limits (--distance, --duration): {e}")
+    if args.seed < 0:
+        return _fail(f"--seed must be >= 0, got {args.seed}")
+    if args.telemetry_every < 1:
+        return _fail(f"--telemetry-every must be >= 1, got {args.telemetry_every}")
+    config = runner.RunConfig(noise=sensors.EXACT if args.no_noise else sensors.SensorNoise(),
+                              telemetry_every=1 if args.view else args.telemetry_every,
+                              reconfigure=args.reconfigure)
+
+    if args.evaluate is not None or args.view:
+        from dyret.command import BadInput, load_parameters
+
+        try:
+            parameters = load_parameters(args.evaluate or "mid")
+        except BadInput as e:  # names the file, or the parameter and its range
+            return _fail(str(e))
+        return _evaluate(surface, parameters, limits, args, config)
+    return _agent(table, args, config)
+
+
+def _evaluate(surface, parameters, limits, args, config) -> int:
+    from sim_agent import model
+    from sim_agent import runner
+
+    sim = model.build(surface)
+    on_tick = None
+    viewer = None
+    if args.view:
+        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            return _fail("--view needs a display (DISPLAY or WAYLAND_DISPLAY is not set); run without --view "
+                         "for a headless evaluation")
+        import mujoco
+        import mujoco.viewer
+
+        data = mujoco.MjData(sim.model)
+        try:
+            viewer = mujoco.viewer.launch_passive(sim.model, data)
+        except Exception as e:  # noqa: BLE001 - no GL context, no display...
+            return _fail(f"cannot open the MuJoCo viewer: {e}")
+        wall0 = [None]
+
+        def on_tick(d, k, t):  # pace the walk at real time and redraw every tick
+            if wall0[0] is None:
+                wall0[0] = time.perf_counter() - t
+            delay = wall0[0] + t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            viewer.sync()
+    else:
+        data = None
+    outcome = runner.evaluate(sim, parameters, limits=limits, seed=args.seed, config=config, data=data,
+                              on_tick=on_tick, with_traces=args.traces)
+    if viewer is not None:
+        viewer.close()
+    out = outcome.summary()
+    out.update(surface=surface.name, seed=args.seed, parameters=parameters,
+               surface_parameters=outcome.surface_parameters)
+    if args.traces and outcome.traces is not None:
+        import msgspec
+
+        out["traces"] = msgspec.to_builtins(outcome.traces)
+    print(json.dumps(out))
+    return 0
+
+
+def _agent(table, args, config) -> int:
+    from common.evaluator_edge import EvaluatorEdge
+
+    from sim_agent.core import SimCore
+
+    try:
+        core = SimCore(args.agent_id, args.surface, surfaces=table, config=config)
+    except ValueError as e:
+        return _fail(str(e))
+    try:
+        session = open_session(options_from_args(args))
+    except RuntimeError as e:
+        return _fail(str(e), 1)
+    stop = StopSignals()
+    try:
+        edge = EvaluatorEdge(session, core, queue_depth=args.queue_depth)
+    except ValueError as e:
+        session.close()
+        return _fail(str(e))
+    edge.start()
+    print(f"dyret sim: agent {args.agent_id!r} (surface {args.surface}) is up; Ctrl-C to stop", file=sys.stderr)
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        edge.close()
+        session.close()
+    return 0
