@@ -1,0 +1,1 @@
+"""The Xsens AHRS: the Xbus codec (protocol) and its driver (driver)."""
