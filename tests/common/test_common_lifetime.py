@@ -49,8 +49,11 @@ def test_a_storm_of_signals_never_hangs_the_main_thread():
                 p.send_signal(signal.SIGINT)
             except ProcessLookupError:
                 break
-        out, _ = p.communicate(timeout=10)
-        assert p.returncode == 0 and out.startswith("stopped by")
+        out, _ = p.communicate(timeout=10)  # the point: it ends (a deadlock would time out here)
+        assert out.startswith("stopped by")
+        # a SIGINT still in flight while the interpreter finalizes (which restores the default
+        # handlers) ends the process with -SIGINT after it has stopped cleanly
+        assert p.returncode in (0, -signal.SIGINT)
 
 
 def test_wait_times_out_false_and_set_from_another_thread_wakes_it():
