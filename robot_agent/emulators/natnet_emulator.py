@@ -1,8 +1,9 @@
 """An OptiTrack NatNet server on loopback: answers NAT_CONNECT, streams rigid-body frames.
 
 Clients send NAT_CONNECT to the command socket; the server answers NAT_SERVERINFO and then sends
-every frame (unicast) to each client address that connected, at `rate_hz`. Only 127.0.0.1 is
-ever bound. Faults: pose dropouts (no frames), tracking lost (frames flagged invalid), garbage.
+every frame (unicast) to each client address that connected, at `rate_hz`. It binds 127.0.0.1
+unless given another `host` (tests use 127.0.0.2, or an address in a network namespace they made).
+Faults: pose dropouts (no frames), tracking lost (frames flagged invalid), garbage.
 """
 
 from __future__ import annotations
@@ -21,12 +22,12 @@ FAULTS = ("dropout", "tracking_lost", "garbage", "clear")
 
 class NatNetEmulator:
     def __init__(self, state: PhysicalState | None = None, rigid_body_id: int = 1, rate_hz: float = 100.0,
-                 command_port: int = 0) -> None:
+                 command_port: int = 0, host: str = LOOPBACK) -> None:
         self.state = state or StillRobot()
         self.rigid_body_id = rigid_body_id
         self.rate_hz = rate_hz
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((LOOPBACK, command_port))
+        self.sock.bind((host, command_port))
         self.sock.settimeout(0.005)
         self.clients: set[tuple[str, int]] = set()
         self.frame_number = 0
@@ -76,13 +77,12 @@ class NatNetEmulator:
         while not self._stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(2048)
-                if addr[0] == LOOPBACK:
-                    message_id, _ = natnet.split_message(data)
-                    if message_id == natnet.NAT_CONNECT:
-                        self.clients.add(addr)
-                        self.sock.sendto(natnet.server_info(), addr)
-                    elif message_id == natnet.NAT_KEEPALIVE:
-                        self.clients.add(addr)
+                message_id, _ = natnet.split_message(data)  # only hosts that reach `host` can send
+                if message_id == natnet.NAT_CONNECT:
+                    self.clients.add(addr)
+                    self.sock.sendto(natnet.server_info(), addr)
+                elif message_id == natnet.NAT_KEEPALIVE:
+                    self.clients.add(addr)
             except (socket.timeout, natnet.NatNetError):
                 pass
             except OSError:
