@@ -21,6 +21,16 @@ def check_slug(value: str, what: str = "id") -> str:
     return value
 
 
+def check_plain_key(value: str, what: str = "key") -> str:
+    """A key expression that names exactly one key: '/'-separated slugs, so no wildcard ('*', '**',
+    '$*'), no empty chunk, no '@' chunk and none of zenoh's reserved characters ('?', '#', '$')."""
+    chunks = value.split("/") if isinstance(value, str) else [None]
+    if not all(isinstance(c, str) and _SLUG.fullmatch(c) for c in chunks):
+        raise ValueError(f"{what} {value!r} is not one plain key ('/'-separated slugs: lowercase letters, "
+                         "digits, '-' or '_'; no wildcard '*', '**' or '$*')")
+    return value
+
+
 def agent(agent_id: str) -> str:
     """Liveliness token of a running agent."""
     return f"{PREFIX}/agents/{check_slug(agent_id, 'agent id')}"

@@ -188,9 +188,10 @@ def with_endpoints(cfg: AgentConfig, endpoints: dict[str, str]) -> AgentConfig:
     d = cfg.devices
     if endpoints["mocap"].startswith("tcp/"):
         mocap = replace(d.mocap, source="qualisys", server=endpoints["mocap"],
-                        body_name=endpoints.get("qtm_body", "dyret"), body_index=0)
-    else:
-        mocap = replace(d.mocap, source="natnet", server=endpoints["mocap"], body_name="", body_index=0)
+                        body_name=endpoints.get("qtm_body", "dyret"), body_index=0, local_address="")
+    else:  # the emulator is on loopback: the lab's local_address would not reach it
+        mocap = replace(d.mocap, source="natnet", server=endpoints["mocap"], body_name="", body_index=0,
+                        local_address="")
     devices = DeviceConfig(
         servos=replace(d.servos, port=endpoints["servos"]),
         actuators=replace(d.actuators, port=endpoints["actuators"]),

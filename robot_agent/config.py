@@ -5,14 +5,20 @@
     [ahrs]        port = "/dev/dyretImu", baudrate = 115200, rate_hz = 100
     [mocap]       source = "natnet" | "qualisys" | "zenoh" | "none",
                   server = "udp/HOST:PORT" (natnet) | "tcp/HOST:PORT" (qualisys: QTM's RT port, 22223),
-                  rigid_body_id = 1 (natnet), body_name = "" | body_index = 0 (qualisys), zenoh_key = "..."
+                  rigid_body_id = 1 and local_address = "" (natnet: this machine's address on Motive's
+                  network; "" = the wildcard), body_name = "" | body_index = 0 (qualisys),
+                  zenoh_key = "one/plain/key" (zenoh: no wildcards)
 Other top-level tables (agent, safety, gait, ...) belong to the robot agent and are left alone here.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import tomllib
 from dataclasses import dataclass, field, fields
+
+from common.keys import check_plain_key
+from robot_agent.drivers.mocap import bind_address, parse_natnet_endpoint, parse_qtm_endpoint
 
 
 class ConfigError(ValueError):
@@ -45,9 +51,10 @@ class MocapConfig:
     source: str = "natnet"
     server: str = "udp/127.0.0.1:1510"
     rigid_body_id: int = 1  # natnet
+    local_address: str = ""  # natnet: the local IP to bind ("" = the wildcard; never loopback for a remote server)
     body_name: str = ""  # qualisys: the 6DOF body's name in QTM ("" = by body_index)
     body_index: int = 0  # qualisys: 0-based, in the order of QTM's 6DOF bodies
-    zenoh_key: str = ""
+    zenoh_key: str = ""  # zenoh: one plain key, no wildcards
 
 
 @dataclass
@@ -113,13 +120,39 @@ def _check_mocap(m: MocapConfig) -> None:
         raise ConfigError(f"mocap.{key} is for source = 'qualisys'; "
                           + ("NatNet selects the body with mocap.rigid_body_id" if m.source == "natnet"
                              else f"remove it for source = {m.source!r}"))
+    if m.source != "natnet" and m.local_address:
+        raise ConfigError(f"mocap.local_address is for source = 'natnet'; remove it for source = {m.source!r}")
+    if m.source == "zenoh" or m.zenoh_key:
+        try:
+            check_plain_key(m.zenoh_key, "mocap.zenoh_key")
+        except ValueError as e:
+            raise ConfigError(f"{e}: give the one key the pose bridge publishes on, e.g. zenoh_key = "
+                              '"lab/vrpn/dyret/pose" (a wildcard would take poses from any publisher)') from None
+    if m.source == "natnet":
+        _check_natnet(m)
     if m.source == "qualisys":
         if m.body_name and m.body_index:
             raise ConfigError("mocap.body_name and mocap.body_index both set: give the body by one of them")
-        from robot_agent.drivers.mocap import parse_qtm_endpoint
-
         try:
             parse_qtm_endpoint(m.server)
         except ValueError as e:
             raise ConfigError(f"mocap.server {m.server!r} is not a QTM address: for source = 'qualisys' set "
                               'server = "tcp/HOST:22223" (the QTM computer, its RT port)') from e
+
+
+def _check_natnet(m: MocapConfig) -> None:
+    try:
+        host, _ = parse_natnet_endpoint(m.server)
+    except ValueError as e:
+        raise ConfigError(f"mocap.server {m.server!r} is not a NatNet address: for source = 'natnet' set "
+                          'server = "udp/HOST:1510" (the Motive computer, its command port)') from e
+    if not m.local_address:
+        return
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:  # a host name, resolved at start: check the local address on its own here
+        host = "::" if ":" in m.local_address else "0.0.0.0"
+    try:
+        bind_address(host, m.local_address)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None

@@ -523,6 +523,7 @@ class ControlLoop:
             counters={"ticks": self.timing.ticks, "tick_overruns": self.timing.overruns,
                       "failed_reads": self.counters["failed_reads"], "servo_rx_timeouts": c.rx_timeouts,
                       "servo_retries": c.retries, "actuator_errors": self.counters["actuator_errors"],
-                      "ahrs_errors": self.counters["ahrs_errors"]}))
+                      "ahrs_errors": self.counters["ahrs_errors"],
+                      **{f"mocap_{k}": v for k, v in self.dev.mocap.counters().items()}}))
 
     state_hint: Callable = staticmethod(lambda sev: sev[0] if sev else "idle")

@@ -75,6 +75,9 @@ class NoPose(_Recording):
     def age_s(self, now=None) -> float:
         return float("inf")
 
+    def counters(self) -> dict[str, int]:
+        return {}
+
 
 @dataclass
 class Devices:
@@ -111,7 +114,7 @@ def open_devices(cfg: AgentConfig, session=None) -> Devices:
         ahrs.open()
         opened.append(ahrs)
         if d.mocap.source == "natnet":
-            mocap = RecordingNatNet.from_endpoint(d.mocap.server, d.mocap.rigid_body_id)
+            mocap = RecordingNatNet.from_endpoint(d.mocap.server, d.mocap.rigid_body_id, d.mocap.local_address)
         elif d.mocap.source == "qualisys":
             mocap = RecordingQualisys.from_endpoint(d.mocap.server, d.mocap.body_name, d.mocap.body_index)
         elif d.mocap.source == "zenoh":

@@ -77,10 +77,13 @@ def probe_mocap(cfg) -> dict:
                 "error": f"probe reads natnet and qualisys servers, not {cfg.source} (check that one with `dyret view`)"}
     from .drivers.mocap import NatNetSource, QualisysError, QualisysSource
 
-    if cfg.source == "natnet":
-        src = NatNetSource.from_endpoint(cfg.server, cfg.rigid_body_id)
-    else:
-        src = QualisysSource.from_endpoint(cfg.server, cfg.body_name, cfg.body_index)
+    try:
+        if cfg.source == "natnet":
+            src = NatNetSource.from_endpoint(cfg.server, cfg.rigid_body_id, cfg.local_address)
+        else:
+            src = QualisysSource.from_endpoint(cfg.server, cfg.body_name, cfg.body_index)
+    except ValueError as e:  # an address that cannot be resolved or reached
+        return {"ok": False, "source": cfg.source, "server": cfg.server, "error": str(e)}
     try:
         src.start()
     except QualisysError as e:  # QTM answered but has no such body
@@ -94,9 +97,12 @@ def probe_mocap(cfg) -> dict:
         out = {"ok": pose is not None, "source": cfg.source, "server": cfg.server,
                "rate_hz": round(rate, 1), "position_m": list(pose.position_m) if pose else None}
         if cfg.source == "natnet":
-            out["server_name"] = src.server_name
+            out.update(server_name=src.server_name, local_endpoint="%s:%d" % src.local_endpoint,
+                       send_errors=src.send_errors, foreign_frames=src.foreign_frames)
         if pose is None:
             out["error"] = "no pose within 1 s: is the server streaming, and is the body tracked?"
+            if src.last_error:
+                out["error"] += f" ({src.last_error})"
         return out
     finally:
         src.stop()

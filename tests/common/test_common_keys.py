@@ -93,3 +93,11 @@ def test_key_slugs_and_message_slugs_agree():
             key_ok = False
         msg_ok = bool(pattern.match(value)) and len(value) <= 63
         assert key_ok == msg_ok, value
+
+
+def test_a_plain_key_names_one_key():
+    assert K.check_plain_key("lab/vrpn/dyret-1/pose") == "lab/vrpn/dyret-1/pose"
+    for bad in ("*", "**", "$*", "dyret/v1/**", "lab/*/pose", "lab/po$*", "lab//pose", "/lab", "lab/", "",
+                "Lab", "lab/@x", "lab/x?y", "lab/#", None):
+        with pytest.raises(ValueError, match=re.escape(f"mocap.zenoh_key {bad!r} is not one plain key")):
+            K.check_plain_key(bad, "mocap.zenoh_key")
