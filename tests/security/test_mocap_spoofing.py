@@ -31,7 +31,8 @@ def test_frames_from_another_address_never_become_poses():
     spoofer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     spoofer.bind(("127.0.0.3", 0))
     try:
-        wait_until(lambda: src.server_name == "Motive" and src.latest() is not None, 5.0, what="the real server's poses")
+        wait_until(lambda: src.server_name == "Motive" and src.latest() is not None, 5.0,
+                   what="the real server's poses")
         host, port = src.local_endpoint
         target = ("127.0.0.1" if host == "0.0.0.0" else host, port)
         spoofer.sendto(natnet.server_info("Evil"), target)
