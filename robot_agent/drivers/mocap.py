@@ -138,7 +138,7 @@ class NatNetSource(_Latest):
         self.natnet_version: tuple[int, ...] | None = None
         self.send_errors = self.foreign_frames = 0
         self.last_error: str | None = None
-        self._server_ip = ipaddress.ip_address(self.server[0])
+        self._server_ip = ipaddress.ip_address(self.server[0].split("%", 1)[0])  # without an IPv6 scope
         self._foreign_seen: set[str] = set()
         local = bind_address(self.server[0], local_address)
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
