@@ -27,7 +27,7 @@ def _rss_mb(pid: int) -> float:
 def _core(emu, rate_hz: float):
     from robot_agent.agent_config import config_from_dict, with_endpoints
     from robot_agent.core import RobotCore
-    from robot_agent.devices import open_devices
+    from robot_agent.devices.assembly import open_devices
 
     cfg = with_endpoints(config_from_dict({"control": {"rate_hz": rate_hz}, "servos": {"latency_timer_ms": 50.0}}),
                          emu.paths)

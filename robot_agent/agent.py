@@ -14,7 +14,7 @@ from common.evaluator_edge import EvaluatorEdge
 
 from .agent_config import AgentConfig, with_endpoints
 from .core import RobotCore
-from .devices import open_devices
+from .devices.assembly import open_devices
 
 log = logging.getLogger(__name__)
 

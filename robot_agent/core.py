@@ -19,7 +19,7 @@ from common.parameters import PARAMETER_SPACE_ID, ParameterError, describe
 
 from .agent_config import AgentConfig
 from .control_loop import ControlLoop
-from .devices import Devices, close_devices
+from .devices.assembly import Devices, close_devices
 from .evaluation import Evaluation, PlanError, gait_cycle_check, walk_plan
 from .motion import LiveGait
 from .safety import Supervisor

@@ -173,7 +173,7 @@ def test_source_poses_arrive_with_the_state_values(source, emu):
 
 def src_poses(src):
     """The frames a source saw, through a recording subclass's buffer if any, else the latest."""
-    from robot_agent.devices import RecordingQualisys
+    from robot_agent.devices.assembly import RecordingQualisys
 
     if isinstance(src, RecordingQualisys):
         return src.drain()
@@ -389,7 +389,7 @@ def qualisys_config(testbed, endpoint: str, **mocap):
 def start_qualisys_core(testbed, cfg):
     """_agent_helpers.start_core without its with_endpoints (which points mocap at NatNet)."""
     from robot_agent.core import RobotCore
-    from robot_agent.devices import open_devices
+    from robot_agent.devices.assembly import open_devices
 
     clear_faults(testbed)
     core = RobotCore(cfg, open_devices(cfg)).start()
@@ -400,7 +400,7 @@ def start_qualisys_core(testbed, cfg):
 
 
 def test_agent_runs_on_qualisys_and_a_hidden_body_makes_the_walk_invalid(testbed):
-    from robot_agent.devices import RecordingQualisys, open_devices
+    from robot_agent.devices.assembly import RecordingQualisys, open_devices
 
     emu = QtmEmulator(StillRobot(), ("dyret",), robot="dyret").start()
     try:
