@@ -71,3 +71,16 @@ class Procs:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(5)
+
+
+def run_dyret(*args: str, cwd: Path | None = None, timeout_s: float = 120, stdout=subprocess.PIPE,
+              unbuffered: bool = True) -> subprocess.CompletedProcess:
+    """Run `dyret ARGS` (this interpreter, this source tree) to its end; stderr (and stdout, unless
+    given) captured as text."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_COLOR": "1"}
+    env.pop("PYTHONUNBUFFERED", None)
+    if unbuffered:
+        env["PYTHONUNBUFFERED"] = "1"
+    return subprocess.run([sys.executable, "-m", "common.cli", *args], cwd=cwd or ROOT, stdout=stdout,
+                          stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, env=env, text=True,
+                          timeout=timeout_s)
