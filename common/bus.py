@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import socket
 import time
 from dataclasses import dataclass, field
@@ -15,6 +16,11 @@ from dataclasses import dataclass, field
 import zenoh
 
 from . import messages
+from .errors import UserError
+
+# where in zenoh's Rust sources an error was raised (" at /root/.cargo/.../orchestrator.rs:447."):
+# no help to whoever reads the message
+_RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?")
 
 
 @dataclass
@@ -67,9 +73,10 @@ def open_session(options: BusOptions) -> zenoh.Session:
     try:
         return zenoh.open(options.config())
     except zenoh.ZError as e:
-        raise RuntimeError(
-            f"cannot open a zenoh session ({e}); check the --connect/--listen endpoints, that a "
-            f"router is running if you connect as a client, and the --zenoh-config file"
+        raise SessionError(
+            f"cannot open a zenoh session ({_RUST_LOCATION.sub('', str(e)).strip()}); check the "
+            f"--connect/--listen endpoints, that a router is running if you connect as a client, and the "
+            f"--zenoh-config file"
         ) from None
 
 
@@ -126,7 +133,7 @@ def request(session: zenoh.Session, key: str, message: messages.Message | None,
     """Send a query and decode the first reply as reply_type.
 
     Raises RemoteError with the agent's error text for an error reply, TimeoutError if nobody
-    answers. A query that reached no queryable at all is sent again until the timeout: a session
+    answers (NotAnsweredError if a queryable received the query but did not answer in time). A query that reached no queryable at all is sent again until the timeout: a session
     that has just opened (or a link that has just come back) may not know the routes yet, and a
     query nobody received cannot have had any effect.
     """
@@ -147,11 +154,20 @@ def request(session: zenoh.Session, key: str, message: messages.Message | None,
                 if text == "Timeout" and not str(r.err.encoding).startswith(messages.ENCODING_JSON):
                     # zenoh's own error reply (zenoh/string or zenoh/bytes) when a queryable did not
                     # answer within the timeout; agents' errors are JSON ErrorReply messages
-                    raise TimeoutError(f"no reply on {key} within {timeout_s:.1f} s (it is there but did not answer)") from None
+                    raise NotAnsweredError(
+                        f"no reply on {key} within {timeout_s:.1f} s (it is there but did not answer)") from None
                 raise RemoteError(text, "unknown") from None
         if deadline - time.monotonic() <= 0.1:
             raise TimeoutError(f"no reply on {key} within {timeout_s:.1f} s (is the agent running and reachable?)")
         time.sleep(0.1)
+
+
+class SessionError(UserError, RuntimeError):
+    """No zenoh session could be opened (the message says what to check)."""
+
+
+class NotAnsweredError(TimeoutError):
+    """A queryable received the query but did not answer within the timeout."""
 
 
 class RemoteError(RuntimeError):

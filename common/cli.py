@@ -9,7 +9,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import select
 import sys
+
+from .errors import UserError
+from .lifetime import die_with_parent
 
 # name -> (module, one-line help, extra that provides it)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
@@ -90,7 +95,32 @@ def subcommand_parser(name: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    """`dyret ARGV`, inside the command's one error boundary: a UserError is one line on stderr and
+    its exit code; output into a pipe whose reader has gone (`dyret schema | head -1`) ends quietly
+    with 141, as a program killed by SIGPIPE would (the recipe of the Python docs' "Note on SIGPIPE")."""
+    try:
+        try:
+            return _dispatch(list(sys.argv[1:] if argv is None else argv))
+        finally:
+            sys.stdout.flush()  # here, not at exit, where a broken pipe could only be reported
+    except BrokenPipeError:
+        if not _stdout_reader_gone():
+            raise  # a socket or a device, not our output: a real error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the exit flush goes nowhere
+        return 141
+
+
+def _stdout_reader_gone() -> bool:
+    """True if stdout is a pipe whose read end is closed (poll reports POLLERR on it)."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll (Windows) or no real stdout: assume it was stdout
+        return True
+
+
+def _dispatch(argv: list[str]) -> int:
     if not argv or argv[0] not in SUBCOMMANDS:
         parser = _top_parser()
         if argv and not argv[0].startswith("-"):
@@ -100,13 +130,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     module, parser = subcommand_parser(argv[0])
     args = parser.parse_args(argv[1:])
-    from .lifetime import die_with_parent
-
     die_with_parent()
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except UserError as e:
+        print(f"dyret {argv[0]}: {e}", file=sys.stderr)
+        return e.exit_code
     except ModuleNotFoundError as e:  # an optional dependency of this subcommand is missing
         extra = SUBCOMMANDS[argv[0]][2]
         hint = f"pip install 'dyret[{extra}]'" if extra else "reinstall dyret"

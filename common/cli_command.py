@@ -147,13 +147,13 @@ def _send(session, args, name: str, message, timeout_s: float | None = None, qui
     """Send cmd/<name>; (exit status, reply or None), the answer printed in words."""
     from . import keys
     from . import messages as m
-    from .bus import RemoteError, request
+    from .bus import NotAnsweredError, RemoteError, request
 
     timeout_s = args.timeout if timeout_s is None else timeout_s
     try:
         reply = request(session, keys.command(args.agent, name), message, m.CommandReply, timeout_s)
     except TimeoutError as e:
-        if "did not answer" in str(e):
+        if isinstance(e, NotAnsweredError):
             return _fail(f"agent {args.agent} did not answer {name} within {timeout_s:g} s", 1), None
         return _fail(f"no agent {args.agent} on the bus (no answer within {timeout_s:g} s); see `dyret status` "
                      f"and check --connect", 1), None

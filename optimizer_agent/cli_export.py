@@ -37,6 +37,8 @@ def run(args) -> int:
             return 0
         out = Path(args.out) if args.out else Path(args.run_dir) / "evaluations.csv"
         n = export_run(args.run_dir, out)
+    except BrokenPipeError:
+        raise  # `dyret export RUN --out - | head`: the reader has gone; `dyret` ends quietly
     except (RunStoreError, ExportError, OSError) as e:
         print(f"dyret export: {e}", file=sys.stderr)
         return 1

@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import sys
 
+from common import keys
+from common.errors import UserError
+
 EXAMPLES = """examples:
   dyret operator status --run exp-a-1 --connect tcp/127.0.0.1:7447
   dyret operator pause  --run exp-a-1 --connect tcp/127.0.0.1:7447
@@ -20,6 +23,16 @@ EXAMPLES = """examples:
 """
 
 RUN_ACTIONS = ("pause", "resume", "retry", "discard", "abort", "ready", "status")
+RUN_HINT = "the run id is printed when the run starts; by default it is the name of the run directory, runs/RUN_ID"
+AGENT_HINT = "`dyret status` lists the agents on the bus with their ids"
+
+
+def _checked(value: str, what: str, hint: str) -> str:
+    """value if it is a slug, as keys require; otherwise a UserError (bad input) that says what to use."""
+    try:
+        return keys.check_slug(value, what)
+    except ValueError as e:
+        raise UserError(f"{e}; {hint}", exit_code=2) from None
 
 
 def configure(parser):
@@ -37,20 +50,23 @@ def configure(parser):
 def run(args) -> int:
     import msgspec
 
-    from common import keys
     from common import messages as m
-    from common.bus import RemoteError, open_session, options_from_args, put_estop, request
+    from common.bus import NotAnsweredError, RemoteError, open_session, options_from_args, put_estop, request
 
     if args.action == "estop":
         if not args.agent:
             print("dyret operator estop needs --agent AGENT_ID (see `dyret status`)", file=sys.stderr)
             return 2
-        target = keys.command(args.agent, "estop")
+        target = keys.command(_checked(args.agent, "agent id", AGENT_HINT), "estop")
+        who = f"agent {args.agent}"
+        check = f"the agent id ({AGENT_HINT})"
     else:
         if not args.run:
             print(f"dyret operator {args.action} needs --run RUN_ID", file=sys.stderr)
             return 2
-        target = keys.run_operator(args.run)
+        target = keys.run_operator(_checked(args.run, "run id", RUN_HINT))
+        who = f"run {args.run}"
+        check = f"the run id ({RUN_HINT}), that the run is still going"
     session = open_session(options_from_args(args))
     try:
         if args.action == "estop":
@@ -63,8 +79,14 @@ def run(args) -> int:
                                                                reason=args.reason),
                             m.OperatorReply, args.timeout)
             ok = reply.ok
-    except TimeoutError as e:
-        print(f"no answer: {e}", file=sys.stderr)
+    except NotAnsweredError:
+        print(f"dyret operator: {who} received {args.action} but did not answer within {args.timeout:g} s; "
+              f"try again, or a longer --timeout", file=sys.stderr)
+        return 1
+    except TimeoutError:
+        sent = " (the estop was sent anyway)" if args.action == "estop" else ""
+        print(f"dyret operator: no answer from {who} within {args.timeout:g} s{sent}: check {check} and --connect",
+              file=sys.stderr)
         return 1
     except RemoteError as e:
         print(f"refused: {e}", file=sys.stderr)
