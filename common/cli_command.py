@@ -55,17 +55,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def load_parameters(spec: str) -> dict[str, float]:
     """The 18 parameters from 'mid' or a JSON file; BadInput naming the file or the parameter."""
+    from .messages import MAX_MESSAGE_BYTES
     from .parameters import ParameterError, mid_parameters, validate_parameters
 
     if spec == "mid":
         return mid_parameters()
+    what = ("a parameters file is a JSON object of the 18 named parameters (see `dyret schema --message "
+            "GaitCommand`), or a stored evaluation record with a \"parameters\" object")
     try:
-        with open(spec) as f:
-            data = json.load(f)
+        with open(spec, "rb") as f:
+            raw = f.read(MAX_MESSAGE_BYTES + 1)
     except OSError as e:
         raise BadInput(f"cannot read parameters from {spec}: {e.strerror or e}") from None
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise BadInput(f"cannot read parameters from {spec}: larger than {MAX_MESSAGE_BYTES} bytes; {what}")
+    try:
+        data = json.loads(raw)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise BadInput(f"cannot read parameters from {spec}: not valid JSON ({e})") from None
+    except RecursionError:  # json stops at the interpreter's recursion limit: bounded work
+        raise BadInput(f"cannot read parameters from {spec}: JSON nested too deeply; {what}") from None
     if isinstance(data, dict) and isinstance(data.get("parameters"), dict):
         data = data["parameters"]  # a stored evaluation record
     try:
