@@ -42,9 +42,11 @@ def synchronous_for(kind: str) -> str:
 
 
 def open_store(args):
-    """The run store for these arguments: resumed, or created (never overwriting a run)."""
+    """The run store for these arguments: resumed, or created (never overwriting a run, nor writing
+    into a directory of other files: out_dir.OutDirError)."""
     from .algorithm_config import AlgorithmConfig
-    from .store import RunExistsError, RunStore, RunStoreError, new_run_id
+    from .out_dir import make_out_dir
+    from .store import DB_NAME, RunExistsError, RunStore, RunStoreError, new_run_id
 
     if args.resume:
         try:
@@ -56,7 +58,7 @@ def open_store(args):
             raise SystemExit(f"cannot resume: {e}")
         return store
     run_id = args.run_id or new_run_id()
-    run_dir = Path(args.out or os.path.join("runs", run_id))
+    run_dir = make_out_dir(args.out or os.path.join("runs", run_id), DB_NAME, "run")
     try:
         algorithm = AlgorithmConfig(population=args.population, generations=args.generations,
                                     sigma=args.sigma, seed=args.seed, algorithm=args.algorithm)

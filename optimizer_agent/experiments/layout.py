@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 from typing import Mapping
 
+from ..out_dir import make_out_dir
+
 EXPERIMENT_FILE = "experiment.json"
 AGENT_KINDS = ("sim", "robot")  # who evaluates an experiment's individuals
 ADDED_LATER = {"kind": "sim"}  # options that experiment files written before them lack, as they were
@@ -45,12 +47,13 @@ def experiment_kind(path) -> str | None:
 
 def open_experiment(out, kind: str, options: Mapping, added_later: Mapping | None = None) -> dict:
     """The experiment in `out`: created with these options, or the existing one if its options are
-    the same (resuming); raises ExperimentError if `out` holds another experiment or other options.
+    the same (resuming); raises ExperimentError if `out` holds another experiment or other options,
+    out_dir.OutDirError if it is a file or a directory of other files.
     `added_later`: options newer than some experiment files, with the value those implicitly had."""
     out = Path(out)
     meta = read_experiment(out)
     if meta is None:
-        out.mkdir(parents=True, exist_ok=True)
+        make_out_dir(out, EXPERIMENT_FILE, "experiment")
         meta = {"experiment": kind, "id": secrets.token_hex(3), "created_at": time.time(), "options": dict(options)}
         tmp = out / f".{EXPERIMENT_FILE}.{os.getpid()}"
         tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
