@@ -55,17 +55,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def load_parameters(spec: str) -> dict[str, float]:
     """The 18 parameters from 'mid' or a JSON file; BadInput naming the file or the parameter."""
+    from common.messages import MAX_MESSAGE_BYTES
     from common.parameters import ParameterError, mid_parameters, validate_parameters
 
     if spec == "mid":
         return mid_parameters()
+    what = ("a parameters file is a JSON object of the 18 named parameters (see `dyret schema --message "
+            "GaitCommand`), or a stored evaluation record with a \"parameters\" object")
     try:
-        with open(spec) as f:
-            data = json.load(f)
+        with open(spec, "rb") as f:
+            raw = f.read(MAX_MESSAGE_BYTES + 1)
     except OSError as e:
         raise BadInput(f"cannot read parameters from {spec}: {e.strerror or e}") from None
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise BadInput(f"cannot read parameters from {spec}: larger than {MAX_MESSAGE_BYTES} bytes; {what}")
+    try:
+        data = json.loads(raw)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise BadInput(f"cannot read parameters from {spec}: not valid JSON ({e})") from None
+    except RecursionError:  # json stops at the interpreter's recursion limit: bounded work
+        raise BadInput(f"cannot read parameters from {spec}: JSON nested too deeply; {what}") from None
     if isinstance(data, dict) and isinstance(data.get("parameters"), dict):
         data = data["parameters"]  # a stored evaluation record
     try:
@@ -147,13 +156,13 @@ def _send(session, args, name: str, message, timeout_s: float | None = None, qui
     """Send cmd/<name>; (exit status, reply or None), the answer printed in words."""
     from common import keys
     from common import messages as m
-    from common.bus import RemoteError, request
+    from common.bus import NotAnsweredError, RemoteError, request
 
     timeout_s = args.timeout if timeout_s is None else timeout_s
     try:
         reply = request(session, keys.command(args.agent, name), message, m.CommandReply, timeout_s)
     except TimeoutError as e:
-        if "did not answer" in str(e):
+        if isinstance(e, NotAnsweredError):
             return _fail(f"agent {args.agent} did not answer {name} within {timeout_s:g} s", 1), None
         return _fail(f"no agent {args.agent} on the bus (no answer within {timeout_s:g} s); see `dyret status` "
                      f"and check --connect", 1), None

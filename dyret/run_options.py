@@ -35,9 +35,11 @@ def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim"
 
 
 def open_store(args):
-    """The run store for these arguments: resumed, or created (never overwriting a run)."""
+    """The run store for these arguments: resumed, or created (never overwriting a run, nor writing
+    into a directory of other files: out_dir.OutDirError)."""
     from optimizer_agent.algorithm_config import AlgorithmConfig
-    from optimizer_agent.store import RunExistsError, RunStore, RunStoreError, new_run_id, synchronous_for
+    from optimizer_agent.out_dir import make_out_dir
+    from optimizer_agent.store import DB_NAME, RunExistsError, RunStore, RunStoreError, new_run_id, synchronous_for
 
     if args.resume:
         try:
@@ -49,7 +51,7 @@ def open_store(args):
             raise SystemExit(f"cannot resume: {e}")
         return store
     run_id = args.run_id or new_run_id()
-    run_dir = Path(args.out or os.path.join("runs", run_id))
+    run_dir = make_out_dir(args.out or os.path.join("runs", run_id), DB_NAME, "run")
     try:
         algorithm = AlgorithmConfig(population=args.population, generations=args.generations,
                                     sigma=args.sigma, seed=args.seed, algorithm=args.algorithm)
