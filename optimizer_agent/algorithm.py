@@ -9,9 +9,10 @@ The method, as the paper and the original Sferes2 setup define it:
 - both objectives (speed m/min, stability) MAXIMISED. pymoo minimises, so F = -objectives.
 
 `Evolution` is the only object the optimizer needs. It is deterministic for a seed, and its whole
-state (pymoo algorithm + its numpy Generator + the asked-but-not-told population) pickles into
-bytes, so a run killed after any generation and restored from `state_bytes()` continues exactly
-like the uninterrupted run (same final population, bit for bit). `tell` accepts the evaluations in
+state (survivors, pymoo's numpy Generator, NSGA-III's normalisation, the asked-but-not-told
+population) is plain data (evolution_state.py, never a pickle), so a run killed after any
+generation and restored from `state_bytes()` continues exactly like the uninterrupted run (same
+final population, bit for bit). `tell` accepts the evaluations in
 any order (the dispatcher reorders them by leg length) and hands them to pymoo in the order they
 were asked, so the evaluation order never changes the evolution.
 
@@ -20,14 +21,16 @@ No Zenoh, no SQLite here: the run store (store.py) persists the bytes.
 
 from __future__ import annotations
 
-import pickle
+import time
 from typing import Sequence
 
 import numpy as np
 from pymoo.algorithms.base.genetic import GeneticAlgorithm
 from pymoo.algorithms.moo.nsga2 import NSGA2, RankAndCrowding, binary_tournament
 from pymoo.algorithms.moo.nsga3 import NSGA3, comp_by_cv_then_random
+from pymoo.core.individual import Individual
 from pymoo.core.mutation import Mutation
+from pymoo.core.population import Population
 from pymoo.core.problem import Problem
 from pymoo.core.crossover import Crossover
 from pymoo.operators.sampling.rnd import FloatRandomSampling
@@ -36,8 +39,11 @@ from pymoo.termination.max_gen import MaximumGenerationTermination
 from pymoo.util.ref_dirs import get_reference_directions
 
 from .algorithm_config import ALGORITHMS, AlgorithmConfig  # noqa: F401 - part of this module's API
+from .evolution_state import (STATE_FORMAT, EvolutionState, IndividualState, NormalizationState, StateError,
+                              decode_state, encode_state, rng_from_state, rng_to_state)
 
-STATE_FORMAT = "dyret.evolution/v1"
+# What survival writes on an individual, kept in the state (see evolution_state.py).
+SURVIVAL_DATA = ("rank", "crowding", "niche", "dist_to_niche")
 
 
 class EvolutionError(RuntimeError):
@@ -100,8 +106,8 @@ class RandomSearch(GeneticAlgorithm):
 
 
 def cv_then_random(pop, P, random_state=None, **kwargs):
-    """NSGA-III's tournament (pymoo's comp_by_cv_then_random), as a plain module-level function:
-    pymoo's decorated one cannot be pickled, and the state must pickle."""
+    """NSGA-III's tournament (pymoo's comp_by_cv_then_random), always with our Generator: pymoo's
+    decorated one would draw from a fresh unseeded one if random_state were ever missing."""
     return comp_by_cv_then_random(pop, P, random_state=random_state, **kwargs)
 
 
@@ -231,31 +237,80 @@ class Evolution:
 
     # -- durability --
     def state_bytes(self) -> bytes:
-        """Pickle of the whole state: config, generation, pymoo algorithm with its Generator, and
-        the asked population (if any)."""
-        return pickle.dumps(
-            {
-                "format": STATE_FORMAT,
-                "config": self.config.to_dict(),
-                "generation": self.generation,
-                "algorithm": self._algorithm,
-                "asked": self._asked,
-            },
-            protocol=pickle.HIGHEST_PROTOCOL,
-        )
+        """The whole state as plain data (evolution_state.EvolutionState in MessagePack)."""
+        a = self._algorithm
+        norm = None
+        if self.config.algorithm == "nsga3":
+            n = a.survival.norm
+            norm = NormalizationState(
+                _floats(n.ideal_point), _floats(n.worst_point),
+                None if n.nadir_point is None else _floats(n.nadir_point),
+                None if n.extreme_points is None else [_floats(p) for p in n.extreme_points])
+        return encode_state(EvolutionState(
+            format=STATE_FORMAT, config=self.config.to_dict(), generation=self.generation,
+            started_at=a.start_time, rng=rng_to_state(a.random_state.bit_generator.state),
+            pop=_to_individuals(a.pop), opt=None if a.opt is None else _to_individuals(a.opt),
+            asked=None if self._asked is None else _to_individuals(self._asked), normalization=norm))
 
     @classmethod
     def from_state(cls, data: bytes) -> "Evolution":
-        """Restore an Evolution from state_bytes() (trusted input: it is our own run store)."""
-        state = pickle.loads(data)
-        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
-            raise EvolutionError(f"not a {STATE_FORMAT} state")
-        self = cls.__new__(cls)
-        self.config = AlgorithmConfig.from_dict(state["config"])
-        self.generation = int(state["generation"])
-        self._algorithm = state["algorithm"]
-        self._asked = state["asked"]
+        """Restore an Evolution from state_bytes(). The bytes are untrusted (a run store may come
+        from anywhere): they are checked in full and never run code; StateError says what is wrong."""
+        state, config = decode_state(bytes(data))
+        self = cls(config)
+        a = self._algorithm
+        g = self.generation = state.generation
+        self._asked = None if state.asked is None else _to_population(state.asked)
+        try:
+            a.random_state.bit_generator.state = rng_from_state(state.rng)
+        except (TypeError, ValueError) as e:
+            raise StateError(f"its generator state is invalid: {e}") from None
+        if g == 0 and self._asked is None:
+            return self  # nothing asked yet: the fresh algorithm, with the stored generator
+        # pymoo's counters follow from the generation: n_iter is 1 while the first generation is
+        # asked and generation + 1 after it; termination progress is n_gen / n_max_gen as of the
+        # last tell (pymoo updates it before incrementing n_iter).
+        a.start_time = time.time() if state.started_at is None else state.started_at
+        a.n_iter = g + 1
+        a.is_initialized = g > 0
+        a.pop = _to_population(state.pop)
+        a.opt = None if state.opt is None else _to_population(state.opt)
+        a.termination.perc = g / self.config.generations
+        if state.normalization is not None:
+            n, s = a.survival.norm, state.normalization
+            n.ideal_point, n.worst_point = np.array(s.ideal_point), np.array(s.worst_point)
+            n.nadir_point = None if s.nadir_point is None else np.array(s.nadir_point)
+            n.extreme_points = None if s.extreme_points is None else np.array(s.extreme_points)
+            a.survival.opt = a.opt  # NSGA-III's optimum is its survival's (same object, as in pymoo)
         return self
+
+
+def _floats(v) -> list[float]:
+    return [float(x) for x in v]
+
+
+def _to_individuals(pop) -> list[IndividualState]:
+    out = []
+    for ind in pop if pop is not None else []:
+        extra = {k: ind.data[k] for k in SURVIVAL_DATA if ind.data.get(k) is not None}
+        out.append(IndividualState(
+            X=_floats(ind.X), F=_floats(ind.F), n_gen=int(ind.data["n_gen"]),
+            **{k: (int(v) if k in ("rank", "niche") else float(v)) for k, v in extra.items()}))
+    return out
+
+
+def _to_population(inds: list[IndividualState]) -> Population:
+    pop = []
+    for s in inds:
+        ind = Individual(X=np.array(s.X, dtype=float), F=np.array(s.F, dtype=float))
+        # pymoo sets n_gen and n_iter together (Algorithm.infill)
+        ind.data.update(n_gen=s.n_gen, n_iter=s.n_gen)
+        for k in SURVIVAL_DATA:
+            v = getattr(s, k)
+            if v is not None:
+                ind.data[k] = np.float64(v) if isinstance(v, float) else v
+        pop.append(ind)
+    return Population(pop) if pop else Population.empty()
 
 
 def run_synthetic(config: AlgorithmConfig, objective) -> Evolution:

@@ -8,6 +8,11 @@ from dataclasses import asdict, dataclass, fields
 from common.parameters import N_PARAMETERS
 
 ALGORITHMS = ("nsga2", "nsga3", "random")
+# Bounds far beyond any run, so that a tampered configuration cannot make the optimiser allocate
+# without end (NSGA-III builds `population` reference directions).
+MAX_POPULATION = 10_000
+MAX_GENERATIONS = 100_000
+MAX_N_VAR = 1_000
 
 
 @dataclass(frozen=True)
@@ -34,10 +39,10 @@ class AlgorithmConfig:
     n_var: int = N_PARAMETERS
 
     def __post_init__(self):
-        if not isinstance(self.population, int) or self.population < 2:
-            raise ValueError(f"population must be an integer >= 2, got {self.population!r}")
-        if not isinstance(self.generations, int) or self.generations < 1:
-            raise ValueError(f"generations must be an integer >= 1, got {self.generations!r}")
+        if not isinstance(self.population, int) or not 2 <= self.population <= MAX_POPULATION:
+            raise ValueError(f"population must be an integer in [2, {MAX_POPULATION}], got {self.population!r}")
+        if not isinstance(self.generations, int) or not 1 <= self.generations <= MAX_GENERATIONS:
+            raise ValueError(f"generations must be an integer in [1, {MAX_GENERATIONS}], got {self.generations!r}")
         if not (0.0 < float(self.sigma) <= 1.0):
             raise ValueError(f"sigma must be in (0, 1] (genome units), got {self.sigma!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
@@ -48,8 +53,8 @@ class AlgorithmConfig:
             raise ValueError(
                 f"tournament must be rank_and_crowding or dominance_and_crowding, got {self.tournament!r}"
             )
-        if not isinstance(self.n_var, int) or self.n_var < 1:
-            raise ValueError(f"n_var must be a positive integer, got {self.n_var!r}")
+        if not isinstance(self.n_var, int) or not 1 <= self.n_var <= MAX_N_VAR:
+            raise ValueError(f"n_var must be an integer in [1, {MAX_N_VAR}], got {self.n_var!r}")
 
     @property
     def evaluations(self) -> int:

@@ -52,6 +52,8 @@ def open_store(args):
             kind = store.config.get("kind", "sim")
             store.close()
             store = RunStore.open(args.resume, synchronous=synchronous_for(kind))
+            if not store.finished:
+                store.check_state()  # a damaged or tampered state stops here, before anything starts
         except RunStoreError as e:
             raise SystemExit(f"cannot resume: {e}")
         return store

@@ -9,7 +9,9 @@ What it holds:
 - `evaluations`: every evaluation attempt (eval_id unique, eval_index = order of planning across
   the run, status pending | ok | fallen | invalid | discarded | retried | aborted, fitness, agent,
   surface, timing, reason, surface parameters JSON, traces as MessagePack);
-- `algorithm_state`: the pickled Evolution (algorithm + RNG) after each generation was told.
+- `algorithm_state`: the Evolution's state as plain data (evolution_state.py: survivors, the RNG's
+  numbers, ...; MessagePack, never a pickle) after each generation was told. A state row is
+  untrusted on reading: a damaged, tampered or old (pickled) one is refused with RunStoreError.
 
 Durability: every write is one explicit transaction (BEGIN IMMEDIATE ... COMMIT) with
 synchronous=FULL by default, so when a method returns, its data survives a SIGKILL of the process
@@ -39,6 +41,9 @@ import numpy as np
 
 from common.fitness import hypervolume_2d, non_dominated
 from common.parameters import N_PARAMETERS, to_parameters
+
+from .algorithm_config import AlgorithmConfig
+from .evolution_state import MAX_STATE_BYTES, PickledStateError, StateError, decode_state
 
 SCHEMA_VERSION = 1
 DB_NAME = "run.sqlite"
@@ -545,10 +550,44 @@ class RunStore:
                       (generation, bytes(state), time.time()))
 
     def latest_state(self) -> tuple[int, bytes] | None:
-        """(generation, state bytes) of the last told generation, or None before the first."""
+        """(generation, state bytes) of the last told generation, or None before the first.
+        A row larger than any state can be is refused without reading it."""
         r = self._conn.execute(
-            "SELECT generation, state FROM algorithm_state ORDER BY generation DESC LIMIT 1").fetchone()
-        return None if r is None else (int(r[0]), bytes(r[1]))
+            "SELECT generation, length(state) FROM algorithm_state ORDER BY generation DESC LIMIT 1").fetchone()
+        if r is None:
+            return None
+        if r[1] > MAX_STATE_BYTES:
+            raise RunStoreError(self._state_problem(int(r[0]), f"it is {r[1]} bytes, more than the "
+                                                    f"{MAX_STATE_BYTES} an algorithm state can be"))
+        blob = self._conn.execute("SELECT state FROM algorithm_state WHERE generation=?", (r[0],)).fetchone()[0]
+        return int(r[0]), bytes(blob)
+
+    def check_state(self) -> None:
+        """Check the last saved algorithm state without loading the algorithm (a resume does this
+        before it starts anything). Raises RunStoreError saying what is wrong and what to do."""
+        latest = self.latest_state()
+        if latest is not None:
+            try:
+                _, config = decode_state(latest[1])
+            except StateError as e:
+                raise RunStoreError(self._state_problem(latest[0], e)) from None
+            self._check_state_config(latest[0], config.to_dict())
+
+    def _check_state_config(self, generation: int, config: dict) -> None:
+        frozen = AlgorithmConfig.from_dict(self.config.get("algorithm", {})).to_dict()
+        if frozen != config:
+            raise RunStoreError(self._state_problem(
+                generation, f"its configuration {config} is not the run's {frozen}"))
+
+    def _state_problem(self, generation: int, problem) -> str:
+        a = self.config.get("algorithm") or {}
+        options = ", ".join(f"{k} {a[k]}" for k in ("population", "generations", "seed", "algorithm") if k in a)
+        todo = ("nothing was loaded or changed. Start the run again with the same options in a new "
+                f"directory ({options}); the evaluations recorded here stay readable (dyret report, dyret export)")
+        if isinstance(problem, PickledStateError):
+            return f"{self.path}: the algorithm state of generation {generation} {problem}, so {todo}"
+        return (f"{self.path}: the algorithm state of generation {generation} is damaged or was tampered with "
+                f"({problem}); {todo}")
 
     def restore_evolution(self):
         """The Evolution to continue this run with (resume, R1).
@@ -556,15 +595,20 @@ class RunStore:
         From the last saved state (or a fresh one from config["algorithm"]); if the next
         generation's asked genomes are stored, they are re-used: the regenerated ones are
         compared bit for bit and, should they ever differ (another pymoo), the stored ones win,
-        because evaluations of them may already be recorded.
+        because evaluations of them may already be recorded. A state that cannot be used raises
+        RunStoreError (and runs no code: it is plain data).
         """
-        from .algorithm import AlgorithmConfig, Evolution
+        from .algorithm import Evolution  # pymoo loads only when the algorithm is needed
 
         latest = self.latest_state()
         if latest is None:
             ev = Evolution(AlgorithmConfig.from_dict(self.config.get("algorithm", {})))
         else:
-            ev = Evolution.from_state(latest[1])
+            try:
+                ev = Evolution.from_state(latest[1])
+            except StateError as e:
+                raise RunStoreError(self._state_problem(latest[0], e)) from None
+            self._check_state_config(latest[0], ev.config.to_dict())
         if not ev.done:
             stored = self.asked(ev.generation)
             if stored:

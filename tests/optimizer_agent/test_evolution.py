@@ -1,9 +1,11 @@
 """Evolution: configuration, the ask/tell protocol, determinism and resume equivalence."""
 
+import msgspec
 import numpy as np
 import pytest
 
 from optimizer_agent.algorithm import ALGORITHMS, AlgorithmConfig, Evolution, EvolutionError, run_synthetic
+from optimizer_agent.evolution_state import PickledStateError, StateError
 
 from .synthetic import objective
 
@@ -18,7 +20,7 @@ def test_defaults_are_the_paper():
     assert AlgorithmConfig.from_dict(c.to_dict()) == c
 
 
-@pytest.mark.parametrize("bad", [dict(population=1), dict(generations=0), dict(sigma=0.0), dict(seed=-1),
+@pytest.mark.parametrize("bad", [dict(population=1), dict(population=10**9), dict(generations=0), dict(sigma=0.0), dict(seed=-1),
                                  dict(algorithm="cmaes"), dict(tournament="coin")])
 def test_bad_settings_are_refused(bad):
     with pytest.raises(ValueError):
@@ -101,23 +103,117 @@ def test_restore_from_bytes_continues_bit_for_bit(kill_after, asked):
     assert _snapshot(restored) == _snapshot(reference)
 
 
+def _plain_data(value) -> bool:
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _plain_data(v) for k, v in value.items())
+    if isinstance(value, list):
+        return all(map(_plain_data, value))
+    return value is None or isinstance(value, (bool, int, float, str))
+
+
 @pytest.mark.parametrize("name", ALGORITHMS)
-def test_every_algorithm_runs_and_resumes(name):
-    cfg = AlgorithmConfig(algorithm=name, seed=3, generations=5)
+@pytest.mark.parametrize("asked", [False, True])
+def test_every_algorithm_resumes_bit_for_bit_after_any_generation(name, asked):
+    """For nsga2, nsga3 and random: the state after every generation (optionally with the next one
+    asked) is plain data, re-encodes to the same bytes once restored, and the restored run ends
+    exactly as the uninterrupted one (population, objectives and the generator's state)."""
+    cfg = AlgorithmConfig(algorithm=name, seed=3, generations=6)
     ref = run_synthetic(cfg, objective)
-    ev = Evolution(cfg)
+    ref_rng = ref._algorithm.random_state.bit_generator.state
+    for kill_after in range(cfg.generations):
+        ev = Evolution(cfg)
+        for _ in range(kill_after):
+            g = ev.ask()
+            ev.tell(g, [objective(x) for x in g])
+        if asked:
+            ev.ask()
+        data = ev.state_bytes()
+        assert _plain_data(msgspec.msgpack.decode(data))
+        restored = Evolution.from_state(data)
+        assert restored.state_bytes() == data
+        while not restored.done:
+            g = restored.ask()
+            restored.tell(g, [objective(x) for x in g])
+        assert _snapshot(restored) == _snapshot(ref), f"{name}: resumed after generation {kill_after}"
+        assert _without_start(restored) == _without_start(ref)  # the whole state, bit for bit
+        assert restored._algorithm.random_state.bit_generator.state == ref_rng
+
+
+def _without_start(ev) -> dict:
+    state = msgspec.msgpack.decode(ev.state_bytes())
+    del state["started_at"]  # pymoo's wall-clock start: reported only
+    return state
+
+
+def _state(**change):
+    """A real state (nsga2, after 2 generations) as a dict, with fields replaced (a__b) or removed (None)."""
+    ev = Evolution(AlgorithmConfig(seed=1, generations=4))
     for _ in range(2):
         g = ev.ask()
         ev.tell(g, [objective(x) for x in g])
-    ev = Evolution.from_state(ev.state_bytes())
-    while not ev.done:
-        g = ev.ask()
-        ev.tell(g, [objective(x) for x in g])
-    assert len(ev.population()) == 8 and _snapshot(ev) == _snapshot(ref)
+    state = msgspec.msgpack.decode(ev.state_bytes())
+    for path, value in change.items():
+        *parents, leaf = path.split("__")
+        d = state
+        for k in parents:
+            d = d[int(k)] if isinstance(d, list) else d[k]
+        if value is None:
+            del d[leaf]
+        else:
+            d[leaf] = value
+    return msgspec.msgpack.encode(state)
 
 
-def test_state_is_refused_if_not_ours():
+class _CreatesFile:
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_a_pickled_state_is_refused_unopened(tmp_path):
+    """Old stores (a pickle) and malicious ones: refused as pickles, and nothing is unpickled."""
     import pickle
 
-    with pytest.raises(EvolutionError):
-        Evolution.from_state(pickle.dumps({"format": "other"}))
+    marker = tmp_path / "ran"
+    for data in (pickle.dumps({"format": "dyret.evolution/v1"}), pickle.dumps(_CreatesFile(marker), protocol=2)):
+        with pytest.raises(PickledStateError, match="never unpickles"):
+            Evolution.from_state(data)
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("data, match", [
+    (b"", "not a dyret.evolution/v2 state"),
+    (b"\x00garbage", "not a dyret.evolution/v2 state"),
+    (msgspec.msgpack.encode([1, 2, 3]), "not a dyret.evolution/v2 state"),
+    (b"\x91" + b"\x00" * (9 * 1024 * 1024), "more than"),
+    (dict(format="dyret.evolution/v1"), "format"),
+    (dict(generation="2"), "generation"),
+    (dict(generation=-1), "generation"),
+    (dict(generation=9), "past the run"),
+    (dict(rng=None), "rng"),
+    (dict(rng__bit_generator="MT19937"), "bit_generator"),
+    (dict(rng__state=[-1, 0]), "64-bit"),
+    (dict(rng__extra=1), "extra"),
+    (dict(config__population=10**9), "population must be"),
+    (dict(config__population=16), "pop has 8 individuals, the run's population is 16"),
+    (dict(config__algorithm="exec"), "algorithm"),
+    (dict(config__n_var="18"), "n_var"),
+    (dict(pop=[]), "pop has 0 individuals"),
+    (dict(pop__0__X=[0.5] * 17), "genome"),
+    (dict(pop__0__X=[float("nan")] * 18), "genome"),
+    (dict(pop__0__X=["0.5"] * 18), "X"),
+    (dict(pop__0__F=[1e308, float("inf")]), "objectives"),
+    (dict(pop__0__F=None), "objectives"),
+    (dict(pop__0__crowding=float("nan")), "crowding"),
+    (dict(pop__0__rank=-1), "rank"),
+    (dict(pop__0__n_gen=99), "born"),
+    (dict(opt=None), "opt"),
+    (dict(asked=[]), "asked has 0"),
+    (dict(normalization={"ideal_point": [0, 0], "worst_point": [0, 0], "nadir_point": None,
+                           "extreme_points": None}), "normalization"),
+])
+def test_a_tampered_state_is_a_clear_error(data, match):
+    with pytest.raises(StateError, match=match):
+        Evolution.from_state(data if isinstance(data, bytes) else _state(**data))

@@ -1,0 +1,133 @@
+"""S7 (issue 12, item 4): a tampered `algorithm_state` row of a real run store is refused on resume
+with a clear error, and no code runs.
+
+A short `dyret evolve` run is made once; each test copies it, rewrites its latest algorithm-state row
+the way an attacker with the file would (and marks the run as running again, so that resume reads
+the state), then runs `dyret evolve --resume` as a process.
+"""
+
+from __future__ import annotations
+
+import pickle
+import shutil
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import msgspec
+import pytest
+
+pytestmark = pytest.mark.security
+
+pytest.importorskip("mujoco")
+pytest.importorskip("pymoo")
+
+SHORT_RUN = ["--population", "2", "--generations", "2", "--seed", "1", "--agents", "1", "--no-rrd", "--no-report"]
+
+
+class _CreatesFile:
+    """Unpickling this calls open(path, "w"): the file appearing proves that loading ran code."""
+
+    def __init__(self, path: Path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+class _RunsShell:
+    def __init__(self, path: Path):
+        self.command = f"touch {path}"
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (self.command,))
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    run = tmp_path_factory.mktemp("s7") / "run"
+    p = subprocess.run([sys.executable, "-m", "common.cli", "evolve", *SHORT_RUN, "--out", str(run),
+                        "--run-id", "s7"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return run
+
+
+def _tampered(finished_run: Path, dst: Path, state: bytes) -> Path:
+    run = dst / "run"
+    shutil.copytree(finished_run, run)
+    with sqlite3.connect(run / "run.sqlite") as c:
+        (g,) = c.execute("SELECT MAX(generation) FROM algorithm_state").fetchone()
+        c.execute("UPDATE algorithm_state SET state=? WHERE generation=?", (state, g))
+        c.execute("UPDATE meta SET value='running' WHERE key='state'")
+    return run
+
+
+def _resume(run: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "common.cli", "evolve", "--resume", str(run), "--agents", "1",
+                           "--agents-timeout", "30"], capture_output=True, text=True, timeout=300, cwd=run.parent)
+
+
+def _evaluations(run: Path) -> list:
+    with sqlite3.connect(run / "run.sqlite") as c:
+        return c.execute("SELECT * FROM evaluations ORDER BY eval_index").fetchall()
+
+
+@pytest.mark.parametrize("payload", [_CreatesFile, _RunsShell], ids=["reduce-to-open", "os-system"])
+def test_s7_a_pickled_state_runs_no_code_on_resume(finished_run, tmp_path, payload):
+    marker = tmp_path / "PWNED"
+    run = _tampered(finished_run, tmp_path, pickle.dumps(payload(marker)))
+    before = _evaluations(run)
+    p = _resume(run)
+    out = p.stdout + p.stderr
+    assert not marker.exists(), "resuming the run executed code from the run store"
+    assert p.returncode != 0, out
+    assert "pickle" in out and "algorithm state" in out, out
+    assert "Traceback" not in out, out
+    assert _evaluations(run) == before  # nothing lost, nothing changed
+
+
+def _latest_state(run: Path) -> dict:
+    """The run's real (plain-data) latest state, decoded as plain MessagePack."""
+    with sqlite3.connect(run / "run.sqlite") as c:
+        (blob,) = c.execute("SELECT state FROM algorithm_state ORDER BY generation DESC LIMIT 1").fetchone()
+    return msgspec.msgpack.decode(blob)
+
+
+def _with(state: dict, **change) -> bytes:
+    """`state` with fields replaced (a__0__b is state["a"][0]["b"]), or removed when the value is None."""
+    for path, value in change.items():
+        *parents, leaf = path.split("__")
+        d = state
+        for k in parents:
+            d = d[int(k)] if isinstance(d, list) else d[k]
+        if value is None:
+            del d[leaf]
+        else:
+            d[leaf] = value
+    return msgspec.msgpack.encode(state)
+
+
+TAMPERED = {
+    "garbage": lambda s: b"\x00\x01 not a state at all",
+    "wrong-format": lambda s: _with(s, format="dyret.evolution/v999"),
+    "wrong-type": lambda s: _with(s, generation="two"),
+    "missing-field": lambda s: _with(s, rng=None),
+    "genome-out-of-range": lambda s: _with(s, pop__0__X=[7.0] * 18),
+    "absurd-population": lambda s: _with(s, pop=s["pop"] * 40_000),
+    "absurd-size": lambda s: b"\x91" + b"\x00" * (80 * 1024 * 1024),
+}
+
+
+@pytest.mark.parametrize("case", sorted(TAMPERED))
+def test_s7_a_tampered_plain_state_is_a_clear_error(finished_run, tmp_path, case):
+    run = _tampered(finished_run, tmp_path, TAMPERED[case](_latest_state(finished_run)))
+    before = _evaluations(run)
+    p = _resume(run)
+    out = p.stdout + p.stderr
+    assert p.returncode != 0, out
+    assert "cannot resume" in out and "algorithm state" in out, out
+    assert "Traceback" not in out, out
+    assert _evaluations(run) == before
