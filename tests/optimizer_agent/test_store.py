@@ -1,5 +1,6 @@
 """The run store: creation rules, evaluation attempts, durability invariants, analysis helpers."""
 
+import pickle
 import sqlite3
 
 import numpy as np
@@ -169,6 +170,38 @@ def test_restore_reuses_the_stored_asked_population(tmp_path):
                     (np.full(18, 0.25).tobytes(),))
     ev = s.restore_evolution()
     assert s.asked_mismatch and (ev.asked()[0] == 0.25).all()
+
+
+def _replace_state(s: RunStore, state: bytes) -> None:
+    s._conn.execute("UPDATE algorithm_state SET state=? WHERE generation=(SELECT MAX(generation) "
+                    "FROM algorithm_state)", (state,))
+
+
+@pytest.mark.parametrize("state, match", [
+    (pickle.dumps({"format": "dyret.evolution/v1"}), "generation 1 is a Python pickle.*no longer loads pickles"),
+    (b"\x00\x01garbage", "generation 1 is damaged or was tampered with"),
+    (b"\x91" + b"\x00" * (8 * 1024 * 1024 + 1), "more than the 8388608"),
+])
+def test_an_unusable_state_row_is_refused_saying_what_to_do(tmp_path, state, match):
+    s = RunStore.create(tmp_path, config_dict(seed=4, generations=4), run_id="a")
+    drive(s, max_generations=2)
+    _replace_state(s, state)
+    for load in (s.check_state, s.restore_evolution):
+        with pytest.raises(RunStoreError, match=match) as e:
+            load()
+        assert "Start the run again" in str(e.value) and "seed 4" in str(e.value)
+    assert s.counts()["ok"] == 16  # nothing lost
+
+
+def test_a_state_of_another_run_is_refused(tmp_path):
+    other = RunStore.create(tmp_path / "other", config_dict(seed=5, generations=4), run_id="o")
+    drive(other, max_generations=2)
+    s = RunStore.create(tmp_path / "run", config_dict(seed=4, generations=4), run_id="a")
+    drive(s, max_generations=2)
+    _replace_state(s, other.latest_state()[1])
+    for load in (s.check_state, s.restore_evolution):
+        with pytest.raises(RunStoreError, match="is not the run's"):
+            load()
 
 
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402

@@ -9,6 +9,7 @@ the state), then runs `dyret evolve --resume` as a process.
 from __future__ import annotations
 
 import pickle
+import re
 import shutil
 import sqlite3
 import subprocess
@@ -131,3 +132,19 @@ def test_s7_a_tampered_plain_state_is_a_clear_error(finished_run, tmp_path, case
     assert "cannot resume" in out and "algorithm state" in out, out
     assert "Traceback" not in out, out
     assert _evaluations(run) == before
+
+
+PRODUCT = ("common", "optimizer_agent", "robot_agent", "sim_agent", "viewer_agent")
+CODE_LOADING = re.compile(
+    r"^\s*(import|from)\s+(pickle|cPickle|_pickle|marshal|shelve|dill|cloudpickle|joblib)\b"
+    r"|allow_pickle\s*=\s*True|torch\.load\(|yaml\.(unsafe_)?load\(|\bnp\.load\(|numpy\.load\(",
+    re.MULTILINE)
+
+
+def test_s7_no_code_loading_format_in_the_product():
+    """Nothing a file from another machine can reach is read with a format that can load code."""
+    root = Path(__file__).resolve().parents[2]
+    found = [f"{path.relative_to(root)}: {m.group(0).strip()}"
+             for package in PRODUCT for path in sorted((root / package).rglob("*.py"))
+             for m in CODE_LOADING.finditer(path.read_text())]
+    assert not found, found
