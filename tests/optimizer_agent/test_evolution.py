@@ -1,5 +1,7 @@
 """Evolution: configuration, the ask/tell protocol, determinism and resume equivalence."""
 
+import pickle
+
 import msgspec
 import numpy as np
 import pytest
@@ -174,11 +176,10 @@ class _CreatesFile:
 
 def test_a_pickled_state_is_refused_unopened(tmp_path):
     """Old stores (a pickle) and malicious ones: refused as pickles, and nothing is unpickled."""
-    import pickle
 
     marker = tmp_path / "ran"
     for data in (pickle.dumps({"format": "dyret.evolution/v1"}), pickle.dumps(_CreatesFile(marker), protocol=2)):
-        with pytest.raises(PickledStateError, match="never unpickles"):
+        with pytest.raises(PickledStateError, match="no longer loads pickles"):
             Evolution.from_state(data)
     assert not marker.exists()
 

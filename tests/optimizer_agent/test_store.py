@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from common.fitness import hypervolume_2d
+from optimizer_agent.algorithm_config import ALGORITHMS, AlgorithmConfig
 from optimizer_agent.store import RunExistsError, RunFinishedError, RunStore, RunStoreError
 
 from .synthetic import config_dict, drive, objective
@@ -170,6 +171,22 @@ def test_restore_reuses_the_stored_asked_population(tmp_path):
                     (np.full(18, 0.25).tobytes(),))
     ev = s.restore_evolution()
     assert s.asked_mismatch and (ev.asked()[0] == 0.25).all()
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_every_algorithm_resumes_from_the_store_bit_for_bit(tmp_path, algorithm):
+    """Stopped after each generation and resumed from run.sqlite (a new RunStore, the state as
+    stored) == uninterrupted, for nsga2, nsga3 and random."""
+    config = {"algorithm": AlgorithmConfig(seed=6, generations=4, algorithm=algorithm).to_dict(), "surface": "A"}
+    ref = drive(RunStore.create(tmp_path / "ref", config, run_id="ref"))
+    run = tmp_path / "stopped"
+    s = RunStore.create(run, config, run_id="stopped")
+    while not s.finished:
+        drive(s, max_generations=1)
+        s.close()
+        s = RunStore.open(run)
+    ev = s.restore_evolution()
+    assert [(g.tobytes(), f) for g, f in ev.population()] == [(g.tobytes(), f) for g, f in ref.population()]
 
 
 def _replace_state(s: RunStore, state: bytes) -> None:
