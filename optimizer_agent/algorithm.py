@@ -105,12 +105,6 @@ class RandomSearch(GeneticAlgorithm):
         )
 
 
-def cv_then_random(pop, P, random_state=None, **kwargs):
-    """NSGA-III's tournament (pymoo's comp_by_cv_then_random), always with our Generator: pymoo's
-    decorated one would draw from a fresh unseeded one if random_state were ever missing."""
-    return comp_by_cv_then_random(pop, P, random_state=random_state, **kwargs)
-
-
 def build_algorithm(config: AlgorithmConfig):
     """The configured pymoo algorithm, set up for the genome problem and seeded."""
     # Objectives come from the robot or the simulation through tell; pymoo never evaluates.
@@ -135,7 +129,7 @@ def build_algorithm(config: AlgorithmConfig):
         )
     elif config.algorithm == "nsga3":
         ref_dirs = get_reference_directions("das-dennis", 2, n_partitions=config.population - 1)
-        algorithm = NSGA3(ref_dirs=ref_dirs, selection=TournamentSelection(func_comp=cv_then_random), **common)
+        algorithm = NSGA3(ref_dirs=ref_dirs, selection=TournamentSelection(func_comp=comp_by_cv_then_random), **common)
     else:  # random
         algorithm = RandomSearch(sampling=FloatRandomSampling(), survival=RankAndCrowding(), **common)
     algorithm.setup(
@@ -158,7 +152,8 @@ class Evolution:
     tell(genomes, objectives): objectives[i] = (speed m/min, stability) of genomes[i], in any
         order, exactly the asked genomes (matched bit for bit).
     population() -> current survivors with their objectives.
-    state_bytes() / Evolution.from_state(bytes): the full state, including the asked population.
+    state_bytes() / Evolution.from_state(bytes): the full state as plain data, including the asked
+        population; from_state checks untrusted bytes and raises StateError.
     """
 
     def __init__(self, config: AlgorithmConfig = AlgorithmConfig()):
