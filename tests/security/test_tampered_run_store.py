@@ -50,7 +50,7 @@ class _RunsShell:
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("s7") / "run"
-    p = subprocess.run([sys.executable, "-m", "common.cli", "evolve", *SHORT_RUN, "--out", str(run),
+    p = subprocess.run([sys.executable, "-m", "dyret.cli", "evolve", *SHORT_RUN, "--out", str(run),
                         "--run-id", "s7"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
     return run
@@ -67,7 +67,7 @@ def _tampered(finished_run: Path, dst: Path, state: bytes) -> Path:
 
 
 def _resume(run: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "common.cli", "evolve", "--resume", str(run), "--agents", "1",
+    return subprocess.run([sys.executable, "-m", "dyret.cli", "evolve", "--resume", str(run), "--agents", "1",
                            "--agents-timeout", "30"], capture_output=True, text=True, timeout=300, cwd=run.parent)
 
 
