@@ -81,7 +81,7 @@ def run_with_progress(session, store, settings, verbose: bool = False) -> tuple[
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from optimizer_agent.run import EvolutionRun
+    from optimizer_agent.bus_run import zenoh_run
 
     console = Console(stderr=True)
     progress = Progress(
@@ -104,7 +104,7 @@ def run_with_progress(session, store, settings, verbose: bool = False) -> tuple[
         if interesting:
             progress.console.print(f"[dim]{text}")
 
-    run = EvolutionRun(session, store, settings, on_update=on_update, on_message=on_message)
+    run = zenoh_run(session, store, settings, on_update=on_update, on_message=on_message)
     console.print(f"run [bold]{store.run_id}[/] in {store.run_dir}  ({settings.kind}, surface {settings.surface}); "
                   f"operator: dyret operator status --run {store.run_id}")
     with progress:

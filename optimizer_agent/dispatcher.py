@@ -156,6 +156,15 @@ class Dispatcher:
         # list(): called from the status and operator threads while the loop adds agents
         return [a for a in list(self.agents.values()) if a.alive]
 
+    def command(self, agent_id: str, name: str, reason: str, timeout_s: float = 2.0) -> str | None:
+        """Forward an operator command (e.g. `ready`) to an agent; None if it answered, else why not."""
+        try:
+            request(self.session, keys.command(agent_id, name), m.SimpleCommand(sender="optimizer", reason=reason),
+                    m.CommandReply, timeout_s)
+        except (TimeoutError, RemoteError, m.MessageError) as e:
+            return str(e)
+        return None
+
     def run(self, jobs: list[Job], on_result: Callable[[Job, m.EvaluationResult], None],
             control: DispatchControl | None = None) -> list[Job]:
         """Run every job; call on_result(job, result) once per job, in completion order.

@@ -6,8 +6,13 @@ evaluations in leg-length order, dispatch what is still pending, commit each res
 resumed from its store loses nothing and evaluates nothing twice: every planned evaluation is either
 pending (dispatched again, with the same eval_id, which agents treat idempotently) or final.
 
+The loop knows no transport: it takes an `EvaluationDispatcher` (submit jobs and collect their
+results, the agents it knows, forward an operator command such as `ready` to an agent), a
+`RunPublisher` (status, each evaluation, the front) and the services that serve it while it executes
+(the operator queryable). `optimizer_agent.bus_run.zenoh_run` composes the zenoh implementations.
+
 The operator acts through `operator_action` (from the run's `operator` queryable); the store is
-guarded by one lock because those actions arrive on zenoh's threads.
+guarded by one lock because those actions arrive on other threads.
 """
 
 from __future__ import annotations
@@ -18,17 +23,14 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
-import zenoh
 
-from common import keys
 from common import messages as m
-from common.bus import RemoteError, put, request
 from common.fitness import hypervolume_2d, non_dominated
 
-from .dispatcher import DispatchControl, Dispatcher, Job
+from .dispatcher import AgentEntry, DispatchControl, Job
 from .ordering import order_genomes
 from .store import RunStore, RunStoreError
 
@@ -57,11 +59,58 @@ def evaluation_seed(run_seed: int, individual_id: str) -> int:
     return int.from_bytes(digest[:8], "big") & (2**63 - 1)
 
 
+class EvaluationDispatcher(Protocol):
+    """Runs evaluations on agents (over the bus: `optimizer_agent.dispatcher.Dispatcher`)."""
+
+    ignored: dict[str, str]  # agent_id -> why it is not used
+
+    def start(self) -> object:
+        """Begin following the agents."""
+
+    def close(self) -> None:
+        """Stop following the agents."""
+
+    def wait_for_agents(self, count: int, timeout_s: float) -> int:
+        """Wait until `count` usable agents are known (or the timeout, s); return how many are."""
+
+    def usable_agents(self) -> list[AgentEntry]:
+        """The agents of the run's kind and surface that are there now."""
+
+    def waiting_for(self) -> str:
+        """What the agents' side waits for, in words for the operator ('' if nothing)."""
+
+    def run(self, jobs: list[Job], on_result: Callable[[Job, m.EvaluationResult], None],
+            control: DispatchControl | None = None) -> list[Job]:
+        """Run every job, calling on_result(job, result) once per job as results arrive; honour
+        `control` (pause, abort, cancel, ready). Returns the jobs not finished."""
+
+    def command(self, agent_id: str, name: str, reason: str) -> str | None:
+        """Forward an operator command (e.g. `ready`) to an agent; None if delivered, else why not."""
+
+
+class RunPublisher(Protocol):
+    """Where the run tells the world how it goes (over the bus: `bus_run.BusRunPublisher`)."""
+
+    def status(self, status: m.RunStatus) -> None: ...
+
+    def evaluation(self, evaluation: m.RunEvaluation) -> None: ...
+
+    def front(self, front: m.RunFront) -> None: ...
+
+
+class RunService(Protocol):
+    """Something served while the run executes (e.g. the operator queryable)."""
+
+    def start(self) -> object: ...
+
+    def close(self) -> None: ...
+
+
 class EvolutionRun:
-    def __init__(self, session: zenoh.Session, store: RunStore, settings: RunSettings,
+    def __init__(self, store: RunStore, settings: RunSettings, dispatcher: EvaluationDispatcher,
+                 publisher: RunPublisher, services: Sequence[RunService] = (),
                  on_update: Callable[["EvolutionRun"], None] | None = None,
                  on_message: Callable[[str], None] | None = None):
-        self.session = session
         self.store = store
         self.settings = settings
         self.run_id = store.run_id
@@ -69,8 +118,9 @@ class EvolutionRun:
         self.on_message = on_message or (lambda text: log.info(text))
         self._lock = threading.RLock()
         self.control = DispatchControl()
-        self.dispatcher = Dispatcher(session, kind=settings.kind, surface=settings.surface,
-                                     eval_timeout_s=settings.eval_timeout_s, on_status=self.on_message)
+        self.dispatcher = dispatcher
+        self.publisher = publisher
+        self.services = list(services)
         self.evolution = None
         self.state = "starting"
         self._running: list[Job] = []  # the current batch's jobs (submitted ones have an agent_id)
@@ -130,7 +180,7 @@ class EvolutionRun:
 
     def _publish_status(self) -> None:
         try:
-            put(self.session, keys.run_status(self.run_id), self.status())
+            self.publisher.status(self.status())
         except Exception:  # noqa: BLE001 - status is best effort
             log.debug("status publish failed", exc_info=True)
 
@@ -145,13 +195,12 @@ class EvolutionRun:
     # --- the loop --------------------------------------------------------------------------------
     def execute(self) -> str:
         """Run (or continue) the evolution to its end; returns finished | aborted."""
-        from .operator import OperatorService
-
         if self.store.finished:
             self.state = self.store.state
             return self.state
         self.dispatcher.start()
-        operator = OperatorService(self.session, self.run_id, self).start()
+        for service in self.services:
+            service.start()
         status_thread = threading.Thread(target=self._status_loop, name="run-status", daemon=True)
         status_thread.start()
         try:
@@ -181,7 +230,8 @@ class EvolutionRun:
             status_thread.join(2.0)
             self._publish_status()
             self.on_update(self)
-            operator.close()
+            for service in self.services:
+                service.close()
             self.dispatcher.close()
 
     def _current_morphology(self) -> tuple[float, float]:
@@ -261,7 +311,7 @@ class EvolutionRun:
                         f"{result.speed_m_per_min:.2f} m/min, stability {result.stability:.3f}"
                         + (f" ({result.reason})" if result.reason else ""))
         try:
-            put(self.session, keys.run_evaluations(self.run_id), m.RunEvaluation(
+            self.publisher.evaluation(m.RunEvaluation(
                 sender="optimizer", run_id=self.run_id, eval_index=row["eval_index"],
                 generation=row["generation"], individual_id=job.request.individual_id, eval_id=job.eval_id,
                 agent_id=result.agent_id, agent_kind=result.agent_kind, surface=result.surface,
@@ -280,7 +330,7 @@ class EvolutionRun:
         members = [m.FrontMember(individual_id=iid, speed_m_per_min=speed, stability=stab, parameters=params)
                    for (iid, speed, stab, params), keep in zip(results, non_dominated(pts)) if keep]
         try:
-            put(self.session, keys.run_front(self.run_id), m.RunFront(
+            self.publisher.front(m.RunFront(
                 sender="optimizer", run_id=self.run_id, generation=generation,
                 hypervolume=hypervolume_2d(pts), members=members))
         except Exception:  # noqa: BLE001
@@ -341,9 +391,6 @@ class EvolutionRun:
     def _forward_ready(self, reason: str) -> None:
         for agent in self.dispatcher.usable_agents():
             if agent.info.kind == "robot":
-                try:
-                    request(self.session, keys.command(agent.agent_id, "ready"),
-                            m.SimpleCommand(sender="optimizer", reason=reason or "operator ready"),
-                            m.CommandReply, 2.0)
-                except (TimeoutError, RemoteError, m.MessageError) as e:
-                    self.on_message(f"ready not delivered to {agent.agent_id}: {e}")
+                error = self.dispatcher.command(agent.agent_id, "ready", reason or "operator ready")
+                if error is not None:
+                    self.on_message(f"ready not delivered to {agent.agent_id}: {error}")

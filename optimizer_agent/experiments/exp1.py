@@ -172,7 +172,8 @@ class Exp1Runner:
             self.on_progress(surface, done[surface], total[surface], f"{plan.name} {outcome.state}")
 
     def _one(self, plan: RunPlan, surface: str, before: int, total: int) -> str:
-        from ..run import EvolutionRun, RunSettings
+        from ..bus_run import zenoh_run
+        from ..run import RunSettings
 
         store = _open_run(plan, self.options)
         try:
@@ -193,7 +194,7 @@ class Exp1Runner:
                 if ": ok," not in text:
                     self.on_message(f"{plan.name}: {text}")
 
-            run = EvolutionRun(self.session, store, settings, on_update=on_update, on_message=on_message)
+            run = zenoh_run(self.session, store, settings, on_update=on_update, on_message=on_message)
             if self.options.kind == "robot":
                 self.on_message(f"run {plan.name} ({plan.run_id}) needs the robot on surface {surface}; "
                                 f"operator: dyret operator ready|pause|status --run {plan.run_id}")

@@ -23,7 +23,8 @@ from common.evaluator_edge import EvaluatorEdge
 from optimizer_agent.algorithm import AlgorithmConfig
 from optimizer_agent.dispatcher import Dispatcher
 from optimizer_agent.operator import OperatorService
-from optimizer_agent.run import EvolutionRun, RunSettings
+from optimizer_agent.bus_run import zenoh_run
+from optimizer_agent.run import RunSettings
 from optimizer_agent.store import RunStore
 from sim_agent.core import make_core
 
@@ -218,7 +219,7 @@ def run(bus, tmp_path):
     config = {"algorithm": AlgorithmConfig(population=4, generations=2, seed=1).to_dict(), "kind": "sim",
               "surface": "A", "distance_m": 1.0, "duration_s": 10.0}
     store = RunStore.create(tmp_path / "run", config, run_id="fuzz-run")
-    evolution = EvolutionRun(optimizer_side, store, RunSettings())
+    evolution = zenoh_run(optimizer_side, store, RunSettings())
     service = OperatorService(optimizer_side, "fuzz-run", evolution).start()
     key = keys.run_operator("fuzz-run")
     wait_for(lambda: list(client.get(key, payload=b"x", timeout=1)), 10, "the operator queryable")

@@ -15,7 +15,8 @@ pytest.importorskip("pymoo")
 
 from common.evaluator_edge import EvaluatorEdge  # noqa: E402
 from optimizer_agent.algorithm import AlgorithmConfig  # noqa: E402
-from optimizer_agent.run import EvolutionRun, RunSettings  # noqa: E402
+from optimizer_agent.bus_run import zenoh_run  # noqa: E402
+from optimizer_agent.run import RunSettings  # noqa: E402
 from optimizer_agent.store import RunStore  # noqa: E402
 from sim_agent.core import SimCore  # noqa: E402
 
@@ -51,8 +52,8 @@ def test_retry_while_paused_between_evaluations_retries_the_last_finished(bus, t
     messages = []
     try:
         store = _store(tmp_path, "pr")
-        run = EvolutionRun(bus.connect(), store, RunSettings(agents_timeout_s=60),
-                           on_message=messages.append)
+        run = zenoh_run(bus.connect(), store, RunSettings(agents_timeout_s=60),
+                        on_message=messages.append)
         t, out = _start(run)
         wait_until(lambda: any(a.jobs for a in run.dispatcher.agents.values()), 30.0)
         first = next(a.jobs[0].eval_id for a in run.dispatcher.agents.values() if a.jobs)
@@ -97,7 +98,7 @@ def test_retry_just_before_tell_does_not_crash_the_run(bus, tmp_path):
     edge = EvaluatorEdge(bus.session, SimCore("quick", "A")).start()
     try:
         store = _store(tmp_path, "rt", population=2, generations=2)
-        run = EvolutionRun(bus.connect(), store, RunSettings(agents_timeout_s=60))
+        run = zenoh_run(bus.connect(), store, RunSettings(agents_timeout_s=60))
         run._lock = lock = _HookLock()
         real_pending, fired = store.pending, []
 

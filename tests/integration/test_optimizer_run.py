@@ -19,7 +19,8 @@ pytest.importorskip("pymoo")
 
 from optimizer_agent.algorithm import AlgorithmConfig  # noqa: E402
 from optimizer_agent.local_agents import start_sim_agents, stop_agents  # noqa: E402
-from optimizer_agent.run import EvolutionRun, RunSettings  # noqa: E402
+from optimizer_agent.bus_run import zenoh_run  # noqa: E402
+from optimizer_agent.run import RunSettings  # noqa: E402
 from optimizer_agent.store import RunStore  # noqa: E402
 
 
@@ -47,8 +48,8 @@ class Running:
 
     def __init__(self, session, store, settings):
         self.messages: list[tuple[float, str]] = []
-        self.run = EvolutionRun(session, store, settings,
-                                on_message=lambda t: self.messages.append((time.monotonic(), t)))
+        self.run = zenoh_run(session, store, settings,
+                             on_message=lambda t: self.messages.append((time.monotonic(), t)))
         self.result = None
         self.thread = threading.Thread(target=self._go, daemon=True)
         self.thread.start()

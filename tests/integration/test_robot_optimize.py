@@ -68,7 +68,8 @@ def test_robot_without_self_reset_waits_for_the_operators_ready(bus, tmp_path):
     import time
 
     from optimizer_agent.algorithm import AlgorithmConfig
-    from optimizer_agent.run import EvolutionRun, RunSettings
+    from optimizer_agent.bus_run import zenoh_run
+    from optimizer_agent.run import RunSettings
 
     flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
     robot = subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--actuator-speed", "50",
@@ -79,8 +80,8 @@ def test_robot_without_self_reset_waits_for_the_operators_ready(bus, tmp_path):
         cfg = {"algorithm": AlgorithmConfig(population=2, generations=1, seed=1).to_dict(), "kind": "robot",
                "surface": "A"}
         store = RunStore.create(tmp_path / "ready", cfg, run_id="ready")
-        run = EvolutionRun(bus.session, store, RunSettings(kind="robot", surface="A", duration_s=1.0,
-                                                           agents_timeout_s=60))
+        run = zenoh_run(bus.session, store, RunSettings(kind="robot", surface="A", duration_s=1.0,
+                                                        agents_timeout_s=60))
         outcome = []
         t = threading.Thread(target=lambda: outcome.append(run.execute()), daemon=True)
         t.start()

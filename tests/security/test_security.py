@@ -15,7 +15,8 @@ from common.bus import request
 from common.parameters import mid_parameters
 from optimizer_agent.algorithm import AlgorithmConfig
 from optimizer_agent.operator import OperatorService
-from optimizer_agent.run import EvolutionRun, RunSettings
+from optimizer_agent.bus_run import zenoh_run
+from optimizer_agent.run import RunSettings
 from optimizer_agent.store import RunStore
 from tests.faults.procs import wait_for
 
@@ -108,7 +109,7 @@ def run_operator(secure_bus, tmp_path_factory):
     config = {"algorithm": AlgorithmConfig(population=4, generations=2, seed=1).to_dict(), "kind": "sim",
               "surface": "A", "distance_m": 1.0, "duration_s": 10.0}
     store = RunStore.create(tmp_path_factory.mktemp("run") / "run", config, run_id="sec-run")
-    run = EvolutionRun(secure_bus.optimizer, store, RunSettings())
+    run = zenoh_run(secure_bus.optimizer, store, RunSettings())
     service = OperatorService(secure_bus.optimizer, "sec-run", run).start()
     yield run
     service.close()
