@@ -60,6 +60,7 @@ class EvaluatorCore(Protocol):
 
 # --- the edge ------------------------------------------------------------------------------
 import logging  # noqa: E402
+import math  # noqa: E402
 import queue  # noqa: E402
 import threading  # noqa: E402
 import time  # noqa: E402
@@ -67,8 +68,9 @@ from collections import OrderedDict  # noqa: E402
 
 import zenoh  # noqa: E402
 
-from . import keys  # noqa: E402
+from . import bounds, keys  # noqa: E402
 from .bus import put, query_payload, reply, reply_error  # noqa: E402
+from .fitness import STABILITY_FLOOR  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -373,7 +375,7 @@ class EvaluatorEdge:
                 reason=f"agent error: {type(e).__name__}: {e}", started_at=started,
                 compute_s=time.time() - started, parameters=request.parameters)
         result.sender = self.agent_id
-        _make_finite(result)
+        _make_in_range(result)
         with self._lock:
             self._results[eid] = result
             self._known[eid] = "done"
@@ -446,26 +448,25 @@ class EvaluatorEdge:
                 log.debug("state publish failed", exc_info=True)
 
 
-def _make_finite(result: m.EvaluationResult) -> None:
-    """A result must survive JSON (which has no NaN) and the optimizer's arithmetic: non-finite
-    fitness makes the evaluation invalid, and traces holding non-finite samples are dropped (with
-    the reason said), rather than a result nobody can decode."""
-    import math
+def _make_in_range(result: m.EvaluationResult) -> None:
+    """A result must be one every receiver accepts (the ranges of common.bounds; JSON has no NaN)
+    and the optimizer's arithmetic can use: traces with non-finite or out-of-range samples are
+    dropped, and fitness numbers out of their range (a simulation blow-up, a sensor fault) make
+    the evaluation invalid, with the reason said, rather than a result nobody can decode."""
+    if result.traces is not None and (error := m.out_of_range(result.traces)):
+        result.traces = None
+        result.reason = (result.reason + f"; traces dropped: non-finite or out-of-range samples ({error})")[:2000]
+    error = m.out_of_range(result)
+    if error is None:
+        return
+    result.reason = (f"non-finite or out-of-range result ({error}); " + result.reason)[:2000]
+    result.status, result.speed_m_per_min, result.stability = "invalid", 0.0, STABILITY_FLOOR
+    result.duration_s = _clamp(result.duration_s, 0.0, bounds.DURATION_MAX_S)
+    result.distance_m = _clamp(result.distance_m, 0.0, bounds.DISTANCE_MAX_M)
+    result.compute_s = _clamp(result.compute_s, 0.0, bounds.DURATION_MAX_S)
+    result.started_at = _clamp(result.started_at, 0.0, bounds.UNIX_TIME_MAX_S)
 
-    import numpy as np
 
-    if not (math.isfinite(result.speed_m_per_min) and math.isfinite(result.stability)
-            and math.isfinite(result.duration_s) and math.isfinite(result.distance_m)):
-        result.reason = (f"non-finite fitness (speed {result.speed_m_per_min}, stability {result.stability}); "
-                         + result.reason)[:2000]
-        result.status, result.speed_m_per_min, result.stability = "invalid", 0.0, -1.0
-        result.duration_s = result.duration_s if math.isfinite(result.duration_s) else 0.0
-        result.distance_m = result.distance_m if math.isfinite(result.distance_m) else 0.0
-    tr = result.traces
-    if tr is not None:
-        for name in tr.__struct_fields__:
-            values = getattr(tr, name)
-            if values and not np.isfinite(np.asarray(values, dtype=float)).all():
-                result.traces = None
-                result.reason = (result.reason + f"; traces dropped: non-finite samples in {name}")[:2000]
-                break
+def _clamp(value: float, low: float, high: float) -> float:
+    """value inside [low, high]; low if it is not a number."""
+    return min(max(value, low), high) if math.isfinite(value) else low

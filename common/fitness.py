@@ -14,7 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 STABILITY_FLOOR = -1.0
+STABILITY_CEILING = 0.0  # minus a sum of standard deviations is never positive
+SPEED_MAX_M_PER_MIN = 600.0  # 36 km/h: no walk of DyRET's, real or simulated, comes near it
 HYPERVOLUME_REFERENCE = (0.0, -1.0)  # (speed m/min, stability)
+OBJECTIVE_UPPER = (SPEED_MAX_M_PER_MIN, STABILITY_CEILING)  # the best (speed, stability) there can be
 ANGLE_AXES = ("roll", "pitch", "yaw")
 ACC_AXES = ("x", "y", "z")
 
@@ -157,12 +160,16 @@ def non_dominated(points) -> np.ndarray:
     return ~dominated
 
 
-def hypervolume_2d(points, reference=HYPERVOLUME_REFERENCE) -> float:
+def hypervolume_2d(points, reference=HYPERVOLUME_REFERENCE, upper=None) -> float:
     """Exact area dominated by points (n, 2) of (speed, stability), both maximised, and bounded by
-    the reference point (default speed 0 m/min, stability -1)."""
+    the reference point (default speed 0 m/min, stability -1). Non-finite points count not at all;
+    with `upper` (the optimizer passes OBJECTIVE_UPPER), points beyond it count as `upper`, so the
+    area is at most the box between `reference` and `upper`."""
     p = np.asarray(points, dtype=float).reshape(-1, 2)
     rx, ry = reference
     p = p[np.isfinite(p).all(axis=1) & (p[:, 0] > rx) & (p[:, 1] > ry)]
+    if upper is not None:
+        p = np.minimum(p, np.asarray(upper, dtype=float))
     if len(p) == 0:
         return 0.0
     p = p[np.lexsort((-p[:, 1], -p[:, 0]))]  # speed descending, then stability descending
@@ -171,4 +178,6 @@ def hypervolume_2d(points, reference=HYPERVOLUME_REFERENCE) -> float:
         if y > best_y:
             area += (x - rx) * (y - best_y)
             best_y = y
+    if upper is not None:  # rounding never takes it past the box
+        area = min(area, (upper[0] - rx) * (upper[1] - ry))
     return float(area)

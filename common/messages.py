@@ -14,6 +14,7 @@ from typing import Annotated, Literal, TypeVar
 import msgspec
 from msgspec import Meta, Struct, field
 
+from . import bounds as b
 from .parameters import ParameterError, validate_parameters
 
 SCHEMA_VERSION = 1
@@ -27,13 +28,14 @@ MAX_QUEUE_DEPTH = 8  # evaluations an agent may accept behind the running one (A
 Slug = Annotated[str, Meta(pattern=r"^[a-z0-9][a-z0-9_-]{0,62}(?!\n)$", max_length=63)]
 SlugOrEmpty = Annotated[str, Meta(pattern=r"^([a-z0-9][a-z0-9_-]{0,62})?(?!\n)$", max_length=63)]
 Text = Annotated[str, Meta(max_length=2000)]
-Finite = Annotated[float, Meta(ge=-1e12, le=1e12)]
-Vec3 = Annotated[list[Finite], Meta(min_length=3, max_length=3)]
-Quat = Annotated[list[Finite], Meta(min_length=4, max_length=4)]
-Per12 = Annotated[list[Finite], Meta(min_length=12, max_length=12)]
-Per8 = Annotated[list[Finite], Meta(min_length=8, max_length=8)]
-ParameterDict = Annotated[dict[str, Finite], Meta(max_length=64)]
-Scalar = str | float | bool
+# Every float below has a physical range (common.bounds): NaN, inf and absurd values are refused.
+_F = TypeVar("_F")
+Vec3 = Annotated[list[_F], Meta(min_length=3, max_length=3)]
+Per12 = Annotated[list[_F], Meta(min_length=12, max_length=12)]
+Per8 = Annotated[list[_F], Meta(min_length=8, max_length=8)]
+Quat = Annotated[list[b.QuatComponent], Meta(min_length=4, max_length=4)]  # w, x, y, z
+ParameterDict = Annotated[dict[str, b.Number], Meta(max_length=64, extra_json_schema=b.PARAMETER_SCHEMA)]
+Scalar = str | b.Number | bool
 
 AgentKind = Literal["robot", "sim"]
 AgentStateName = Literal[
@@ -48,13 +50,18 @@ class MessageError(ValueError):
     """A payload that is not a valid message of the expected type; the text says why."""
 
 
+def _validate_parameters_if_any(parameters: dict[str, float]) -> dict[str, float]:
+    """A parameter set that is there is a whole and valid one (errors name the parameter)."""
+    return validate_parameters(parameters) if parameters else parameters
+
+
 def _tag(class_name: str) -> str:
     return f"dyret.{class_name}/v{SCHEMA_VERSION}"
 
 
 class Message(Struct, kw_only=True, forbid_unknown_fields=True, tag_field="schema", tag=_tag):
     sender: Annotated[str, Meta(max_length=63)] = ""
-    stamp: float = field(default_factory=time.time)
+    stamp: b.UnixSeconds = field(default_factory=time.time)
 
     def validate(self) -> None:
         """Checks beyond types (ranges that depend on other fields); raise ValueError."""
@@ -62,8 +69,8 @@ class Message(Struct, kw_only=True, forbid_unknown_fields=True, tag_field="schem
 
 # --- agents --------------------------------------------------------------------------------
 class EvaluationLimits(Struct, kw_only=True, forbid_unknown_fields=True):
-    distance_m: Annotated[float, Meta(gt=0, le=100)] = 1.0
-    duration_s: Annotated[float, Meta(gt=0, le=600)] = 10.0
+    distance_m: b.EvalDistanceM = 1.0
+    duration_s: b.EvalDurationS = 10.0
 
 
 class AgentInfo(Message, kw_only=True):
@@ -104,21 +111,24 @@ class EvaluationRequest(Message, kw_only=True):
 class Traces(Struct, kw_only=True, forbid_unknown_fields=True):
     """Raw signals of the walk window: AHRS at 100 Hz, motion capture at 100 Hz (SI units)."""
 
-    imu_t: list[float] = []
-    imu_quat: list[list[float]] = []  # w, x, y, z
-    imu_acc: list[list[float]] = []  # m/s^2, with gravity
-    imu_gyro: list[list[float]] = []  # rad/s
-    pose_t: list[float] = []
-    pose_pos: list[list[float]] = []  # m
-    pose_quat: list[list[float]] = []  # w, x, y, z
+    imu_t: list[b.TraceSeconds] = []
+    imu_quat: list[Quat] = []  # w, x, y, z
+    imu_acc: list[Vec3[b.MPerS2]] = []  # with gravity
+    imu_gyro: list[Vec3[b.RadPerS]] = []
+    pose_t: list[b.TraceSeconds] = []
+    pose_pos: list[Vec3[b.PositionM]] = []
+    pose_quat: list[Quat] = []  # w, x, y, z
 
 
 class EvaluationProgress(Message, kw_only=True):
     eval_id: Slug
     phase: AgentStateName
-    elapsed_s: float = 0.0
-    distance_m: float = 0.0
+    elapsed_s: b.Seconds = 0.0
+    distance_m: b.Metres = 0.0
     parameters: ParameterDict = {}  # the individual being evaluated (viewers draw its foot path)
+
+    def validate(self) -> None:
+        self.parameters = _validate_parameters_if_any(self.parameters)
 
 
 class EvaluationResult(Message, kw_only=True):
@@ -129,16 +139,19 @@ class EvaluationResult(Message, kw_only=True):
     agent_kind: AgentKind
     surface: str | None = None
     status: EvalStatus
-    speed_m_per_min: float
-    stability: float
-    duration_s: float
-    distance_m: float
+    speed_m_per_min: b.SpeedMPerMin
+    stability: b.Stability
+    duration_s: b.Seconds
+    distance_m: b.Metres
     reason: Text = ""
-    started_at: float = 0.0
-    compute_s: float = 0.0  # wall time the agent spent on it
+    started_at: b.UnixSeconds = 0.0
+    compute_s: b.Seconds = 0.0  # wall time the agent spent on it
     parameters: ParameterDict = {}
     surface_parameters: dict[str, Scalar] = {}
     traces: Traces | None = None
+
+    def validate(self) -> None:
+        self.parameters = _validate_parameters_if_any(self.parameters)
 
 
 class SubmitReply(Message, kw_only=True):
@@ -164,40 +177,40 @@ class ResultReply(Message, kw_only=True):
 
 # --- telemetry -----------------------------------------------------------------------------
 class JointTelemetry(Message, kw_only=True):
-    t: float
-    position: Per12  # rad
-    velocity: Per12  # rad/s
-    current: Per12  # A
-    temperature: Per12  # C
-    voltage: Per12  # V
-    goal: Per12  # rad
+    t: b.UnixSeconds
+    position: Per12[b.Radians]
+    velocity: Per12[b.RadPerS]
+    current: Per12[b.Amperes]
+    temperature: Per12[b.Celsius]
+    voltage: Per12[b.Volts]
+    goal: Per12[b.Radians]
 
 
 class ImuTelemetry(Message, kw_only=True):
-    t: float
-    sample_time: float
+    t: b.UnixSeconds
+    sample_time: b.UnixSeconds
     quaternion: Quat  # w, x, y, z
-    rate_of_turn: Vec3  # rad/s
-    acceleration: Vec3  # m/s^2 with gravity
+    rate_of_turn: Vec3[b.RadPerS]
+    acceleration: Vec3[b.MPerS2]  # with gravity
 
 
 class PoseTelemetry(Message, kw_only=True):
-    t: float
-    position: Vec3  # m, world
+    t: b.UnixSeconds
+    position: Vec3[b.PositionM]  # world
     quaternion: Quat  # w, x, y, z
     valid: bool = True
 
 
 class LegTelemetry(Message, kw_only=True):
-    t: float
-    lengths: Per8  # mm, actuator order FL_femur, FL_tibia, FR_femur, ...
+    t: b.UnixSeconds
+    lengths: Per8[b.LegLengthMm]  # actuator order FL_femur, FL_tibia, FR_femur, ...
     status: Annotated[list[Annotated[int, Meta(ge=0, le=2)]], Meta(min_length=8, max_length=8)]
 
 
 class HealthTelemetry(Message, kw_only=True):
     state: AgentStateName
-    max_temperature_c: float = 0.0
-    voltage_v: float = 0.0
+    max_temperature_c: b.Celsius = 0.0
+    voltage_v: b.Volts = 0.0
     faults: list[Text] = []
     counters: dict[str, int] = {}
 
@@ -207,15 +220,15 @@ class GaitCommand(Message, kw_only=True):
     """Walk with these parameters until stopped or the watchdog expires (renew within it)."""
 
     parameters: ParameterDict
-    watchdog_s: Annotated[float, Meta(gt=0, le=10)] = 1.0
+    watchdog_s: b.WatchdogS = 1.0
 
     def validate(self) -> None:
         self.parameters = validate_parameters(self.parameters)
 
 
 class MorphologyCommand(Message, kw_only=True):
-    femur_length: Annotated[float, Meta(ge=0, le=50)]
-    tibia_length: Annotated[float, Meta(ge=0, le=100)]
+    femur_length: b.FemurLengthMm
+    tibia_length: b.TibiaLengthMm
 
 
 class TorqueCommand(Message, kw_only=True):
@@ -245,7 +258,7 @@ class RunStatus(Message, kw_only=True):
     generations: int = 0
     evaluations_done: int = 0
     evaluations_planned: int = 0
-    hypervolume: float = 0.0
+    hypervolume: b.Hypervolume = 0.0
     paused: bool = False
     waiting_for: Text = ""
     agents: list[str] = []
@@ -261,25 +274,32 @@ class RunEvaluation(Message, kw_only=True):
     agent_kind: str
     surface: str | None
     status: RecordStatus
-    speed_m_per_min: float
-    stability: float
-    duration_s: float
+    speed_m_per_min: b.SpeedMPerMin
+    stability: b.Stability
+    duration_s: b.Seconds
     parameters: ParameterDict
-    hypervolume: float = 0.0
+    hypervolume: b.Hypervolume = 0.0
+
+    def validate(self) -> None:
+        self.parameters = _validate_parameters_if_any(self.parameters)
 
 
 class FrontMember(Struct, kw_only=True, forbid_unknown_fields=True):
     individual_id: str
-    speed_m_per_min: float
-    stability: float
+    speed_m_per_min: b.SpeedMPerMin
+    stability: b.Stability
     parameters: ParameterDict
 
 
 class RunFront(Message, kw_only=True):
     run_id: Slug
     generation: int
-    hypervolume: float
+    hypervolume: b.Hypervolume
     members: list[FrontMember]
+
+    def validate(self) -> None:
+        for member in self.members:
+            member.parameters = _validate_parameters_if_any(member.parameters)
 
 
 class OperatorRequest(Message, kw_only=True):
@@ -387,6 +407,19 @@ def decode_command(name: str, payload) -> Message:
     if message_type is SimpleCommand and not payload:
         return SimpleCommand()
     return decode(message_type, payload, max_bytes=MAX_CONTROL_BYTES)
+
+
+def out_of_range(obj: Struct) -> str | None:
+    """Why the decoder would refuse `obj` (a message, or a part such as Traces), or None. For
+    producers, which must never send what every receiver refuses (NaN survives MessagePack, so
+    the check sees it)."""
+    try:
+        back = msgspec.msgpack.decode(_msgpack_encoder.encode(obj), type=type(obj))
+        if isinstance(back, Message):
+            back.validate()
+    except (msgspec.ValidationError, msgspec.DecodeError, ValueError) as e:
+        return str(e)
+    return None
 
 
 def json_schemas() -> dict[str, dict]:

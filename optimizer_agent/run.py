@@ -26,7 +26,7 @@ import zenoh
 from common import keys
 from common import messages as m
 from common.bus import RemoteError, put, request
-from common.fitness import hypervolume_2d, non_dominated
+from common.fitness import OBJECTIVE_UPPER, hypervolume_2d, non_dominated
 
 from .dispatcher import DispatchControl, Dispatcher, Job
 from .ordering import order_genomes
@@ -114,7 +114,7 @@ class EvolutionRun:
 
     @property
     def hypervolume(self) -> float:
-        return hypervolume_2d(self._hv_points) if self._hv_points else 0.0
+        return hypervolume_2d(self._hv_points, upper=OBJECTIVE_UPPER) if self._hv_points else 0.0
 
     def status(self) -> m.RunStatus:
         gen = self.evolution.generation if self.evolution is not None else 0
@@ -282,7 +282,7 @@ class EvolutionRun:
         try:
             put(self.session, keys.run_front(self.run_id), m.RunFront(
                 sender="optimizer", run_id=self.run_id, generation=generation,
-                hypervolume=hypervolume_2d(pts), members=members))
+                hypervolume=hypervolume_2d(pts, upper=OBJECTIVE_UPPER), members=members))
         except Exception:  # noqa: BLE001
             log.debug("front publish failed", exc_info=True)
 

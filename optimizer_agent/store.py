@@ -35,9 +35,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
+import math
+
 import numpy as np
 
-from common.fitness import hypervolume_2d, non_dominated
+from common.fitness import OBJECTIVE_UPPER, SPEED_MAX_M_PER_MIN, STABILITY_CEILING, hypervolume_2d, non_dominated
 from common.parameters import N_PARAMETERS, to_parameters
 
 SCHEMA_VERSION = 1
@@ -93,6 +95,17 @@ CREATE TABLE IF NOT EXISTS algorithm_state (
 
 class RunStoreError(RuntimeError):
     """A run store is missing, damaged, or used against its rules; the message says which."""
+
+
+def _check_fitness(eval_id: str, speed: float, stability: float, *others: float) -> None:
+    """Defence in depth behind the message bounds: a result the run's arithmetic cannot use
+    (non-finite, or faster or steadier than physically possible) is never stored."""
+    values = (speed, stability, *others)
+    if not all(math.isfinite(float(v)) for v in values):
+        raise RunStoreError(f"result of {eval_id} not stored: non-finite numbers {values}")
+    if not 0.0 <= speed <= SPEED_MAX_M_PER_MIN or stability > STABILITY_CEILING:
+        raise RunStoreError(f"result of {eval_id} not stored: speed {speed} m/min (0..{SPEED_MAX_M_PER_MIN}) "
+                            f"or stability {stability} (at most {STABILITY_CEILING}) out of range")
 
 
 class RunExistsError(RunStoreError):
@@ -412,6 +425,7 @@ class RunStore:
         """
         if status not in ("ok", "fallen", "invalid", "aborted"):
             raise ValueError(f"result status must be ok, fallen, invalid or aborted, got {status!r}")
+        _check_fitness(eval_id, speed_m_per_min, stability, duration_s, distance_m, compute_s)
         blob = encode_traces(traces)  # outside the transaction
         sp = json.dumps(dict(surface_parameters)) if surface_parameters else None
         with self._tx() as c:
@@ -588,7 +602,7 @@ class RunStore:
         for n, r in enumerate(self._counting(), start=1):
             pts = np.vstack([front, [[r[1], r[2]]]])
             front = pts[non_dominated(pts)]
-            out.append((n, hypervolume_2d(front)))
+            out.append((n, hypervolume_2d(front, upper=OBJECTIVE_UPPER)))
         return out
 
     def hypervolume_by_generation(self) -> list[tuple[int, float]]:
@@ -596,7 +610,7 @@ class RunStore:
         rows = self._counting()
         gens = sorted({r[0] for r in rows})
         pts = np.array([[r[0], r[1], r[2]] for r in rows]).reshape(-1, 3)
-        return [(g, hypervolume_2d(pts[pts[:, 0] <= g][:, 1:])) for g in gens]
+        return [(g, hypervolume_2d(pts[pts[:, 0] <= g][:, 1:], upper=OBJECTIVE_UPPER)) for g in gens]
 
     def best_front(self) -> list[dict]:
         """The non-dominated counting evaluations of the run (speed desc), with parameters."""

@@ -1,0 +1,77 @@
+"""The physical range of every number on the bus, each defined once as a named msgspec type.
+
+Every float of every message (common.messages) has one of these types, so the decoder refuses
+NaN, +-inf and absurd values with an error that names the field (msgspec's `$.path`), and the
+JSON Schema (`dyret schema`) shows the bounds. msgspec's ge/le refuse NaN too (a NaN compares
+false); JSON cannot carry NaN or inf at all, MessagePack can.
+
+The ranges are generous (no real measurement or result is ever refused) but physical, and come
+from where the fact already lives: the parameter table, the geometry, the fitness definition and
+the servos' register encodings.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated
+
+from msgspec import Meta
+
+from .fitness import SPEED_MAX_M_PER_MIN, STABILITY_CEILING, STABILITY_FLOOR
+from .geometry import FEMUR_EXTENSION_MAX_MM, TIBIA_EXTENSION_MAX_MM
+from .parameters import PARAMETER_BY_NAME, PARAMETERS
+
+# --- the numbers -----------------------------------------------------------------------------
+HYPERVOLUME_MAX = SPEED_MAX_M_PER_MIN * (STABILITY_CEILING - STABILITY_FLOOR)  # the whole objective box
+EVAL_DISTANCE_MAX_M = 100.0  # the longest walk an evaluation may ask for
+EVAL_DURATION_MAX_S = 600.0  # ... and its longest time
+DISTANCE_MAX_M = 1000.0  # any distance or position in the lab or the simulated world
+DURATION_MAX_S = 7 * 24 * 3600.0  # any duration: elapsed, compute time, trace time
+UNIX_TIME_MAX_S = 1e10  # timestamps (Unix seconds, or seconds since a start): up to the year 2286
+WATCHDOG_MAX_S = 10.0
+ANGLE_MAX_RAD = 2 * math.pi  # joint angles: a servo turns at most one revolution either way
+ANGULAR_RATE_MAX_RAD_S = 100.0  # servos reach ~7 rad/s, the AHRS measures up to 35 rad/s
+ACCELERATION_MAX_M_S2 = 2000.0  # ~200 g: the AHRS saturates at 16 g, simulated impacts peak higher
+QUATERNION_COMPONENT_MAX = 1.0 + 1e-6  # unit quaternions, with float rounding
+CURRENT_MAX_A = 120.0  # the servos' signed current register spans +-110 A (the MX-106 stalls at 5 A)
+VOLTAGE_MAX_V = 100.0  # the servos run at 12 V
+TEMPERATURE_MIN_C, TEMPERATURE_MAX_C = -60.0, 300.0  # the servos' temperature register is 0..255 C
+LEG_LENGTH_MAX_MM = 2 * max(FEMUR_EXTENSION_MAX_MM, TIBIA_EXTENSION_MAX_MM)  # measured, with overshoot
+NUMBER_MAX = 1e12  # a descriptive number with no physical unit (surface parameters, table entries)
+
+
+def _range(low: float, high: float, description: str):
+    return Annotated[float, Meta(ge=low, le=high, description=description)]
+
+
+# --- the types -------------------------------------------------------------------------------
+Number = _range(-NUMBER_MAX, NUMBER_MAX, "a finite number")
+SpeedMPerMin = _range(0.0, SPEED_MAX_M_PER_MIN, "planar speed, m/min")
+Stability = _range(STABILITY_FLOOR, STABILITY_CEILING, "stability (common.fitness), 0 = perfectly steady")
+Hypervolume = _range(0.0, HYPERVOLUME_MAX, "area dominated in (speed m/min, stability) from (0, -1)")
+Metres = _range(0.0, DISTANCE_MAX_M, "distance, m")
+PositionM = _range(-DISTANCE_MAX_M, DISTANCE_MAX_M, "position coordinate, m")
+Seconds = _range(0.0, DURATION_MAX_S, "duration, s")
+TraceSeconds = _range(-DURATION_MAX_S, DURATION_MAX_S, "sample time from the start of the walk, s")
+UnixSeconds = _range(0.0, UNIX_TIME_MAX_S, "timestamp, Unix s (or s since a start)")
+Radians = _range(-ANGLE_MAX_RAD, ANGLE_MAX_RAD, "joint angle, rad")
+RadPerS = _range(-ANGULAR_RATE_MAX_RAD_S, ANGULAR_RATE_MAX_RAD_S, "angular rate, rad/s")
+MPerS2 = _range(-ACCELERATION_MAX_M_S2, ACCELERATION_MAX_M_S2, "acceleration with gravity, m/s^2")
+QuatComponent = _range(-QUATERNION_COMPONENT_MAX, QUATERNION_COMPONENT_MAX, "unit quaternion component")
+Amperes = _range(-CURRENT_MAX_A, CURRENT_MAX_A, "current, A")
+Volts = _range(0.0, VOLTAGE_MAX_V, "voltage, V")
+Celsius = _range(TEMPERATURE_MIN_C, TEMPERATURE_MAX_C, "temperature, C")
+LegLengthMm = _range(-LEG_LENGTH_MAX_MM, LEG_LENGTH_MAX_MM, "measured leg extension, mm")
+FemurLengthMm = _range(PARAMETER_BY_NAME["femur_length"].low, PARAMETER_BY_NAME["femur_length"].high,
+                       "femur extension, mm")
+TibiaLengthMm = _range(PARAMETER_BY_NAME["tibia_length"].low, PARAMETER_BY_NAME["tibia_length"].high,
+                       "tibia extension, mm")
+EvalDistanceM = Annotated[float, Meta(gt=0, le=EVAL_DISTANCE_MAX_M, description="walk until this distance, m")]
+EvalDurationS = Annotated[float, Meta(gt=0, le=EVAL_DURATION_MAX_S, description="walk at most this long, s")]
+WatchdogS = Annotated[float, Meta(gt=0, le=WATCHDOG_MAX_S, description="renew within this time, s")]
+
+# A parameter set: each value is checked against its own range by common.parameters (errors name
+# the parameter); the schema shows every parameter's range.
+PARAMETER_SCHEMA = {"properties": {p.name: {"type": "number", "minimum": p.low, "maximum": p.high,
+                                            "description": f"{p.description}, {p.unit}"}
+                                   for p in PARAMETERS}}
