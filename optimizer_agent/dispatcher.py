@@ -114,8 +114,9 @@ class Dispatcher:
     def _on_eval_update(self, sample: zenoh.Sample) -> None:
         try:
             msg = m.decode_one_of((m.EvaluationProgress, m.EvaluationResult), sample.payload)
-        except m.MessageError:
+        except m.MessageError as e:  # e.g. a result out of its physical range (S6): never used
             self.counters["bad_messages"] += 1
+            log.info("refused an update on %s: %s", sample.key_expr, str(e)[:300])
             return
         self._events.put(("update", keys.agent_id_from_key(str(sample.key_expr)), msg))
 

@@ -44,6 +44,17 @@ def templates() -> dict[str, m.Message]:
     }
 
 
+def result_template() -> m.EvaluationResult:
+    """A valid result of the kind the dispatcher receives on agents/<id>/eval/<eval_id>."""
+    return m.EvaluationResult(eval_id="e-fuzz", run_id="r-fuzz", individual_id="i-fuzz", agent_id="sim-fuzz",
+                              agent_kind="sim", surface="A", status="ok", speed_m_per_min=4.0, stability=-0.3,
+                              duration_s=10.0, distance_m=0.7, started_at=1.0, compute_s=0.5,
+                              parameters=mid_parameters(),
+                              traces=m.Traces(imu_t=[0.0, 0.01], imu_acc=[[0.0, 0.0, 9.8]] * 2,
+                                              imu_quat=[[1.0, 0.0, 0.0, 0.0]] * 2, pose_t=[0.0, 0.01],
+                                              pose_pos=[[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]))
+
+
 def _json(obj) -> bytes:
     return json.dumps(obj).encode()
 
@@ -129,8 +140,11 @@ def _out_of_range(base: dict) -> Iterator[tuple[str, bytes]]:
         if k == "schema":
             continue
         if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "stamp":
-            for bad in (-1e13, 1e13, -1, v + 1e9, v - 1e9):
+            for bad in (-1e13, 1e13, -1, v + 1e9, v - 1e9, 1e308, -1e308):
                 yield "out_of_range", _json({**base, k: bad})
+        if isinstance(v, float):  # JSON has no NaN or inf: the literals, and numbers that overflow
+            for bad in (b"NaN", b"Infinity", b"-Infinity", b"1e400", b"-1e400"):
+                yield "out_of_range", _json({**base, k: 0.0}).replace(b'"%s": 0.0' % k.encode(), b'"%s": %s' % (k.encode(), bad))
         if k in ("eval_id", "run_id", "individual_id", "agent_id"):
             for bad in BAD_SLUGS:
                 yield "out_of_range", _json({**base, k: bad})
@@ -146,7 +160,7 @@ def _out_of_range(base: dict) -> Iterator[tuple[str, bytes]]:
         if k == "parameters":
             for p in PARAMETERS:
                 span = p.high - p.low
-                for bad in (p.low - span, p.high + span, p.low - 1e-3 * span - 1e-9):
+                for bad in (p.low - span, p.high + span, p.low - 1e-3 * span - 1e-9, 1e308, -1e308):
                     yield "out_of_range", _json({**base, k: {**v, p.name: bad}})
                 yield "out_of_range", _json({**base, k: {kk: vv for kk, vv in v.items() if kk != p.name}})
             yield "out_of_range", _json({**base, k: {**v, "not_a_parameter": 1.0}})

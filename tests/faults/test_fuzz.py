@@ -27,7 +27,7 @@ from optimizer_agent.run import EvolutionRun, RunSettings
 from optimizer_agent.store import RunStore
 from sim_agent.core import make_core
 
-from .payloads import invalid_payloads, is_valid, templates
+from .payloads import invalid_payloads, is_valid, result_template, templates
 from .procs import wait_for
 
 pytestmark = pytest.mark.faults
@@ -258,5 +258,36 @@ def test_dispatcher_subscribers_count_bad_updates_and_act_on_none(bus):
         wait_for(lambda: d.counters["bad_messages"] - base >= sent, 30, "every bad update counted")
         assert d.counters["bad_messages"] - base == sent
         assert d._events.qsize() == 0 and d.agents == {}  # nothing reached the dispatcher's loop
+    finally:
+        d.close()
+
+
+def test_dispatcher_takes_no_bad_result(bus):
+    """S6: results with a speed of 1e308, NaN, inf or any other bad field, on an agent's eval key,
+    are counted and never reach the dispatcher's loop (so never the store)."""
+    agent_side, optimizer_side = bus
+    d = Dispatcher(optimizer_side, kind="sim").start()
+    try:
+        key = f"{keys.PREFIX}/agents/sim-ghost/eval/e-fuzz"
+        wait_for(lambda: agent_side.put(key, b"{", congestion_control=BLOCK) or d.counters["bad_messages"] > 0,
+                 10, "the dispatcher's subscriber", interval_s=0.1)
+        time.sleep(0.3)
+        base = d.counters["bad_messages"]
+        payloads = [(c, p) for c, p in invalid_payloads(result_template(), seed=6, n_random=40,
+                                                        max_bytes=m.MAX_MESSAGE_BYTES)
+                    if c != "wrong_message"]  # a progress message is a valid update here
+        t = result_template()
+        payloads += [("attack", m.encode(msgspec.structs.replace(t, **{f: v})))  # sent whatever the decoder says
+                     for f, v in (("speed_m_per_min", 1e308), ("stability", 1e308), ("distance_m", 1e308),
+                                  ("speed_m_per_min", 999.0), ("stability", 0.5), ("compute_s", -1e308))]
+        payloads.append(("attack", msgspec.msgpack.encode(msgspec.structs.replace(t, speed_m_per_min=float("nan")))))
+        assert sum(c == "out_of_range" for c, _ in payloads) > 150
+        for _, p in payloads:
+            agent_side.put(key, p, congestion_control=BLOCK)
+        wait_for(lambda: d.counters["bad_messages"] - base >= len(payloads), 30, "every bad result counted")
+        assert d.counters["bad_messages"] - base == len(payloads)
+        assert d._events.qsize() == 0
+        agent_side.put(key, m.encode(result_template()), congestion_control=BLOCK)  # positive control
+        wait_for(lambda: d._events.qsize() == 1, 10, "the valid result")
     finally:
         d.close()

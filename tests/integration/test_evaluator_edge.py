@@ -169,6 +169,28 @@ def test_a_result_with_non_finite_values_still_reaches_the_optimizer(bus):
         edge.close()
 
 
+def test_a_result_out_of_its_physical_range_is_sent_as_invalid(bus):
+    class BlownUpCore(SimCore):  # a real agent whose simulation blew up: finite but absurd numbers
+        def evaluate(self, request, progress, should_abort):
+            result = super().evaluate(request, progress, should_abort)
+            result.speed_m_per_min, result.distance_m = 1e308, 5e306
+            result.traces.pose_pos[-1][0] = 1e9
+            return result
+
+    edge = EvaluatorEdge(bus.session, BlownUpCore("blown-sim", "A")).start()
+    try:
+        client = bus.connect()
+        assert request(client, keys.eval_submit("blown-sim"), _request("e-big"), m.SubmitReply).accepted
+        rep = wait_until(lambda: (r := request(client, keys.eval_result("blown-sim", "e-big"), None,
+                                               m.ResultReply)).state == "done" and r, 60.0, 0.1)
+        res = rep.result  # decoded: every receiver accepts it
+        assert (res.status, res.speed_m_per_min, res.stability) == ("invalid", 0.0, -1.0)
+        assert res.traces is None and "$.pose_pos" in res.reason and "$.speed_m_per_min" in res.reason
+        assert res.distance_m == 1000.0 and m.out_of_range(res) is None
+    finally:
+        edge.close()
+
+
 # --- an agent that queues one evaluation behind the running one (queue_depth=1) ---------------
 SLOW = m.EvaluationLimits(distance_m=50, duration_s=60)  # about a second of wall time
 
