@@ -166,7 +166,7 @@ def test_a_bound_itself_is_accepted():
 
 # --- producers and the optimizer ------------------------------------------------------------------
 def test_out_of_range_names_what_a_producer_must_not_send():
-    good = EXAMPLES[M.EvaluationResult]
+    good = M.decode(M.EvaluationResult, M.encode(EXAMPLES[M.EvaluationResult]))  # a copy to spoil
     assert M.out_of_range(good) is None
     bad = msgspec.structs.replace(good, speed_m_per_min=1e308)
     assert "`$.speed_m_per_min`" in M.out_of_range(bad)
