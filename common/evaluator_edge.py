@@ -114,8 +114,8 @@ class EvaluatorEdge:
         self._outbox: queue.Queue[tuple[str, m.EvaluationResult] | None] = queue.Queue()  # results to put
         self._telemetry: queue.Queue[tuple[str, m.Message] | None] = queue.Queue(maxsize=telemetry_queue)
         self._state_event = threading.Event()
-        self.counters = {"telemetry_dropped": 0, "bad_requests": 0, "bad_commands": 0,
-                         "evaluations": 0, "evaluation_errors": 0}
+        self.counters = {"telemetry_dropped": 0, "telemetry_out_of_range": 0, "bad_requests": 0,
+                         "bad_commands": 0, "evaluations": 0, "evaluation_errors": 0}
         self._entities: list = []
         self._threads: list[threading.Thread] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
@@ -420,6 +420,11 @@ class EvaluatorEdge:
             if pub is None:
                 continue
             message.sender = self.agent_id
+            error = m.out_of_range(message)
+            if error is not None:  # a sensor fault or a simulation blow-up: receivers would refuse it
+                self.counters["telemetry_out_of_range"] += 1
+                log.debug("%s telemetry not sent: %s", stream, error)
+                continue
             try:
                 put(pub, message)
             except Exception:  # noqa: BLE001 - telemetry is best effort

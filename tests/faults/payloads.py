@@ -143,8 +143,9 @@ def _out_of_range(base: dict) -> Iterator[tuple[str, bytes]]:
             for bad in (-1e13, 1e13, -1, v + 1e9, v - 1e9, 1e308, -1e308):
                 yield "out_of_range", _json({**base, k: bad})
         if isinstance(v, float):  # JSON has no NaN or inf: the literals, and numbers that overflow
+            field = b'"%s": ' % k.encode()
             for bad in (b"NaN", b"Infinity", b"-Infinity", b"1e400", b"-1e400"):
-                yield "out_of_range", _json({**base, k: 0.0}).replace(b'"%s": 0.0' % k.encode(), b'"%s": %s' % (k.encode(), bad))
+                yield "out_of_range", _json({**base, k: 0.0}).replace(field + b"0.0", field + bad)
         if k in ("eval_id", "run_id", "individual_id", "agent_id"):
             for bad in BAD_SLUGS:
                 yield "out_of_range", _json({**base, k: bad})

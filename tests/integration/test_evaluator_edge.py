@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+import msgspec
 import pytest
 
 from common import keys
@@ -187,6 +188,27 @@ def test_a_result_out_of_its_physical_range_is_sent_as_invalid(bus):
         assert (res.status, res.speed_m_per_min, res.stability) == ("invalid", 0.0, -1.0)
         assert res.traces is None and "$.pose_pos" in res.reason and "$.speed_m_per_min" in res.reason
         assert res.distance_m == 1000.0 and m.out_of_range(res) is None
+    finally:
+        edge.close()
+
+
+def test_telemetry_out_of_its_physical_range_is_not_sent(bus):
+    edge = EvaluatorEdge(bus.session, SimCore("tele-sim", "A")).start()
+    try:
+        client = bus.connect()
+        got = []
+        client.declare_subscriber(f"{keys.agent('tele-sim')}/telemetry/joints",
+                                  lambda s: got.append(m.decode(m.JointTelemetry, s.payload, s.encoding)))
+        good = m.JointTelemetry(t=1.0, position=[0.1] * 12, velocity=[0.0] * 12, current=[0.2] * 12,
+                                temperature=[40.0] * 12, voltage=[12.0] * 12, goal=[0.1] * 12)
+        blown = m.JointTelemetry(t=2.0, position=[0.1] * 12, velocity=[float("nan")] + [1e9] * 11,
+                                 current=[0.2] * 12, temperature=[40.0] * 12, voltage=[12.0] * 12, goal=[0.1] * 12)
+        wait_until(lambda: edge._enqueue_telemetry("joints", good) or got, 10.0, 0.1)
+        edge._enqueue_telemetry("joints", blown)
+        wait_until(lambda: edge.counters["telemetry_out_of_range"] == 1, 10.0, 0.05)
+        edge._enqueue_telemetry("joints", msgspec.structs.replace(good, t=3.0))
+        wait_until(lambda: got and got[-1].t == 3.0, 10.0, 0.05)
+        assert all(x.t != 2.0 for x in got)  # receivers never see what they would refuse
     finally:
         edge.close()
 
