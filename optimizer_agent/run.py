@@ -28,7 +28,7 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from common import messages as m
-from common.fitness import hypervolume_2d, non_dominated
+from common.fitness import OBJECTIVE_UPPER, hypervolume_2d, non_dominated
 
 from .dispatcher import AgentEntry, DispatchControl, Job
 from .ordering import order_genomes
@@ -164,7 +164,7 @@ class EvolutionRun:
 
     @property
     def hypervolume(self) -> float:
-        return hypervolume_2d(self._hv_points) if self._hv_points else 0.0
+        return hypervolume_2d(self._hv_points, upper=OBJECTIVE_UPPER) if self._hv_points else 0.0
 
     def status(self) -> m.RunStatus:
         gen = self.evolution.generation if self.evolution is not None else 0
@@ -332,7 +332,7 @@ class EvolutionRun:
         try:
             self.publisher.front(m.RunFront(
                 sender="optimizer", run_id=self.run_id, generation=generation,
-                hypervolume=hypervolume_2d(pts), members=members))
+                hypervolume=hypervolume_2d(pts, upper=OBJECTIVE_UPPER), members=members))
         except Exception:  # noqa: BLE001
             log.debug("front publish failed", exc_info=True)
 

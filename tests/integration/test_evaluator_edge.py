@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+import msgspec
 import pytest
 
 from common import keys
@@ -165,6 +166,49 @@ def test_a_result_with_non_finite_values_still_reaches_the_optimizer(bus):
         res = rep.result
         assert res.status == "invalid" and res.stability == -1.0 and "non-finite" in res.reason
         assert res.traces is None and "imu_acc" in res.reason
+    finally:
+        edge.close()
+
+
+def test_a_result_out_of_its_physical_range_is_sent_as_invalid(bus):
+    class BlownUpCore(SimCore):  # a real agent whose simulation blew up: finite but absurd numbers
+        def evaluate(self, request, progress, should_abort):
+            result = super().evaluate(request, progress, should_abort)
+            result.speed_m_per_min, result.distance_m = 1e308, 5e306
+            result.traces.pose_pos[-1][0] = 1e9
+            return result
+
+    edge = EvaluatorEdge(bus.session, BlownUpCore("blown-sim", "A")).start()
+    try:
+        client = bus.connect()
+        assert request(client, keys.eval_submit("blown-sim"), _request("e-big"), m.SubmitReply).accepted
+        rep = wait_until(lambda: (r := request(client, keys.eval_result("blown-sim", "e-big"), None,
+                                               m.ResultReply)).state == "done" and r, 60.0, 0.1)
+        res = rep.result  # decoded: every receiver accepts it
+        assert (res.status, res.speed_m_per_min, res.stability) == ("invalid", 0.0, -1.0)
+        assert res.traces is None and "$.pose_pos" in res.reason and "$.speed_m_per_min" in res.reason
+        assert res.distance_m == 1000.0 and m.out_of_range(res) is None
+    finally:
+        edge.close()
+
+
+def test_telemetry_out_of_its_physical_range_is_not_sent(bus):
+    edge = EvaluatorEdge(bus.session, SimCore("tele-sim", "A")).start()
+    try:
+        client = bus.connect()
+        got = []
+        client.declare_subscriber(f"{keys.agent('tele-sim')}/telemetry/joints",
+                                  lambda s: got.append(m.decode(m.JointTelemetry, s.payload, s.encoding)))
+        good = m.JointTelemetry(t=1.0, position=[0.1] * 12, velocity=[0.0] * 12, current=[0.2] * 12,
+                                temperature=[40.0] * 12, voltage=[12.0] * 12, goal=[0.1] * 12)
+        blown = m.JointTelemetry(t=2.0, position=[0.1] * 12, velocity=[float("nan")] + [1e9] * 11,
+                                 current=[0.2] * 12, temperature=[40.0] * 12, voltage=[12.0] * 12, goal=[0.1] * 12)
+        wait_until(lambda: edge._enqueue_telemetry("joints", good) or got, 10.0, 0.1)
+        edge._enqueue_telemetry("joints", blown)
+        wait_until(lambda: edge.counters["telemetry_out_of_range"] == 1, 10.0, 0.05)
+        edge._enqueue_telemetry("joints", msgspec.structs.replace(good, t=3.0))
+        wait_until(lambda: got and got[-1].t == 3.0, 10.0, 0.05)
+        assert all(x.t != 2.0 for x in got)  # receivers never see what they would refuse
     finally:
         edge.close()
 
