@@ -37,9 +37,10 @@ def _core(emu, rate_hz: float):
 
 def _walk(core, seconds: float):
     from common import messages as m
+    from common.commands import run as run_command
     from common.parameters import mid_parameters
 
-    core.command("gait", m.encode(m.GaitCommand(parameters=mid_parameters(), watchdog_s=seconds + 5)))
+    run_command(core, "gait", m.encode(m.GaitCommand(parameters=mid_parameters(), watchdog_s=seconds + 5)))
     n0 = core.loop.timing.ticks
     t0 = time.monotonic()
     time.sleep(seconds)
@@ -47,7 +48,7 @@ def _walk(core, seconds: float):
     n = t.ticks - n0
     err = np.array(t.errors_s[-n:]) * 1e3
     busy = np.array(t.busy_s[-n:]) * 1e3
-    core.command("stop", b"")
+    run_command(core, "stop", b"")
     return n / (time.monotonic() - t0), err, busy, t.overruns
 
 
@@ -56,6 +57,7 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--estops", type=int, default=20)
     args = parser.parse_args()
+    from common.commands import run as run_command
     from robot_agent.emulation import TestbedProcess
 
     with TestbedProcess(actuator_speed_mm_s=50.0) as emu:
@@ -70,11 +72,11 @@ def main() -> int:
         for _ in range(args.estops):
             prev = emu.inject("body", "inspect")["torque_off_at"]
             t0 = time.monotonic()
-            core.command("estop", b"")
+            run_command(core, "estop", b"")
             while (now := emu.inject("body", "inspect")["torque_off_at"]) == prev:
                 time.sleep(0.001)
             lat.append((now - t0) * 1e3)
-            core.command("reset", b"")
+            run_command(core, "reset", b"")
             time.sleep(0.2)
         print(f"e-stop latency over {len(lat)}: median {np.median(lat):.2f} ms, max {max(lat):.2f} ms "
               f"(one 50 Hz tick = 20 ms: ratio {np.median(lat) / 20:.3f} of a tick)")

@@ -3,13 +3,15 @@
 An agent is an `EvaluatorCore` (its logic, testable without a bus) plus this edge, which owns the
 bus side of bus.md: the liveliness token, `info`, `state`, telemetry publishers, `eval/submit` with
 an immediate accept/reject, progress and result publication, the `eval/<id>/result` queryable
-(results kept until acknowledged), idempotent `eval_id`s and the `cmd/*` queryables.
+(results kept until acknowledged), idempotent `eval_id`s and the `cmd/*` queryables, whose
+payloads it decodes and hands to the core as typed messages through common.commands.
 """
 
 from __future__ import annotations
 
 from typing import Callable, Protocol
 
+from . import commands
 from . import messages as m
 
 ProgressFn = Callable[[str, float, float], None]  # phase, elapsed_s, distance_m
@@ -47,9 +49,16 @@ class EvaluatorCore(Protocol):
         """Run one evaluation to the end (on the edge's worker thread) and return its result.
         Call progress() at phase changes and a few times a second; poll should_abort()."""
 
-    def command(self, name: str, payload: bytes) -> m.CommandReply:
-        """Handle cmd/<name> (keys.COMMANDS); decode the payload with messages.decode and reply
-        ok=False with the reason for anything it refuses. Must never raise."""
+    # cmd/<name> (common.commands.COMMANDS): the edge has decoded the payload; reply ok=False
+    # with the reason for anything refused (common.commands.reply builds a reply).
+    def cmd_gait(self, message: m.GaitCommand) -> m.CommandReply: ...
+    def cmd_morphology(self, message: m.MorphologyCommand) -> m.CommandReply: ...
+    def cmd_torque(self, message: m.TorqueCommand) -> m.CommandReply: ...
+    def cmd_stop(self, message: m.SimpleCommand) -> m.CommandReply: ...
+    def cmd_estop(self, message: m.SimpleCommand) -> m.CommandReply: ...
+    def cmd_reset(self, message: m.SimpleCommand) -> m.CommandReply: ...
+    def cmd_reboot(self, message: m.SimpleCommand) -> m.CommandReply: ...
+    def cmd_ready(self, message: m.SimpleCommand) -> m.CommandReply: ...
 
     def attach(self, telemetry: TelemetryFn, state_changed: StateFn) -> None:
         """Called once by the edge: where to send telemetry and state changes from now on."""
@@ -277,34 +286,35 @@ class EvaluatorEdge:
         return handle
 
     def _command(self, name: str, payload: bytes) -> m.CommandReply:
+        try:
+            message, error = commands.decode(name, payload), ""
+        except m.MessageError as e:
+            message, error = None, str(e)
         if name == "stop":
-            not_running = self._stop(payload)
+            not_running = self._stop(message)
             if not_running is not None:
                 return not_running
         elif name == "estop":
             with self._lock:
                 self._drop_queued()
                 self._abort.set()  # the walk in progress ends whatever the core replies
-        try:
-            answer = self.core.command(name, payload)
-        except Exception as e:  # noqa: BLE001 - the core promised not to raise; belt and braces
-            log.exception("command %s failed", name)
-            answer = m.CommandReply(command=name, ok=False, error=f"internal error: {e}")
+        if message is None:  # never reaches the core: nothing moves on bad input
+            answer = m.CommandReply(command=name, ok=False, error=error, state=self.core.state()[0])
+        else:
+            answer = commands.dispatch(self.core, name, message)
         if not answer.ok:
             self.counters["bad_commands"] += 1
         answer.sender = self.agent_id
         self._state_event.set()
         return answer
 
-    def _stop(self, payload: bytes) -> m.CommandReply | None:
+    def _stop(self, message: m.SimpleCommand | None) -> m.CommandReply | None:
         """cmd/stop on the edge's side. Naming a queued evaluation drops it (and the reply is
         returned here: the core has nothing to stop); naming one that is neither queued nor
         running stops nothing. Naming the running one, or none, aborts the running one (no eval_id
         also drops the queue); then None, and the core stops its motion."""
-        try:
-            eid = m.decode_command("stop", payload).eval_id
-        except m.MessageError:
-            eid = ""  # the core replies with the decoding error; stopping anyway is the safe side
+        # an undecodable stop (None) stops the running one anyway: the safe side
+        eid = message.eval_id if message is not None else ""
         with self._lock:
             if not eid or (self._current is not None and self._current.eval_id == eid):
                 if not eid:

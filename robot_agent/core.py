@@ -1,8 +1,9 @@
 """RobotCore: the robot agent's logic behind common.evaluator_edge.EvaluatorCore (no bus here).
 
 It owns the control loop (and through it the devices) and the safety supervisor. The edge calls
-`check_request` and `evaluate` for evaluations and `command` for cmd/*; every payload is decoded
-with common.messages.decode first and nothing moves on bad input (the reply says why).
+`check_request` and `evaluate` for evaluations (the walk procedure of common.walk, with the robot
+as its body: robot_agent.body) and `cmd_<name>(message)` for cmd/* (common.commands); every
+payload is decoded by the edge first and nothing moves on bad input (the reply says why).
 """
 
 from __future__ import annotations
@@ -12,16 +13,19 @@ import threading
 import time
 from typing import Callable
 
+from common import commands
 from common import messages as m
+from common import walk
 from common.evaluator_edge import Rejection
 from common.gait import gait_for
 from common.parameters import PARAMETER_SPACE_ID, ParameterError, describe
+from common.walk import PlanError
 
 from .agent_config import AgentConfig
+from .body import RobotBody
 from .control_loop import ControlLoop
 from .devices import Devices, close_devices
-from .evaluation import Evaluation, PlanError, gait_cycle_check, walk_plan
-from .motion import LiveGait
+from .motion import LiveGait, Standing, feet_from_angles
 from .safety import Supervisor
 
 log = logging.getLogger(__name__)
@@ -46,7 +50,7 @@ class RobotCore:
         self._lock = threading.Lock()
         self._activity, self._detail = "idle", ""
         self._busy = False
-        self._plans: dict[str, object] = {}
+        self._plans: dict[str, walk.Plan] = {}
         self._ready = threading.Event()
         self._state_changed: Callable[[str, str], None] | None = None
         self._last_state = None
@@ -115,13 +119,17 @@ class RobotCore:
         if isinstance(motion, LiveGait) and not motion.done.is_set():
             return "busy with a manual gait; send cmd/stop to end it"  # someone walks it by hand
         try:
-            gait = gait_for(request.parameters)
-            plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.plan_limits())
+            plan = self._plan(request)
         except (ParameterError, PlanError) as e:
             return Rejection(f"rejected before moving: {e}")
         with self._lock:
-            self._plans = {request.eval_id: (gait, plan)}
+            self._plans = {request.eval_id: plan}
         return None
+
+    def _plan(self, request: m.EvaluationRequest) -> walk.Plan:
+        """The walk's goals at the loop's rate, checked against the joint limits (PlanError)."""
+        return walk.plan(gait_for(request.parameters), request.limits.duration_s,
+                         rate_hz=self.cfg.control.rate_hz, joint_limits=self.cfg.plan_limits())
 
     def evaluate(self, request: m.EvaluationRequest, progress, should_abort) -> m.EvaluationResult:
         started = time.time()
@@ -129,34 +137,25 @@ class RobotCore:
             self._busy = True
             cached = self._plans.pop(request.eval_id, None)
         try:
-            if cached is None:
-                gait = gait_for(request.parameters)
-                plan = walk_plan(gait, request.limits.duration_s, self.cfg.control.rate_hz, self.cfg.plan_limits())
-            else:
-                gait, plan = cached
+            plan = cached if cached is not None else self._plan(request)
 
             def phase(name: str, elapsed: float, distance: float) -> None:
                 if name != self._activity:
                     self._set_activity(name, f"eval {request.eval_id}")
                 progress(name, elapsed, distance)
 
-            ev = Evaluation(self.loop, gait, plan, distance_m=request.limits.distance_m, phase=phase,
-                            should_abort=should_abort, wait_ready=self._wait_ready, self_reset=self.self_reset)
-            out = ev.run()
-            status, speed, stab, dist, dur, reason = ev.score(out)
-            traces = out.recorder.traces() if out.recorder is not None else None
+            body = RobotBody(self.loop, phase=phase, should_abort=should_abort, wait_ready=self._wait_ready,
+                             self_reset=self.self_reset)
+            outcome = walk.evaluate(body, plan, request.limits, body.fitness, progress=phase)
+            self.loop.hold("evaluation over")
         except (ParameterError, PlanError) as e:
-            status, speed, stab, dist, dur, reason, traces = "invalid", 0.0, -1.0, 0.0, 0.0, str(e), None
+            outcome = walk.Outcome("invalid", reason=str(e))
         finally:
             with self._lock:
                 self._busy = False
             self._set_activity("idle", "")
-        return m.EvaluationResult(
-            sender=self.agent_id, eval_id=request.eval_id, run_id=request.run_id,
-            individual_id=request.individual_id, agent_id=self.agent_id, agent_kind="robot",
-            surface=self.cfg.agent.surface or None, status=status, speed_m_per_min=speed, stability=stab,
-            duration_s=dur, distance_m=dist, reason=reason, started_at=started, compute_s=time.time() - started,
-            parameters=dict(request.parameters), traces=traces)
+        return walk.result_for(request, outcome, agent_id=self.agent_id, agent_kind="robot",
+                               surface=self.cfg.agent.surface or None, started_at=started)
 
     def _wait_ready(self, interrupted: Callable[[], bool]) -> bool:
         deadline = time.monotonic() + self.cfg.control.ready_timeout_s
@@ -182,45 +181,31 @@ class RobotCore:
         finally:
             close_devices(self.devices)
 
-    # --- commands ---------------------------------------------------------------------------------
-    def command(self, name: str, payload: bytes) -> m.CommandReply:
-        try:
-            return self._command(name, payload)
-        except Exception as e:  # noqa: BLE001 - the contract: never raise
-            log.exception("command %s failed", name)
-            return self._reply(name, False, f"internal error: {type(e).__name__}: {e}")
-
+    # --- commands (common.commands: decoded by the edge) -----------------------------------------
     def _reply(self, name: str, ok: bool, error: str = "") -> m.CommandReply:
-        return m.CommandReply(sender=self.agent_id, command=name, ok=ok, error=error[:2000], state=self.state()[0])
+        return commands.reply(self, name, ok, error)
 
-    def _command(self, name: str, payload: bytes) -> m.CommandReply:
-        try:
-            msg = m.decode_command(name, payload)
-        except m.MessageError as e:
-            return self._reply(name, False, str(e))
-        return getattr(self, f"_cmd_{name}")(name, msg)
-
-    def _cmd_estop(self, name, msg) -> m.CommandReply:
+    def cmd_estop(self, msg: m.SimpleCommand) -> m.CommandReply:
         self.loop.estop()
-        return self._reply(name, True)
+        return self._reply("estop", True)
 
-    def _cmd_stop(self, name, msg) -> m.CommandReply:
+    def cmd_stop(self, msg: m.SimpleCommand) -> m.CommandReply:
         self.loop.hold("stop command")
         with self._lock:
             manual = self._activity == "walking" and not self._busy_eval()
         if manual:
             self._set_activity("idle", "")
-        return self._reply(name, True)
+        return self._reply("stop", True)
 
     def _busy_eval(self) -> bool:
         return self._busy and self._activity in ("reconfiguring", "posing", "ready_wait", "walking") \
             and not self._detail.startswith("manual")
 
-    def _cmd_ready(self, name, msg) -> m.CommandReply:
+    def cmd_ready(self, msg: m.SimpleCommand) -> m.CommandReply:
         self._ready.set()
-        return self._reply(name, True)
+        return self._reply("ready", True)
 
-    def _cmd_reset(self, name, msg) -> m.CommandReply:
+    def cmd_reset(self, msg: m.SimpleCommand) -> m.CommandReply:
         """Clear the estop and every fault whose cause is gone; torque back on if all is clear."""
         loop, sup = self.loop, self.sup
         sup.set_estopped(False)
@@ -234,44 +219,42 @@ class RobotCore:
             sup.clear("control_loop")
         remaining = sup.severity()
         if remaining and remaining[0] == "fault":
-            return self._reply(name, False, f"estop cleared, but still in fault: {remaining[1]}")
+            return self._reply("reset", False, f"estop cleared, but still in fault: {remaining[1]}")
         if remaining is None:
             loop.set_torque(True)
-        return self._reply(name, True)
+        return self._reply("reset", True)
 
-    def _cmd_reboot(self, name, msg) -> m.CommandReply:
+    def cmd_reboot(self, msg: m.SimpleCommand) -> m.CommandReply:
         with self._lock:
             if self._busy:
-                return self._reply(name, False, "busy with an evaluation; send cmd/stop first")
+                return self._reply("reboot", False, "busy with an evaluation; send cmd/stop first")
         errors = self.loop.reboot_servos()
         bad = {i: e for i, e in errors.items() if e}
         if bad:
-            return self._reply(name, False, f"hardware errors remain after reboot: {bad}")
+            return self._reply("reboot", False, f"hardware errors remain after reboot: {bad}")
         self.sup.clear("hardware_error")
         if self.sup.severity() is None:
             self.loop.set_torque(True)
-        return self._reply(name, True)
+        return self._reply("reboot", True)
 
-    def _cmd_torque(self, name, msg: m.TorqueCommand) -> m.CommandReply:
+    def cmd_torque(self, msg: m.TorqueCommand) -> m.CommandReply:
         if msg.enabled:
             sev = self.sup.severity()
             if sev:
-                return self._reply(name, False, f"{sev[0]}: {sev[1]}")
+                return self._reply("torque", False, f"{sev[0]}: {sev[1]}")
         else:
             self.loop.hold("torque off")
         self.loop.set_torque(bool(msg.enabled))
-        return self._reply(name, True)
+        return self._reply("torque", True)
 
-    def _cmd_morphology(self, name, msg: m.MorphologyCommand) -> m.CommandReply:
+    def cmd_morphology(self, msg: m.MorphologyCommand) -> m.CommandReply:
         why = self._refuse_motion()
         if why:
-            return self._reply(name, False, why)
-        from .motion import Standing, feet_from_angles
-
+            return self._reply("morphology", False, why)
         ef, et = self.loop.mean_lengths()
         self.loop.set_motion(Standing(feet_from_angles(self.loop.goals, ef, et)), "morphology")
         self.loop.command_lengths(msg.femur_length, msg.tibia_length)
-        return self._reply(name, True)
+        return self._reply("morphology", True)
 
     def _refuse_motion(self) -> str | None:
         sev = self.sup.severity()
@@ -284,24 +267,24 @@ class RobotCore:
             return "torque is off; send cmd/torque {enabled: true}"
         return None
 
-    def _cmd_gait(self, name, msg: m.GaitCommand) -> m.CommandReply:
+    def cmd_gait(self, msg: m.GaitCommand) -> m.CommandReply:
         why = self._refuse_motion()
         if why:
-            return self._reply(name, False, why)
+            return self._reply("gait", False, why)
         gait = gait_for(msg.parameters)
         current = self.loop.motion
         if isinstance(current, LiveGait) and not current.done.is_set() and current.gait is gait:
             current.renew(time.monotonic(), msg.watchdog_s)  # a renewal: keep walking
-            return self._reply(name, True)
+            return self._reply("gait", True)
         try:
-            gait_cycle_check(gait, self.cfg.plan_limits())
+            walk.check_cycle(gait, self.cfg.plan_limits())
         except PlanError as e:
-            return self._reply(name, False, f"rejected before moving: {e}")
+            return self._reply("gait", False, f"rejected before moving: {e}")
         motion = LiveGait(gait, msg.watchdog_s, time.monotonic())
         self.loop.set_motion(motion, "new manual gait")
         self._set_activity("walking", "manual gait")
         threading.Thread(target=self._watch_manual, args=(motion,), daemon=True).start()
-        return self._reply(name, True)
+        return self._reply("gait", True)
 
     def _watch_manual(self, motion: LiveGait) -> None:
         motion.done.wait()

@@ -8,15 +8,11 @@ a jump or an out-of-range goal. Motions are created on any thread and run on the
 from __future__ import annotations
 
 import threading
-from typing import Callable
 
 import numpy as np
 
 from common import geometry as geo
 from common.kinematics import UnreachableError, leg_fk, legs_ik
-
-UntilFn = Callable[[float], str | None]  # monotonic now -> why to stop, or None
-
 
 class Motion:
     """Base: finished() once the motion ended; `outcome` says why ("done", "stopped: ...")."""
@@ -58,32 +54,57 @@ class Slew(Motion):
 
 
 class Script(Motion):
-    """Play precomputed goals (n, 12), one row per tick; `until(now)` may end it early with a reason.
+    """Play precomputed goals (n, 12), one row per tick, then finish ("done")."""
 
-    `started_at` is the monotonic time of the first row (the walk's t = 0)."""
-
-    def __init__(self, plan: np.ndarray, name: str = "script", until: UntilFn | None = None) -> None:
+    def __init__(self, plan: np.ndarray, name: str = "script") -> None:
         super().__init__()
         self.plan = np.asarray(plan, dtype=float)
         self.name = name
-        self.until = until
         self.index = 0
-        self.started_at: float | None = None
 
     def next_goals(self, now, goals, ctx):
-        if self.started_at is None:
-            self.started_at = now
-        if self.until is not None and self.index > 0:
-            why = self.until(now)
-            if why:
-                self.finish(why)
-                return goals
         if self.index >= len(self.plan):
             self.finish("done")
             return goals
         row = self.plan[self.index]
         self.index += 1
         return row
+
+
+class Fed(Motion):
+    """Goals handed over one tick at a time by another thread (the walk procedure, through
+    robot_agent.body): each tick takes the goals fed since the last one, or keeps the last goals
+    if none came (a late feeder holds the pose; it never makes the servos jump). Never finishes
+    by itself; the loop finishes it when it stops a motion (estop, fault, cooling...)."""
+
+    name = "walk"  # the loop lets a walk finish while cooling down
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._cond = threading.Condition()
+        self._pending: np.ndarray | None = None
+        self.ticks = 0
+
+    def feed(self, goals: np.ndarray, wait_s: float) -> bool:
+        """Hand goals (12 rad) to the next tick and wait up to wait_s for that tick to take them.
+        True once taken; False if the motion ended or the tick did not come in time."""
+        with self._cond:
+            self._pending = goals
+            n = self.ticks
+            self._cond.wait_for(lambda: self.ticks > n or self.done.is_set(), wait_s)
+            return self.ticks > n and not self.done.is_set()
+
+    def finish(self, outcome: str) -> None:
+        super().finish(outcome)
+        with self._cond:
+            self._cond.notify_all()
+
+    def next_goals(self, now, goals, ctx):
+        with self._cond:
+            row, self._pending = self._pending, None
+            self.ticks += 1
+            self._cond.notify_all()
+        return goals if row is None else row
 
 
 class LiveGait(Motion):

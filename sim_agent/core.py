@@ -1,7 +1,8 @@
 """SimCore: the simulation agent's logic behind common.evaluator_edge.EvaluatorCore (no bus here).
 
-One core simulates one surface. Evaluations run one at a time (the edge calls `evaluate` on its
-worker thread); `stop`/`estop` abort the walk in progress at the next 50 Hz tick. Telemetry is
+One core simulates one surface. Evaluations run one at a time through common.walk with the
+simulated body (runner.SimBody; the edge calls `evaluate` on its worker thread); commands arrive
+decoded (`cmd_<name>(message)`, common.commands); `stop`/`estop` abort the walk in progress at the next 50 Hz tick. Telemetry is
 produced from the simulation state every `RunConfig.telemetry_every` ticks of simulated time, so at
 50x real time it costs a few percent, not a per-step Python call.
 
@@ -24,9 +25,10 @@ from typing import Callable, Mapping
 import mujoco
 import numpy as np
 
+from common import commands
 from common import messages as m
+from common import walk as walk_procedure
 from common.gait import Gait, gait_for
-from common.kinematics import UnreachableError
 from common.parameters import PARAMETER_SPACE_ID, ParameterError, describe
 
 from . import model, runner
@@ -137,27 +139,13 @@ class SimCore:
                 with self._lock:
                     self._morphology = (request.parameters["femur_length"], request.parameters["tibia_length"])
         except ParameterError as e:
-            outcome = runner.Outcome("invalid", 0.0, -1.0, 0.0, 0.0, reason=str(e),
-                                     surface_parameters=self.surface.parameters())
+            outcome = walk_procedure.Outcome("invalid", reason=str(e), surface_parameters=self.surface.parameters())
         finally:
             with self._lock:
                 self._busy = False
             self._set_state("estopped" if self._estopped else "idle", "")
-        return m.EvaluationResult(
-            sender=self.agent_id, eval_id=request.eval_id, run_id=request.run_id,
-            individual_id=request.individual_id, agent_id=self.agent_id, agent_kind="sim",
-            surface=self.surface.name, status=outcome.status, speed_m_per_min=outcome.speed_m_per_min,
-            stability=outcome.stability, duration_s=outcome.duration_s, distance_m=outcome.distance_m,
-            reason=outcome.reason, started_at=started, compute_s=time.time() - started,
-            parameters=dict(request.parameters), surface_parameters=outcome.surface_parameters,
-            traces=outcome.traces,
-        )
-
-    def command(self, name: str, payload: bytes) -> m.CommandReply:
-        try:
-            return self._command(name, payload)
-        except Exception as e:  # noqa: BLE001 - the contract: never raise
-            return self._reply(name, False, f"internal error: {type(e).__name__}: {e}")
+        return walk_procedure.result_for(request, outcome, agent_id=self.agent_id, agent_kind="sim",
+                                         surface=self.surface.name, started_at=started)
 
     def attach(self, telemetry, state_changed) -> None:
         self._telemetry = telemetry
@@ -168,57 +156,58 @@ class SimCore:
         self._abort.set()
         self._stop_manual("stopped: agent closing")
 
-    # --- commands ------------------------------------------------------------------------------
+    # --- commands (common.commands: decoded by the edge) ----------------------------------------
     def _reply(self, name: str, ok: bool, error: str = "") -> m.CommandReply:
-        return m.CommandReply(sender=self.agent_id, command=name, ok=ok, error=error, state=self.state()[0])
+        return commands.reply(self, name, ok, error)
 
-    def _command(self, name: str, payload: bytes) -> m.CommandReply:
-        try:
-            msg = m.decode_command(name, payload)
-        except m.MessageError as e:
-            return self._reply(name, False, str(e))
-        if name == "stop":
-            self._abort.set()
-            self._stop_manual("")
-            return self._reply(name, True)
-        if name == "estop":
-            self._abort.set()
-            with self._lock:
-                self._estopped = True
-                walk, self._manual = self._manual, None  # detached: its end changes no state
-                if walk is not None:
-                    walk.why = "stopped: emergency stop"
-                    walk.stop.set()
-            self._set_state("estopped", "emergency stop; send cmd/reset")
-            return self._reply(name, True)
-        if name == "reset":  # the simulation resets itself before every walk; this clears an estop
-            with self._lock:
-                self._estopped = False
-                busy = self._busy or self._manual is not None
-            if not busy:
-                self._set_state("idle", "")
-            return self._reply(name, True)
-        if name in ("reboot", "ready"):
-            return self._reply(name, True)
-        if name == "torque":
-            with self._lock:
-                self._torque = bool(msg.enabled)
-            if not msg.enabled:
-                self._stop_manual("stopped: torque off")
-            return self._reply(name, True)
-        if name == "morphology":
-            with self._lock:
-                busy = self._busy
-            if busy:
-                return self._reply(name, False, "busy: an evaluation sets its own leg lengths")
-            self._stop_manual("stopped: morphology")  # the robot stands for a length change too
-            with self._lock:
-                self._morphology = (msg.femur_length, msg.tibia_length)
-            self._emit_legs(time.time())
-            return self._reply(name, True)
-        if name == "gait":
-            return self._gait(msg)
-        return self._reply(name, False, f"unknown command {name!r}")
+    def cmd_stop(self, msg: m.SimpleCommand) -> m.CommandReply:
+        self._abort.set()
+        self._stop_manual("")
+        return self._reply("stop", True)
+
+    def cmd_estop(self, msg: m.SimpleCommand) -> m.CommandReply:
+        self._abort.set()
+        with self._lock:
+            self._estopped = True
+            walk, self._manual = self._manual, None  # detached: its end changes no state
+            if walk is not None:
+                walk.why = "stopped: emergency stop"
+                walk.stop.set()
+        self._set_state("estopped", "emergency stop; send cmd/reset")
+        return self._reply("estop", True)
+
+    def cmd_reset(self, msg: m.SimpleCommand) -> m.CommandReply:
+        """The simulation resets itself before every walk; this clears an estop."""
+        with self._lock:
+            self._estopped = False
+            busy = self._busy or self._manual is not None
+        if not busy:
+            self._set_state("idle", "")
+        return self._reply("reset", True)
+
+    def cmd_reboot(self, msg: m.SimpleCommand) -> m.CommandReply:
+        return self._reply("reboot", True)
+
+    def cmd_ready(self, msg: m.SimpleCommand) -> m.CommandReply:
+        return self._reply("ready", True)
+
+    def cmd_torque(self, msg: m.TorqueCommand) -> m.CommandReply:
+        with self._lock:
+            self._torque = bool(msg.enabled)
+        if not msg.enabled:
+            self._stop_manual("stopped: torque off")
+        return self._reply("torque", True)
+
+    def cmd_morphology(self, msg: m.MorphologyCommand) -> m.CommandReply:
+        with self._lock:
+            busy = self._busy
+        if busy:
+            return self._reply("morphology", False, "busy: an evaluation sets its own leg lengths")
+        self._stop_manual("stopped: morphology")  # the robot stands for a length change too
+        with self._lock:
+            self._morphology = (msg.femur_length, msg.tibia_length)
+        self._emit_legs(time.time())
+        return self._reply("morphology", True)
 
     # --- the manual gait -----------------------------------------------------------------------
     def _refuse_gait(self) -> str | None:
@@ -231,7 +220,7 @@ class SimCore:
             return "torque is off; send cmd/torque {enabled: true}"
         return None
 
-    def _gait(self, msg: m.GaitCommand) -> m.CommandReply:
+    def cmd_gait(self, msg: m.GaitCommand) -> m.CommandReply:
         """Start a manual walk, or renew the one walking (and replace its parameters)."""
         with self._lock:
             why = self._refuse_gait()
@@ -242,8 +231,8 @@ class SimCore:
         if walk is None or walk.gait is not gait:
             try:
                 runner.check_gait(gait)
-            except UnreachableError as e:
-                return self._reply("gait", False, f"rejected before moving: unreachable gait: {e}")
+            except walk_procedure.PlanError as e:
+                return self._reply("gait", False, f"rejected before moving: {e}")
         with self._lock:
             why = self._refuse_gait()
             walk = self._manual

@@ -32,7 +32,7 @@ MM = 1e-3
 # a ~200:1 gearbox, which also keeps the stiff servos stable at 2 ms.
 SERVO_KP_NM_PER_RAD = 40.0
 SERVO_ARMATURE = 0.01  # kg m^2
-# Gearbox friction only: the servos' speed limit is applied to the goals (runner.rate_limit, the
+# Gearbox friction only: the servos' speed limit is applied to the goals (common.walk.rate_limit, the
 # no-load speed), since joint damping of stall/no-load torque would also slow the unsaturated servo,
 # which the Dynamixel's own PID compensates.
 SERVO_DAMPING = 0.05  # N m s / rad

@@ -1,11 +1,10 @@
-"""One evaluation in simulation, with no bus: reset, settle, walk, score (method.md "One evaluation").
+"""The simulated body of the walk procedure (common.walk), with no bus: MuJoCo behind `SimBody`.
 
-The gait is open loop, so the whole 50 Hz control plan (foot targets -> legs_ik -> servo goals,
-rate-limited to the servos' no-load speed) is computed up front in a few vectorised numpy calls;
-an unreachable target makes the evaluation `invalid` before anything moves. The walk loop then only
-copies a row into `ctrl`, calls `mj_step(nstep=5)` twice (2 ms steps: 100 Hz samples, 50 Hz ticks)
-and copies the sensor row into a preallocated buffer, so Python adds a few percent to the physics.
-Noise and fitness are computed on the whole trace afterwards. Deterministic for a given seed.
+common.walk plans the gait (50 Hz goals, rate-limited to the servos' no-load speed, computed up
+front), applies the stop rule and scores. `SimBody.advance` only copies a row into `ctrl`, calls
+`mj_step(nstep=5)` twice (2 ms steps: 100 Hz samples, 50 Hz ticks) and copies the sensor row into a
+preallocated buffer, so Python adds a few percent to the physics. Noise is applied to the whole
+trace afterwards. Deterministic for a given seed. Also here: the manual walk (`free_walk`).
 """
 
 from __future__ import annotations
@@ -19,23 +18,19 @@ import mujoco
 import numpy as np
 
 from common import geometry as geo
-from common.fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness
+from common import walk
+from common.fitness import FitnessConfig
 from common.gait import Gait, gait_for
 from common.kinematics import UnreachableError, legs_ik
 from common.messages import EvaluationLimits, Traces
+from common.walk import CONTROL_HZ, MAX_GOAL_STEP_RAD, TICK_S, Outcome, Reading, Stop
 
 from . import sensors
 from .model import MM, N_SENSORS, N_SERVOS, SENSOR_POS, TIMESTEP_S, SimModel
 
-CONTROL_HZ = 50.0
 STEPS_PER_SAMPLE = int(round(1.0 / (sensors.SAMPLE_HZ * TIMESTEP_S)))  # 5
 SAMPLES_PER_TICK = int(round(sensors.SAMPLE_HZ / CONTROL_HZ))  # 2
-TICK_S = 1.0 / CONTROL_HZ
-# Per-tick goal change limit (rad): the servos' no-load speed, MX-64 coxa, MX-106 femur/tibia.
-MAX_GOAL_STEP_RAD = np.array(
-    [(geo.MX64_NO_LOAD_SPEED_RAD_S if j == "coxa" else geo.MX106_NO_LOAD_SPEED_RAD_S) * TICK_S
-     for _ in geo.LEGS for j in geo.JOINTS]
-)
+POS_X, POS_Y = SENSOR_POS.start, SENSOR_POS.start + 1  # planar position columns of a sensor row
 
 TickFn = Callable[[mujoco.MjData, int, float], None]  # data, tick index, walk time s
 
@@ -70,97 +65,12 @@ class RunConfig:
             raise ValueError(f"telemetry_every must be >= 1 tick, got {self.telemetry_every}")
 
 
-@dataclass
-class Outcome:
-    """The result of one evaluation (fields as in messages.EvaluationResult)."""
-
-    status: str  # ok | fallen | invalid | aborted
-    speed_m_per_min: float
-    stability: float
-    distance_m: float
-    duration_s: float
-    reason: str = ""
-    traces: Traces | None = None
-    surface_parameters: dict = field(default_factory=dict)
-    stop: str = ""  # distance | duration | fallen | aborted | invalid
-    sim_steps: int = 0
-    wall_s: float = 0.0
-
-    def summary(self) -> dict:
-        return {
-            "status": self.status, "speed_m_per_min": self.speed_m_per_min, "stability": self.stability,
-            "duration_s": self.duration_s, "distance_m": self.distance_m, "reason": self.reason,
-            "stop": self.stop, "sim_steps": self.sim_steps, "wall_s": self.wall_s,
-        }
-
-
 # --- the control plan ------------------------------------------------------------------------
-def foot_plan(gait: Gait, times_s: np.ndarray) -> np.ndarray:
-    """Foot targets (n, 4, 3) mm at times_s: gait.foot_targets vectorised over time.
-
-    gait.to_hip_frame is affine per leg, so it is applied through its offset and unit responses,
-    computed by calling it; a spot check against gait.foot_targets guards this."""
-    n = len(times_s)
-    phases = gait.phases(times_s[:, None])  # (n, 4)
-    g = gait.foot_gait_coordinates(phases.ravel()).reshape(n, 4, 3)
-    offset = gait.to_hip_frame(np.zeros((4, 3)))
-    basis = np.stack([gait.to_hip_frame(np.eye(3)[[k] * 4]) - offset for k in range(3)])  # (3, 4, 3)
-    feet = offset[None] + np.einsum("nlk,klc->nlc", g, basis)
-    feet[:, :, :2] += np.array([gait.wag(t) for t in times_s])[:, None, :]
-    for k in (0, n // 2, n - 1):
-        if not np.allclose(feet[k], gait.foot_targets(float(times_s[k])), atol=1e-9):
-            return np.stack([gait.foot_targets(float(t)) for t in times_s])
-    return feet
-
-
-def angle_plan(feet: np.ndarray, femur_length: float, tibia_length: float) -> np.ndarray:
-    """Servo goals (n, 12) rad, JOINT_NAMES order, from foot targets (n, 4, 3); raises
-    UnreachableError (naming the leg) for any unreachable target.
-
-    legs_ik is elementwise over its (leg, xyz) array; laid out as (n, xyz, leg) it broadcasts over
-    time in one call. A spot check against the per-tick call guards this."""
-    try:
-        a = legs_ik(feet.transpose(0, 2, 1), femur_length, tibia_length)  # (n, 3, 4)
-        angles = a.transpose(0, 2, 1)
-        if angles.shape != feet.shape or not np.allclose(angles[-1], legs_ik(feet[-1], femur_length, tibia_length)):
-            raise ValueError("batched layout not supported")
-    except (UnreachableError, IndexError, ValueError):
-        angles = np.stack([legs_ik(f, femur_length, tibia_length) for f in feet])  # raises the real error
-    return angles.reshape(len(feet), N_SERVOS)
-
-
-def rate_limit(goals: np.ndarray, start: np.ndarray, max_step: np.ndarray = MAX_GOAL_STEP_RAD) -> np.ndarray:
-    """Goals (n, 12) limited so that no tick moves a servo faster than its no-load speed.
-
-    Sequential only while a servo lags behind its goal; where the limited goals have caught up
-    they equal the plan until its next too-fast step, which is found vectorised."""
-    n = len(goals)
-    too_fast = np.any(np.abs(np.diff(np.vstack([start, goals]), axis=0)) > max_step, axis=1)
-    if not too_fast.any():
-        return goals
-    out = goals.copy()
-    k = int(np.argmax(too_fast))
-    prev = out[k - 1] if k > 0 else start
-    while k < n:
-        prev = prev + np.clip(goals[k] - prev, -max_step, max_step)
-        out[k] = prev
-        k += 1
-        if np.array_equal(prev, goals[k - 1]):  # caught up: skip to the plan's next too-fast step
-            rest = too_fast[k:]
-            if not rest.any():
-                break
-            k += int(np.argmax(rest))
-            prev = out[k - 1]
-    return out
-
-
 def joint_goals(gait: Gait, duration_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(start pose angles (12,), rate-limited goals (n_ticks, 12)) for a walk of duration_s."""
-    n_ticks = int(math.ceil(duration_s * CONTROL_HZ - 1e-9))
-    start = legs_ik(gait.start_pose(), gait.femur_length, gait.tibia_length).reshape(N_SERVOS)
-    times = np.arange(n_ticks) * TICK_S
-    goals = angle_plan(foot_plan(gait, times), gait.femur_length, gait.tibia_length)
-    return start, rate_limit(goals, start)
+    """(start pose angles (12,), rate-limited goals (n_ticks, 12)) for a walk of duration_s;
+    common.walk.PlanError if the gait is out of reach."""
+    p = walk.plan(gait, duration_s, max_step_rad=MAX_GOAL_STEP_RAD)
+    return p.start, p.goals
 
 
 # --- reset -----------------------------------------------------------------------------------
@@ -272,6 +182,85 @@ def place(sim: SimModel, data: mujoco.MjData, gait: Gait, start: np.ndarray, rng
 
 
 # --- the evaluation --------------------------------------------------------------------------
+class SimBody:
+    """common.walk.Body over MuJoCo: one evaluation's placement, walk and raw sensor rows.
+
+    Reconfiguration as config.reconfigure says: "fast" sets the lengths at reset; "slow" resets
+    at from_lengths_mm, stands config.settle_s and drives them (reconfigure_slowly). `steps`
+    counts the physics steps simulated."""
+
+    def __init__(self, sim: SimModel, data: mujoco.MjData, rng: np.random.Generator, config: RunConfig,
+                 from_lengths_mm: tuple[float, float] | None = None,
+                 should_abort: Callable[[], bool] | None = None, with_traces: bool = True):
+        self.sim, self.data, self.rng, self.config = sim, data, rng, config
+        self.with_traces = with_traces
+        self.from_lengths_mm = from_lengths_mm
+        self.should_abort = should_abort
+        self.slow_reconfigure = config.reconfigure == "slow"
+        self.settle_steps = int(round(config.settle_s / TIMESTEP_S))
+        self.steps = 0
+        self.raw = np.empty((0, N_SENSORS))
+        self.i = 0  # sensor rows recorded after row 0
+        self._trunk_zz = sim.trunk_body * 9 + 8  # xmat[trunk] z-z: cos(tilt)
+        self._xmat = data.xmat.reshape(-1)
+
+    def reconfigure(self, gait: Gait) -> Stop | None:
+        if not self.slow_reconfigure:
+            return None  # set at reset
+        from_mm = self.from_lengths_mm if self.from_lengths_mm is not None else (0.0, 0.0)
+        sim, d = self.sim, self.data
+        reset(sim, d, gait, standing_angles(gait, *from_mm), self.rng, self.config, lengths_mm=from_mm)
+        mujoco.mj_step(sim.model, d, nstep=self.settle_steps)
+        self.steps += self.settle_steps + reconfigure_slowly(sim, d, gait, from_mm, self.config, self.should_abort)
+        if self.should_abort is not None and self.should_abort():
+            return walk.ABORTED
+        return None
+
+    def reset(self, gait: Gait, start: np.ndarray) -> Stop | None:
+        if self.slow_reconfigure:
+            self.data.ctrl[:N_SERVOS] = start  # placed by reconfigure, with the old lengths' pose
+        else:
+            reset(self.sim, self.data, gait, start, self.rng, self.config)
+        if self.settle_steps:
+            mujoco.mj_step(self.sim.model, self.data, nstep=self.settle_steps)
+            self.steps += self.settle_steps
+        return None
+
+    def start_walk(self, n_ticks: int) -> Stop | None:
+        self.raw = np.empty((n_ticks * SAMPLES_PER_TICK + 1, N_SENSORS))
+        mujoco.mj_forward(self.sim.model, self.data)  # sensors of the settled state = sample 0
+        self.raw[0] = self.data.sensordata
+        self.i = 0
+        return None
+
+    def advance(self, t_s: float, goals: np.ndarray) -> None:
+        m, d, raw = self.sim.model, self.data, self.raw
+        d.ctrl[:N_SERVOS] = goals
+        i = self.i
+        for _ in range(SAMPLES_PER_TICK):
+            mujoco.mj_step(m, d, nstep=STEPS_PER_SAMPLE)
+            i += 1
+            raw[i] = d.sensordata
+        self.i = i
+
+    def interrupted(self) -> Stop | None:
+        return walk.ABORTED if self.should_abort is not None and self.should_abort() else None
+
+    def read(self) -> Reading:
+        row = self.raw[self.i]
+        return Reading(row[POS_X], row[POS_Y], self._xmat[self._trunk_zz])
+
+    def end_walk(self, stop: Stop | None) -> tuple[sensors.SensorTraces, Traces | None]:
+        self.raw = self.raw[: self.i + 1]
+        self.steps += self.i * STEPS_PER_SAMPLE
+        tr = sensors.make_traces(self.raw, self.config.noise, self.rng)
+        if not self.with_traces:
+            return tr, None
+        return tr, Traces(imu_t=tr.imu_t.tolist(), imu_quat=tr.imu_quat.tolist(), imu_acc=tr.imu_acc.tolist(),
+                          imu_gyro=tr.imu_gyro.tolist(), pose_t=tr.pose_t.tolist(), pose_pos=tr.pose_pos.tolist(),
+                          pose_quat=tr.pose_quat.tolist())
+
+
 def evaluate(
     sim: SimModel,
     parameters: Mapping[str, float] | Gait,
@@ -286,93 +275,23 @@ def evaluate(
     with_traces: bool = True,
     from_lengths_mm: tuple[float, float] | None = None,
 ) -> Outcome:
-    """Evaluate one individual on sim's surface: reset into the start pose, settle config.settle_s,
-    walk until limits.distance_m planar (m) or limits.duration_s (s), then score with
-    common.fitness. Raises common.parameters.ParameterError for invalid parameters; an unreachable
-    gait is an `invalid` Outcome. progress(phase, elapsed_s, distance_m) is called at phase changes
-    and about 4 times a second of wall time; should_abort() is polled every tick. With
-    config.reconfigure == "slow", the legs start at from_lengths_mm (femur, tibia; default 0, 0)."""
+    """Evaluate one individual on sim's surface with common.walk: reset into the start pose,
+    settle config.settle_s, walk until limits.distance_m planar (m) or limits.duration_s (s), then
+    score with common.fitness. Raises common.parameters.ParameterError for invalid parameters; an
+    unreachable gait is an `invalid` Outcome. progress(phase, elapsed_s, distance_m) is called at
+    phase changes and about 4 times a second of wall time; should_abort() is polled every tick.
+    With config.reconfigure == "slow", the legs start at from_lengths_mm (femur, tibia; default 0, 0)."""
     wall0 = time.perf_counter()
-    limits = limits or EvaluationLimits()
-    # gait_for validates and raises ParameterError naming the parameter.
-    gait = parameters if isinstance(parameters, Gait) else gait_for(parameters)
-    surface_parameters = sim.surface.parameters()
-    try:
-        start, goals = joint_goals(gait, limits.duration_s)
-    except UnreachableError as e:
-        return Outcome("invalid", 0.0, STABILITY_FLOOR, 0.0, 0.0, reason=f"unreachable gait: {e}",
-                       surface_parameters=surface_parameters, stop="invalid",
-                       wall_s=time.perf_counter() - wall0)
-
-    m = sim.model
-    d = data if data is not None else mujoco.MjData(m)
-    rng = np.random.default_rng(seed)
-    settle_steps = int(round(config.settle_s / TIMESTEP_S))
-    if config.reconfigure == "slow" and progress:
-        progress("reconfiguring", 0.0, 0.0)
-    pre_steps = place(sim, d, gait, start, rng, config, from_lengths_mm, should_abort)
-    if progress:
-        progress("posing", 0.0, 0.0)
-    if settle_steps:
-        mujoco.mj_step(m, d, nstep=settle_steps)
-    if progress:
-        progress("walking", 0.0, 0.0)
-
-    n_ticks = len(goals)
-    raw = np.empty((n_ticks * SAMPLES_PER_TICK + 1, N_SENSORS))
-    mujoco.mj_forward(m, d)  # sensors of the settled state = sample 0
-    raw[0] = d.sensordata
-    x0, y0 = raw[0, SENSOR_POS][:2]
-    dist2 = limits.distance_m ** 2
-    trunk_zz = sim.trunk_body * 9 + 8  # xmat[trunk] z-z: cos(tilt)
-    cos_fall = math.cos(math.radians(config.fitness.fall_tilt_deg))
-    xmat = d.xmat.reshape(-1)
-    ctrl = d.ctrl
-    sensordata = d.sensordata
-    telemetry_every = config.telemetry_every
-    next_progress = wall0 + 0.25
-    stop = "duration"
-    i = 0
-    for k in range(n_ticks):
-        ctrl[:N_SERVOS] = goals[k]
-        for _ in range(SAMPLES_PER_TICK):
-            mujoco.mj_step(m, d, nstep=STEPS_PER_SAMPLE)
-            i += 1
-            raw[i] = sensordata
-        px, py = raw[i, 10] - x0, raw[i, 11] - y0
-        if px * px + py * py >= dist2:
-            stop = "distance"
-            break
-        if xmat[trunk_zz] < cos_fall and config.stop_when_fallen:
-            stop = "fallen"
-            break
-        if on_tick is not None and k % telemetry_every == 0:
-            on_tick(d, k, i / sensors.SAMPLE_HZ)
-        if should_abort is not None and should_abort():
-            stop = "aborted"
-            break
-        if progress is not None and time.perf_counter() > next_progress:
-            next_progress += 0.25
-            progress("walking", i / sensors.SAMPLE_HZ, math.sqrt(px * px + py * py))
-    raw = raw[: i + 1]
-    sim_steps = pre_steps + settle_steps + i * STEPS_PER_SAMPLE
-
-    tr = sensors.make_traces(raw, config.noise, rng)
-    traces = None
-    if with_traces:
-        traces = Traces(imu_t=tr.imu_t.tolist(), imu_quat=tr.imu_quat.tolist(), imu_acc=tr.imu_acc.tolist(),
-                        imu_gyro=tr.imu_gyro.tolist(), pose_t=tr.pose_t.tolist(), pose_pos=tr.pose_pos.tolist(),
-                        pose_quat=tr.pose_quat.tolist())
-    if stop == "aborted":
-        return Outcome("aborted", 0.0, STABILITY_FLOOR, float(np.hypot(*(raw[-1, 10:12] - raw[0, 10:12]))),
-                       i / sensors.SAMPLE_HZ, reason="aborted by request", traces=traces,
-                       surface_parameters=surface_parameters, stop=stop, sim_steps=sim_steps,
-                       wall_s=time.perf_counter() - wall0)
-    fit = evaluate_fitness(tr.imu_t, tr.imu_acc, tr.imu_quat, tr.pose_t, tr.pose_pos, config.fitness)
-    return Outcome(fit.status, float(fit.speed_m_per_min), float(fit.stability), float(fit.distance_m),
-                   float(fit.duration_s),
-                   reason=fit.reason, traces=traces, surface_parameters=surface_parameters, stop=stop,
-                   sim_steps=sim_steps, wall_s=time.perf_counter() - wall0)
+    d = data if data is not None else mujoco.MjData(sim.model)
+    body = SimBody(sim, d, np.random.default_rng(seed), config, from_lengths_mm, should_abort, with_traces)
+    tick = None if on_tick is None else (lambda k, t: on_tick(d, k, t))
+    out = walk.evaluate(body, parameters, limits or EvaluationLimits(), config.fitness,
+                        stop_on_fall=config.stop_when_fallen, max_step_rad=MAX_GOAL_STEP_RAD, progress=progress,
+                        on_tick=tick, tick_every=config.telemetry_every)
+    out.surface_parameters = sim.surface.parameters()
+    out.sim_steps = body.steps
+    out.wall_s = time.perf_counter() - wall0
+    return out
 
 
 # --- a manual walk ---------------------------------------------------------------------------
@@ -380,12 +299,9 @@ PER_TICK_STEPS = STEPS_PER_SAMPLE * SAMPLES_PER_TICK  # 10 steps of 2 ms = one 5
 
 
 def check_gait(gait: Gait, samples: int = 200) -> None:
-    """UnreachableError (naming the leg) if the start pose or any of `samples` points of one gait
-    cycle is out of the legs' reach: checked before a manual walk starts, as the robot does."""
-    period = 1.0 / gait.frequency
-    legs_ik(gait.start_pose(), gait.femur_length, gait.tibia_length)
-    angle_plan(foot_plan(gait, np.linspace(0.0, period, samples, endpoint=False)),
-               gait.femur_length, gait.tibia_length)
+    """common.walk.PlanError (naming the leg) if the start pose or any of `samples` points of one
+    gait cycle is out of the legs' reach: checked before a manual walk starts, as the robot does."""
+    walk.check_cycle(gait, samples=samples)
 
 
 def free_walk(

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import pytest
 
+from common.commands import run as run_command
 from common import messages as m
 from common.parameters import mid_parameters
 from robot_agent.agent_config import AgentConfig, config_from_dict, with_endpoints
@@ -48,7 +49,7 @@ def start_core(emu, cfg: AgentConfig | None = None, **kw) -> RobotCore:
     core = RobotCore(cfg, open_devices(cfg), **kw)
     core.start()
     if core.sup.has_fault("hardware_error"):  # a latched bit left by an earlier test
-        core.command("reboot", b"")
+        run_command(core, "reboot", b"")
     wait_until(lambda: core.loop.torque_on and core.state()[0] == "idle", 5.0)
     return core
 
@@ -88,7 +89,7 @@ class Running:
         self.phases: list[str] = []
         self.result: m.EvaluationResult | None = None
         assert core.check_request(req) is None
-        assert core.command("ready", b"").ok  # the operator has put the robot at the start
+        assert run_command(core, "ready", b"").ok  # the operator has put the robot at the start
         self._t = threading.Thread(target=self._run, args=(core, req, abort), daemon=True)
         self._t.start()
 

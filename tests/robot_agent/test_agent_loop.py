@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from common.commands import run as run_command
 from robot_agent.agent_config import ConfigError, config_from_dict, load_agent_config
 
 from ._agent_helpers import agent_config_for, gait_payload, start_core, testbed, wait_until  # noqa: F401
@@ -26,7 +27,7 @@ def test_loop_keeps_its_50_hz_deadlines_under_load(testbed):
     core = start_core(testbed)
     burners = [multiprocessing.Process(target=_burn, args=(4.0,)) for _ in range(2)]
     try:
-        assert core.command("gait", gait_payload(5.0)).ok
+        assert run_command(core, "gait", gait_payload(5.0)).ok
         n0 = core.loop.timing.ticks
         for p in burners:
             p.start()

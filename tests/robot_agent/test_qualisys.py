@@ -20,6 +20,7 @@ qtm_rt = pytest.importorskip("qtm_rt")
 from hypothesis import example, given, settings, strategies as st  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
+from common.commands import run as run_command  # noqa: E402
 from robot_agent.config import ConfigError, device_config_from_dict  # noqa: E402
 from robot_agent.drivers.mocap import (QualisysError, QualisysSource, body_names_from_xml,  # noqa: E402
                                        parse_qtm_endpoint, pose_from_6d)
@@ -394,7 +395,7 @@ def start_qualisys_core(testbed, cfg):
     clear_faults(testbed)
     core = RobotCore(cfg, open_devices(cfg)).start()
     if core.sup.has_fault("hardware_error"):  # a latched bit left by an earlier test
-        core.command("reboot", b"")
+        run_command(core, "reboot", b"")
     wait_until(lambda: core.loop.torque_on and core.state()[0] == "idle", 5.0)
     return core
 

@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from common.commands import run as run_command
 from common import messages as m
 from robot_agent.drivers import control_table as ct
 
@@ -51,10 +52,10 @@ def test_input_voltage_out_of_range_is_a_fault_until_reset(core, testbed):
     wait_until(lambda: core.state()[0] == "fault")
     assert "voltage" in core.state()[1] and "10.5" in core.state()[1]
     assert core.check_request(request()).startswith("fault")
-    assert not core.command("reset", b"").ok  # still out of range
+    assert not run_command(core, "reset", b"").ok  # still out of range
     testbed.inject("servos", "clear", ids=[2])
     wait_until(lambda: min(core.loop.voltages) > 11.5)
-    assert core.command("reset", b"").ok
+    assert run_command(core, "reset", b"").ok
     wait_until(lambda: core.state()[0] == "idle")
 
 
@@ -66,9 +67,9 @@ def test_hardware_error_makes_the_walk_invalid_and_reboot_clears_it(core, testbe
     result = run.join()
     assert result.status == "invalid" and "overload" in result.reason
     assert core.state()[0] == "fault"
-    assert not core.command("reset", b"").ok  # a latched bit needs a reboot
+    assert not run_command(core, "reset", b"").ok  # a latched bit needs a reboot
     testbed.inject("servos", "clear", ids=[5])
-    reply = core.command("reboot", b"")
+    reply = run_command(core, "reboot", b"")
     assert reply.ok, reply.error
     wait_until(lambda: core.state()[0] == "idle")
     wait_until(lambda: torque_on_at_emulator(testbed))
@@ -82,7 +83,7 @@ def test_servos_not_answering_is_a_fault(testbed):
         assert "not answering" in c.state()[1]
         testbed.inject("servos", "clear")
         wait_until(lambda: c.devices.servos.counters.consecutive_failed_reads == 0, 10.0)
-        assert c.command("reset", b"").ok
+        assert run_command(c, "reset", b"").ok
         wait_until(lambda: c.state()[0] == "idle")
     finally:
         c.close()
@@ -90,13 +91,13 @@ def test_servos_not_answering_is_a_fault(testbed):
 
 def test_stuck_actuator_makes_the_evaluation_invalid_and_faults(core, testbed):
     testbed.inject("actuators", "stuck", actuators=[3])
-    core.command("ready", b"")
+    run_command(core, "ready", b"")
     result = core.evaluate(request("e-stuck", tibia_length=90.0), lambda *a: None, lambda: False)
     assert result.status == "invalid" and "stuck" in result.reason and "FR_tibia" in result.reason
     assert core.state()[0] == "fault"
     testbed.inject("actuators", "clear")
     core.loop.command_lengths(25.0, 50.0)  # a new command clears the board's error status
-    wait_until(lambda: core.command("reset", b"").ok)
+    wait_until(lambda: run_command(core, "reset", b"").ok)
 
 
 def test_length_change_timeout_makes_the_evaluation_invalid_and_faults(testbed):
@@ -118,7 +119,7 @@ def test_unreachable_target_is_rejected_before_anything_moves(testbed):
         before = testbed.inject("body", "inspect")
         why = c.check_request(request("e-ik"))
         assert why and "rejected before moving" in why and "FL_femur" in why
-        reply = c.command("gait", gait_payload())
+        reply = run_command(c, "gait", gait_payload())
         assert not reply.ok and "FL_femur" in reply.error
         time.sleep(0.2)
         after = testbed.inject("body", "inspect")
@@ -149,10 +150,10 @@ def test_fall_stops_the_walk_as_fallen(core, testbed):
 
 
 def test_stop_ends_the_walk_and_holds_the_pose(core, testbed):
-    assert core.command("gait", gait_payload(watchdog_s=5.0)).ok
+    assert run_command(core, "gait", gait_payload(watchdog_s=5.0)).ok
     assert core.state()[0] == "walking"
     time.sleep(0.5)
-    assert core.command("stop", b"").ok
+    assert run_command(core, "stop", b"").ok
     time.sleep(0.2)
     held = goals_at_emulator(testbed)
     time.sleep(0.5)
@@ -161,31 +162,31 @@ def test_stop_ends_the_walk_and_holds_the_pose(core, testbed):
 
 
 def test_estop_turns_torque_off_at_once_until_reset(core, testbed):
-    assert core.command("gait", gait_payload(watchdog_s=5.0)).ok
+    assert run_command(core, "gait", gait_payload(watchdog_s=5.0)).ok
     time.sleep(0.3)
     previous = testbed.inject("body", "inspect")["torque_off_at"]
     t0 = time.monotonic()
-    assert core.command("estop", b"").ok
+    assert run_command(core, "estop", b"").ok
     wait_until(lambda: testbed.inject("body", "inspect")["torque_off_at"] != previous, 2.0)
     latency_ms = (testbed.inject("body", "inspect")["torque_off_at"] - t0) * 1000
     print(f"\ne-stop latency (command -> torque off at the servo emulator): {latency_ms:.2f} ms")
     assert latency_ms < 200  # sanity only; the figure is the benchmark's
     assert core.state()[0] == "estopped"
     assert core.check_request(request()).startswith("estopped")
-    assert not core.command("gait", gait_payload()).ok
-    assert not core.command("torque", m.encode(m.TorqueCommand(enabled=True))).ok
+    assert not run_command(core, "gait", gait_payload()).ok
+    assert not run_command(core, "torque", m.encode(m.TorqueCommand(enabled=True))).ok
     time.sleep(0.3)
     assert torque_off_at_emulator(testbed)
-    assert core.command("reset", b"").ok
+    assert run_command(core, "reset", b"").ok
     wait_until(lambda: core.state()[0] == "idle")
     wait_until(lambda: torque_on_at_emulator(testbed))
 
 
 def test_manual_gait_stops_when_its_watchdog_is_not_renewed(core, testbed):
-    assert core.command("gait", gait_payload(watchdog_s=0.6)).ok
+    assert run_command(core, "gait", gait_payload(watchdog_s=0.6)).ok
     for _ in range(4):  # renewed: keeps walking past the watchdog
         time.sleep(0.3)
-        assert core.command("gait", gait_payload(watchdog_s=0.6)).ok
+        assert run_command(core, "gait", gait_payload(watchdog_s=0.6)).ok
     assert core.state()[0] == "walking"
     changes = testbed.inject("body", "inspect")["goal_changes"]
     wait_until(lambda: core.state()[0] == "idle", 3.0)
@@ -199,12 +200,12 @@ def test_manual_gait_stops_when_its_watchdog_is_not_renewed(core, testbed):
 def test_an_evaluation_is_refused_while_a_manual_gait_walks(core, testbed):
     """Someone walking the robot by hand is in charge: evaluations wait (a retryable refusal that
     names the way out) until the walk is stopped."""
-    assert core.command("gait", gait_payload(watchdog_s=5.0)).ok
+    assert run_command(core, "gait", gait_payload(watchdog_s=5.0)).ok
     assert core.state() == ("walking", "manual gait")
     why = core.check_request(request())
     assert why and "manual gait" in why and "cmd/stop" in why and not getattr(why, "permanent", False)
     assert core.state() == ("walking", "manual gait")  # the refusal did not stop the walk
-    assert core.command("stop", m.encode(m.SimpleCommand())).ok
+    assert run_command(core, "stop", m.encode(m.SimpleCommand())).ok
     wait_until(lambda: core.state()[0] == "idle", 3.0)
     assert core.check_request(request()) is None
 
@@ -212,7 +213,7 @@ def test_an_evaluation_is_refused_while_a_manual_gait_walks(core, testbed):
 def test_walk_goals_are_clamped_to_the_configured_joint_limits(testbed):
     c = start_core(testbed, agent_config_for(limits={"joints": {"FL_femur": [-0.2, 0.2]}}))
     try:
-        assert c.command("gait", gait_payload(watchdog_s=5.0)).ok
+        assert run_command(c, "gait", gait_payload(watchdog_s=5.0)).ok
         seen = []
         for _ in range(20):
             time.sleep(0.05)
@@ -227,7 +228,7 @@ def test_servos_not_answering_stops_a_manual_gait(testbed):
     """robot.md: servos not answering -> stop, state fault; a manual gait must not go on walking."""
     c = start_core(testbed, agent_config_for(safety={"failed_reads": 2}))
     try:
-        assert c.command("gait", gait_payload(watchdog_s=10.0)).ok
+        assert run_command(c, "gait", gait_payload(watchdog_s=10.0)).ok
         time.sleep(0.3)
         testbed.inject("servos", "drop_replies", count=-1)
         wait_until(lambda: c.state()[0] == "fault", 15.0)
@@ -247,7 +248,7 @@ def test_torque_on_checked_before_an_estop_does_not_switch_torque_on(core, testb
     torque must stay off while estopped."""
     import threading
 
-    assert core.command("torque", m.encode(m.TorqueCommand(enabled=False))).ok
+    assert run_command(core, "torque", m.encode(m.TorqueCommand(enabled=False))).ok
     wait_until(lambda: torque_off_at_emulator(testbed))
     original = core.sup.severity
     fired = threading.Event()
@@ -257,7 +258,7 @@ def test_torque_on_checked_before_an_estop_does_not_switch_torque_on(core, testb
         if threading.current_thread().name == "torque-cmd" and not fired.is_set():
             fired.set()
             before = core.loop.estop_sent_at
-            assert core.command("estop", b"").ok
+            assert run_command(core, "estop", b"").ok
             wait_until(lambda: core.loop.estop_sent_at != before, 2.0)
         return out
 
@@ -271,7 +272,7 @@ def test_torque_on_checked_before_an_estop_does_not_switch_torque_on(core, testb
     time.sleep(0.3)
     assert core.state()[0] == "estopped"
     assert not core.loop.torque_on and torque_off_at_emulator(testbed), "torque on while estopped"
-    assert core.command("reset", b"").ok
+    assert run_command(core, "reset", b"").ok
     wait_until(lambda: torque_on_at_emulator(testbed))
 
 
@@ -293,7 +294,7 @@ def test_cooldown_before_the_walk_ends_the_evaluation(core, testbed):
         assert out["r"].status == "aborted" and "cooling" in out["r"].reason
     finally:
         testbed.inject("servos", "clear", ids=[4])
-        core.command("stop", b"")
+        run_command(core, "stop", b"")
         t.join(10.0)
         wait_until(lambda: core.state()[0] == "idle")
 
@@ -321,6 +322,6 @@ def test_a_tick_that_keeps_failing_stops_the_robot_torque_off_and_faults(core, t
     wait_until(lambda: core.state()[0] == "fault", 3.0)
     wait_until(lambda: torque_off_at_emulator(testbed), 3.0)
     assert core.check_request(request()).startswith("fault")
-    assert core.command("reset", b"").ok
+    assert run_command(core, "reset", b"").ok
     wait_until(lambda: core.state()[0] == "idle")
     wait_until(lambda: torque_on_at_emulator(testbed))

@@ -4,6 +4,7 @@ import time
 
 import pytest
 
+from common.commands import run as run_command
 from common import bus, keys
 from common import messages as m
 from sim_agent import runner
@@ -54,29 +55,29 @@ def test_check_request_rejects_another_surface_and_an_estop(core, mid):
     why = core.check_request(_request(mid, surface="B"))
     assert "surface" in why and "'A'" in why and "'B'" in why
     assert core.check_request(_request(mid)) is None
-    assert core.command("estop", b"").ok
+    assert run_command(core, "estop", b"").ok
     assert core.state()[0] == "estopped"
     assert "reset" in core.check_request(_request(mid))
-    assert core.command("reset", m.encode(m.SimpleCommand(reason="test"))).ok
+    assert run_command(core, "reset", m.encode(m.SimpleCommand(reason="test"))).ok
     assert core.check_request(_request(mid)) is None
-    assert core.command("torque", m.encode(m.TorqueCommand(enabled=False))).ok
+    assert run_command(core, "torque", m.encode(m.TorqueCommand(enabled=False))).ok
     assert "torque" in core.check_request(_request(mid))
 
 
 def test_commands_reply_and_never_raise(core):
-    assert core.command("ready", b"").ok and core.command("reboot", b"").ok and core.command("stop", b"").ok
-    assert core.command("morphology", m.encode(m.MorphologyCommand(femur_length=10, tibia_length=20))).ok
-    gait = core.command("gait", m.encode(m.GaitCommand(parameters={})))
+    assert run_command(core, "ready", b"").ok and run_command(core, "reboot", b"").ok and run_command(core, "stop", b"").ok
+    assert run_command(core, "morphology", m.encode(m.MorphologyCommand(femur_length=10, tibia_length=20))).ok
+    gait = run_command(core, "gait", m.encode(m.GaitCommand(parameters={})))
     assert not gait.ok and gait.error  # invalid parameters named
-    bad = core.command("morphology", b'{"schema": "dyret.MorphologyCommand/v1", "femur_length": 99, "tibia_length": 0}')
+    bad = run_command(core, "morphology", b'{"schema": "dyret.MorphologyCommand/v1", "femur_length": 99, "tibia_length": 0}')
     assert not bad.ok and "femur_length" in bad.error
-    assert not core.command("torque", b"\xff\x00garbage").ok
-    assert not core.command("fly", b"").ok
+    assert not run_command(core, "torque", b"\xff\x00garbage").ok
+    assert not run_command(core, "fly", b"").ok
 
 
 def test_stop_aborts_a_running_walk(core, mid):
     def abort_soon():
-        core.command("stop", b"")
+        run_command(core, "stop", b"")
         return False
     res = core.evaluate(_request(mid), lambda *a: None, abort_soon)
     assert res.status == "aborted"

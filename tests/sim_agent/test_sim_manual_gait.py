@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from common.commands import run as run_command
 from common import bus, keys
 from common import messages as m
 from common.gait import gait_for
@@ -62,7 +63,7 @@ def core():
 
 def test_gait_walks_forward_and_new_parameters_replace_the_gait(core):
     rec = Recorder(core)
-    reply = core.command("gait", gait())
+    reply = run_command(core, "gait", gait())
     assert reply.ok and reply.state == "walking"
     assert core.state() == ("walking", "manual gait")
     wait_until(lambda: rec.planar_distance() > 0.10, 10.0)
@@ -75,7 +76,7 @@ def test_gait_walks_forward_and_new_parameters_replace_the_gait(core):
     # (period 4 s = 200 ticks, so every goal it sends is one of 200 poses) from the next ticks on,
     # without a restart.
     slow = {**mid_parameters(), "frequency": 0.25, "ground_front_cranial": 20.0, "air_top_dorsal": 58.0}
-    assert core.command("gait", gait(slow)).ok
+    assert run_command(core, "gait", gait(slow)).ok
     switched = len(rec.stream("joints"))
     time.sleep(0.4)  # the rate-limited catch-up to the new gait
     settled = len(rec.stream("joints"))
@@ -97,20 +98,20 @@ def test_gait_walks_forward_and_new_parameters_replace_the_gait(core):
 
     # New leg lengths: the robot is placed again with them, still walking.
     longer = {**slow, "femur_length": 40.0, "tibia_length": 90.0}
-    assert core.command("gait", gait(longer)).ok
+    assert run_command(core, "gait", gait(longer)).ok
     wait_until(lambda: np.allclose(rec.stream("legs")[-1].lengths, [40.0, 90.0] * 4, atol=0.5), 5.0)
     assert core.state() == ("walking", "manual gait")
-    assert core.command("stop", b"").ok
+    assert run_command(core, "stop", b"").ok
     assert core.state() == ("idle", "")
     assert rec.states[-1] == ("idle", "")
 
 
 def test_the_watchdog_stops_the_walk_unless_renewed(core):
     rec = Recorder(core)
-    assert core.command("gait", gait(watchdog_s=0.5)).ok
+    assert run_command(core, "gait", gait(watchdog_s=0.5)).ok
     for _ in range(3):  # renewed: walks on past the watchdog
         time.sleep(0.3)
-        assert core.command("gait", gait(watchdog_s=0.5)).ok
+        assert run_command(core, "gait", gait(watchdog_s=0.5)).ok
     assert core.state()[0] == "walking"
     state = wait_until(lambda: core.state()[0] == "idle" and core.state(), 5.0)
     assert state == ("idle", "stopped: manual gait watchdog of 0.5 s expired")
@@ -121,27 +122,27 @@ def test_the_watchdog_stops_the_walk_unless_renewed(core):
 
 def test_stop_and_estop_stop_the_walk(core):
     rec = Recorder(core)
-    assert core.command("gait", gait()).ok
+    assert run_command(core, "gait", gait()).ok
     wait_until(lambda: len(rec.stream("pose")) > 3)
-    assert core.command("stop", b"").ok
+    assert run_command(core, "stop", b"").ok
     assert core.state() == ("idle", "")
 
-    assert core.command("gait", gait()).ok
+    assert run_command(core, "gait", gait()).ok
     wait_until(lambda: len(rec.stream("pose")) > 10)
-    assert core.command("estop", b"").ok
+    assert run_command(core, "estop", b"").ok
     assert core.state() == ("estopped", "emergency stop; send cmd/reset")
     time.sleep(0.2)  # the walk's thread has ended; it must not have changed the state
     n = len(rec.stream("pose"))
     time.sleep(0.3)
     assert len(rec.stream("pose")) == n
-    refused = core.command("gait", gait())
+    refused = run_command(core, "gait", gait())
     assert not refused.ok and refused.error.startswith("estopped") and "reset" in refused.error
     assert core.state()[0] == "estopped"
-    assert core.command("reset", b"").ok and core.state() == ("idle", "")
-    assert core.command("gait", gait()).ok  # walks again once reset
-    assert core.command("torque", m.encode(m.TorqueCommand(enabled=False))).ok
+    assert run_command(core, "reset", b"").ok and core.state() == ("idle", "")
+    assert run_command(core, "gait", gait()).ok  # walks again once reset
+    assert run_command(core, "torque", m.encode(m.TorqueCommand(enabled=False))).ok
     assert core.state() == ("idle", "stopped: torque off")
-    refused = core.command("gait", gait())
+    refused = run_command(core, "gait", gait())
     assert not refused.ok and "torque is off" in refused.error
 
 
@@ -149,9 +150,9 @@ def test_an_out_of_range_parameter_is_refused_by_name_and_nothing_starts(core):
     rec = Recorder(core)
     payload = gait().replace(b'"frequency":0.625', b'"frequency":5.0')
     assert b'"frequency":5.0' in payload
-    reply = core.command("gait", payload)
+    reply = run_command(core, "gait", payload)
     assert not reply.ok and "frequency" in reply.error and "range" in reply.error
-    missing = core.command("gait", m.encode(m.GaitCommand(parameters={})))
+    missing = run_command(core, "gait", m.encode(m.GaitCommand(parameters={})))
     assert not missing.ok and "missing" in missing.error
     time.sleep(0.3)
     assert core.state() == ("idle", "") and rec.states == []
@@ -161,7 +162,7 @@ def test_an_out_of_range_parameter_is_refused_by_name_and_nothing_starts(core):
 def test_a_fall_stops_the_walk_and_says_so():
     c = SimCore("sim-fall", "A", config=runner.RunConfig(start_roll_rad=2.0))  # placed upside down
     try:
-        assert c.command("gait", gait()).ok
+        assert run_command(c, "gait", gait()).ok
         state = wait_until(lambda: c.state()[0] == "idle" and c.state(), 5.0)
         assert state[1].startswith("stopped: fallen") and "tilted" in state[1]
     finally:
@@ -178,7 +179,7 @@ def test_gait_is_refused_while_an_evaluation_runs(core):
     t.start()
     try:
         wait_until(lambda: core.state()[0] == "walking" and core.state()[1] == "eval e-busy")
-        reply = core.command("gait", gait())
+        reply = run_command(core, "gait", gait())
         assert not reply.ok and reply.error == "busy with an evaluation"
         assert core.state() == ("walking", "eval e-busy")
     finally:
@@ -192,7 +193,7 @@ def test_an_evaluation_is_refused_while_a_manual_gait_walks_as_on_the_robot(core
     """Someone walking the robot by hand is in charge: an evaluation is refused (not permanently,
     so the optimizer retries) until the walk ends; if one starts anyway (a race), it takes over."""
     rec = Recorder(core)
-    assert core.command("gait", gait()).ok
+    assert run_command(core, "gait", gait()).ok
     wait_until(lambda: len(rec.stream("pose")) > 3)
     request = m.EvaluationRequest(eval_id="e-take", run_id="r", individual_id="i", parameters=mid_parameters(),
                                   limits=m.EvaluationLimits(duration_s=2.0), seed=4)

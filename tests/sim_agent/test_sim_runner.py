@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from common import walk
 from common.gait import Gait, gait_for
 from common.kinematics import UnreachableError, legs_ik
 from common.messages import EvaluationLimits
@@ -88,15 +89,15 @@ def test_vectorised_plan_equals_common_per_tick():
     p = mid_parameters() | {"frequency": 0.9, "wag_amplitude_lateral": 14.0, "femur_length": 40.0}
     gait = gait_for(p)
     times = np.arange(200) * runner.TICK_S
-    feet = runner.foot_plan(gait, times)
+    feet = walk.foot_plan(gait, times)
     np.testing.assert_allclose(feet, np.stack([gait.foot_targets(t) for t in times]), atol=1e-9)
-    angles = runner.angle_plan(feet, gait.femur_length, gait.tibia_length)
+    angles = walk.angle_plan(feet, gait.femur_length, gait.tibia_length)
     ref = np.stack([legs_ik(f, gait.femur_length, gait.tibia_length).reshape(12) for f in feet])
     np.testing.assert_allclose(angles, ref, atol=1e-12)
     far = feet.copy()
     far[150, 2, 2] = -5000.0
     with pytest.raises(UnreachableError, match="BR"):
-        runner.angle_plan(far, gait.femur_length, gait.tibia_length)
+        walk.angle_plan(far, gait.femur_length, gait.tibia_length)
 
 
 def test_rate_limit_matches_the_sequential_definition():
@@ -107,7 +108,7 @@ def test_rate_limit_matches_the_sequential_definition():
     for k in range(len(goals)):
         prev = prev + np.clip(goals[k] - prev, -runner.MAX_GOAL_STEP_RAD, runner.MAX_GOAL_STEP_RAD)
         ref[k] = prev
-    np.testing.assert_array_equal(runner.rate_limit(goals, start), ref)
+    np.testing.assert_array_equal(walk.rate_limit(goals, start), ref)
 
 
 def test_sensor_noise_is_seeded_and_configurable():

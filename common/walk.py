@@ -1,0 +1,364 @@
+"""The one walk procedure of an evaluation (method.md "One evaluation"), for the robot and the
+simulation alike: plan, reconfigure, reset to the start pose, walk, stop, score.
+
+The gait is open loop, so the whole control plan (foot targets -> legs_ik -> servo goals, checked
+against joint limits and optionally rate-limited to the servos' speed) is computed up front in a
+few vectorised numpy calls: a gait the legs cannot follow is refused before anything moves. The
+walk then hands one row of goals per tick to a `Body` and applies the stop rule to what the body
+senses: an interruption (estop, fault, abort), a sensor the walk cannot go on without, the
+distance walked (planar, from the start) or a fall; otherwise it ends after the planned duration.
+Fitness comes from common.fitness on the traces the body recorded.
+
+A `Body` is what walks: the robot (robot_agent.body, over its control loop and devices) and the
+simulation (sim_agent.runner, over MuJoCo). Pure: no Zenoh, no MuJoCo, no devices here.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, NamedTuple, Protocol, Sequence
+
+import numpy as np
+
+from . import geometry as geo
+from . import messages as m
+from .fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness
+from .gait import Gait, gait_for
+from .kinematics import UnreachableError, legs_ik
+
+CONTROL_HZ = 50.0  # the walk's tick rate
+TICK_S = 1.0 / CONTROL_HZ
+N_SERVOS = len(geo.JOINT_NAMES)
+# Per-tick goal change limit (rad): the servos' no-load speed, MX-64 coxa, MX-106 femur/tibia.
+MAX_GOAL_STEP_RAD = np.array(
+    [(geo.MX64_NO_LOAD_SPEED_RAD_S if j == "coxa" else geo.MX106_NO_LOAD_SPEED_RAD_S) * TICK_S
+     for _ in geo.LEGS for j in geo.JOINTS]
+)
+PROGRESS_PERIOD_S = 0.25  # wall time between progress reports while walking
+
+ProgressFn = Callable[[str, float, float], None]  # phase, elapsed walk time s, distance m
+JointLimits = Sequence[tuple[float, float]]  # (lo, hi) rad per servo, JOINT_NAMES order
+
+
+class PlanError(ValueError):
+    """The gait cannot be played: unreachable target or beyond a joint limit (nothing has moved)."""
+
+
+# --- the plan --------------------------------------------------------------------------------
+def foot_plan(gait: Gait, times_s: np.ndarray) -> np.ndarray:
+    """Foot targets (n, 4, 3) mm at times_s: gait.foot_targets vectorised over time.
+
+    gait.to_hip_frame is affine per leg, so it is applied through its offset and unit responses,
+    computed by calling it; a spot check against gait.foot_targets guards this."""
+    n = len(times_s)
+    phases = gait.phases(times_s[:, None])  # (n, 4)
+    g = gait.foot_gait_coordinates(phases.ravel()).reshape(n, 4, 3)
+    offset = gait.to_hip_frame(np.zeros((4, 3)))
+    basis = np.stack([gait.to_hip_frame(np.eye(3)[[k] * 4]) - offset for k in range(3)])  # (3, 4, 3)
+    feet = offset[None] + np.einsum("nlk,klc->nlc", g, basis)
+    feet[:, :, :2] += np.array([gait.wag(t) for t in times_s])[:, None, :]
+    for k in (0, n // 2, n - 1):
+        if not np.allclose(feet[k], gait.foot_targets(float(times_s[k])), atol=1e-9):
+            return np.stack([gait.foot_targets(float(t)) for t in times_s])
+    return feet
+
+
+def angle_plan(feet: np.ndarray, femur_length: float, tibia_length: float) -> np.ndarray:
+    """Servo goals (n, 12) rad, JOINT_NAMES order, from foot targets (n, 4, 3); raises
+    UnreachableError (naming the leg) for any unreachable target.
+
+    legs_ik is elementwise over its (leg, xyz) array; laid out as (n, xyz, leg) it broadcasts over
+    time in one call. A spot check against the per-tick call guards this."""
+    try:
+        a = legs_ik(feet.transpose(0, 2, 1), femur_length, tibia_length)  # (n, 3, 4)
+        angles = a.transpose(0, 2, 1)
+        if angles.shape != feet.shape or not np.allclose(angles[-1], legs_ik(feet[-1], femur_length, tibia_length)):
+            raise ValueError("batched layout not supported")
+    except (UnreachableError, IndexError, ValueError):
+        angles = np.stack([legs_ik(f, femur_length, tibia_length) for f in feet])  # raises the real error
+    return angles.reshape(len(feet), N_SERVOS)
+
+
+def rate_limit(goals: np.ndarray, start: np.ndarray, max_step: np.ndarray = MAX_GOAL_STEP_RAD) -> np.ndarray:
+    """Goals (n, 12) limited so that no tick moves a servo faster than its no-load speed.
+
+    Sequential only while a servo lags behind its goal; where the limited goals have caught up
+    they equal the plan until its next too-fast step, which is found vectorised."""
+    n = len(goals)
+    too_fast = np.any(np.abs(np.diff(np.vstack([start, goals]), axis=0)) > max_step, axis=1)
+    if not too_fast.any():
+        return goals
+    out = goals.copy()
+    k = int(np.argmax(too_fast))
+    prev = out[k - 1] if k > 0 else start
+    while k < n:
+        prev = prev + np.clip(goals[k] - prev, -max_step, max_step)
+        out[k] = prev
+        k += 1
+        if np.array_equal(prev, goals[k - 1]):  # caught up: skip to the plan's next too-fast step
+            rest = too_fast[k:]
+            if not rest.any():
+                break
+            k += int(np.argmax(rest))
+            prev = out[k - 1]
+    return out
+
+
+def check_limits(plan: np.ndarray, limits: JointLimits | None) -> None:
+    """PlanError for the first angle beyond its (lo, hi) limit; None = no check (the body clamps)."""
+    if limits is None:
+        return
+    lo = np.array([a for a, _ in limits])
+    hi = np.array([b for _, b in limits])
+    bad = (plan < lo - 1e-9) | (plan > hi + 1e-9)
+    if bad.any():
+        k, j = np.argwhere(bad)[0]
+        raise PlanError(f"IK target beyond the joint limit: {geo.JOINT_NAMES[j]} = {plan[k, j]:.3f} rad outside "
+                        f"[{lo[j]:.3f}, {hi[j]:.3f}] (tick {k})")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A walk's servo goals: the start pose (12,) and one row (n, 12) per tick at rate_hz, rad."""
+
+    gait: Gait
+    start: np.ndarray
+    goals: np.ndarray
+    rate_hz: float = CONTROL_HZ
+
+
+def plan(gait: Gait, duration_s: float, *, rate_hz: float = CONTROL_HZ, joint_limits: JointLimits | None = None,
+         max_step_rad: np.ndarray | None = None) -> Plan:
+    """The goals of a walk of duration_s (s) at rate_hz. PlanError (naming the leg or the joint)
+    for any unreachable target or angle outside joint_limits, before anything moves. With
+    max_step_rad (rad per tick, (12,)) the goals are rate-limited from the start pose."""
+    n = int(math.ceil(duration_s * rate_hz - 1e-9))
+    try:
+        start = legs_ik(gait.start_pose(), gait.femur_length, gait.tibia_length).reshape(N_SERVOS)
+        goals = angle_plan(foot_plan(gait, np.arange(n) * (1.0 / rate_hz)), gait.femur_length, gait.tibia_length) \
+            if n else np.empty((0, N_SERVOS))
+    except UnreachableError as e:
+        raise PlanError(f"unreachable gait: {e}") from None
+    check_limits(start[None], joint_limits)
+    check_limits(goals, joint_limits)
+    if max_step_rad is not None:
+        goals = rate_limit(goals, start, max_step_rad)
+    return Plan(gait, start, goals, rate_hz)
+
+
+def check_cycle(gait: Gait, joint_limits: JointLimits | None = None, samples: int = 200) -> None:
+    """PlanError if the start pose or any of `samples` points of one gait cycle is unreachable or
+    beyond joint_limits: checked before a manual walk starts."""
+    period = 1.0 / gait.frequency
+    plan(gait, period, rate_hz=samples / period, joint_limits=joint_limits)
+
+
+# --- the body --------------------------------------------------------------------------------
+class Stop(NamedTuple):
+    """Why a walk (or its preparation) ended early: status (aborted | invalid | fallen) and reason."""
+
+    status: str
+    reason: str
+
+
+ABORTED = Stop("aborted", "aborted by request")
+
+
+class Reading(NamedTuple):
+    """What the stop rule needs from the body after a tick."""
+
+    x_m: float  # planar position of the body (the frame the distance is measured in), m
+    y_m: float
+    cos_tilt: float  # cosine of the body's tilt from vertical (1 = upright; 1 when unknown)
+    problem: str = ""  # a sensor or motion the walk cannot go on without (the walk is invalid), or ""
+
+
+class Recorded(Protocol):
+    """The traces the fitness is computed from (arrays or lists; AHRS and motion capture, SI units)."""
+
+    imu_t: Sequence[float]
+    imu_acc: Sequence[Sequence[float]]
+    imu_quat: Sequence[Sequence[float]]
+    pose_t: Sequence[float]
+    pose_pos: Sequence[Sequence[float]]
+
+
+class Body(Protocol):
+    """What walks: the robot or the simulation. Called from one thread, in this order:
+    reconfigure, reset, start_walk, then advance/interrupted/read once per tick, then end_walk."""
+
+    slow_reconfigure: bool  # leg lengths change at the actuators' speed: a `reconfiguring` phase
+
+    def reconfigure(self, gait: Gait) -> Stop | None:
+        """Give the legs the gait's extensions (gait.femur_length, gait.tibia_length, mm), standing
+        (in the gait's start footprint where the body stands while they change); why it failed or
+        was interrupted, or None."""
+
+    def reset(self, gait: Gait, start: np.ndarray) -> Stop | None:
+        """Stand in the gait's start pose (servo angles start, 12 rad) at the start position,
+        settled; why not, or None."""
+
+    def start_walk(self, n_ticks: int) -> Stop | None:
+        """Start recording traces (walk time 0 = now); why the walk cannot start, or None."""
+
+    def advance(self, t_s: float, goals: np.ndarray) -> None:
+        """Hold the servo goals (12 rad) until walk time t_s (one tick)."""
+
+    def interrupted(self) -> Stop | None:
+        """Why the walk must end now whatever the sensors say (estop, fault, abort), or None."""
+
+    def read(self) -> Reading:
+        """The body's state now, for the stop rule."""
+
+    def end_walk(self, stop: Stop | None) -> tuple[Recorded, m.Traces | None]:
+        """Stop recording and hold the pose: the traces to score and the traces to report."""
+
+
+# --- the stop rule and the outcome ------------------------------------------------------------
+@dataclass(frozen=True)
+class StopRule:
+    """When a walk ends early: at distance_m (planar, from the start) or a tilt past
+    fall_tilt_deg (if stop_on_fall); otherwise after the planned duration."""
+
+    distance_m: float
+    fall_tilt_deg: float = FitnessConfig.fall_tilt_deg
+    stop_on_fall: bool = True
+
+
+@dataclass
+class Outcome:
+    """The result of one evaluation (fields as in messages.EvaluationResult)."""
+
+    status: str  # ok | fallen | invalid | aborted
+    speed_m_per_min: float = 0.0
+    stability: float = STABILITY_FLOOR
+    distance_m: float = 0.0
+    duration_s: float = 0.0
+    reason: str = ""
+    traces: m.Traces | None = None
+    surface_parameters: dict = field(default_factory=dict)
+    stop: str = ""  # distance | duration | fallen | aborted | invalid ("" = never walked)
+    sim_steps: int = 0  # physics steps simulated (0 on the robot)
+    wall_s: float = 0.0
+
+    def summary(self) -> dict:
+        return {
+            "status": self.status, "speed_m_per_min": self.speed_m_per_min, "stability": self.stability,
+            "duration_s": self.duration_s, "distance_m": self.distance_m, "reason": self.reason,
+            "stop": self.stop, "sim_steps": self.sim_steps, "wall_s": self.wall_s,
+        }
+
+
+def score(stop: str, early: Stop | None, recorded: Recorded, traces: m.Traces | None, distance_m: float,
+          duration_s: float, fitness: FitnessConfig) -> Outcome:
+    """The outcome of a walk that ended on `stop`: scored with common.fitness when it walked to
+    its end (distance, duration) or fell (a fall the traces do not show is still a fall); an
+    aborted or invalid walk scores nothing, with the distance and duration it got to."""
+    if stop in ("aborted", "invalid"):
+        return Outcome(early.status, 0.0, STABILITY_FLOOR, distance_m, duration_s, early.reason, traces, stop=stop)
+    fit = evaluate_fitness(recorded.imu_t, recorded.imu_acc, recorded.imu_quat, recorded.pose_t,
+                           recorded.pose_pos, fitness)
+    if stop == "fallen" and fit.status != "fallen":
+        return Outcome("fallen", 0.0, STABILITY_FLOOR, float(fit.distance_m), float(fit.duration_s),
+                       early.reason, traces, stop=stop)
+    return Outcome(fit.status, float(fit.speed_m_per_min), float(fit.stability), float(fit.distance_m),
+                   float(fit.duration_s), fit.reason, traces, stop=stop)
+
+
+# --- the procedure ---------------------------------------------------------------------------
+def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, *, rate_hz: float = CONTROL_HZ,
+         progress: ProgressFn | None = None, on_tick: Callable[[int, float], None] | None = None,
+         tick_every: int = 1) -> Outcome:
+    """Play goals (n, 12) on a body standing in the start pose, one row per tick at rate_hz, until
+    the stop rule ends it, and score it. on_tick(k, t) every tick_every ticks (telemetry);
+    progress("walking", t, distance) about every PROGRESS_PERIOD_S of wall time."""
+    early = body.start_walk(len(goals))
+    if early is not None:
+        return Outcome(early.status, reason=early.reason, stop=early.status)
+    x0, y0, _, _ = body.read()
+    dist2 = rule.distance_m ** 2
+    cos_fall = math.cos(math.radians(rule.fall_tilt_deg)) if rule.stop_on_fall else -math.inf
+    next_progress = time.perf_counter() + PROGRESS_PERIOD_S
+    stop, t, px, py = "duration", 0.0, 0.0, 0.0
+    for k in range(len(goals)):
+        t = (k + 1) / rate_hz
+        body.advance(t, goals[k])
+        early = body.interrupted()
+        if early is not None:
+            stop = early.status
+            break
+        x, y, cos_tilt, problem = body.read()
+        if problem:
+            early, stop = Stop("invalid", problem), "invalid"
+            break
+        px, py = x - x0, y - y0
+        if px * px + py * py >= dist2:
+            stop = "distance"
+            break
+        if cos_tilt < cos_fall:
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt))))
+            early, stop = Stop("fallen", f"body tilted {tilt:.0f} deg (limit {rule.fall_tilt_deg:g})"), "fallen"
+            break
+        if on_tick is not None and k % tick_every == 0:
+            on_tick(k, t)
+        if progress is not None and time.perf_counter() > next_progress:
+            next_progress += PROGRESS_PERIOD_S
+            progress("walking", t, math.sqrt(px * px + py * py))
+    if stop in ("aborted", "invalid"):
+        x, y, _, _ = body.read()
+        px, py = x - x0, y - y0
+    recorded, traces = body.end_walk(early)
+    return score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
+
+
+def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: m.EvaluationLimits,
+             fitness: FitnessConfig = FitnessConfig(), *, stop_on_fall: bool = True,
+             joint_limits: JointLimits | None = None, max_step_rad: np.ndarray | None = None,
+             rate_hz: float = CONTROL_HZ, progress: ProgressFn | None = None,
+             on_tick: Callable[[int, float], None] | None = None, tick_every: int = 1) -> Outcome:
+    """One evaluation on a body: plan (or the Plan given), reconfigure to the individual's leg
+    lengths, reset to the start pose, walk until limits.distance_m or limits.duration_s, score.
+    Raises common.parameters.ParameterError for invalid parameters; a gait the legs cannot follow
+    is an `invalid` Outcome (stop "invalid") before anything moves. progress(phase, t, distance)
+    at phase changes and while walking."""
+    wall0 = time.perf_counter()
+    if isinstance(parameters, Plan):
+        p = parameters
+    else:
+        gait = parameters if isinstance(parameters, Gait) else gait_for(parameters)
+        try:
+            p = plan(gait, limits.duration_s, rate_hz=rate_hz, joint_limits=joint_limits, max_step_rad=max_step_rad)
+        except PlanError as e:
+            return Outcome("invalid", reason=str(e), stop="invalid", wall_s=time.perf_counter() - wall0)
+    gait = p.gait
+    out = None
+    if body.slow_reconfigure and progress:
+        progress("reconfiguring", 0.0, 0.0)
+    early = body.reconfigure(gait)
+    if early is None:
+        if progress:
+            progress("posing", 0.0, 0.0)
+        early = body.reset(gait, p.start)
+    if early is not None:
+        out = Outcome(early.status, reason=early.reason, stop=early.status)
+    else:
+        if progress:
+            progress("walking", 0.0, 0.0)
+        out = walk(body, p.goals, StopRule(limits.distance_m, fitness.fall_tilt_deg, stop_on_fall), fitness,
+                   rate_hz=p.rate_hz, progress=progress, on_tick=on_tick, tick_every=tick_every)
+    out.wall_s = time.perf_counter() - wall0
+    return out
+
+
+def result_for(request: m.EvaluationRequest, outcome: Outcome, *, agent_id: str, agent_kind: str,
+               surface: str | None, started_at: float) -> m.EvaluationResult:
+    """The EvaluationResult of a request from its outcome (started_at: wall time s, time.time())."""
+    return m.EvaluationResult(
+        sender=agent_id, eval_id=request.eval_id, run_id=request.run_id, individual_id=request.individual_id,
+        agent_id=agent_id, agent_kind=agent_kind, surface=surface, status=outcome.status,
+        speed_m_per_min=outcome.speed_m_per_min, stability=outcome.stability, duration_s=outcome.duration_s,
+        distance_m=outcome.distance_m, reason=outcome.reason, started_at=started_at,
+        compute_s=time.time() - started_at, parameters=dict(request.parameters),
+        surface_parameters=outcome.surface_parameters, traces=outcome.traces)
