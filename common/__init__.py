@@ -1,1 +1,2 @@
-"""Shared by all agents: parameter space, gait, kinematics, fitness, messages, keys, bus helpers."""
+"""Shared by all agents: parameter space, gait, kinematics, fitness, the walk procedure (walk),
+the command table (commands), messages, keys, bus helpers and the evaluator edge."""

@@ -179,6 +179,10 @@ class RobotBody:
         return Reading(self._xy[0], self._xy[1], 1.0 if tilt is None else math.cos(math.radians(tilt)), problem)
 
     def end_walk(self, stop: Stop | None) -> tuple[Traces, Traces]:
+        # one more tick (holding): the last goals' period is recorded, as the walk's samples are
+        # read after the goals are written
+        if not self.motion.done.is_set():
+            self.motion.feed(None, 2 * self.loop.period_s)
         self.loop.recorder = None
         self.loop.hold(stop.reason if stop is not None else "walk over")
         traces = self.recorder.traces()

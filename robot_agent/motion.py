@@ -85,9 +85,9 @@ class Fed(Motion):
         self._pending: np.ndarray | None = None
         self.ticks = 0
 
-    def feed(self, goals: np.ndarray, wait_s: float) -> bool:
-        """Hand goals (12 rad) to the next tick and wait up to wait_s for that tick to take them.
-        True once taken; False if the motion ended or the tick did not come in time."""
+    def feed(self, goals: np.ndarray | None, wait_s: float) -> bool:
+        """Hand goals (12 rad; None = keep the last) to the next tick and wait up to wait_s for
+        that tick to take them. True once taken; False if the motion ended or no tick came in time."""
         with self._cond:
             self._pending = goals
             n = self.ticks

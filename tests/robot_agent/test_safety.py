@@ -263,7 +263,7 @@ def test_torque_on_checked_before_an_estop_does_not_switch_torque_on(core, testb
         return out
 
     core.sup.severity = severity
-    t = threading.Thread(target=core.command, args=("torque", m.encode(m.TorqueCommand(enabled=True))),
+    t = threading.Thread(target=run_command, args=(core, "torque", m.encode(m.TorqueCommand(enabled=True))),
                          name="torque-cmd", daemon=True)
     t.start()
     t.join(5.0)
