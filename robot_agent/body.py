@@ -163,7 +163,7 @@ class RobotBody:
 
     def read(self) -> Reading:
         loop, safety = self.loop, self.cfg.safety
-        now = time.monotonic()
+        now = self.motion.tick_time  # sensor ages as at the tick (the loop's clock), not this thread's
         problem = ""
         if self.motion.done.is_set():
             problem = self.motion.outcome  # the loop stopped the walk ("stopped: ...")

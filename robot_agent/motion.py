@@ -84,6 +84,7 @@ class Fed(Motion):
         self._cond = threading.Condition()
         self._pending: np.ndarray | None = None
         self.ticks = 0
+        self.tick_time = -np.inf  # monotonic start of the last tick that took goals
 
     def feed(self, goals: np.ndarray | None, wait_s: float) -> bool:
         """Hand goals (12 rad; None = keep the last) to the next tick and wait up to wait_s for
@@ -103,6 +104,7 @@ class Fed(Motion):
         with self._cond:
             row, self._pending = self._pending, None
             self.ticks += 1
+            self.tick_time = now
             self._cond.notify_all()
         return goals if row is None else row
 
