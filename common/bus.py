@@ -1,41 +1,144 @@
 """Zenoh session helpers: the standard flags of zenoh's own examples, one way to open a session.
 
-`--connect`, `--listen`, `--mode`, `--zenoh-config`, `--no-multicast-scouting`, as in the
+`--connect`, `--listen`, `--mode`, `--zenoh-config`, `--[no-]multicast-scouting`, as in the
 zenoh-python examples. Everything an agent publishes goes through a session opened here.
+
+Secure by default (bus.md, targets.md S4):
+- with a zenoh config, the session's mode, listeners, scouting and TLS come from the config; a
+  flag may add endpoints, but any listener that is not TLS (tls/, quic/) is refused, whether it
+  comes from --listen, the file or zenoh's default for the mode, because whoever reaches it would
+  act with this session's identity without a certificate;
+- without a config, a peer listens on loopback only (a random port; a router on 127.0.0.1:7447)
+  and multicast scouting is off: the network is reached only through endpoints the user names.
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import zenoh
 
 from . import messages
 
+# What a session without a zenoh config and without --listen listens on: loopback only.
+LOOPBACK_LISTEN = {"peer": ["tcp/127.0.0.1:0"], "router": ["tcp/127.0.0.1:7447"]}
+# Link protocols that authenticate with the config's TLS credentials.
+TLS_PROTOCOLS = ("tls", "quic")
+
+
+class BusError(ValueError):
+    """Bus options that would open the session to the network in a way the user did not mean."""
+
+
+def endpoint_protocol(endpoint: str) -> str:
+    return endpoint.partition("/")[0].lower()
+
+
+def is_loopback(endpoint: str) -> bool:
+    """True for an endpoint only this machine can reach: 127.0.0.0/8, ::1, localhost, a unix socket."""
+    proto, _, rest = endpoint.partition("/")
+    if proto.lower().startswith("unixsock"):
+        return True
+    address = rest.split("#", 1)[0].split("?", 1)[0]
+    host = address.rsplit(":", 1)[0].strip("[]")
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
 
 @dataclass
 class BusOptions:
-    mode: str = "peer"
-    connect: list[str] = field(default_factory=list)
-    listen: list[str] = field(default_factory=list)
+    mode: str = "peer"  # "" with a config file: the file's mode
+    connect: list[str] | None = None
+    listen: list[str] | None = None  # None: the config file's, or LOOPBACK_LISTEN; []: no listener
     config_file: str | None = None
-    multicast_scouting: bool = True
+    multicast_scouting: bool | None = None  # None: the config file's, or off
+
+    def __post_init__(self):
+        self.connect = list(self.connect or [])
 
     def config(self) -> zenoh.Config:
+        """The zenoh configuration; BusError if it would open a plain listener next to a config."""
         conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
         if self.mode:
             conf.insert_json5("mode", json.dumps(self.mode))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
-        if self.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(self.listen))
-        if not self.multicast_scouting:
-            conf.insert_json5("scouting/multicast/enabled", "false")
+        listen = self.listen
+        if listen is None and not self.config_file:
+            listen = LOOPBACK_LISTEN.get(self.mode or "peer", [])
+        if listen is not None:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        scouting = self.multicast_scouting if self.multicast_scouting is not None else (
+            None if self.config_file else False)
+        if scouting is not None:
+            conf.insert_json5("scouting/multicast/enabled", json.dumps(scouting))
+        if self.config_file:
+            self._refuse_plain_listeners(conf)
         return conf
+
+    def _refuse_plain_listeners(self, conf: zenoh.Config) -> None:
+        mode = json.loads(conf.get_json("mode")) or "peer"
+        endpoints = json.loads(conf.get_json("listen/endpoints"))
+        from_default = isinstance(endpoints, dict)  # zenoh's mode-dependent default
+        if from_default:
+            endpoints = endpoints.get(mode, [])
+        for ep in endpoints:
+            if endpoint_protocol(ep) in TLS_PROTOCOLS:
+                continue
+            if self.listen and ep in self.listen:
+                source = "--listen"
+            elif from_default:
+                source = f"zenoh's default listener for mode {mode!r} (the config sets no listen/endpoints)"
+            else:
+                source = "the config's listen/endpoints"
+            raise BusError(
+                f"refusing the plain listener {ep} ({source}) in a session with the zenoh config "
+                f"{self.config_file}: whoever reaches it would act with this session's identity without a "
+                f"certificate. With a zenoh config, listen only on tls/HOST:PORT endpoints (with the "
+                f"config's listen certificate), set listen/endpoints in the config (or use mode client), "
+                f"or drop --zenoh-config for a local development bus")
+
+    def check(self) -> "BusOptions":
+        """Raise BusError now (before a store or directory is created) for refused options."""
+        self.config()
+        return self
+
+    def allow_embedded_agents(self) -> None:
+        """BusError with a config: embedded agents would need a plain listener next to it."""
+        if self.config_file:
+            raise BusError(
+                f"embedded simulation agents need a plain listener, and this session holds the zenoh config "
+                f"{self.config_file}: whoever reached that listener would act with its identity without a "
+                f"certificate. With --zenoh-config use the agents on the secured bus (start them with "
+                f"`dyret sim --zenoh-config AGENT.json5`) and pass --agents 0 (the default with a config), "
+                f"or drop --zenoh-config for a local run")
+
+    def embedded_listener(self, endpoint: str) -> None:
+        """Add the plain loopback listener that embedded agents connect to; BusError next to a config."""
+        self.allow_embedded_agents()
+        if not is_loopback(endpoint):
+            raise BusError(f"the embedded agents' listener {endpoint} must be on loopback")
+        self.listen = [endpoint] + list(self.listen or [])
+
+    def network_exposure(self) -> list[str]:
+        """Without a config: what reaches beyond this machine (non-loopback endpoints, multicast
+        scouting); a session with a config is protected by its TLS and the router's access control."""
+        if self.config_file:
+            return []
+        exposed = [f"--listen {ep}" for ep in self.listen or [] if not is_loopback(ep)]
+        exposed += [f"--connect {ep}" for ep in self.connect if not is_loopback(ep)]
+        if self.multicast_scouting:
+            exposed.append("--multicast-scouting")
+        return exposed
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,27 +148,31 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)")
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable; default: a random "
+                   "loopback port, or the config file's; with --zenoh-config only tls/ endpoints)")
     g.add_argument("-c", "--zenoh-config", default=None, metavar="FILE",
-                   help="zenoh configuration file (JSON5); flags given here override it")
-    g.add_argument("--no-multicast-scouting", action="store_true",
-                   help="disable UDP multicast discovery (use explicit endpoints)")
+                   help="zenoh configuration file (JSON5): mode, listeners, scouting and TLS come from it; "
+                   "--connect/--listen/--mode override it, but no plain (non-TLS) listener is opened")
+    g.add_argument("--multicast-scouting", dest="multicast_scouting", action="store_true", default=None,
+                   help="discover peers by UDP multicast on the network (default: off, or the config file's)")
+    g.add_argument("--no-multicast-scouting", dest="multicast_scouting", action="store_false",
+                   help="no UDP multicast discovery (the default without a config file)")
 
 
 def options_from_args(args: argparse.Namespace) -> BusOptions:
     return BusOptions(
         mode=args.mode or ("" if args.zenoh_config else "peer"),
         connect=list(args.connect),
-        listen=list(args.listen),
+        listen=list(args.listen) or None,
         config_file=args.zenoh_config,
-        multicast_scouting=not args.no_multicast_scouting,
+        multicast_scouting=args.multicast_scouting,
     )
 
 
 def open_session(options: BusOptions) -> zenoh.Session:
     """Open a zenoh session; raise a clear error (what failed, what to check) if it cannot."""
     try:
-        return zenoh.open(options.config())
+        return zenoh.open(options.config())  # BusError (a ValueError) passes: refused before opening
     except zenoh.ZError as e:
         raise RuntimeError(
             f"cannot open a zenoh session ({e}); check the --connect/--listen endpoints, that a "
@@ -83,7 +190,7 @@ def loopback_options(listen_port: int | None = None, connect_ports: tuple[int, .
     """Peer options for an embedded bus on loopback: explicit endpoints, no multicast scouting."""
     return BusOptions(
         mode="peer",
-        listen=[f"tcp/127.0.0.1:{listen_port}"] if listen_port else [],
+        listen=[f"tcp/127.0.0.1:{listen_port}"] if listen_port else None,
         connect=[f"tcp/127.0.0.1:{p}" for p in connect_ports],
         multicast_scouting=False,
     )

@@ -100,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     module, parser = subcommand_parser(argv[0])
     args = parser.parse_args(argv[1:])
+    from .bus import BusError
     from .lifetime import die_with_parent
 
     die_with_parent()
@@ -107,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except BusError as e:  # bus options refused before a session opened (common.bus)
+        print(f"dyret {argv[0]}: {e}", file=sys.stderr)
+        return 2
     except ModuleNotFoundError as e:  # an optional dependency of this subcommand is missing
         extra = SUBCOMMANDS[argv[0]][2]
         hint = f"pip install 'dyret[{extra}]'" if extra else "reinstall dyret"

@@ -34,9 +34,8 @@ def run(args) -> int:
     from .lifetime import StopSignals
 
     options = options_from_args(args)
-    options.mode = "router"  # whatever the file says: this command is a router
-    if not options.listen and not options.config_file:
-        options.listen = ["tcp/127.0.0.1:7447"]
+    options.mode = "router"  # whatever the file says: this command is a router (listening on
+    # loopback without a config and without --listen: common.bus.LOOPBACK_LISTEN)
     try:
         config = options.config()
     except Exception as e:  # noqa: BLE001 - zenoh raises on unreadable or invalid JSON5

@@ -6,6 +6,10 @@ the generation, the evaluations and the hypervolume; and leaves a run directory 
 (run.sqlite), the export (evaluations.csv), the figures (report/) and a rerun recording
 (recording.rrd). Kill it at any time and continue with --resume RUN_DIR: nothing is lost and
 nothing is evaluated twice. With --connect it joins an existing bus as well.
+
+With --zenoh-config the session is the config's alone (its mode, TLS, no plain listener) and no
+agents are embedded: a plain listener for them next to the optimizer's credentials would let anyone
+who reaches it command the agents (targets.md S4). The run then uses the agents on the secured bus.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ def configure(parser):
     add_run_arguments(parser)
     g = parser.add_argument_group("embedded agents and recording")
     g.add_argument("--agents", type=int, default=None,
-                   help="simulation agents to start (default: one per core)")
+                   help="simulation agents to start (default: one per core; none, and refused, with "
+                   "--zenoh-config: the agents of the secured bus do the work)")
     g.add_argument("--rrd", default=None, metavar="FILE",
                    help="rerun recording of the run (default RUN_DIR/recording.rrd)")
     g.add_argument("--no-rrd", action="store_true", help="do not record a rerun file")
@@ -77,7 +82,7 @@ def run(args) -> int:
     import sys
     from pathlib import Path
 
-    from common.bus import BusOptions, free_tcp_port, open_session
+    from common.bus import free_tcp_port, open_session, options_from_args
     from common.lifetime import interrupt_on_sigterm
 
     from .cli_run import open_store, run_with_progress, settings_for, write_outputs
@@ -85,6 +90,16 @@ def run(args) -> int:
     if args.kind != "sim":
         print("dyret evolve runs in simulation; for the robot use `dyret optimize --kind robot`", file=sys.stderr)
         return 2
+    count = (0 if args.zenoh_config else (os.cpu_count() or 1)) if args.agents is None else args.agents
+    if count < 0:
+        print("--agents must be >= 0", file=sys.stderr)
+        return 2
+    # The session's options, checked before the run directory is touched (common.bus: BusError).
+    options = options_from_args(args)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    if count > 0:
+        options.embedded_listener(endpoint)
+    options.check()
     store = open_store(args)
     if store.finished:
         print(f"run {store.run_id} in {store.run_dir} is already {store.state}; nothing to do "
@@ -92,15 +107,6 @@ def run(args) -> int:
         return 0
     settings = settings_for(store, args)
     run_dir = Path(store.run_dir)
-    count = (os.cpu_count() or 1) if args.agents is None else args.agents
-    if count < 0:
-        print("--agents must be >= 0", file=sys.stderr)
-        return 2
-    port = free_tcp_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    options = BusOptions(mode=args.mode or "peer", listen=[endpoint] + list(args.listen),
-                         connect=list(args.connect), config_file=args.zenoh_config,
-                         multicast_scouting=not args.no_multicast_scouting and bool(args.connect))
     session = open_session(options)
     # SIGTERM ends the run like Ctrl-C: children stopped, store consistent, resumable.
     interrupt_on_sigterm()

@@ -92,20 +92,21 @@ def run(args) -> int:
         if args.agents:
             print("--kind robot evaluates on the robot agent of the --connect bus; drop --agents", file=sys.stderr)
             return 2
-        if not args.connect:
+        if not args.connect and not args.zenoh_config:
             print("--kind robot needs --connect ENDPOINT (the bus of the robot agent, e.g. its router)",
                   file=sys.stderr)
             return 2
         args.agents = 0
     if args.eval_timeout is None:
         args.eval_timeout = 600.0 if args.kind == "robot" else 60.0
-    total = (os.cpu_count() or 1) if args.agents is None else args.agents
+    total = (0 if args.zenoh_config else (os.cpu_count() or 1)) if args.agents is None else args.agents
     if total < 0:
         print("--agents must be >= 0", file=sys.stderr)
         return 2
-    if total == 0 and not args.connect:
+    if total == 0 and not args.connect and not args.zenoh_config:
         print("--agents 0 needs --connect ENDPOINT (a bus with simulation agents on it)", file=sys.stderr)
         return 2
+    args.bus = _bus_options(args, total)
     timeout = args.agents_timeout if args.agents_timeout is not None else (120.0 if total > 0 else None)
     try:
         if args.experiment == "exp1":
@@ -118,6 +119,20 @@ def run(args) -> int:
         print(f"\ninterrupted; continue with the same command (dyret experiment {args.experiment} --out {args.out} ...)",
               file=sys.stderr)
         return 130
+
+
+def _bus_options(args, total: int):
+    """The session's options, checked before the experiment directory is touched (BusError): with
+    embedded agents a loopback listener for them (refused next to a zenoh config); on the robot, no
+    listener of its own unless --listen names one."""
+    from common.bus import options_from_args
+
+    options = options_from_args(args)
+    if total > 0:
+        options.allow_embedded_agents()  # their listener is added by open_bus
+    elif args.kind == "robot" and options.listen is None and not options.config_file:
+        options.listen = []
+    return options.check()
 
 
 def _progress(console):
@@ -154,8 +169,7 @@ def _exp1(args, total: int, timeout) -> int:
                    "surface" if args.kind == "robot" else f"{per} embedded agent(s) per surface")
                   + (f", bus {', '.join(args.connect)}" if args.connect else ""))
     need = sorted({p.surface for p in exp1.plan_runs(out, options, meta["id"]) if not exp1.run_finished(p)})
-    bus = open_bus(need, per, f"e1-{meta['id']}", out / "agents", args.connect, args.mode,
-                   args.zenoh_config, multicast=not args.no_multicast_scouting)
+    bus = open_bus(need, per, f"e1-{meta['id']}", out / "agents", args.bus)
     progress = _progress(console)
     per_run = options.population * options.generations
     tasks = {s: progress.add_task(f"surface {s}", total=options.runs_per_surface * per_run, note="")
@@ -220,8 +234,7 @@ def _exp2(args, total: int, timeout) -> int:
     failed = {}
     if todo:
         need = sorted({j.surface for j in todo})
-        bus = open_bus(need, per, f"e2-{meta['id']}", out / "agents", args.connect, args.mode,
-                       args.zenoh_config, multicast=not args.no_multicast_scouting)
+        bus = open_bus(need, per, f"e2-{meta['id']}", out / "agents", args.bus)
         progress = _progress(console)
         task = progress.add_task("evaluations", total=len(jobs), completed=len(jobs) - len(todo), note="")
         try:

@@ -32,12 +32,13 @@ def run(args) -> int:
 
     from .cli_run import open_store, run_with_progress, settings_for, write_outputs
 
+    options = options_from_args(args).check()  # refused options change nothing on disk (BusError)
     store = open_store(args)
     if store.finished:
         print(f"run {store.run_id} in {store.run_dir} is already {store.state}; nothing to do "
               f"(a finished run is never overwritten)")
         return 0
-    session = open_session(options_from_args(args))
+    session = open_session(options)
     # SIGTERM ends the run like Ctrl-C: the store is consistent and the run resumable.
     interrupt_on_sigterm()
     try:

@@ -9,6 +9,9 @@ reset itself, so `dyret optimize --kind robot` evolves it without an operator.
 `dyret robot probe --config robot.toml` reports which servos answer (model, temperature, voltage),
 whether the actuator board negotiates and reports, the AHRS id and measured rate, and whether the
 motion capture delivers poses. Exit status 0 when everything answered, 1 otherwise.
+
+Secure by default: on real hardware without `--zenoh-config` the agent listens on loopback only,
+without multicast scouting, and refuses any non-loopback endpoint unless `--insecure` is given.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import json
 import os
 
 EXAMPLES = """examples:
-  dyret robot --config deploy/robot.toml --connect tcp/192.0.2.10:7447
+  dyret robot --config deploy/robot.toml --connect tls/192.0.2.10:7447 --zenoh-config robot.json5
   dyret robot --emulate --physics --id dyret-hil --listen tcp/127.0.0.1:7447 --no-multicast-scouting
   dyret robot probe --config deploy/robot.toml
   dyret robot probe --config robot.toml --json
@@ -42,6 +45,9 @@ def configure(parser) -> None:
                         help="with --emulate: leg actuator speed (default 1 mm/s, the real one; 20 with --physics)")
     parser.add_argument("--id", default=None, help="agent id (overrides agent.id of the config)")
     parser.add_argument("-v", "--verbose", action="store_true")
+    parser.add_argument("--insecure", action="store_true",
+                        help="on real hardware without --zenoh-config: accept non-loopback endpoints and "
+                        "multicast scouting, so anyone on that network can command the robot (default: refused)")
     add_bus_arguments(parser)
 
 
@@ -79,6 +85,14 @@ def _run_agent(args) -> int:
     if args.physics and not args.emulate:
         print("dyret robot: --physics needs --emulate (it drives the emulated devices)")
         return 2
+    options = options_from_args(args)
+    exposed = options.network_exposure()
+    if exposed and not args.emulate and not args.insecure:
+        print(f"dyret robot: refusing {', '.join(exposed)}: on real hardware without --zenoh-config the agent "
+              f"accepts commands only from this machine (loopback, no multicast scouting), or anyone on the "
+              f"network could move the robot. Use --zenoh-config robot.json5 (mutual TLS and the router's "
+              f"access control, see deploy/README.md), or pass --insecure on a bench network you trust")
+        return 2
     path = args.config if args.config is not None else (None if args.emulate and not os.path.exists("robot.toml") else "robot.toml")
     try:
         cfg = load_agent_config(path)
@@ -97,7 +111,7 @@ def _run_agent(args) -> int:
     stop = StopSignals()
     speed = args.actuator_speed if args.actuator_speed is not None else (20.0 if args.physics else 1.0)
     try:
-        session = open_session(options_from_args(args))
+        session = open_session(options)
     except RuntimeError as e:
         print(f"dyret robot: {e}")
         return 1

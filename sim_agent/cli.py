@@ -13,7 +13,7 @@ from common.bus import add_bus_arguments, options_from_args, open_session
 from common.lifetime import StopSignals
 
 EXAMPLES = """examples:
-  dyret sim --surface A --id sim-1                       # an agent on the bus (peer, multicast scouting)
+  dyret sim --surface A --id sim-1 -e tcp/127.0.0.1:7447  # an agent on that bus (peer; loopback, no scouting by default)
   dyret sim --surface B --id sim-b1 -e tcp/127.0.0.1:7447 --mode client
   dyret sim --evaluate mid --surface A --seed 1          # the mid-range genome, one JSON line
   dyret sim --evaluate params.json --surface D --seed 3 --traces

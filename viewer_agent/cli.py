@@ -20,9 +20,9 @@ from common.lifetime import StopSignals
 SWITCH_INTERVAL_S = 0.001
 
 EXAMPLES = """examples:
-  dyret view --spawn                                   # local viewer, bus found by multicast scouting
+  dyret view --spawn --multicast-scouting              # local viewer, bus found by multicast scouting
   dyret view --spawn --connect tcp/192.0.2.10:7447     # watch a `dyret evolve` on another machine
-  dyret view --save run.rrd --connect tcp/127.0.0.1:7447 --no-multicast-scouting
+  dyret view --save run.rrd --connect tcp/127.0.0.1:7447
   dyret view --serve-grpc 9876 --save run.rrd          # late-joining viewers: rerun rerun+http://HOST:9876/proxy
   dyret view --connect-grpc rerun+http://192.0.2.20:9876/proxy --decimate 5
 """

@@ -1,6 +1,7 @@
-"""The bus of an experiment: one Zenoh session listening on a free loopback port, with embedded
-simulation agents (one or more per surface) connected to it, and/or --connect endpoints to join
-agents already on a bus. Multicast scouting is off unless the caller joins a bus and asks for it."""
+"""The bus of an experiment: one Zenoh session, with embedded simulation agents (one or more per
+surface) connected to it on a free loopback port, and/or the agents of the bus it joins (--connect,
+--zenoh-config). Multicast scouting is off unless the user asks for it; with a zenoh config there
+are no embedded agents and no plain listener (common.bus)."""
 
 from __future__ import annotations
 
@@ -33,17 +34,19 @@ def agents_per_surface(total: int, surfaces: Sequence[str]) -> int:
     return max(1, total // len(surfaces))
 
 
-def open_bus(surfaces: Sequence[str], per_surface: int, prefix: str, log_dir, connect: Sequence[str] = (),
-             mode: str | None = None, zenoh_config: str | None = None, multicast: bool = False) -> ExperimentBus:
-    """Open the experiment's session on tcp/127.0.0.1:<free port> and start `per_surface`
-    simulation agents for each surface, connected to it."""
-    from common.bus import BusOptions, free_tcp_port, open_session
+def open_bus(surfaces: Sequence[str], per_surface: int, prefix: str, log_dir, options) -> ExperimentBus:
+    """Open the experiment's session with `options` (common.bus.BusOptions, from the command line)
+    and start `per_surface` simulation agents for each surface, connected to it on
+    tcp/127.0.0.1:<free port>. The embedded agents' listener is opened only when there are embedded
+    agents, and never next to a zenoh config (BusError)."""
+    from common.bus import free_tcp_port, open_session
 
     from ..cli_evolve import start_sim_agents
 
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    options = BusOptions(mode=mode or "peer", listen=[endpoint], connect=list(connect), config_file=zenoh_config,
-                         multicast_scouting=multicast and bool(connect))
+    endpoint = ""
+    if per_surface > 0 and surfaces:
+        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        options.embedded_listener(endpoint)
     session = open_session(options)
     bus = ExperimentBus(session, endpoint)
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import threading
 import time
 
@@ -84,7 +85,49 @@ def test_bus_arguments():
     assert opts.listen == ["tcp/0.0.0.0:7448"]
     assert opts.multicast_scouting is False
     assert bus.options_from_args(parser.parse_args([])).mode == "peer"
-    assert bus.options_from_args(parser.parse_args([])).multicast_scouting is True
+    defaults = bus.options_from_args(parser.parse_args([]))
+    assert defaults.multicast_scouting is None and defaults.listen is None  # the secure defaults below
+    assert bus.options_from_args(parser.parse_args(["--multicast-scouting"])).multicast_scouting is True
+
+
+def _effective(conf, key: str):
+    return json.loads(conf.get_json(key))
+
+
+def test_without_a_config_a_session_listens_on_loopback_without_scouting():
+    conf = bus.BusOptions().config()
+    assert _effective(conf, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert _effective(conf, "scouting/multicast/enabled") is False
+    assert _effective(bus.BusOptions(mode="router").config(), "listen/endpoints") == ["tcp/127.0.0.1:7447"]
+    assert _effective(bus.BusOptions(listen=[]).config(), "listen/endpoints") == []
+    # explicit endpoints are the user's choice (development); a robot checks network_exposure()
+    explicit = bus.BusOptions(listen=["tcp/0.0.0.0:7447"], connect=["tcp/127.0.0.1:7448"], multicast_scouting=True)
+    assert _effective(explicit.config(), "listen/endpoints") == ["tcp/0.0.0.0:7447"]
+    assert explicit.network_exposure() == ["--listen tcp/0.0.0.0:7447", "--multicast-scouting"]
+    assert bus.BusOptions(listen=["tcp/[::1]:1", "unixsock-stream/x"]).network_exposure() == []
+
+
+def _config_file(tmp_path, **fields) -> str:
+    path = tmp_path / "z.json5"
+    path.write_text(json.dumps({"scouting": {"multicast": {"enabled": False}}, **fields}))
+    return str(path)
+
+
+def test_with_a_config_no_plain_listener_is_opened(tmp_path):
+    client = _config_file(tmp_path, mode="client", connect={"endpoints": ["tls/127.0.0.1:7447"]})
+    conf = bus.BusOptions(mode="", config_file=client).config()
+    assert _effective(conf, "mode") == "client"  # the config's mode, not a forced peer
+    assert bus.BusOptions(mode="", config_file=client, listen=["tls/127.0.0.1:7449"]).config()
+    for listen in (["tcp/127.0.0.1:7448"], ["tcp/0.0.0.0:7448"], ["unixsock-stream/x"]):
+        with pytest.raises(bus.BusError, match="--listen"):
+            bus.BusOptions(mode="", config_file=client, listen=listen).config()
+    with pytest.raises(bus.BusError, match="default listener for mode 'peer'"):
+        bus.BusOptions(mode="peer", config_file=client).config()  # zenoh's default tcp/[::]:0
+    plain_in_file = _config_file(tmp_path, mode="peer", listen={"endpoints": ["tcp/127.0.0.1:7448"]})
+    with pytest.raises(bus.BusError, match="the config's listen/endpoints"):
+        bus.BusOptions(mode="", config_file=plain_in_file).config()
+    with pytest.raises(bus.BusError, match="--agents 0"):
+        bus.BusOptions(mode="", config_file=client).embedded_listener("tcp/127.0.0.1:7450")
 
 
 def test_request_returns_decoded_reply(sessions):
