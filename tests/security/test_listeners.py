@@ -203,14 +203,16 @@ def test_s4_main_jobs_with_a_config_serve_no_plain_session(secure_bus, watched_a
     if command == "experiment":
         args += ["--connect", f"tls/127.0.0.1:{bus.port}"]  # the robot's bus, as in the README
     seen, sub = _run_status_seen(bus)
+    p = bus.procs.dyret(command, *args, cwd=bus.base)
     try:
-        p = bus.procs.dyret(command, *args, cwd=bus.base)
-        wait_for(lambda: seen or p.poll() is not None, 90, f"dyret {command} to publish its run status")
-        assert p.poll() is None, f"dyret {command} exited with {p.returncode}:\n{bus.procs.log(command)}"
+        try:
+            wait_for(lambda: seen or p.poll() is not None, 90, f"dyret {command} to publish its run status")
+            assert p.poll() is None, f"dyret {command} exited with {p.returncode}:\n{bus.procs.log(command)}"
+        finally:
+            sub.undeclare()
+        _attack_every_listener(bus, p, command, watched_agent)
     finally:
-        sub.undeclare()
-    _attack_every_listener(bus, p, command, watched_agent)
-    bus.procs.kill(p, 15, 30)
+        bus.procs.kill(p, 15, 30)
 
 
 @pytest.mark.parametrize("command", ["optimize", "evolve"])
@@ -230,11 +232,13 @@ def test_s4_a_plain_listen_flag_with_a_config_is_refused(secure_bus, watched_age
     p = bus.procs.dyret(name, *args, cwd=bus.base)
     wait_for(lambda: p.poll() is not None or port_open(port), 60, f"dyret {command} to exit or listen")
     if p.poll() is None:
-        heard = watched_agent
-        answered = attack(port, name)
-        assert answered == [], f"a plain session on the --listen port was served: {answered}"
-        _assert_untouched(bus, heard, name)
-        pytest.fail(f"dyret {command} accepted a plain --listen endpoint with a zenoh config")
+        try:
+            answered = attack(port, name)
+            assert answered == [], f"a plain session on the --listen port was served: {answered}"
+            _assert_untouched(bus, watched_agent, name)
+            pytest.fail(f"dyret {command} accepted a plain --listen endpoint with a zenoh config")
+        finally:
+            bus.procs.kill(p, 15, 30)
     log = bus.procs.log(name)
     assert p.returncode == 2, log
     assert "tcp/127.0.0.1" in log and "tls/" in log and "Traceback" not in log, log
