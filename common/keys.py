@@ -36,6 +36,14 @@ def agent_id_from_key(key: str) -> str | None:
     return None
 
 
+def eval_id_from_key(key: str) -> str | None:
+    """The <eval_id> of dyret/v1/agents/<agent_id>/eval/<eval_id>[/...] (None for other keys)."""
+    parts = str(key).split("/")
+    if len(parts) >= 6 and "/".join(parts[:3]) == f"{PREFIX}/agents" and parts[4] == "eval":
+        return parts[5]
+    return None
+
+
 def info(agent_id: str) -> str:
     return f"{agent(agent_id)}/info"
 

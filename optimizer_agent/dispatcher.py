@@ -4,7 +4,9 @@ It finds agents by their liveliness tokens and `info`, keeps only those of the w
 surface, keeps each one busy with one evaluation at a time, follows progress, and hands every
 result to the caller exactly once (the caller commits it, then the dispatcher acknowledges it to the
 agent). An evaluation whose simulation agent disappears is re-queued at once; with a robot agent it
-waits for the robot to come back and asks it for the result. Stuck evaluations time out.
+waits for the robot to come back and asks it for the result. Stuck evaluations time out. A result
+counts only from the keys of the agent the job was sent to, with the job's run, evaluation and
+individual ids; any other is counted (`counters["rejected_results"]`), logged and never stored.
 
 All zenoh callbacks only enqueue events; one loop thread (the caller's, in `run`) owns the state.
 """
@@ -47,6 +49,20 @@ class Job:
         return self.request.eval_id
 
 
+def mismatch(job: Job, aid: str | None, result: m.EvaluationResult) -> str:
+    """Why `result`, received from agent `aid`'s keys, is not the result of `job` ('' if it is):
+    only the agent the job was sent to answers it, with the job's run, evaluation and individual."""
+    req = job.request
+    if aid != job.agent_id:
+        return f"it came from agent {aid}, but {job.eval_id} was sent to {job.agent_id}"
+    for name, want, got in (("run_id", req.run_id, result.run_id), ("eval_id", req.eval_id, result.eval_id),
+                            ("individual_id", req.individual_id, result.individual_id),
+                            ("agent_id", job.agent_id, result.agent_id)):
+        if got != want:
+            return f"its {name} is {got!r}, the job's is {want!r}"
+    return ""
+
+
 @dataclass
 class AgentEntry:
     agent_id: str
@@ -86,7 +102,7 @@ class Dispatcher:
         self._events: queue.Queue = queue.Queue()
         self._entities: list = []
         self.counters = {"requeued": 0, "timeouts": 0, "rejections": 0, "bad_messages": 0, "queued_on_agents": 0,
-                         "duplicate_results": 0, "polls": 0}
+                         "duplicate_results": 0, "polls": 0, "rejected_results": 0}
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> "Dispatcher":
@@ -117,7 +133,11 @@ class Dispatcher:
         except m.MessageError:
             self.counters["bad_messages"] += 1
             return
-        self._events.put(("update", keys.agent_id_from_key(str(sample.key_expr)), msg))
+        key = str(sample.key_expr)
+        if keys.eval_id_from_key(key) != msg.eval_id:  # the key names another evaluation than the payload
+            self._reject(msg, keys.agent_id_from_key(key), f"published on {key}")
+            return
+        self._events.put(("update", keys.agent_id_from_key(key), msg))
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -231,15 +251,25 @@ class Dispatcher:
                     self.on_status(f"evaluation {payload} re-queued: agent {aid} no longer knows it")
             elif kind == "update":
                 job = inflight.get(payload.eval_id)
-                if job is not None:
-                    if isinstance(payload, m.EvaluationResult):
-                        finish(job, payload)
+                if job is None:
+                    pass  # finished already (a late duplicate) or never ours
+                elif isinstance(payload, m.EvaluationResult):
+                    why = mismatch(job, aid, payload)
+                    if why:
+                        self._reject(payload, aid, why)
                     else:
-                        job.phase, job.last_progress = payload.phase, time.monotonic()
+                        finish(job, payload)
+                elif aid == job.agent_id:  # progress from anyone else must not keep a stuck job alive
+                    job.phase, job.last_progress = payload.phase, time.monotonic()
             try:
                 event = self._events.get_nowait()
             except queue.Empty:
                 return
+
+    def _reject(self, result, aid: str | None, why: str) -> None:
+        """A result that is not the answer to the job it names: counted and logged, never stored."""
+        self.counters["rejected_results"] += 1
+        log.warning("rejected a result for %s from agent %s: %s (not stored)", result.eval_id, aid, why)
 
     # --- agents -------------------------------------------------------------------------------
     def _agent_up(self, aid: str) -> None:

@@ -93,3 +93,11 @@ def test_key_slugs_and_message_slugs_agree():
             key_ok = False
         msg_ok = bool(pattern.match(value)) and len(value) <= 63
         assert key_ok == msg_ok, value
+
+
+def test_eval_id_from_key():
+    assert K.eval_id_from_key(K.eval_updates("sim-1", "e-7")) == "e-7"
+    assert K.eval_id_from_key(K.eval_result("sim-1", "e-7")) == "e-7"
+    assert K.eval_id_from_key(K.eval_submit("sim-1")) == "submit"  # a key, not a claim that it is an evaluation
+    for other in (K.state("sim-1"), K.agent("sim-1"), K.run_status("r"), "x/y/agents/a/eval/e"):
+        assert K.eval_id_from_key(other) is None
