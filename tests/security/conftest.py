@@ -1,6 +1,7 @@
 """The deployed bus of deploy/zenoh/dev, brought up as its README says, on a free loopback port:
 credentials from make-credentials.sh, `dyret router --zenoh-config router.json5`, a `dyret sim`
-agent with the agent (robot) identity. One per module: the router and agent are real processes."""
+agent with its own agent identity (certificate CN = its --id). One per module: the router and agent
+are real processes."""
 
 from __future__ import annotations
 
@@ -17,8 +18,9 @@ from common.bus import free_tcp_port
 from tests.faults.procs import ROOT, Procs, wait_for
 
 DEV = ROOT / "deploy" / "zenoh" / "dev"
-AGENT = "sim-sec"
-ROLES = ("robot", "optimizer", "operator", "viewer")
+AGENT = "sim-1"  # the agent's id is its certificate's CN
+OTHER_AGENT = "sim-2"  # another agent identity of the dev credentials, for the attacks
+IDENTITIES = ("robot-1", "sim-1", "sim-2", "optimizer", "operator", "viewer")
 
 
 def make_credentials(out: Path) -> Path:
@@ -48,12 +50,12 @@ def secure_bus(tmp_path_factory):
     creds = make_credentials(base / "credentials")
     port = free_tcp_port()
     configs = {name: adapt(DEV / f"{name}.json5", base / f"{name}.json5", port, creds)
-               for name in ("router",) + ROLES}
+               for name in ("router",) + IDENTITIES}
     procs = Procs(base / "logs")
     sessions: list[zenoh.Session] = []
     try:
         procs.router("router", port, "--zenoh-config", str(configs["router"]), cwd=base)
-        procs.dyret("agent", "sim", "--surface", "A", "--id", AGENT, "--zenoh-config", str(configs["robot"]), cwd=base)
+        procs.dyret("agent", "sim", "--surface", "A", "--id", AGENT, "--zenoh-config", str(configs[AGENT]), cwd=base)
         optimizer = open_as(configs["optimizer"])
         sessions.append(optimizer)
         wait_for(lambda: list(optimizer.liveliness().get(keys.agent(AGENT), timeout=1)), 60,

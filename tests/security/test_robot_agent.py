@@ -1,5 +1,5 @@
 """S2 against the robot agent itself (`dyret robot --emulate`, on the device emulators), connected
-to the secured dev router with the robot identity: a viewer's commands never reach it, its goal
+to the secured dev router with its own identity (robot-1): a viewer's commands never reach it, its goal
 positions do not change, and it never hears of the evaluation."""
 
 from __future__ import annotations
@@ -17,13 +17,13 @@ from tests.faults.procs import wait_for
 from .test_security import COMMANDS
 
 pytestmark = pytest.mark.security
-ROBOT = "robot-sec"
+ROBOT = "robot-1"  # its certificate's CN
 
 
 @pytest.fixture(scope="module")
 def robot(secure_bus):
     bus = secure_bus
-    p = bus.procs.dyret("robot", "robot", "--emulate", "--id", ROBOT, "--zenoh-config", str(bus.configs["robot"]),
+    p = bus.procs.dyret("robot", "robot", "--emulate", "--id", ROBOT, "--zenoh-config", str(bus.configs[ROBOT]),
                         cwd=bus.base)
     wait_for(lambda: p.poll() is not None or list(bus.optimizer.liveliness().get(keys.agent(ROBOT), timeout=1)),
              90, "the emulated robot agent")

@@ -19,7 +19,7 @@ from optimizer_agent.run import EvolutionRun, RunSettings
 from optimizer_agent.store import RunStore
 from tests.faults.procs import wait_for
 
-from .conftest import AGENT, make_credentials, open_as
+from .conftest import AGENT, OTHER_AGENT, make_credentials, open_as
 
 pytestmark = pytest.mark.security
 
@@ -115,7 +115,7 @@ def run_operator(secure_bus, tmp_path_factory):
     store.close()
 
 
-@pytest.mark.parametrize("role", ["viewer", "robot"])
+@pytest.mark.parametrize("role", ["viewer", OTHER_AGENT])
 def test_s2_authenticated_without_role_cannot_command(secure_bus, run_operator, role):
     bus = secure_bus
     s = bus.session(role)
