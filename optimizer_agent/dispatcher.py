@@ -134,10 +134,12 @@ class Dispatcher:
             self.counters["bad_messages"] += 1
             return
         key = str(sample.key_expr)
+        aid = keys.agent_id_from_key(key)
         if keys.eval_id_from_key(key) != msg.eval_id:  # the key names another evaluation than the payload
-            self._reject(msg, keys.agent_id_from_key(key), f"published on {key}")
+            if isinstance(msg, m.EvaluationResult):
+                self._events.put(("rejected", aid, (msg, f"it was published on {key}")))
             return
-        self._events.put(("update", keys.agent_id_from_key(key), msg))
+        self._events.put(("update", aid, msg))
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
@@ -249,6 +251,8 @@ class Dispatcher:
                     pending.insert(0, job)
                     self.counters["requeued"] += 1
                     self.on_status(f"evaluation {payload} re-queued: agent {aid} no longer knows it")
+            elif kind == "rejected":
+                self._reject(payload[0], aid, payload[1])
             elif kind == "update":
                 job = inflight.get(payload.eval_id)
                 if job is None:
