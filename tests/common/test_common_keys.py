@@ -101,3 +101,11 @@ def test_a_plain_key_names_one_key():
                 "Lab", "lab/@x", "lab/x?y", "lab/#", None):
         with pytest.raises(ValueError, match=re.escape(f"mocap.zenoh_key {bad!r} is not one plain key")):
             K.check_plain_key(bad, "mocap.zenoh_key")
+
+
+def test_eval_id_from_key():
+    assert K.eval_id_from_key(K.eval_updates("sim-1", "e-7")) == "e-7"
+    assert K.eval_id_from_key(K.eval_result("sim-1", "e-7")) == "e-7"
+    assert K.eval_id_from_key(K.eval_submit("sim-1")) == "submit"  # a key, not a claim that it is an evaluation
+    for other in (K.state("sim-1"), K.agent("sim-1"), K.run_status("r"), "x/y/agents/a/eval/e"):
+        assert K.eval_id_from_key(other) is None
