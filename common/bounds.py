@@ -6,7 +6,7 @@ JSON Schema (`dyret schema`) shows the bounds. msgspec's ge/le refuse NaN too (a
 false); JSON cannot carry NaN or inf at all, MessagePack can.
 
 The ranges are generous (no real measurement or result is ever refused) but physical, and come
-from where the fact already lives: the parameter table, the geometry, the fitness definition and
+from where the fact already lives: the parameter table, the hardware description, the fitness definition and
 the servos' register encodings.
 """
 
@@ -18,8 +18,8 @@ from typing import Annotated
 from msgspec import Meta
 
 from .fitness import SPEED_MAX_M_PER_MIN, STABILITY_CEILING, STABILITY_FLOOR
-from .geometry import FEMUR_EXTENSION_MAX_MM, TIBIA_EXTENSION_MAX_MM
-from .parameters import PARAMETER_BY_NAME, PARAMETERS
+from .hardware import FEMUR_EXTENSION_MM, TIBIA_EXTENSION_MM
+from .parameters import PARAMETERS
 
 # --- the numbers -----------------------------------------------------------------------------
 HYPERVOLUME_MAX = SPEED_MAX_M_PER_MIN * (STABILITY_CEILING - STABILITY_FLOOR)  # the whole objective box
@@ -36,7 +36,7 @@ QUATERNION_COMPONENT_MAX = 1.0 + 1e-6  # unit quaternions, with float rounding
 CURRENT_MAX_A = 120.0  # the servos' signed current register spans +-110 A (the MX-106 stalls at 5 A)
 VOLTAGE_MAX_V = 100.0  # the servos run at 12 V
 TEMPERATURE_MIN_C, TEMPERATURE_MAX_C = -60.0, 300.0  # the servos' temperature register is 0..255 C
-LEG_LENGTH_MAX_MM = 2 * max(FEMUR_EXTENSION_MAX_MM, TIBIA_EXTENSION_MAX_MM)  # measured, with overshoot
+LEG_LENGTH_MAX_MM = 2 * max(FEMUR_EXTENSION_MM[1], TIBIA_EXTENSION_MM[1])  # measured, with overshoot
 NUMBER_MAX = 1e12  # a descriptive number with no physical unit (surface parameters, table entries)
 
 
@@ -62,10 +62,8 @@ Amperes = _range(-CURRENT_MAX_A, CURRENT_MAX_A, "current, A")
 Volts = _range(0.0, VOLTAGE_MAX_V, "voltage, V")
 Celsius = _range(TEMPERATURE_MIN_C, TEMPERATURE_MAX_C, "temperature, C")
 LegLengthMm = _range(-LEG_LENGTH_MAX_MM, LEG_LENGTH_MAX_MM, "measured leg extension, mm")
-FemurLengthMm = _range(PARAMETER_BY_NAME["femur_length"].low, PARAMETER_BY_NAME["femur_length"].high,
-                       "femur extension, mm")
-TibiaLengthMm = _range(PARAMETER_BY_NAME["tibia_length"].low, PARAMETER_BY_NAME["tibia_length"].high,
-                       "tibia extension, mm")
+FemurLengthMm = _range(*FEMUR_EXTENSION_MM, "femur extension, mm")
+TibiaLengthMm = _range(*TIBIA_EXTENSION_MM, "tibia extension, mm")
 EvalDistanceM = Annotated[float, Meta(gt=0, le=EVAL_DISTANCE_MAX_M, description="walk until this distance, m")]
 EvalDurationS = Annotated[float, Meta(gt=0, le=EVAL_DURATION_MAX_S, description="walk at most this long, s")]
 WatchdogS = Annotated[float, Meta(gt=0, le=WATCHDOG_MAX_S, description="renew within this time, s")]

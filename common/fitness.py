@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import hardware as hw
+
 STABILITY_FLOOR = -1.0
 STABILITY_CEILING = 0.0  # minus a sum of standard deviations is never positive
 SPEED_MAX_M_PER_MIN = 600.0  # 36 km/h: no walk of DyRET's, real or simulated, comes near it
@@ -27,7 +29,7 @@ class FitnessConfig:
     alpha: float = 1.0 / 50.0
     acc_axes: tuple[str, ...] = ACC_AXES
     angle_axes: tuple[str, ...] = ANGLE_AXES
-    fall_tilt_deg: float = 60.0  # body tilted further than this (or upside down) = fallen
+    fall_tilt_deg: float = hw.FALL_TILT_DEG  # body tilted further than this (or upside down) = fallen
 
     def __post_init__(self):
         for a in self.acc_axes:

@@ -22,13 +22,39 @@ def _check_leg(leg: str) -> None:
         raise ValueError(f"leg must be one of {', '.join(LEGS)}, got {leg!r}")
 
 
+def leg_points(angles, femur_length_mm, tibia_length_mm) -> np.ndarray:
+    """The leg chain, vectorised: points (..., 4, 3) mm in the hip frame (the coxa axis at the
+    origin, the femur joint, the knee, the foot) for angles (..., 3) rad (coxa, femur, tibia) and
+    extensions (mm) that broadcast to angles[..., 0]. The one forward kinematics of the project."""
+    a = np.asarray(angles, dtype=float)
+    t1, t2, t3 = a[..., 0], a[..., 1], a[..., 2]
+    lf = femur_mm(np.asarray(femur_length_mm, dtype=float))
+    lt = tibia_mm(np.asarray(tibia_length_mm, dtype=float))
+    s1, c1 = np.sin(t1), np.cos(t1)
+    r1 = np.full(np.broadcast(t1, lf, lt).shape, COXA_TO_FEMUR_MM)
+    r2 = r1 + lf * np.cos(t2)
+    y2 = -lf * np.sin(t2)
+    r3 = r2 + lt * np.cos(t2 + t3)
+    y3 = y2 - lt * np.sin(t2 + t3)
+    zero = np.zeros_like(r1)
+    return np.stack([
+        np.stack([zero, zero, zero], axis=-1),
+        np.stack([-r1 * s1, zero, -r1 * c1], axis=-1),
+        np.stack([-r2 * s1, y2, -r2 * c1], axis=-1),
+        np.stack([-r3 * s1, y3, -r3 * c1], axis=-1),
+    ], axis=-2)
+
+
+def legs_fk(angles, femur_length_mm, tibia_length_mm) -> np.ndarray:
+    """Foot positions (..., 4, 3) mm, each in its leg's hip frame, for angles (..., 4, 3) rad in
+    the order FL, FR, BR, BL and extensions (mm; scalars or (..., 4))."""
+    return leg_points(angles, femur_length_mm, tibia_length_mm)[..., 3, :]
+
+
 def leg_fk(leg: str, angles, femur_length_mm: float, tibia_length_mm: float) -> np.ndarray:
-    """Foot position (mm, hip frame) for joint angles (rad) and extensions (mm)."""
+    """Foot position (mm, hip frame) of one leg for joint angles (rad) and extensions (mm)."""
     _check_leg(leg)
-    t1, t2, t3 = (float(a) for a in angles)
-    lf, lt = femur_mm(femur_length_mm), tibia_mm(tibia_length_mm)
-    r = COXA_TO_FEMUR_MM + lf * np.cos(t2) + lt * np.cos(t2 + t3)
-    return np.array([-r * np.sin(t1), -(lf * np.sin(t2) + lt * np.sin(t2 + t3)), -r * np.cos(t1)])
+    return leg_points(np.asarray(angles, dtype=float).reshape(3), femur_length_mm, tibia_length_mm)[3]
 
 
 def leg_ik(leg: str, foot_mm, femur_length_mm: float, tibia_length_mm: float) -> np.ndarray:

@@ -15,6 +15,7 @@ import msgspec
 from msgspec import Meta, Struct, field
 
 from . import bounds as b
+from . import hardware as hw
 from .parameters import ParameterError, validate_parameters
 
 SCHEMA_VERSION = 1
@@ -220,7 +221,7 @@ class GaitCommand(Message, kw_only=True):
     """Walk with these parameters until stopped or the watchdog expires (renew within it)."""
 
     parameters: ParameterDict
-    watchdog_s: b.WatchdogS = 1.0
+    watchdog_s: b.WatchdogS = hw.GAIT_WATCHDOG_S
 
     def validate(self) -> None:
         self.parameters = validate_parameters(self.parameters)

@@ -1,7 +1,8 @@
 """The 18-parameter space of the gait and morphology (method.md), and the genome <-> parameters map.
 
 The optimizer works on a normalised genome in [0, 1]^18; everything else speaks in parameters with
-physical units. This module is the one place where the names, ranges and units live.
+physical units. This module is the one place where the names, ranges and units live (the leg
+extensions' ranges are the actuators' travel, from common.hardware).
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
+
+from .hardware import FEMUR_EXTENSION_MM, TIBIA_EXTENSION_MM
 
 PARAMETER_SPACE_ID = "dyret-spline-18/v1"
 
@@ -63,8 +66,8 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("wag_amplitude_cranial", 0.0, 14.0, "mm", "fore-aft wag, peak to peak"),
     Parameter("lift_duration", 0.13, 0.20, "fraction", "fraction of the gait period in the air"),
     Parameter("frequency", 0.25, 1.0, "Hz", "steps per second per leg"),
-    Parameter("femur_length", 0.0, 50.0, "mm", "femur extension beyond the shortest leg"),
-    Parameter("tibia_length", 0.0, 100.0, "mm", "tibia extension beyond the shortest leg"),
+    Parameter("femur_length", *FEMUR_EXTENSION_MM, "mm", "femur extension beyond the shortest leg"),
+    Parameter("tibia_length", *TIBIA_EXTENSION_MM, "mm", "tibia extension beyond the shortest leg"),
 )
 
 PARAMETER_NAMES: tuple[str, ...] = tuple(p.name for p in PARAMETERS)

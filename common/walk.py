@@ -23,19 +23,17 @@ from typing import Callable, Mapping, NamedTuple, Protocol, Sequence
 import numpy as np
 
 from . import geometry as geo
+from . import hardware as hw
 from . import messages as m
 from .fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness
 from .gait import Gait, gait_for
 from .kinematics import UnreachableError, legs_ik
 
-CONTROL_HZ = 50.0  # the walk's tick rate
+CONTROL_HZ = hw.CONTROL_HZ  # the walk's tick rate
 TICK_S = 1.0 / CONTROL_HZ
 N_SERVOS = len(geo.JOINT_NAMES)
-# Per-tick goal change limit (rad): the servos' no-load speed, MX-64 coxa, MX-106 femur/tibia.
-MAX_GOAL_STEP_RAD = np.array(
-    [(geo.MX64_NO_LOAD_SPEED_RAD_S if j == "coxa" else geo.MX106_NO_LOAD_SPEED_RAD_S) * TICK_S
-     for _ in geo.LEGS for j in geo.JOINTS]
-)
+# Per-tick goal change limit (rad): each servo's no-load speed (common.hardware) for one tick.
+MAX_GOAL_STEP_RAD = np.array(hw.NO_LOAD_SPEED_RAD_S) * TICK_S
 PROGRESS_PERIOD_S = 0.25  # wall time between progress reports while walking
 
 ProgressFn = Callable[[str, float, float], None]  # phase, elapsed walk time s, distance m

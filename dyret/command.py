@@ -13,6 +13,8 @@ import json
 import math
 import sys
 
+from common import hardware as hw
+
 EXAMPLES = """examples:
   dyret command --agent sim-1 gait mid --duration 10      # the mid-range gait for 10 s, then stop
   dyret command --agent sim-1 gait params.json            # until Ctrl-C (which sends stop)
@@ -42,7 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("value", nargs="?", default=None, metavar="PARAMS.json|mid|on|off",
                         help="gait: the parameters (a JSON file or 'mid'); torque: on or off")
     parser.add_argument("--agent", required=True, metavar="AGENT_ID", help="the agent (see `dyret status`)")
-    parser.add_argument("--watchdog", type=float, default=1.0, metavar="S",
+    parser.add_argument("--watchdog", type=float, default=hw.GAIT_WATCHDOG_S, metavar="S",
                         help="gait: the agent stops unless renewed within this many seconds (0-10]")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="gait: walk this long, then stop; None = until Ctrl-C or SIGTERM")
@@ -94,7 +96,7 @@ def build_message(args):
     except ValueError as e:
         raise BadInput(str(e)) from None
     a = args.action
-    if a != "gait" and (args.duration is not None or args.watchdog != 1.0):
+    if a != "gait" and (args.duration is not None or args.watchdog != hw.GAIT_WATCHDOG_S):
         raise BadInput("--duration and --watchdog are for `gait` only")
     if a != "morphology" and (args.femur is not None or args.tibia is not None):
         raise BadInput("--femur and --tibia are for `morphology` only")

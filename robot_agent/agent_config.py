@@ -17,6 +17,7 @@ import math
 from dataclasses import dataclass, field, fields, replace
 
 from common import geometry as geo
+from common import hardware as hw
 from common import keys
 
 from .config import DEVICE_TABLES, ConfigError, DeviceConfig, device_config_from_dict, read_toml
@@ -31,37 +32,37 @@ class AgentSection:
 
 @dataclass
 class ControlSection:
-    rate_hz: float = 50.0  # gait tick (method.md: 50 Hz)
+    rate_hz: float = hw.CONTROL_HZ  # gait tick (method.md: 50 Hz)
     pose_speed_rad_s: float = 1.0  # slew limit of pose moves outside walking
     start_pose_speed_scale: float = 1.0  # scales the IncPoseAdjuster steps (1 = the original's)
     length_tolerance_mm: float = 1.0  # every actuator within this of its target = reconfigured
     reconfigure_timeout_s: float = 120.0  # the original allowed 90 s at ~1 mm/s
     ready_timeout_s: float = 600.0  # waiting for the operator's `ready`
-    settle_s: float = 0.5  # standing still in the start pose before the walk
-    hardware_error_period_s: float = 0.1
+    settle_s: float = hw.SETTLE_S  # standing still in the start pose before the walk
+    hardware_error_period_s: float = hw.HARDWARE_ERROR_PERIOD_S
 
 
 @dataclass
 class PidSection:
-    coxa_p: float = 8.0
-    femur_p: float = 6.6
-    tibia_p: float = 6.6
+    coxa_p: float = hw.JOINT_P_GAIN["coxa"]
+    femur_p: float = hw.JOINT_P_GAIN["femur"]
+    tibia_p: float = hw.JOINT_P_GAIN["tibia"]
     d: float = 0.0  # the original's D 0.05 truncates to raw 0
 
 
 @dataclass
 class SafetySection:
-    cooldown_above_c: float = 60.0  # any servo above: cooldown (torque off)
-    resume_below_c: float = 50.0  # every servo below: cooldown over
-    reject_above_c: float = 70.0  # an evaluation requested above this is rejected
-    voltage_min_v: float = 11.1
-    voltage_max_v: float = 14.8
-    failed_reads: int = 5  # consecutive failed servo reads -> fault
-    mocap_stale_s: float = 0.2  # pose older than this during an evaluation -> invalid
-    fall_tilt_deg: float = 60.0  # body tilt beyond this -> fallen
-    gait_watchdog_s: float = 1.0  # default watchdog of a manual gait command
-    actuator_stale_s: float = 1.0  # no actuator-board state this long during reconfiguring -> fault
-    ahrs_stale_s: float = 0.5  # no AHRS sample this long while walking -> evaluation invalid
+    cooldown_above_c: float = hw.COOLDOWN_ABOVE_C  # any servo above: cooldown (torque off)
+    resume_below_c: float = hw.RESUME_BELOW_C  # every servo below: cooldown over
+    reject_above_c: float = hw.REJECT_ABOVE_C  # an evaluation requested above this is rejected
+    voltage_min_v: float = hw.VOLTAGE_MIN_V
+    voltage_max_v: float = hw.VOLTAGE_MAX_V
+    failed_reads: int = hw.FAILED_READS  # consecutive failed servo reads -> fault
+    mocap_stale_s: float = hw.MOCAP_STALE_S  # pose older than this during an evaluation -> invalid
+    fall_tilt_deg: float = hw.FALL_TILT_DEG  # body tilt beyond this -> fallen
+    gait_watchdog_s: float = hw.GAIT_WATCHDOG_S  # default watchdog of a manual gait command
+    actuator_stale_s: float = hw.ACTUATOR_STALE_S  # no actuator-board state this long during reconfiguring -> fault
+    ahrs_stale_s: float = hw.AHRS_STALE_S  # no AHRS sample this long while walking -> evaluation invalid
 
 
 @dataclass

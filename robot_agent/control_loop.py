@@ -26,6 +26,7 @@ from typing import Callable
 import numpy as np
 
 from common import geometry as geo
+from common import hardware as hw
 from common import messages as m
 from common.fitness import tilt_rad
 from robot_agent.devices.servos import control_table as ct
@@ -43,8 +44,7 @@ from .safety import Readings, Supervisor
 log = logging.getLogger(__name__)
 
 TORQUE_ENABLE_ADDRESS = 64
-MAX_SPEED_RAD_S = np.array([geo.MX64_NO_LOAD_SPEED_RAD_S if k % 3 == 0 else geo.MX106_NO_LOAD_SPEED_RAD_S
-                            for k in range(12)])
+MAX_SPEED_RAD_S = np.array(hw.NO_LOAD_SPEED_RAD_S)  # per servo, servo-id order
 TelemetryFn = Callable[[str, m.Message], None]
 
 

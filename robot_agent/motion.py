@@ -12,7 +12,7 @@ import threading
 import numpy as np
 
 from common import geometry as geo
-from common.kinematics import UnreachableError, leg_fk, legs_ik
+from common.kinematics import UnreachableError, legs_fk, legs_ik
 
 class Motion:
     """Base: finished() once the motion ended; `outcome` says why ("done", "stopped: ...")."""
@@ -163,5 +163,4 @@ class Standing(Motion):
 
 def feet_from_angles(angles12: np.ndarray, femur_length: float, tibia_length: float) -> np.ndarray:
     """Foot positions (4, 3) mm from 12 joint angles (servo-id order) and extensions (mm)."""
-    a = np.asarray(angles12, dtype=float).reshape(4, 3)
-    return np.stack([leg_fk(leg, a[i], femur_length, tibia_length) for i, leg in enumerate(geo.LEGS)])
+    return legs_fk(np.asarray(angles12, dtype=float).reshape(4, 3), femur_length, tibia_length)

@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 
 from common import geometry as geo
+from common import hardware as hw
 
 from .surfaces import Surface
 
@@ -73,20 +74,20 @@ def _leg_xml(leg: str) -> str:
     <body name="{leg}_coxa" pos="{_f(*hip)}">
       <joint name="{leg}_coxa" type="hinge" axis="0 1 0" range="{_f(-lim, lim)}"/>
       <geom type="capsule" fromto="0 0 0 0 0 {-l01 * 0.6:.6g}" size="0.012" mass="{geo.MASS_BRACKET_FR05_KG}" {vis}/>
-      <geom type="box" pos="0 0 {-l01:.6g}" size="0.02 0.018 0.025" mass="{geo.MASS_MX106_KG}" {vis}/>
+      <geom type="box" pos="0 0 {-l01:.6g}" size="0.02 0.018 0.025" mass="{hw.JOINT_SERVO['femur'].mass_kg}" {vis}/>
       <body name="{leg}_femur" pos="0 0 {-l01:.6g}">
         <joint name="{leg}_femur" type="hinge" axis="-1 0 0" range="{_f(-lim, lim)}"/>
         <geom type="capsule" fromto="0 0 0 0 0 {-lf:.6g}" size="0.015" mass="{femur_mass:.6g}" {vis}/>
         <body name="{leg}_femur_ext">
-          <joint name="{leg}_femur_ext" type="slide" axis="0 0 -1" range="0 {geo.FEMUR_EXTENSION_MAX_MM * MM:.6g}"
+          <joint name="{leg}_femur_ext" type="slide" axis="0 0 -1" range="{_f(*(e * MM for e in hw.FEMUR_EXTENSION_MM))}"
                  armature="{EXTENSION_ARMATURE}" damping="{EXTENSION_DAMPING}"/>
           <geom type="capsule" fromto="0 0 {-lf * 0.7:.6g} 0 0 {-lf:.6g}" size="0.011" mass="{geo.MASS_FEMUR_EXTENDER_KG[1]}" {vis}/>
-          <geom type="box" pos="0 0 {-lf:.6g}" size="0.02 0.018 0.025" mass="{geo.MASS_MX106_KG}" {vis}/>
+          <geom type="box" pos="0 0 {-lf:.6g}" size="0.02 0.018 0.025" mass="{hw.JOINT_SERVO['tibia'].mass_kg}" {vis}/>
           <body name="{leg}_tibia" pos="0 0 {-lf:.6g}">
             <joint name="{leg}_tibia" type="hinge" axis="-1 0 0" range="{_f(-lim, lim)}"/>
             <geom type="capsule" fromto="0 0 0 0 0 {-lt * 0.8:.6g}" size="0.015" mass="{tibia_mass:.6g}" {vis}/>
             <body name="{leg}_tibia_ext">
-              <joint name="{leg}_tibia_ext" type="slide" axis="0 0 -1" range="0 {geo.TIBIA_EXTENSION_MAX_MM * MM:.6g}"
+              <joint name="{leg}_tibia_ext" type="slide" axis="0 0 -1" range="{_f(*(e * MM for e in hw.TIBIA_EXTENSION_MM))}"
                      armature="{EXTENSION_ARMATURE}" damping="{EXTENSION_DAMPING}"/>
               <geom type="capsule" fromto="0 0 {-lt * 0.6:.6g} 0 0 {-lt + r:.6g}" size="0.011"
                     mass="{geo.MASS_TIBIA_EXTENDER_KG[1] + geo.MASS_FOOT_KG - 0.018:.6g}" {vis}/>
@@ -103,17 +104,16 @@ def _leg_xml(leg: str) -> str:
 def _actuators_xml() -> str:
     lim = geo.JOINT_LIMIT_RAD
     out = []
-    for name in geo.JOINT_NAMES:
-        torque = geo.MX64_STALL_TORQUE_NM if name.endswith("_coxa") else geo.MX106_STALL_TORQUE_NM
+    for name, torque in zip(geo.JOINT_NAMES, hw.STALL_TORQUE_NM):
         out.append(
             f'<position name="{name}" joint="{name}" kp="{SERVO_KP_NM_PER_RAD}" dampratio="1" '
             f'ctrlrange="{_f(-lim, lim)}" forcerange="{_f(-torque, torque)}"/>'
         )
     for name in geo.ACTUATOR_NAMES:
-        top = geo.FEMUR_EXTENSION_MAX_MM if name.endswith("femur") else geo.TIBIA_EXTENSION_MAX_MM
+        travel = hw.EXTENSION_MM[name.split("_")[1]]
         out.append(
             f'<position name="{name}_ext" joint="{name}_ext" kp="{EXTENSION_KP_N_PER_M}" dampratio="1" '
-            f'ctrlrange="0 {top * MM:.6g}" forcerange="{_f(-EXTENSION_FORCE_N, EXTENSION_FORCE_N)}"/>'
+            f'ctrlrange="{_f(*(e * MM for e in travel))}" forcerange="{_f(-EXTENSION_FORCE_N, EXTENSION_FORCE_N)}"/>'
         )
     return "\n    ".join(out)
 
@@ -134,7 +134,7 @@ def mjcf(surface: Surface) -> str:
     cx, cy, cz = (s * MM / 2 for s in geo.CHASSIS_SIZE_MM)
     hips = "\n      ".join(
         f'<geom type="box" pos="{_f(*(geo.HIP_POSITIONS_MM[leg] * MM))}" size="0.02 0.025 0.018" '
-        f'mass="{geo.MASS_MX64_KG}" contype="0" conaffinity="0" group="1"/>' for leg in geo.LEGS
+        f'mass="{hw.JOINT_SERVO["coxa"].mass_kg}" contype="0" conaffinity="0" group="1"/>' for leg in geo.LEGS
     )
     legs = "".join(_leg_xml(leg) for leg in geo.LEGS)
     return f"""<mujoco model="dyret">

@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from common import geometry as geo
+from common import hardware as hw
 from common import walk
 from common.fitness import FitnessConfig
 from common.gait import Gait, gait_for
@@ -39,7 +40,7 @@ TickFn = Callable[[mujoco.MjData, int, float], None]  # data, tick index, walk t
 class RunConfig:
     """Everything about an evaluation that is not the individual, the surface or the limits."""
 
-    settle_s: float = 0.5  # standing in the start pose before the walk (s of simulated time)
+    settle_s: float = hw.SETTLE_S  # standing in the start pose before the walk (s of simulated time)
     noise: sensors.SensorNoise = field(default_factory=sensors.SensorNoise)
     fitness: FitnessConfig = field(default_factory=FitnessConfig)
     start_jitter_m: float = 0.02  # seeded placement error of the start position (uniform +-)

@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from common import geometry as geo
+from common.kinematics import legs_fk, legs_ik
 
 from testbed.physical_state import BodyPose, ImuSample, JointSample
 
@@ -57,10 +58,9 @@ class MujocoState:
         self._thread = threading.Thread(target=self._run, name="hil-physics", daemon=True)
         self.steps = 0
         self.realtime_lag_s = 0.0
-        rest = np.array([[(80.0 if geo.is_right(leg) else -80.0), 0.0 if geo.is_front(leg) else -30.0,
+        rest = np.array([[(geo.SPREAD_MM if geo.is_right(leg) else -geo.SPREAD_MM),
+                          0.0 if geo.is_front(leg) else geo.REAR_LEG_OFFSET_MM,
                           geo.ground_height_mm(0, 0)] for leg in geo.LEGS])
-        from common.kinematics import legs_ik
-
         self._place(legs_ik(rest, 0.0, 0.0).reshape(n), np.zeros(sim_model.N_EXTENSIONS))
         self._goal = self.data.qpos[self.sim.servo_qpos].copy()
 
@@ -123,10 +123,7 @@ class MujocoState:
         d.ctrl[self._sm.N_SERVOS:] = ext_m
         ef, et = float(np.mean(ext_m[0::2])) * 1e3, float(np.mean(ext_m[1::2])) * 1e3
         # lowest foot just on the floor: FK of the actual angles, not the nominal ground height
-        from common.kinematics import leg_fk
-
-        a = angles.reshape(4, 3)
-        lowest = min(leg_fk(leg, a[i], ef, et)[2] for i, leg in enumerate(geo.LEGS))
+        lowest = float(legs_fk(angles.reshape(4, 3), ef, et)[:, 2].min())
         height = -lowest * 1e-3 + geo.FOOT_RADIUS_MM * 1e-3 + 0.002
         d.qpos[0:3] = (0.0, 0.0, height)
         d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)

@@ -1,9 +1,8 @@
 """Geometry for drawing DyRET in 3-D: legs from joint angles, quaternion conversions (pure numpy).
 
 Body frame as in common.geometry (x right, y forward, z up), metres in the output (rerun's 3-D
-views are easier to navigate in SI units). The leg formulas are common.kinematics.leg_fk's, extended
-to the intermediate joints so a leg can be drawn as a polyline hip -> femur joint -> knee -> foot;
-tests check that the last point equals leg_fk's foot for every leg.
+views are easier to navigate in SI units). The legs are common.kinematics.leg_points (the one
+forward kinematics), drawn as polylines hip -> femur joint -> knee -> foot.
 """
 
 from __future__ import annotations
@@ -13,6 +12,8 @@ import math
 import numpy as np
 
 from common import geometry as geo
+from common.gait import gait_for
+from common.kinematics import leg_points
 
 HIPS_M = np.array([geo.HIP_POSITIONS_MM[leg] for leg in geo.LEGS]) / 1000.0  # (4, 3)
 
@@ -24,21 +25,9 @@ def leg_polylines_m(angles, femur_ext_mm, tibia_ext_mm) -> np.ndarray:
     (mm beyond the minimum link length, as in leg_fk).
     """
     a = np.asarray(angles, dtype=float).reshape(4, 3)
-    t1, t2, t3 = a[:, 0], a[:, 1], a[:, 2]
-    lf = geo.FEMUR_MIN_MM + np.broadcast_to(np.asarray(femur_ext_mm, dtype=float), (4,))
-    lt = geo.TIBIA_MIN_MM + np.broadcast_to(np.asarray(tibia_ext_mm, dtype=float), (4,))
-    s1, c1 = np.sin(t1), np.cos(t1)
-    r1 = np.full(4, geo.COXA_TO_FEMUR_MM)
-    r2 = r1 + lf * np.cos(t2)
-    y2 = -lf * np.sin(t2)
-    r3 = r2 + lt * np.cos(t2 + t3)
-    y3 = y2 - lt * np.sin(t2 + t3)
-    hip = np.zeros((4, 3))
-    femur = np.stack([-r1 * s1, np.zeros(4), -r1 * c1], axis=1)
-    knee = np.stack([-r2 * s1, y2, -r2 * c1], axis=1)
-    foot = np.stack([-r3 * s1, y3, -r3 * c1], axis=1)
-    pts = np.stack([hip, femur, knee, foot], axis=1) / 1000.0  # (4, 4, 3), hip frame
-    return pts + HIPS_M[:, None, :]
+    fe = np.broadcast_to(np.asarray(femur_ext_mm, dtype=float), (4,))
+    te = np.broadcast_to(np.asarray(tibia_ext_mm, dtype=float), (4,))
+    return leg_points(a, fe, te) / 1000.0 + HIPS_M[:, None, :]
 
 
 def feet_m(angles, femur_ext_mm, tibia_ext_mm) -> np.ndarray:
@@ -70,8 +59,6 @@ def standing_height_m(femur_ext_mm: float = 0.0, tibia_ext_mm: float = 0.0) -> f
 
 def foot_paths_m(parameters) -> list[np.ndarray]:
     """The gait's foot loop for each leg (4 arrays (n, 3), metres, body frame), without the wag."""
-    from common.gait import gait_for
-
     g = gait_for(parameters)
     loop = g.trajectory(100)  # (n, 3) gait coordinates
     paths = []
@@ -88,23 +75,9 @@ def leg_polylines_batch_m(angles, femur_ext_mm, tibia_ext_mm) -> np.ndarray:
     """leg_polylines_m for n samples at once: angles (n, 12), extensions (n, 4) -> (n, 4, 4, 3)."""
     a = np.asarray(angles, dtype=float).reshape(-1, 4, 3)
     n = a.shape[0]
-    t1, t2, t3 = a[..., 0], a[..., 1], a[..., 2]
-    lf = geo.FEMUR_MIN_MM + np.broadcast_to(np.asarray(femur_ext_mm, dtype=float), (n, 4))
-    lt = geo.TIBIA_MIN_MM + np.broadcast_to(np.asarray(tibia_ext_mm, dtype=float), (n, 4))
-    s1, c1 = np.sin(t1), np.cos(t1)
-    r1 = np.full((n, 4), geo.COXA_TO_FEMUR_MM)
-    r2 = r1 + lf * np.cos(t2)
-    y2 = -lf * np.sin(t2)
-    r3 = r2 + lt * np.cos(t2 + t3)
-    y3 = y2 - lt * np.sin(t2 + t3)
-    zero = np.zeros((n, 4))
-    pts = np.stack([
-        np.stack([zero, zero, zero], axis=-1),
-        np.stack([-r1 * s1, zero, -r1 * c1], axis=-1),
-        np.stack([-r2 * s1, y2, -r2 * c1], axis=-1),
-        np.stack([-r3 * s1, y3, -r3 * c1], axis=-1),
-    ], axis=2) / 1000.0  # (n, 4 legs, 4 points, 3)
-    return pts + HIPS_M[None, :, None, :]
+    fe = np.broadcast_to(np.asarray(femur_ext_mm, dtype=float), (n, 4))
+    te = np.broadcast_to(np.asarray(tibia_ext_mm, dtype=float), (n, 4))
+    return leg_points(a, fe, te) / 1000.0 + HIPS_M[None, :, None, :]
 
 
 def euler_deg_batch(q_wxyz) -> np.ndarray:

@@ -11,6 +11,7 @@ import collections
 import threading
 from dataclasses import dataclass
 
+from common import hardware as hw
 from robot_agent.devices.servos import control_table as ct
 from robot_agent.devices.actuators.board import ActuatorBoard
 from robot_agent.devices.ahrs.driver import Ahrs
@@ -89,8 +90,8 @@ class Devices:
 
 def pid_for(cfg: AgentConfig) -> dict[int, PidGains]:
     p = cfg.pid
-    gains = (p.coxa_p, p.femur_p, p.tibia_p)
-    return {sid: PidGains(gains[k % 3], 0.0, p.d) for k, sid in enumerate(cfg.devices.servos.ids)}
+    gains = {"coxa": p.coxa_p, "femur": p.femur_p, "tibia": p.tibia_p}
+    return {sid: PidGains(gains[hw.joint_of(k)], 0.0, p.d) for k, sid in enumerate(cfg.devices.servos.ids)}
 
 
 def open_devices(cfg: AgentConfig, session=None) -> Devices:

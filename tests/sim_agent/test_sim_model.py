@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from common import geometry as geo
+from common import hardware as hw
 from common.fitness import tilt_rad
 from common.gait import gait_for
 from common.kinematics import leg_fk, legs_ik
@@ -60,8 +61,8 @@ def test_model_facts(sims):
     foot = sims["A"].foot_geoms[0]
     assert m.geom_size[foot, 0] == pytest.approx(geo.FOOT_RADIUS_MM * model.MM)
     forces = m.actuator_forcerange[:12, 1]
-    assert forces[0] == pytest.approx(geo.MX64_STALL_TORQUE_NM)
-    assert forces[1] == pytest.approx(geo.MX106_STALL_TORQUE_NM)
+    assert forces[0] == pytest.approx(hw.MX64.stall_torque_nm)
+    assert forces[1] == pytest.approx(hw.MX106.stall_torque_nm)
     assert list(m.sensor_type[:3]) == [mujoco.mjtSensor.mjSENS_ACCELEROMETER, mujoco.mjtSensor.mjSENS_GYRO,
                                       mujoco.mjtSensor.mjSENS_FRAMEQUAT]
 

@@ -18,9 +18,10 @@ import time
 from dataclasses import dataclass
 from typing import Protocol
 
+from common import hardware as hw
 from robot_agent.devices.mocap import natnet
 
-STALE_AFTER_S = 0.2
+STALE_AFTER_S = hw.MOCAP_STALE_S
 log = logging.getLogger(__name__)
 
 

@@ -4,7 +4,7 @@ One object per bus. At start `open()` then `check_servos()` pings ids 0..11 and 
 `configure()` sets operating mode, return delay, PID gains and profile velocity; each control tick
 `write_goal_positions()` (one SyncWrite of Goal Position) and `read_states()` (one SyncRead of the
 124..146 block, decoded to SI units); `poll_hardware_errors()` reads Hardware Error Status at most
-every 0.1 s. Transient failures are retried and counted in `counters`; a lost port raises
+every 0.1 s (common.hardware). Transient failures are retried and counted in `counters`; a lost port raises
 `ServoPortLost` and `reconnect()` reopens it by name.
 
 dynamixel-sdk 4.1 quirks handled here: it never stuffs transmitted packets (values whose bytes would
@@ -23,13 +23,14 @@ import dynamixel_sdk as sdk
 import serial
 import termios
 
-from common.geometry import SERVO_IDS
+from common import hardware as hw
+from common.hardware import SERVO_IDS
 
 from robot_agent.devices.servos import control_table as ct
 
 PROTOCOL_VERSION = 2.0
 DEFAULT_BAUDRATE = 1_000_000
-HARDWARE_ERROR_PERIOD_S = 0.1
+HARDWARE_ERROR_PERIOD_S = hw.HARDWARE_ERROR_PERIOD_S
 POSITION_MODE = 3
 
 
@@ -85,7 +86,7 @@ class PidGains:
 
 
 # The original DyRET values (hardware_manager setServoPIDs): coxa P 8.0, femur/tibia P 6.6.
-DYRET_PID = {sid: PidGains(8.0 if sid % 3 == 0 else 6.6) for sid in SERVO_IDS}
+DYRET_PID = {sid: PidGains(hw.JOINT_P_GAIN[hw.joint_of(sid)]) for sid in SERVO_IDS}
 
 
 @dataclass

@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass, field
 from enum import IntFlag
 
+from common import hardware as hw
+
 
 @dataclass(frozen=True)
 class Register:
@@ -124,20 +126,25 @@ _MX2_DEFAULTS = {
     "status_return_level": 2, "velocity_i_gain": 1920, "velocity_p_gain": 100, "position_p_gain": 850,
 }
 
-MX64_2 = ServoModel(311, "MX-64(2.0)", MX2_REGISTERS,
-                    {**_MX2_DEFAULTS, "model_number": 311, "current_limit": 1941, "velocity_limit": 435},
-                    no_load_speed_rad_s=63.0 * 2 * math.pi / 60, stall_torque_nm=6.0, stall_current_a=4.1)
-MX106_2 = ServoModel(321, "MX-106(2.0)", MX2_REGISTERS,
-                     {**_MX2_DEFAULTS, "model_number": 321, "current_limit": 2047, "velocity_limit": 360},
-                     no_load_speed_rad_s=45.0 * 2 * math.pi / 60, stall_torque_nm=8.4, stall_current_a=5.2)
+
+def _model(spec: hw.ServoSpec, **defaults: int) -> ServoModel:
+    """The control table of one of common.hardware's servo models."""
+    return ServoModel(spec.model_number, spec.name, MX2_REGISTERS,
+                      {**_MX2_DEFAULTS, "model_number": spec.model_number, **defaults},
+                      no_load_speed_rad_s=spec.no_load_speed_rad_s, stall_torque_nm=spec.stall_torque_nm,
+                      stall_current_a=spec.stall_current_a)
+
+
+MX64_2 = _model(hw.MX64, current_limit=1941, velocity_limit=435)
+MX106_2 = _model(hw.MX106, current_limit=2047, velocity_limit=360)
 MODELS: dict[int, ServoModel] = {m.number: m for m in (MX64_2, MX106_2)}
 
 
 def expected_model(servo_id: int) -> ServoModel:
-    """DyRET's layout: coxa (joint 0) is an MX-64, femur and tibia are MX-106."""
-    if not 0 <= servo_id <= 11:
-        raise ValueError(f"servo id {servo_id} is not one of DyRET's 0..11")
-    return MX64_2 if servo_id % 3 == 0 else MX106_2
+    """DyRET's layout (common.hardware.JOINT_SERVO): coxa an MX-64, femur and tibia MX-106."""
+    if servo_id not in hw.SERVO_IDS:
+        raise ValueError(f"servo id {servo_id} is not one of DyRET's 0..{len(hw.SERVO_IDS) - 1}")
+    return MODELS[hw.servo_at(servo_id).model_number]
 
 
 # --- units --------------------------------------------------------------------------------------
