@@ -1,4 +1,4 @@
-"""The MuJoCo model of DyRET, generated as MJCF from common/geometry (no copied numbers).
+"""The MuJoCo model of DyRET, built as a mujoco.MjSpec from common.hardware (no copied numbers).
 
 World frame = body frame at rest: x right, y forward, z up, in m (geometry is in mm, divided here).
 Per leg: coxa hinge about +y (forward), femur and tibia hinges about -x (lateral), which is exactly
@@ -52,125 +52,147 @@ SENSOR_POS = slice(10, 13)
 N_SENSORS = 13
 
 
-def _f(*v: float) -> str:
-    return " ".join(f"{x:.12g}" for x in v)
+def _g6(x: float) -> float:
+    """x as the model's MJCF text first wrote it (6 significant digits): the spec keeps those
+    roundings so the compiled model stays bit-identical to that MJCF (tests/sim_agent/test_walk_golden.py
+    pins the evaluations bit for bit)."""
+    return float(f"{x:.6g}")
 
 
-def _leg_xml(leg: str) -> str:
+def _g12(*v: float) -> list[float]:
+    """Values as the MJCF text wrote them with 12 significant digits (see _g6)."""
+    return [float(f"{x:.12g}") for x in v]
+
+
+_VISUAL = dict(contype=0, conaffinity=0, group=1)  # drawn, never touching anything
+_CAPSULE, _BOX, _SPHERE = mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_SPHERE
+_HINGE, _SLIDE = mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE
+
+
+def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
     hip = geo.HIP_POSITIONS_MM[leg] * MM
     l01 = geo.COXA_TO_FEMUR_MM * MM
     lf = geo.FEMUR_MIN_MM * MM
     lt = geo.TIBIA_MIN_MM * MM
     r = geo.FOOT_RADIUS_MM * MM
-    lim = geo.JOINT_LIMIT_RAD
+    hinge_range = _g12(-geo.JOINT_LIMIT_RAD, geo.JOINT_LIMIT_RAD)
     # Masses (URDF): the coxa MX-64 sits on the chassis (in the trunk); the coxa link carries its
     # FR05 bracket and the femur MX-106; the femur link its FR08 bracket, the upper extension motor
     # and the inner extender; the sliding femur part the outer extender and the tibia MX-106; the
     # tibia link likewise; the sliding tibia part the outer extender and the foot.
     femur_mass = geo.MASS_BRACKET_FR08_KG + geo.MASS_EXTENSION_MOTOR_KG + geo.MASS_FEMUR_EXTENDER_KG[0]
     tibia_mass = geo.MASS_BRACKET_FR08_KG + geo.MASS_EXTENSION_MOTOR_KG + geo.MASS_TIBIA_EXTENDER_KG[0]
-    vis = 'contype="0" conaffinity="0" group="1"'
-    return f"""
-    <body name="{leg}_coxa" pos="{_f(*hip)}">
-      <joint name="{leg}_coxa" type="hinge" axis="0 1 0" range="{_f(-lim, lim)}"/>
-      <geom type="capsule" fromto="0 0 0 0 0 {-l01 * 0.6:.6g}" size="0.012" mass="{geo.MASS_BRACKET_FR05_KG}" {vis}/>
-      <geom type="box" pos="0 0 {-l01:.6g}" size="0.02 0.018 0.025" mass="{hw.JOINT_SERVO['femur'].mass_kg}" {vis}/>
-      <body name="{leg}_femur" pos="0 0 {-l01:.6g}">
-        <joint name="{leg}_femur" type="hinge" axis="-1 0 0" range="{_f(-lim, lim)}"/>
-        <geom type="capsule" fromto="0 0 0 0 0 {-lf:.6g}" size="0.015" mass="{femur_mass:.6g}" {vis}/>
-        <body name="{leg}_femur_ext">
-          <joint name="{leg}_femur_ext" type="slide" axis="0 0 -1" range="{_f(*(e * MM for e in hw.FEMUR_EXTENSION_MM))}"
-                 armature="{EXTENSION_ARMATURE}" damping="{EXTENSION_DAMPING}"/>
-          <geom type="capsule" fromto="0 0 {-lf * 0.7:.6g} 0 0 {-lf:.6g}" size="0.011" mass="{geo.MASS_FEMUR_EXTENDER_KG[1]}" {vis}/>
-          <geom type="box" pos="0 0 {-lf:.6g}" size="0.02 0.018 0.025" mass="{hw.JOINT_SERVO['tibia'].mass_kg}" {vis}/>
-          <body name="{leg}_tibia" pos="0 0 {-lf:.6g}">
-            <joint name="{leg}_tibia" type="hinge" axis="-1 0 0" range="{_f(-lim, lim)}"/>
-            <geom type="capsule" fromto="0 0 0 0 0 {-lt * 0.8:.6g}" size="0.015" mass="{tibia_mass:.6g}" {vis}/>
-            <body name="{leg}_tibia_ext">
-              <joint name="{leg}_tibia_ext" type="slide" axis="0 0 -1" range="{_f(*(e * MM for e in hw.TIBIA_EXTENSION_MM))}"
-                     armature="{EXTENSION_ARMATURE}" damping="{EXTENSION_DAMPING}"/>
-              <geom type="capsule" fromto="0 0 {-lt * 0.6:.6g} 0 0 {-lt + r:.6g}" size="0.011"
-                    mass="{geo.MASS_TIBIA_EXTENDER_KG[1] + geo.MASS_FOOT_KG - 0.018:.6g}" {vis}/>
-              <geom name="{leg}_foot" type="sphere" pos="0 0 {-lt:.6g}" size="{r:.6g}" mass="0.018"
-                    contype="2" conaffinity="1" condim="3"/>
-              <site name="{leg}_foot" pos="0 0 {-lt:.6g}" size="0.005"/>
-            </body>
-          </body>
-        </body>
-      </body>
-    </body>"""
+    servo_box = [0.02, 0.018, 0.025]
+
+    coxa = trunk.add_body(name=f"{leg}_coxa", pos=_g12(*hip))
+    coxa.add_joint(name=f"{leg}_coxa", type=_HINGE, axis=[0, 1, 0], range=hinge_range)
+    coxa.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-l01 * 0.6)], size=[0.012, 0, 0],
+                  mass=geo.MASS_BRACKET_FR05_KG, **_VISUAL)
+    coxa.add_geom(type=_BOX, pos=[0, 0, _g6(-l01)], size=servo_box, mass=hw.JOINT_SERVO["femur"].mass_kg, **_VISUAL)
+
+    femur = coxa.add_body(name=f"{leg}_femur", pos=[0, 0, _g6(-l01)])
+    femur.add_joint(name=f"{leg}_femur", type=_HINGE, axis=[-1, 0, 0], range=hinge_range)
+    femur.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-lf)], size=[0.015, 0, 0], mass=_g6(femur_mass),
+                   **_VISUAL)
+    femur_ext = femur.add_body(name=f"{leg}_femur_ext")
+    femur_ext.add_joint(name=f"{leg}_femur_ext", type=_SLIDE, axis=[0, 0, -1],
+                        range=_g12(*(e * MM for e in hw.FEMUR_EXTENSION_MM)), armature=EXTENSION_ARMATURE,
+                        damping=[EXTENSION_DAMPING, 0, 0])
+    femur_ext.add_geom(type=_CAPSULE, fromto=[0, 0, _g6(-lf * 0.7), 0, 0, _g6(-lf)], size=[0.011, 0, 0],
+                       mass=geo.MASS_FEMUR_EXTENDER_KG[1], **_VISUAL)
+    femur_ext.add_geom(type=_BOX, pos=[0, 0, _g6(-lf)], size=servo_box, mass=hw.JOINT_SERVO["tibia"].mass_kg,
+                       **_VISUAL)
+
+    tibia = femur_ext.add_body(name=f"{leg}_tibia", pos=[0, 0, _g6(-lf)])
+    tibia.add_joint(name=f"{leg}_tibia", type=_HINGE, axis=[-1, 0, 0], range=hinge_range)
+    tibia.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-lt * 0.8)], size=[0.015, 0, 0], mass=_g6(tibia_mass),
+                   **_VISUAL)
+    tibia_ext = tibia.add_body(name=f"{leg}_tibia_ext")
+    tibia_ext.add_joint(name=f"{leg}_tibia_ext", type=_SLIDE, axis=[0, 0, -1],
+                        range=_g12(*(e * MM for e in hw.TIBIA_EXTENSION_MM)), armature=EXTENSION_ARMATURE,
+                        damping=[EXTENSION_DAMPING, 0, 0])
+    tibia_ext.add_geom(type=_CAPSULE, fromto=[0, 0, _g6(-lt * 0.6), 0, 0, _g6(-lt + r)], size=[0.011, 0, 0],
+                       mass=_g6(geo.MASS_TIBIA_EXTENDER_KG[1] + geo.MASS_FOOT_KG - 0.018), **_VISUAL)
+    tibia_ext.add_geom(name=f"{leg}_foot", type=_SPHERE, pos=[0, 0, _g6(-lt)], size=[_g6(r), 0, 0], mass=0.018,
+                       contype=2, conaffinity=1, condim=3)
+    tibia_ext.add_site(name=f"{leg}_foot", pos=[0, 0, _g6(-lt)], size=[0.005, 0.005, 0.005])
 
 
-def _actuators_xml() -> str:
-    lim = geo.JOINT_LIMIT_RAD
-    out = []
+def _add_actuators(s: mujoco.MjSpec) -> None:
+    """Position servos on the hinges (forces limited at each joint's servo stall torque), then the
+    extension actuators (their ctrlrange = the actuators' travel)."""
+    hinge_range = _g12(-geo.JOINT_LIMIT_RAD, geo.JOINT_LIMIT_RAD)
     for name, torque in zip(geo.JOINT_NAMES, hw.STALL_TORQUE_NM):
-        out.append(
-            f'<position name="{name}" joint="{name}" kp="{SERVO_KP_NM_PER_RAD}" dampratio="1" '
-            f'ctrlrange="{_f(-lim, lim)}" forcerange="{_f(-torque, torque)}"/>'
-        )
+        a = s.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        a.set_to_position(kp=SERVO_KP_NM_PER_RAD, dampratio=1)
+        a.ctrlrange = hinge_range
+        a.forcerange = _g12(-torque, torque)
     for name in geo.ACTUATOR_NAMES:
-        travel = hw.EXTENSION_MM[name.split("_")[1]]
-        out.append(
-            f'<position name="{name}_ext" joint="{name}_ext" kp="{EXTENSION_KP_N_PER_M}" dampratio="1" '
-            f'ctrlrange="{_f(*(e * MM for e in travel))}" forcerange="{_f(-EXTENSION_FORCE_N, EXTENSION_FORCE_N)}"/>'
-        )
-    return "\n    ".join(out)
+        a = s.add_actuator(name=f"{name}_ext", target=f"{name}_ext", trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        a.set_to_position(kp=EXTENSION_KP_N_PER_M, dampratio=1)
+        a.ctrlrange = _g12(*(e * MM for e in hw.EXTENSION_MM[name.split("_")[1]]))
+        a.forcerange = _g12(-EXTENSION_FORCE_N, EXTENSION_FORCE_N)
 
 
-def _floor_xml(surface: Surface) -> str:
-    contact = (f'priority="1" solref="{_f(*surface.solref)}" solimp="{_f(*surface.solimp)}" '
-               f'contype="1" conaffinity="2" condim="3"')
-    parts = [f'<geom name="floor" type="plane" size="6 6 0.1" friction="{surface.friction:.6g} 0.005 0.0001" '
-             f'material="floor" {contact}/>']
+def _add_floor(s: mujoco.MjSpec, surface: Surface) -> None:
+    """The floor plane and the surface's knots (texture), all with the surface's contact."""
+    def contact(geom: mujoco.MjsGeom) -> None:
+        geom.priority = 1
+        geom.solref = _g12(*surface.solref)
+        geom.solimp = _g12(*surface.solimp)
+        geom.contype, geom.conaffinity, geom.condim = 1, 2, 3
+
+    contact(s.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[6, 6, 0.1],
+                                 friction=[_g6(surface.friction), 0.005, 0.0001], material="floor"))
     for i, (x, y, z, r, mu) in enumerate(surface.knots()):
-        parts.append(f'<geom name="knot{i}" type="sphere" pos="{_f(x, y, z)}" size="{r:.6g}" '
-                     f'friction="{mu:.6g} 0.005 0.0001" rgba="0.45 0.4 0.3 1" {contact}/>')
-    return "\n    ".join(parts)
+        contact(s.worldbody.add_geom(name=f"knot{i}", type=_SPHERE, pos=_g12(x, y, z), size=[_g6(r), 0, 0],
+                                     friction=[_g6(mu), 0.005, 0.0001], rgba=[0.45, 0.4, 0.3, 1]))
+
+
+def spec(surface: Surface) -> mujoco.MjSpec:
+    """DyRET on this surface as a mujoco.MjSpec, built from common.hardware (via common.geometry)."""
+    s = mujoco.MjSpec()
+    s.modelname = "dyret"
+    s.compiler.degree = False
+    s.compiler.autolimits = True
+    s.option.timestep = TIMESTEP_S
+    s.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    s.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    s.option.impratio = 10
+    s.default.joint.armature = SERVO_ARMATURE
+    s.default.joint.damping = [SERVO_DAMPING, 0, 0]
+    s.default.geom.rgba = [0.3, 0.35, 0.45, 1]
+    s.visual.global_.offwidth, s.visual.global_.offheight = 1280, 720
+    s.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                  rgb1=[0.55, 0.55, 0.5], rgb2=[0.45, 0.45, 0.4], width=256, height=256)
+    floor = s.add_material(name="floor", texrepeat=[12, 12])
+    floor.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
+    s.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    _add_floor(s, surface)
+
+    trunk = s.worldbody.add_body(name="trunk", pos=[0, 0, 0.5])
+    trunk.add_freejoint(name="trunk")
+    trunk.add_geom(name="chassis", type=_BOX, size=_g12(*(v * MM / 2 for v in geo.CHASSIS_SIZE_MM)),
+                   mass=geo.MASS_BODY_KG, contype=2, conaffinity=1)
+    for leg in geo.LEGS:  # the coxa servos sit on the chassis
+        trunk.add_geom(type=_BOX, pos=_g12(*(geo.HIP_POSITIONS_MM[leg] * MM)), size=[0.02, 0.025, 0.018],
+                       mass=hw.JOINT_SERVO["coxa"].mass_kg, **_VISUAL)
+    trunk.add_site(name="imu", pos=[0, 0, 0], size=[0.01, 0.005, 0.005])
+    for leg in geo.LEGS:
+        _add_leg(trunk, leg)
+    _add_actuators(s)
+    imu = dict(objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu")
+    s.add_sensor(name="acc", type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, **imu)
+    s.add_sensor(name="gyro", type=mujoco.mjtSensor.mjSENS_GYRO, **imu)
+    s.add_sensor(name="quat", type=mujoco.mjtSensor.mjSENS_FRAMEQUAT, **imu)
+    s.add_sensor(name="pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS, **imu)
+    return s
 
 
 def mjcf(surface: Surface) -> str:
-    """The MJCF text of DyRET on this surface."""
-    cx, cy, cz = (s * MM / 2 for s in geo.CHASSIS_SIZE_MM)
-    hips = "\n      ".join(
-        f'<geom type="box" pos="{_f(*(geo.HIP_POSITIONS_MM[leg] * MM))}" size="0.02 0.025 0.018" '
-        f'mass="{hw.JOINT_SERVO["coxa"].mass_kg}" contype="0" conaffinity="0" group="1"/>' for leg in geo.LEGS
-    )
-    legs = "".join(_leg_xml(leg) for leg in geo.LEGS)
-    return f"""<mujoco model="dyret">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{TIMESTEP_S}" integrator="implicitfast" cone="elliptic" impratio="10"/>
-  <default>
-    <joint armature="{SERVO_ARMATURE}" damping="{SERVO_DAMPING}"/>
-    <geom rgba="0.3 0.35 0.45 1"/>
-  </default>
-  <visual><global offwidth="1280" offheight="720"/></visual>
-  <asset>
-    <texture name="grid" type="2d" builtin="checker" rgb1="0.55 0.55 0.5" rgb2="0.45 0.45 0.4" width="256" height="256"/>
-    <material name="floor" texture="grid" texrepeat="12 12"/>
-  </asset>
-  <worldbody>
-    <light pos="0 0 3" dir="0 0 -1" directional="true"/>
-    {_floor_xml(surface)}
-    <body name="trunk" pos="0 0 0.5">
-      <freejoint name="trunk"/>
-      <geom name="chassis" type="box" size="{_f(cx, cy, cz)}" mass="{geo.MASS_BODY_KG}" contype="2" conaffinity="1"/>
-      {hips}
-      <site name="imu" pos="0 0 0" size="0.01"/>
-      {legs}
-    </body>
-  </worldbody>
-  <actuator>
-    {_actuators_xml()}
-  </actuator>
-  <sensor>
-    <accelerometer name="acc" site="imu"/>
-    <gyro name="gyro" site="imu"/>
-    <framequat name="quat" objtype="site" objname="imu"/>
-    <framepos name="pos" objtype="site" objname="imu"/>
-  </sensor>
-</mujoco>
-"""
+    """The MJCF text of DyRET on this surface (MjSpec.to_xml, for reading and other tools; it
+    prints fewer digits, so compile spec(surface) rather than this text for the model of record)."""
+    return spec(surface).to_xml()
 
 
 @dataclass(frozen=True)
@@ -189,7 +211,7 @@ class SimModel:
 
 
 def _compile(surface: Surface) -> SimModel:
-    m = mujoco.MjModel.from_xml_string(mjcf(surface))
+    m = spec(surface).compile()
     jid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
     servo = np.array([jid(n) for n in geo.JOINT_NAMES])
     ext = np.array([jid(f"{n}_ext") for n in geo.ACTUATOR_NAMES])

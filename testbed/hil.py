@@ -41,7 +41,7 @@ class MujocoState:
         self._sm = sim_model
         self.sim = sim_model.build(get_surface(surface))
         # our own MjModel: the limp servos change actuator gains, the cached one is shared
-        self.model = mujoco.MjModel.from_xml_string(sim_model.mjcf(self.sim.surface))
+        self.model = sim_model.spec(self.sim.surface).compile()
         self.data = mujoco.MjData(self.model)
         self.dt = self.model.opt.timestep
         n = sim_model.N_SERVOS
