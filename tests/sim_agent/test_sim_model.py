@@ -10,6 +10,7 @@ from common.fitness import tilt_rad
 from common.gait import gait_for
 from common.kinematics import leg_fk, legs_ik
 from sim_agent import model, runner
+from sim_agent.surfaces import get_surface
 
 EXTREMES = {"short": (0.0, 0.0), "mid": (25.0, 50.0), "long": (50.0, 100.0)}
 
@@ -90,3 +91,12 @@ def test_feet_sink_deeper_on_soft_surfaces(sims, mid):
             assert sink[soft] > sink[hard] + 0.005, sink
     assert 0.01 <= sink["B"] <= 0.03, sink  # sim.md: feet sink 1-3 cm
     assert sink["A"] < 0.001, sink
+
+
+def test_actuators_read_the_hardware_description():
+    """Each hinge's force limit is its servo's stall torque; each extension's range its travel."""
+    m = model.build(get_surface("A")).model
+    n = model.N_SERVOS
+    np.testing.assert_array_equal(m.actuator_forcerange[:n, 1], hw.STALL_TORQUE_NM)
+    travel = [hw.EXTENSION_MM[name.split("_")[1]] for name in geo.ACTUATOR_NAMES]
+    np.testing.assert_allclose(m.actuator_ctrlrange[n:], np.array(travel) * model.MM)
