@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 
 from common import geometry as geo
+from common import hardware as hw
 from common.fitness import tilt_rad
 from common.gait import gait_for
 from common.kinematics import leg_fk, legs_ik
 from sim_agent import model, runner
+from sim_agent.surfaces import get_surface
 
 EXTREMES = {"short": (0.0, 0.0), "mid": (25.0, 50.0), "long": (50.0, 100.0)}
 
@@ -60,8 +62,8 @@ def test_model_facts(sims):
     foot = sims["A"].foot_geoms[0]
     assert m.geom_size[foot, 0] == pytest.approx(geo.FOOT_RADIUS_MM * model.MM)
     forces = m.actuator_forcerange[:12, 1]
-    assert forces[0] == pytest.approx(geo.MX64_STALL_TORQUE_NM)
-    assert forces[1] == pytest.approx(geo.MX106_STALL_TORQUE_NM)
+    assert forces[0] == pytest.approx(hw.MX64.stall_torque_nm)
+    assert forces[1] == pytest.approx(hw.MX106.stall_torque_nm)
     assert list(m.sensor_type[:3]) == [mujoco.mjtSensor.mjSENS_ACCELEROMETER, mujoco.mjtSensor.mjSENS_GYRO,
                                       mujoco.mjtSensor.mjSENS_FRAMEQUAT]
 
@@ -89,3 +91,12 @@ def test_feet_sink_deeper_on_soft_surfaces(sims, mid):
             assert sink[soft] > sink[hard] + 0.005, sink
     assert 0.01 <= sink["B"] <= 0.03, sink  # sim.md: feet sink 1-3 cm
     assert sink["A"] < 0.001, sink
+
+
+def test_actuators_read_the_hardware_description():
+    """Each hinge's force limit is its servo's stall torque; each extension's range its travel."""
+    m = model.build(get_surface("A")).model
+    n = model.N_SERVOS
+    np.testing.assert_array_equal(m.actuator_forcerange[:n, 1], hw.STALL_TORQUE_NM)
+    travel = [hw.EXTENSION_MM[name.split("_")[1]] for name in geo.ACTUATOR_NAMES]
+    np.testing.assert_allclose(m.actuator_ctrlrange[n:], np.array(travel) * model.MM)
