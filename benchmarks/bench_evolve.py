@@ -27,7 +27,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
 
-    from optimizer_agent.store import RunStore
+    from optimizer_agent.store import COUNTING_STATUSES, RunStore
 
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "bench"
@@ -41,7 +41,7 @@ def main() -> int:
             print(p.stdout, p.stderr, file=sys.stderr)
             return 1
         with RunStore.open(run_dir, readonly=True) as store:
-            evals = store.evaluations(statuses=("ok", "fallen", "invalid"))
+            evals = store.evaluations(statuses=COUNTING_STATUSES)
         compute = sum(e["compute_s"] for e in evals)
         cores = min(a.agents, os.cpu_count() or 1)
         ideal = compute / cores

@@ -13,6 +13,7 @@ from typing import Callable, Protocol
 
 from . import commands
 from . import messages as m
+from .status import INVALID
 
 ProgressFn = Callable[[str, float, float], None]  # phase, elapsed_s, distance_m
 
@@ -380,7 +381,7 @@ class EvaluatorEdge:
             info = self.core.info()
             result = m.EvaluationResult(
                 eval_id=eid, run_id=request.run_id, individual_id=request.individual_id,
-                agent_id=self.agent_id, agent_kind=info.kind, surface=info.surface, status="invalid",
+                agent_id=self.agent_id, agent_kind=info.kind, surface=info.surface, status=INVALID,
                 speed_m_per_min=0.0, stability=-1.0, duration_s=0.0, distance_m=0.0,
                 reason=f"agent error: {type(e).__name__}: {e}", started_at=started,
                 compute_s=time.time() - started, parameters=request.parameters)
@@ -475,7 +476,7 @@ def _make_in_range(result: m.EvaluationResult) -> None:
     if error is None:
         return
     result.reason = (f"non-finite or out-of-range result ({error}); " + result.reason)[:2000]
-    result.status, result.speed_m_per_min, result.stability = "invalid", 0.0, STABILITY_FLOOR
+    result.status, result.speed_m_per_min, result.stability = INVALID, 0.0, STABILITY_FLOOR
     result.duration_s = _clamp(result.duration_s, 0.0, bounds.DURATION_MAX_S)
     result.distance_m = _clamp(result.distance_m, 0.0, bounds.DISTANCE_MAX_M)
     result.compute_s = _clamp(result.compute_s, 0.0, bounds.DURATION_MAX_S)

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .status import FALLEN, INVALID, OK
+
 STABILITY_FLOOR = -1.0
 STABILITY_CEILING = 0.0  # minus a sum of standard deviations is never positive
 SPEED_MAX_M_PER_MIN = 600.0  # 36 km/h: no walk of DyRET's, real or simulated, comes near it
@@ -130,18 +132,18 @@ def evaluate_fitness(
     duration = float(pose_t[-1] - pose_t[0]) if len(pose_t) >= 2 else 0.0
     distance = planar_distance_m(pose_pos)
     if len(imu_t) < 2 or len(pose_t) < 2:
-        return Fitness("invalid", 0.0, STABILITY_FLOOR, distance, duration, reason="too few samples to score")
+        return Fitness(INVALID, 0.0, STABILITY_FLOOR, distance, duration, reason="too few samples to score")
     for name, values in (("AHRS time", imu_t), ("acceleration", imu_acc), ("orientation", imu_quat),
                          ("motion-capture time", pose_t), ("position", pose_pos)):
         if not np.isfinite(np.asarray(values, dtype=float)).all():
-            return Fitness("invalid", 0.0, STABILITY_FLOOR, 0.0, duration if np.isfinite(duration) else 0.0,
+            return Fitness(INVALID, 0.0, STABILITY_FLOOR, 0.0, duration if np.isfinite(duration) else 0.0,
                            reason=f"non-finite samples in the {name} trace")
     if is_fallen(imu_quat, config.fall_tilt_deg):
         tilt = float(np.degrees(np.max(tilt_rad(imu_quat))))
-        return Fitness("fallen", 0.0, STABILITY_FLOOR, distance, duration,
+        return Fitness(FALLEN, 0.0, STABILITY_FLOOR, distance, duration,
                        reason=f"body tilted {tilt:.0f} deg (limit {config.fall_tilt_deg:.0f})")
     return Fitness(
-        "ok",
+        OK,
         speed_m_per_min(pose_t, pose_pos),
         stability(imu_acc, imu_quat, config),
         distance,

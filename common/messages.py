@@ -16,6 +16,7 @@ from msgspec import Meta, Struct, field
 
 from . import bounds as b
 from .parameters import ParameterError, validate_parameters
+from .status import AgentStateName, EvalStatus, RecordStatus, RunStateName
 
 SCHEMA_VERSION = 1
 ENCODING_JSON = "application/json"
@@ -38,11 +39,6 @@ ParameterDict = Annotated[dict[str, b.Number], Meta(max_length=64, extra_json_sc
 Scalar = str | b.Number | bool
 
 AgentKind = Literal["robot", "sim"]
-AgentStateName = Literal[
-    "idle", "reconfiguring", "posing", "ready_wait", "walking", "cooldown", "fault", "estopped"
-]
-EvalStatus = Literal["ok", "fallen", "invalid", "aborted"]
-RecordStatus = Literal["ok", "fallen", "invalid", "discarded", "retried", "aborted"]
 OperatorAction = Literal["pause", "resume", "retry", "discard", "abort", "ready", "status"]
 
 
@@ -253,7 +249,7 @@ class CommandReply(Message, kw_only=True):
 # --- runs ----------------------------------------------------------------------------------
 class RunStatus(Message, kw_only=True):
     run_id: Slug
-    state: Literal["starting", "running", "paused", "waiting", "finished", "aborted"]
+    state: RunStateName
     generation: int = 0
     generations: int = 0
     evaluations_done: int = 0

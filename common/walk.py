@@ -24,6 +24,7 @@ import numpy as np
 
 from . import geometry as geo
 from . import messages as m
+from . import status
 from .fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness
 from .gait import Gait, gait_for
 from .kinematics import UnreachableError, legs_ik
@@ -163,7 +164,7 @@ class Stop(NamedTuple):
     reason: str
 
 
-ABORTED = Stop("aborted", "aborted by request")
+ABORTED = Stop(status.ABORTED, "aborted by request")
 
 
 class Reading(NamedTuple):
@@ -256,12 +257,12 @@ def score(stop: str, early: Stop | None, recorded: Recorded, traces: m.Traces | 
     """The outcome of a walk that ended on `stop`: scored with common.fitness when it walked to
     its end (distance, duration) or fell (a fall the traces do not show is still a fall); an
     aborted or invalid walk scores nothing, with the distance and duration it got to."""
-    if stop in ("aborted", "invalid"):
+    if stop in (status.ABORTED, status.INVALID):
         return Outcome(early.status, 0.0, STABILITY_FLOOR, distance_m, duration_s, early.reason, traces, stop=stop)
     fit = evaluate_fitness(recorded.imu_t, recorded.imu_acc, recorded.imu_quat, recorded.pose_t,
                            recorded.pose_pos, fitness)
-    if stop == "fallen" and fit.status != "fallen":
-        return Outcome("fallen", 0.0, STABILITY_FLOOR, float(fit.distance_m), float(fit.duration_s),
+    if stop == status.FALLEN and fit.status != status.FALLEN:
+        return Outcome(status.FALLEN, 0.0, STABILITY_FLOOR, float(fit.distance_m), float(fit.duration_s),
                        early.reason, traces, stop=stop)
     return Outcome(fit.status, float(fit.speed_m_per_min), float(fit.stability), float(fit.distance_m),
                    float(fit.duration_s), fit.reason, traces, stop=stop)
@@ -291,7 +292,7 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
             break
         x, y, cos_tilt, problem = body.read()
         if problem:
-            early, stop = Stop("invalid", problem), "invalid"
+            early, stop = Stop(status.INVALID, problem), status.INVALID
             break
         px, py = x - x0, y - y0
         if px * px + py * py >= dist2:
@@ -299,14 +300,14 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
             break
         if cos_tilt < cos_fall:
             tilt = math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt))))
-            early, stop = Stop("fallen", f"body tilted {tilt:.0f} deg (limit {rule.fall_tilt_deg:g})"), "fallen"
+            early, stop = Stop(status.FALLEN, f"body tilted {tilt:.0f} deg (limit {rule.fall_tilt_deg:g})"), status.FALLEN
             break
         if on_tick is not None and k % tick_every == 0:
             on_tick(k, t)
         if progress is not None and time.perf_counter() > next_progress:
             next_progress += PROGRESS_PERIOD_S
-            progress("walking", t, math.sqrt(px * px + py * py))
-    if stop in ("aborted", "invalid"):
+            progress(status.WALKING, t, math.sqrt(px * px + py * py))
+    if stop in (status.ABORTED, status.INVALID):
         x, y, _, _ = body.read()
         px, py = x - x0, y - y0
     recorded, traces = body.end_walk(early)
@@ -331,21 +332,21 @@ def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: 
         try:
             p = plan(gait, limits.duration_s, rate_hz=rate_hz, joint_limits=joint_limits, max_step_rad=max_step_rad)
         except PlanError as e:
-            return Outcome("invalid", reason=str(e), stop="invalid", wall_s=time.perf_counter() - wall0)
+            return Outcome(status.INVALID, reason=str(e), stop=status.INVALID, wall_s=time.perf_counter() - wall0)
     gait = p.gait
     out = None
     if body.slow_reconfigure and progress:
-        progress("reconfiguring", 0.0, 0.0)
+        progress(status.RECONFIGURING, 0.0, 0.0)
     early = body.reconfigure(gait)
     if early is None:
         if progress:
-            progress("posing", 0.0, 0.0)
+            progress(status.POSING, 0.0, 0.0)
         early = body.reset(gait, p.start)
     if early is not None:
         out = Outcome(early.status, reason=early.reason, stop=early.status)
     else:
         if progress:
-            progress("walking", 0.0, 0.0)
+            progress(status.WALKING, 0.0, 0.0)
         out = walk(body, p.goals, StopRule(limits.distance_m, fitness.fall_tilt_deg, stop_on_fall), fitness,
                    rate_hz=p.rate_hz, progress=progress, on_tick=on_tick, tick_every=tick_every)
     out.wall_s = time.perf_counter() - wall0

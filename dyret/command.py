@@ -185,10 +185,11 @@ def _walk(session, args, message) -> int:
     from common import keys
     from common import messages as m
     from common.lifetime import StopSignals
+    from common.status import WALKING
 
     stop = StopSignals()
     lock = threading.Lock()
-    seen = {"walking": False, "ended": None}
+    seen = {"walked": False, "ended": None}
 
     def on_state(sample) -> None:  # the agent stopped walking by itself (watchdog, fall, estop...)
         try:
@@ -196,9 +197,9 @@ def _walk(session, args, message) -> int:
         except m.MessageError:
             return
         with lock:
-            if st.state == "walking":
-                seen["walking"] = True
-            elif seen["walking"] and seen["ended"] is None:
+            if st.state == WALKING:
+                seen["walked"] = True
+            elif seen["walked"] and seen["ended"] is None:
                 seen["ended"] = (st.state, st.detail)
 
     sub = session.declare_subscriber(keys.state(args.agent), on_state)

@@ -44,6 +44,7 @@ def run(args) -> int:
 
     from common.bus import BusOptions, free_tcp_port, open_session
     from common.lifetime import interrupt_on_sigterm
+    from common.status import RUN_FINISHED
 
     from dyret.run_options import open_store, run_with_progress, settings_for
     from optimizer_agent.local_agents import start_sim_agents, stop_agents
@@ -100,10 +101,10 @@ def run(args) -> int:
         print(f"optimizer time per generation (ask + tell + store): median "
               f"{statistics.median(run.optimizer_ms):.1f} ms wall, "
               f"{statistics.median(run.optimizer_cpu_ms):.1f} ms CPU", file=sys.stderr)
-    if state == "finished" and not args.no_report:
+    if state == RUN_FINISHED and not args.no_report:
         write_outputs(store)
     store.close()
-    return 0 if state == "finished" else 3
+    return 0 if state == RUN_FINISHED else 3
 
 
 def _start_recording(session, path, run_id: str, decimate: int = 1):

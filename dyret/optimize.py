@@ -29,6 +29,7 @@ def run(args) -> int:
 
     from common.bus import open_session, options_from_args
     from common.lifetime import interrupt_on_sigterm
+    from common.status import RUN_FINISHED
 
     from dyret.run_options import open_store, run_with_progress, settings_for
     from optimizer_agent.outputs import write_outputs
@@ -51,7 +52,7 @@ def run(args) -> int:
         return 1
     finally:
         session.close()
-    if state == "finished" and not args.no_report:
+    if state == RUN_FINISHED and not args.no_report:
         write_outputs(store)
     store.close()
-    return 0 if state == "finished" else 3
+    return 0 if state == RUN_FINISHED else 3

@@ -37,6 +37,7 @@ def run(args) -> int:
     import msgspec
 
     from common import messages as m
+    from common.status import MEASURED_STATUSES
     from common.bus import BusOptions, free_tcp_port, open_session, options_from_args
 
     from optimizer_agent.local_agents import start_sim_agents, stop_agents
@@ -97,4 +98,4 @@ def run(args) -> int:
     out = msgspec.to_builtins(result)
     out["individual_id"] = individual_id
     print(msgspec.json.encode(out).decode())
-    return 0 if result.status in ("ok", "fallen") else 1
+    return 0 if result.status in MEASURED_STATUSES else 1

@@ -23,6 +23,7 @@ import zenoh
 from common import keys
 from common import messages as m
 from common.bus import RemoteError, request
+from common.status import IDLE, INVALID, READY_WAIT, UNAVAILABLE_STATES
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +54,7 @@ class AgentEntry:
     info: m.AgentInfo
     alive: bool = True
     jobs: list[Job] = field(default_factory=list)  # submitted: the running one first, then queued
-    state: str = "idle"
+    state: str = IDLE
     state_detail: str = ""
     rejected_until: float = 0.0  # back off after a rejection (cooling down, fault)
     rejected_at: float = -1e9
@@ -145,9 +146,9 @@ class Dispatcher:
         notes = []
         now = time.monotonic()
         for a in self.usable_agents():
-            if a.state == "ready_wait":
+            if a.state == READY_WAIT:
                 notes.append(f"operator `ready`: {a.agent_id} is at the start pose")
-            elif a.state in ("cooldown", "fault", "estopped"):
+            elif a.state in UNAVAILABLE_STATES:
                 notes.append(f"{a.agent_id} {a.state}" + (f" ({a.state_detail})" if a.state_detail else ""))
             elif not a.jobs and now - a.rejected_at < 3.0 and a.last_reason:
                 notes.append(f"{a.agent_id} refuses work: {a.last_reason}")
@@ -364,7 +365,7 @@ class Dispatcher:
             self._events.put(("update", agent.agent_id, m.EvaluationResult(
                 sender=agent.agent_id, eval_id=job.eval_id, run_id=job.request.run_id,
                 individual_id=job.request.individual_id, agent_id=agent.agent_id,
-                agent_kind=agent.info.kind, surface=agent.info.surface, status="invalid",
+                agent_kind=agent.info.kind, surface=agent.info.surface, status=INVALID,
                 speed_m_per_min=0.0, stability=-1.0, duration_s=0.0, distance_m=0.0,
                 reason=f"refused by {agent.agent_id}: {rep.reason}"[:2000], started_at=time.time(),
                 parameters=job.request.parameters)))

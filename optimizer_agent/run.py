@@ -29,6 +29,8 @@ import numpy as np
 
 from common import messages as m
 from common.fitness import OBJECTIVE_UPPER, hypervolume_2d, non_dominated
+from common.status import (RUN_ABORTED, RUN_FINISHED, RUN_PAUSED, RUN_RUNNING, RUN_STARTING, RUN_WAITING,
+                           SCORED_STATUSES)
 
 from .dispatcher import AgentEntry, DispatchControl, Job
 from .ordering import order_genomes
@@ -122,7 +124,7 @@ class EvolutionRun:
         self.publisher = publisher
         self.services = list(services)
         self.evolution = None
-        self.state = "starting"
+        self.state = RUN_STARTING
         self._running: list[Job] = []  # the current batch's jobs (submitted ones have an agent_id)
         self._last_finished: str | None = None
         self._status_stop = threading.Event()
@@ -138,7 +140,7 @@ class EvolutionRun:
         Kept in memory so that a generation's bookkeeping does not grow with the run."""
         params = {i["individual_id"]: i["parameters"] for i in self.store.individuals()}
         self._results = [(e["individual_id"], e["speed_m_per_min"], e["stability"], params[e["individual_id"]])
-                         for e in sorted(self.store.evaluations(statuses=("ok", "fallen", "invalid")),
+                         for e in sorted(self.store.evaluations(statuses=SCORED_STATUSES),
                                          key=lambda e: e["result_seq"])]
 
     @property
@@ -204,7 +206,7 @@ class EvolutionRun:
         status_thread = threading.Thread(target=self._status_loop, name="run-status", daemon=True)
         status_thread.start()
         try:
-            self.state = "waiting"
+            self.state = RUN_WAITING
             self.control.waiting_for = f"an agent of kind {self.settings.kind}" + (
                 f" on surface {self.settings.surface}" if self.settings.surface else "")
             n = self.dispatcher.wait_for_agents(1, self.settings.agents_timeout_s or 1e9)
@@ -214,16 +216,16 @@ class EvolutionRun:
                     f"{self.settings.agents_timeout_s:.0f} s; start one (dyret sim / dyret robot) or check "
                     f"--connect. Agents seen but not usable: {self.dispatcher.ignored or 'none'}")
             self.control.waiting_for = ""
-            self.state = "running"
+            self.state = RUN_RUNNING
             with self._lock:
                 self.evolution = self.store.restore_evolution()
             while not self.evolution.done:
                 if not self._run_generation():
-                    self.state = "aborted"
+                    self.state = RUN_ABORTED
                     return self.state
             with self._lock:
                 self.store.mark_finished()
-            self.state = "finished"
+            self.state = RUN_FINISHED
             return self.state
         finally:
             self._status_stop.set()
@@ -303,7 +305,7 @@ class EvolutionRun:
                 self.on_message(f"result of {job.eval_id} not used: {e}")
                 return
             row = self.store.evaluation(job.eval_id)
-            if result.status in ("ok", "fallen", "invalid"):
+            if result.status in SCORED_STATUSES:
                 self._results.append((job.request.individual_id, result.speed_m_per_min, result.stability,
                                       job.request.parameters))
             self._last_finished = job.eval_id
@@ -340,11 +342,11 @@ class EvolutionRun:
     def operator_action(self, action: str, reason: str) -> str | None:
         if action == "pause":
             self.control.paused.set()
-            self.state = "paused"
+            self.state = RUN_PAUSED
             self.on_message("paused by the operator: no new evaluation starts")
         elif action == "resume":
             self.control.paused.clear()
-            self.state = "running"
+            self.state = RUN_RUNNING
             self.on_message("resumed by the operator")
         elif action == "abort":
             self.control.aborted.set()

@@ -43,16 +43,20 @@ import numpy as np
 
 from common.fitness import OBJECTIVE_UPPER, SPEED_MAX_M_PER_MIN, STABILITY_CEILING, hypervolume_2d, non_dominated
 from common.parameters import N_PARAMETERS, to_parameters
+from common.status import (ABORTED, DISCARDED, EVAL_STATUSES, RECORD_STATUSES, RETRIED, RUN_ABORTED, RUN_FINISHED,
+                           RUN_RUNNING, SCORED_STATUSES)
 
 from .algorithm_config import AlgorithmConfig
 from .evolution_state import MAX_STATE_BYTES, PickledStateError, StateError, decode_state
 
 SCHEMA_VERSION = 1
 DB_NAME = "run.sqlite"
-FINAL_STATUSES = ("ok", "fallen", "invalid", "discarded", "retried", "aborted")
-COUNTING_STATUSES = ("ok", "fallen", "invalid")  # results the algorithm uses
+FINAL_STATUSES = RECORD_STATUSES
+COUNTING_STATUSES = SCORED_STATUSES  # results the algorithm uses
 STATUSES = ("pending",) + FINAL_STATUSES
-RUN_STATES = ("running", "finished", "aborted")
+SUPERSEDED_STATUSES = (RETRIED, DISCARDED, ABORTED)  # final verdicts a retry or discard cannot change
+RUN_STATES = (RUN_RUNNING, RUN_FINISHED, RUN_ABORTED)
+_SQL_COUNTING = ", ".join(f"'{s}'" for s in COUNTING_STATUSES)  # for `status IN (...)`
 _SLUG = re.compile(r"^[a-z0-9][a-z0-9_-]{0,49}$")
 
 _SCHEMA = f"""
@@ -89,7 +93,7 @@ CREATE TABLE IF NOT EXISTS evaluations (
 );
 CREATE INDEX IF NOT EXISTS evaluations_generation ON evaluations (generation, status);
 CREATE UNIQUE INDEX IF NOT EXISTS one_result_per_individual ON evaluations (individual_id)
-    WHERE status IN ('ok', 'fallen', 'invalid');
+    WHERE status IN ({_SQL_COUNTING});
 CREATE TABLE IF NOT EXISTS algorithm_state (
     generation INTEGER PRIMARY KEY,
     state BLOB NOT NULL,
@@ -318,8 +322,8 @@ class RunStore:
 
     def mark_finished(self, state: str = "finished") -> None:
         """End the run (finished or aborted); from then on the store refuses writes."""
-        if state not in ("finished", "aborted"):
-            raise ValueError(f"state must be finished or aborted, got {state!r}")
+        if state not in (RUN_FINISHED, RUN_ABORTED):
+            raise ValueError(f"state must be {RUN_FINISHED} or {RUN_ABORTED}, got {state!r}")
         with self._tx() as c:
             c.execute("UPDATE meta SET value=? WHERE key='state'", (state,))
             c.execute("INSERT OR REPLACE INTO meta (key, value) VALUES ('finished_at', ?)", (repr(time.time()),))
@@ -436,8 +440,9 @@ class RunStore:
         is unknown or already final (a result is never recorded twice), or if its individual
         already has a counting result.
         """
-        if status not in ("ok", "fallen", "invalid", "aborted"):
-            raise ValueError(f"result status must be ok, fallen, invalid or aborted, got {status!r}")
+        if status not in EVAL_STATUSES:
+            raise ValueError(f"result status must be {', '.join(EVAL_STATUSES[:-1])} or {EVAL_STATUSES[-1]}, "
+                             f"got {status!r}")
         _check_fitness(eval_id, speed_m_per_min, stability, duration_s, distance_m, compute_s)
         blob = encode_traces(traces)  # outside the transaction
         sp = json.dumps(dict(surface_parameters)) if surface_parameters else None
@@ -468,7 +473,7 @@ class RunStore:
                             (eval_id,)).fetchone()
             if row is None:
                 raise RunStoreError(f"no evaluation {eval_id} in run {self.run_id}")
-            if row[0] in ("retried", "discarded", "aborted"):
+            if row[0] in SUPERSEDED_STATUSES:
                 raise RunStoreError(f"evaluation {eval_id} is already {row[0]}")
             c.execute("UPDATE evaluations SET status=?, reason=? WHERE eval_id=?",
                       (status, reason or row[0], eval_id))
@@ -479,18 +484,18 @@ class RunStore:
     def mark_retried(self, eval_id: str, reason: str = "", replan: bool = True) -> str | None:
         """Operator `retry`: this attempt no longer counts; plan a new one of the same individual
         (returned eval_id) in the same transaction. The attempt's measured values are kept."""
-        return self._supersede(eval_id, "retried", reason or "operator retry", replan)
+        return self._supersede(eval_id, RETRIED, reason or "operator retry", replan)
 
     def mark_discarded(self, eval_id: str, reason: str = "", replan: bool = True) -> str | None:
         """Operator `discard`: drop this attempt without penalising the individual; by default a
         new attempt is planned, because the algorithm needs a result for every individual."""
-        return self._supersede(eval_id, "discarded", reason or "operator discard", replan)
+        return self._supersede(eval_id, DISCARDED, reason or "operator discard", replan)
 
     def abort_pending(self, reason: str = "run aborted") -> int:
         """Mark every pending evaluation aborted (run `abort`); returns how many."""
         with self._tx() as c:
-            return c.execute("UPDATE evaluations SET status='aborted', reason=? WHERE status='pending'",
-                             (reason,)).rowcount
+            return c.execute("UPDATE evaluations SET status=?, reason=? WHERE status='pending'",
+                             (ABORTED, reason)).rowcount
 
     def evaluation(self, eval_id: str, with_traces: bool = False) -> dict:
         cols = "*" if with_traces else f"{self._columns_without_traces()}, traces IS NOT NULL AS has_traces"
@@ -530,7 +535,7 @@ class RunStore:
         rows = self._conn.execute(
             "SELECT i.individual_id FROM individuals i WHERE i.generation=? AND NOT EXISTS "
             "(SELECT 1 FROM evaluations e WHERE e.individual_id=i.individual_id "
-            " AND e.status IN ('ok','fallen','invalid')) ORDER BY i.idx",
+            f" AND e.status IN ({_SQL_COUNTING})) ORDER BY i.idx",
             (generation,),
         ).fetchall()
         return [r[0] for r in rows]
@@ -542,7 +547,7 @@ class RunStore:
             raise RunStoreError(f"generation {generation} lacks results for {', '.join(missing)}")
         rows = self._conn.execute(
             "SELECT i.genome, e.speed_m_per_min, e.stability FROM individuals i JOIN evaluations e "
-            "ON e.individual_id=i.individual_id AND e.status IN ('ok','fallen','invalid') "
+            f"ON e.individual_id=i.individual_id AND e.status IN ({_SQL_COUNTING}) "
             "WHERE i.generation=? ORDER BY i.idx",
             (generation,),
         ).fetchall()
@@ -645,7 +650,7 @@ class RunStore:
     def _counting(self) -> list[sqlite3.Row]:
         return self._conn.execute(
             "SELECT generation, speed_m_per_min, stability FROM evaluations "
-            "WHERE status IN ('ok','fallen','invalid') ORDER BY result_seq").fetchall()
+            f"WHERE status IN ({_SQL_COUNTING}) ORDER BY result_seq").fetchall()
 
     def hypervolume_history(self) -> list[tuple[int, float]]:
         """[(evaluations so far, hypervolume)] after every counting result, in commit order

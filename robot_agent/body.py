@@ -20,6 +20,7 @@ import numpy as np
 from common.fitness import FitnessConfig
 from common.gait import Gait
 from common.kinematics import UnreachableError
+from common import status
 from common.messages import Traces
 from common.walk import ABORTED, PlanError, Reading, Stop, check_limits
 
@@ -52,12 +53,12 @@ class RobotBody:
     # --- interruptions ----------------------------------------------------------------------------
     def _interrupt(self, walking: bool = False) -> Stop | None:
         sev = self.loop.sup.severity()
-        if sev and sev[0] == "estopped":
-            return Stop("aborted", "emergency stop")
-        if sev and sev[0] == "fault":
-            return Stop("invalid", f"fault: {sev[1]}")
-        if sev and sev[0] == "cooldown" and not walking:  # torque goes off; only a walk is let finish
-            return Stop("aborted", f"cooling down: {sev[1]}")
+        if sev and sev[0] == status.ESTOPPED:
+            return Stop(status.ABORTED, "emergency stop")
+        if sev and sev[0] == status.FAULT:
+            return Stop(status.INVALID, f"fault: {sev[1]}")
+        if sev and sev[0] == status.COOLDOWN and not walking:  # torque goes off; only a walk is let finish
+            return Stop(status.ABORTED, f"cooling down: {sev[1]}")
         if self.should_abort():
             return ABORTED
         return None
@@ -73,7 +74,7 @@ class RobotBody:
                 self.loop.hold(why.reason)
                 return why
         if motion.outcome != "done":
-            return self._interrupt() or Stop("invalid", motion.outcome)
+            return self._interrupt() or Stop(status.INVALID, motion.outcome)
         return None
 
     def _settle(self, seconds: float) -> Stop | None:
@@ -89,7 +90,7 @@ class RobotBody:
     def reconfigure(self, gait: Gait) -> Stop | None:
         loop, control = self.loop, self.cfg.control
         ef, et = loop.mean_lengths()
-        loop.set_motion(Standing(feet_from_angles(loop.goals, ef, et)), "reconfiguring")
+        loop.set_motion(Standing(feet_from_angles(loop.goals, ef, et)), status.RECONFIGURING)
         loop.command_lengths(gait.femur_length, gait.tibia_length)
         target = np.array([gait.femur_length, gait.tibia_length] * 4)
         t0 = time.monotonic()
@@ -103,7 +104,7 @@ class RobotBody:
             problem = loop.actuator_problem(now)
             if problem:
                 loop.sup.on_actuator_fault(problem)
-                return Stop("invalid", problem)
+                return Stop(status.INVALID, problem)
             err = np.abs(np.array(loop.lengths) - target)
             if np.all(err <= control.length_tolerance_mm):
                 return None
@@ -112,7 +113,7 @@ class RobotBody:
                 reason = (f"leg length change timed out after {timeout:g} s (actuator {worst} at "
                           f"{loop.lengths[worst]:.1f} mm, target {target[worst]:.1f} mm)")
                 loop.sup.on_actuator_fault(reason)
-                return Stop("invalid", reason)
+                return Stop(status.INVALID, reason)
             time.sleep(0.02)
 
     def reset(self, gait: Gait, start: np.ndarray) -> Stop | None:
@@ -126,17 +127,17 @@ class RobotBody:
                                          control.start_pose_speed_scale)
             check_limits(plan, self.cfg.plan_limits()) if len(plan) else None
         except (UnreachableError, PlanError) as e:
-            return Stop("invalid", f"start pose not reachable from the current pose: {e}")
-        why = (self._run_motion(Script(plan, "posing")) if len(plan) else None) or self._settle(control.settle_s)
+            return Stop(status.INVALID, f"start pose not reachable from the current pose: {e}")
+        why = (self._run_motion(Script(plan, status.POSING)) if len(plan) else None) or self._settle(control.settle_s)
         if why:
             return why
         if self.self_reset is not None:
             self.self_reset()  # the emulated robot is put back at the start by itself
             time.sleep(control.settle_s)
             return self._interrupt()
-        self.phase("ready_wait", 0.0, 0.0)
+        self.phase(status.READY_WAIT, 0.0, 0.0)
         if not self.wait_ready(lambda: self._interrupt() is not None):
-            return self._interrupt() or Stop("aborted", "no `ready` from the operator in time")
+            return self._interrupt() or Stop(status.ABORTED, "no `ready` from the operator in time")
         return self._interrupt()
 
     # --- the walk ---------------------------------------------------------------------------------
@@ -145,7 +146,7 @@ class RobotBody:
         now = time.monotonic()
         pose0 = loop.dev.mocap.latest()
         if pose0 is None or loop.dev.mocap.age_s(now) > self.cfg.safety.mocap_stale_s:
-            return Stop("invalid", f"motion capture stale before the walk (age {loop.dev.mocap.age_s(now):.2f} s)")
+            return Stop(status.INVALID, f"motion capture stale before the walk (age {loop.dev.mocap.age_s(now):.2f} s)")
         self._xy = (pose0.position_m[0], pose0.position_m[1])
         self.recorder = Recorder()
         self.recorder.t0 = time.monotonic()

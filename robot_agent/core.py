@@ -15,6 +15,7 @@ from typing import Callable
 
 from common import commands
 from common import messages as m
+from common import status
 from common import walk
 from common.evaluator_edge import Rejection
 from common.gait import gait_for
@@ -48,7 +49,7 @@ class RobotCore:
         self.loop = ControlLoop(devices, cfg, self.sup)
         self.loop.state_hint = lambda sev: sev[0] if sev else self._activity
         self._lock = threading.Lock()
-        self._activity, self._detail = "idle", ""
+        self._activity, self._detail = status.IDLE, ""
         self._busy = False
         self._plans: dict[str, walk.Plan] = {}
         self._ready = threading.Event()
@@ -105,7 +106,7 @@ class RobotCore:
         sev = self.sup.severity()
         if sev:
             name, detail = sev
-            if name == "cooldown":
+            if name == status.COOLDOWN:
                 return f"cooling down: {detail}"
             return f"{name}: {detail}"
         if not self.loop.have_state.is_set():
@@ -149,11 +150,11 @@ class RobotCore:
             outcome = walk.evaluate(body, plan, request.limits, body.fitness, progress=phase)
             self.loop.hold("evaluation over")
         except (ParameterError, PlanError) as e:
-            outcome = walk.Outcome("invalid", reason=str(e))
+            outcome = walk.Outcome(status.INVALID, reason=str(e))
         finally:
             with self._lock:
                 self._busy = False
-            self._set_activity("idle", "")
+            self._set_activity(status.IDLE, "")
         return walk.result_for(request, outcome, agent_id=self.agent_id, agent_kind="robot",
                                surface=self.cfg.agent.surface or None, started_at=started)
 
@@ -192,13 +193,13 @@ class RobotCore:
     def cmd_stop(self, msg: m.SimpleCommand) -> m.CommandReply:
         self.loop.hold("stop command")
         with self._lock:
-            manual = self._activity == "walking" and not self._busy_eval()
+            manual = self._activity == status.WALKING and not self._busy_eval()
         if manual:
-            self._set_activity("idle", "")
+            self._set_activity(status.IDLE, "")
         return self._reply("stop", True)
 
     def _busy_eval(self) -> bool:
-        return self._busy and self._activity in ("reconfiguring", "posing", "ready_wait", "walking") \
+        return self._busy and self._activity in status.EVAL_PHASES \
             and not self._detail.startswith("manual")
 
     def cmd_ready(self, msg: m.SimpleCommand) -> m.CommandReply:
@@ -218,7 +219,7 @@ class RobotCore:
         if sup.has_fault("control_loop") and loop.running:
             sup.clear("control_loop")
         remaining = sup.severity()
-        if remaining and remaining[0] == "fault":
+        if remaining and remaining[0] == status.FAULT:
             return self._reply("reset", False, f"estop cleared, but still in fault: {remaining[1]}")
         if remaining is None:
             loop.set_torque(True)
@@ -282,15 +283,15 @@ class RobotCore:
             return self._reply("gait", False, f"rejected before moving: {e}")
         motion = LiveGait(gait, msg.watchdog_s, time.monotonic())
         self.loop.set_motion(motion, "new manual gait")
-        self._set_activity("walking", "manual gait")
+        self._set_activity(status.WALKING, "manual gait")
         threading.Thread(target=self._watch_manual, args=(motion,), daemon=True).start()
         return self._reply("gait", True)
 
     def _watch_manual(self, motion: LiveGait) -> None:
         motion.done.wait()
         with self._lock:
-            still = self._activity == "walking" and self._detail == "manual gait" and not self._busy
+            still = self._activity == status.WALKING and self._detail == "manual gait" and not self._busy
         if still and self.loop.motion is not motion:
             pass
         if still and not isinstance(self.loop.motion, LiveGait):
-            self._set_activity("idle", motion.outcome)
+            self._set_activity(status.IDLE, motion.outcome)

@@ -18,11 +18,11 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass
 
+from common.status import COOLDOWN, ESTOPPED, FAULT
+
 from robot_agent.devices.servos import control_table as ct
 
 from .agent_config import SafetySection
-
-SEVERITY = ("estopped", "fault", "cooldown")
 
 
 @dataclass
@@ -116,16 +116,16 @@ class Supervisor:
         """(state, detail) of the most severe condition, or None when all is well."""
         with self._lock:
             if self.estopped:
-                return "estopped", "emergency stop: torque off; send cmd/reset"
+                return ESTOPPED, "emergency stop: torque off; send cmd/reset"
             if self.faults:
-                return "fault", "; ".join(self.faults.values())
+                return FAULT, "; ".join(self.faults.values())
             if self.cooling:
-                return "cooldown", self.cooling_detail
+                return COOLDOWN, self.cooling_detail
         return None
 
     def fault_list(self) -> list[str]:
         with self._lock:
-            return list(self.faults.values()) + (["estopped"] if self.estopped else [])
+            return list(self.faults.values()) + ([ESTOPPED] if self.estopped else [])
 
     def has_fault(self, kind: str | None = None) -> bool:
         with self._lock:

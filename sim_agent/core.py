@@ -27,6 +27,7 @@ import numpy as np
 
 from common import commands
 from common import messages as m
+from common import status
 from common import walk as walk_procedure
 from common.gait import Gait, gait_for
 from common.parameters import PARAMETER_SPACE_ID, ParameterError, describe
@@ -77,7 +78,7 @@ class SimCore:
         self.config = config
         self.with_traces = with_traces
         self._lock = threading.Lock()
-        self._state, self._detail = "idle", ""
+        self._state, self._detail = status.IDLE, ""
         self._abort = threading.Event()
         self._busy = False
         self._estopped = False
@@ -135,15 +136,15 @@ class SimCore:
                 should_abort=lambda: self._abort.is_set() or should_abort(), progress=phase,
                 with_traces=self.with_traces, from_lengths_mm=self._morphology,
             )
-            if outcome.stop != "invalid":  # refused before moving: the legs kept their lengths
+            if outcome.stop != status.INVALID:  # refused before moving: the legs kept their lengths
                 with self._lock:
                     self._morphology = (request.parameters["femur_length"], request.parameters["tibia_length"])
         except ParameterError as e:
-            outcome = walk_procedure.Outcome("invalid", reason=str(e), surface_parameters=self.surface.parameters())
+            outcome = walk_procedure.Outcome(status.INVALID, reason=str(e), surface_parameters=self.surface.parameters())
         finally:
             with self._lock:
                 self._busy = False
-            self._set_state("estopped" if self._estopped else "idle", "")
+            self._set_state(status.ESTOPPED if self._estopped else status.IDLE, "")
         return walk_procedure.result_for(request, outcome, agent_id=self.agent_id, agent_kind="sim",
                                          surface=self.surface.name, started_at=started)
 
@@ -173,7 +174,7 @@ class SimCore:
             if walk is not None:
                 walk.why = "stopped: emergency stop"
                 walk.stop.set()
-        self._set_state("estopped", "emergency stop; send cmd/reset")
+        self._set_state(status.ESTOPPED, "emergency stop; send cmd/reset")
         return self._reply("estop", True)
 
     def cmd_reset(self, msg: m.SimpleCommand) -> m.CommandReply:
@@ -182,7 +183,7 @@ class SimCore:
             self._estopped = False
             busy = self._busy or self._manual is not None
         if not busy:
-            self._set_state("idle", "")
+            self._set_state(status.IDLE, "")
         return self._reply("reset", True)
 
     def cmd_reboot(self, msg: m.SimpleCommand) -> m.CommandReply:
@@ -253,11 +254,11 @@ class SimCore:
             why = self._refuse_gait()  # an estop or an evaluation may have come meanwhile
             if not why:
                 self._manual, self._manual_thread = walk, walk.thread
-                self._state, self._detail = "walking", MANUAL_DETAIL
+                self._state, self._detail = status.WALKING, MANUAL_DETAIL
                 walk.thread.start()
         if why:
             return self._reply("gait", False, why)
-        self._notify_state("walking", MANUAL_DETAIL)
+        self._notify_state(status.WALKING, MANUAL_DETAIL)
         return self._reply("gait", True)
 
     def _run_manual(self, walk: _ManualWalk) -> None:
@@ -280,7 +281,7 @@ class SimCore:
                     reason = walk.why
                 to_idle = mine and not self._busy and not self._estopped
             if to_idle:
-                self._set_state("idle", reason)
+                self._set_state(status.IDLE, reason)
 
     def _watchdog(self, walk: _ManualWalk) -> str | None:
         with self._lock:
@@ -320,7 +321,7 @@ class SimCore:
         if self._telemetry:
             self._telemetry("health", m.HealthTelemetry(
                 sender=self.agent_id, state=self._state, max_temperature_c=SIM_TEMPERATURE_C,
-                voltage_v=SIM_VOLTAGE_V, faults=["estopped"] if self._estopped else [],
+                voltage_v=SIM_VOLTAGE_V, faults=[status.ESTOPPED] if self._estopped else [],
                 counters={}))
 
     def _emit_legs(self, t: float) -> None:

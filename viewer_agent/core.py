@@ -45,6 +45,8 @@ import numpy as np
 from common import geometry as geo
 from common import keys
 from common import messages as m
+from common.status import (COOLDOWN, ESTOPPED, FAULT, IDLE, MEASURED_STATUSES, OK, RUN_ABORTED, RUN_PAUSED,
+                           RUN_WAITING)
 
 from . import robot3d
 
@@ -54,7 +56,7 @@ JOINT_SIGNALS = ("position", "goal", "current", "temperature")
 HIGH_RATE_STREAMS = frozenset({"joints", "imu", "pose"})
 POSE_FRESH_S = 1.0  # use the AHRS for the body pose only if no valid mocap pose this recent
 _PREFIX = keys.PREFIX.split("/")
-_STATE_LEVEL = {"fault": "ERROR", "estopped": "ERROR", "cooldown": "WARN"}
+_STATE_LEVEL = {FAULT: "ERROR", ESTOPPED: "ERROR", COOLDOWN: "WARN"}
 _TELEMETRY_TYPES = {
     "joints": m.JointTelemetry,
     "imu": m.ImuTelemetry,
@@ -611,7 +613,7 @@ class ViewerCore:
         self._ensure_static(a)
         if msg.eval_id:
             a.begin_eval(msg.eval_id, msg.stamp)
-        elif msg.state in ("idle", "fault", "estopped") and a.eval_id:
+        elif msg.state in (IDLE, FAULT, ESTOPPED) and a.eval_id:
             a.end_eval(a.eval_id, msg.stamp)
         cur = (msg.state, msg.detail, msg.eval_id)
         if cur == a.state:
@@ -646,7 +648,7 @@ class ViewerCore:
             text = (f"eval {msg.eval_id} ({msg.run_id}/{msg.individual_id}): {msg.status}, "
                     f"{msg.speed_m_per_min:.3f} m/min, stability {msg.stability:.4f}, "
                     f"{msg.distance_m:.3f} m in {msg.duration_s:.2f} s" + (f" - {msg.reason}" if msg.reason else ""))
-            self._log_now(f"{a.base}/events", rr.TextLog(text, level="INFO" if msg.status == "ok" else "WARN"),
+            self._log_now(f"{a.base}/events", rr.TextLog(text, level="INFO" if msg.status == OK else "WARN"),
                           wall=msg.stamp, **self._eval_times(a, msg.stamp))
             if msg.parameters and getattr(a, "paths_eval", None) != msg.eval_id:
                 self._foot_paths(a, msg.parameters, msg.eval_id, msg.stamp)
@@ -681,7 +683,7 @@ class ViewerCore:
             text = (f"{msg.state}: generation {msg.generation}/{msg.generations}, evaluations "
                     f"{msg.evaluations_done}/{msg.evaluations_planned}, hypervolume {msg.hypervolume:.4f}"
                     + (" (paused)" if msg.paused else "") + (f", waiting for {msg.waiting_for}" if msg.waiting_for else ""))
-            level = "WARN" if msg.state in ("paused", "waiting", "aborted") else "INFO"
+            level = "WARN" if msg.state in (RUN_PAUSED, RUN_WAITING, RUN_ABORTED) else "INFO"
             self._log_now(f"{r.base}/status", self.rr.TextLog(text, level=level), wall=msg.stamp, **self._run_times(r))
             self._log_now(f"{r.base}/generation", self.rr.Scalars(float(msg.generation)), wall=msg.stamp,
                           **self._run_times(r))
@@ -693,14 +695,14 @@ class ViewerCore:
         t = {"eval_index": msg.eval_index, "generation": msg.generation}
         self._log_now(f"{r.base}/evaluations/speed", rr.Scalars(msg.speed_m_per_min), wall=msg.stamp, **t)
         self._log_now(f"{r.base}/evaluations/stability", rr.Scalars(msg.stability), wall=msg.stamp, **t)
-        if msg.status in ("ok", "fallen"):
+        if msg.status in MEASURED_STATUSES:
             r.points.append((msg.speed_m_per_min, -msg.stability))
             r.labels.append(msg.individual_id)
             self._log_now(f"{r.base}/evaluations", rr.Points2D(r.points, radii=0.02, colors=(150, 150, 150)),
                           wall=msg.stamp, **t)
         text = (f"#{msg.eval_index} gen {msg.generation} {msg.individual_id} on {msg.agent_id}: {msg.status}, "
                 f"{msg.speed_m_per_min:.3f} m/min, stability {msg.stability:.4f}")
-        self._log_now(f"{r.base}/events", rr.TextLog(text, level="INFO" if msg.status == "ok" else "WARN"),
+        self._log_now(f"{r.base}/events", rr.TextLog(text, level="INFO" if msg.status == OK else "WARN"),
                       wall=msg.stamp, **t)
 
     def _run_front(self, r: _Run, msg: m.RunFront) -> None:

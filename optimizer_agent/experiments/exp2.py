@@ -29,11 +29,12 @@ from typing import Callable, Sequence
 import numpy as np
 
 from common.parameters import PARAMETER_NAMES
+from common.status import MEASURED_STATUSES
 
 from . import stats
 from .layout import ADDED_LATER, check_kind, open_experiment, read_experiment
 
-USED_STATUSES = ("ok", "fallen")  # invalid walks measured nothing
+USED_STATUSES = MEASURED_STATUSES  # invalid walks measured nothing
 
 
 @dataclass(frozen=True)
