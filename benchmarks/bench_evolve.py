@@ -18,13 +18,15 @@ import tempfile
 import time
 from pathlib import Path
 
+from common import run_defaults as defaults
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--population", type=int, default=8)
-    ap.add_argument("--generations", type=int, default=32)
+    ap.add_argument("--population", type=int, default=defaults.POPULATION)
+    ap.add_argument("--generations", type=int, default=defaults.GENERATIONS)
     ap.add_argument("--agents", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=defaults.SEED)
     a = ap.parse_args()
 
     from optimizer_agent.store import COUNTING_STATUSES, RunStore

@@ -15,6 +15,7 @@ import msgspec
 from msgspec import Meta, Struct, field
 
 from . import bounds as b
+from . import run_defaults
 from .parameters import ParameterError, validate_parameters
 from .status import AgentStateName, EvalStatus, RecordStatus, RunStateName
 
@@ -65,8 +66,8 @@ class Message(Struct, kw_only=True, forbid_unknown_fields=True, tag_field="schem
 
 # --- agents --------------------------------------------------------------------------------
 class EvaluationLimits(Struct, kw_only=True, forbid_unknown_fields=True):
-    distance_m: b.EvalDistanceM = 1.0
-    duration_s: b.EvalDurationS = 10.0
+    distance_m: b.EvalDistanceM = run_defaults.DISTANCE_M
+    duration_s: b.EvalDurationS = run_defaults.DURATION_S
 
 
 class AgentInfo(Message, kw_only=True):

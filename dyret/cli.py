@@ -13,6 +13,7 @@ import os
 import select
 import sys
 
+from common import run_defaults as defaults
 from common.errors import UserError
 from common.lifetime import die_with_parent
 
@@ -35,8 +36,8 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "schema": ("dyret.schema", "print the JSON Schema of every bus message", ""),
 }
 
-EPILOG = """examples:
-  dyret evolve                          # full 8 x 32 evolution in simulation on surface A
+EPILOG = f"""examples:
+  dyret evolve                          # full {defaults.POPULATION} x {defaults.GENERATIONS} evolution in simulation on surface A
   dyret evolve --surface B --seed 3 --out runs/b3
   dyret sim --evaluate params.json --surface A --seed 1
   dyret robot --config deploy/robot.toml

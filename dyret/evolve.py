@@ -10,8 +10,10 @@ nothing is evaluated twice. With --connect it joins an existing bus as well.
 
 from __future__ import annotations
 
-EXAMPLES = """examples:
-  dyret evolve                                   # surface A, 8 x 32, seed 0, one agent per core
+from common import run_defaults as defaults
+
+EXAMPLES = f"""examples:
+  dyret evolve                                   # surface A, {defaults.POPULATION} x {defaults.GENERATIONS}, seed {defaults.SEED}, one agent per core
   dyret evolve --surface B --seed 3 --out runs/b3
   dyret evolve --population 8 --generations 4 --agents 2   # a quick look
   dyret evolve --resume runs/b3                  # continue a killed run

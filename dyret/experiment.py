@@ -17,8 +17,10 @@ and the verdict on H1 or H2 (also `dyret report OUT...`).
 
 from __future__ import annotations
 
-EXAMPLES = """examples:
-  dyret experiment exp1                                  # 5 + 5 runs of 8 x 32 -> experiments/exp1
+from common import run_defaults as defaults
+
+EXAMPLES = f"""examples:
+  dyret experiment exp1                                  # 5 + 5 runs of {defaults.POPULATION} x {defaults.GENERATIONS} -> experiments/exp1
   dyret experiment exp1 --runs-per-surface 1 --population 4 --generations 2 --out /tmp/e1   # a quick look
   dyret experiment exp2 --from experiments/exp1          # 6 + 6 individuals x 20 x 4 -> experiments/exp2
   dyret experiment exp2 --from /tmp/e1 --individuals 2 --repeats 2 --out /tmp/e2
@@ -39,12 +41,12 @@ def configure(parser) -> None:
                         description="Experiment 1: evolutionary runs on surfaces A and B, alternating; "
                         "analysis into OUT/analysis/.")
     e1.add_argument("--runs-per-surface", type=int, default=5, help="runs on each surface")
-    e1.add_argument("--population", type=int, default=8, help="individuals per generation")
-    e1.add_argument("--generations", type=int, default=32, help="generations per run")
-    e1.add_argument("--seed", type=int, default=0, help="seed of the first run (run k uses seed + k)")
+    e1.add_argument("--population", type=int, default=defaults.POPULATION, help="individuals per generation")
+    e1.add_argument("--generations", type=int, default=defaults.GENERATIONS, help="generations per run")
+    e1.add_argument("--seed", type=int, default=defaults.SEED, help="seed of the first run (run k uses seed + k)")
     e1.add_argument("--out", default="experiments/exp1", metavar="DIR", help="experiment directory")
-    e1.add_argument("--distance", type=float, default=1.0, help="an evaluation walks until this distance (m)")
-    e1.add_argument("--duration", type=float, default=10.0, help="... or until this time (s)")
+    e1.add_argument("--distance", type=float, default=defaults.DISTANCE_M, help="an evaluation walks until this distance (m)")
+    e1.add_argument("--duration", type=float, default=defaults.DURATION_S, help="... or until this time (s)")
     _common(e1)
     add_bus_arguments(e1)
 
@@ -70,8 +72,8 @@ def _common(p) -> None:
                    help="embedded simulation agents in all, split evenly over the surfaces, at least one "
                    "each (default: one per core; 0: only agents on the --connect bus; none with --kind robot)")
     p.add_argument("--eval-timeout", type=float, default=None,
-                   help="re-queue an evaluation with no progress for this long (s; default 60 in simulation, "
-                   "600 on the robot)")
+                   help="re-queue an evaluation with no progress for this long (s; default "
+                   f"{defaults.eval_timeout_s('sim'):g} in simulation, {defaults.eval_timeout_s('robot'):g} on the robot)")
     p.add_argument("--agents-timeout", type=float, default=None,
                    help="give up on a surface if no agent appears within this time (s; default 120 with "
                    "embedded agents, wait forever with --agents 0)")
@@ -98,7 +100,7 @@ def run(args) -> int:
             return 2
         args.agents = 0
     if args.eval_timeout is None:
-        args.eval_timeout = 600.0 if args.kind == "robot" else 60.0
+        args.eval_timeout = defaults.eval_timeout_s(args.kind)
     total = (os.cpu_count() or 1) if args.agents is None else args.agents
     if total < 0:
         print("--agents must be >= 0", file=sys.stderr)
@@ -229,7 +231,8 @@ def _exp2(args, total: int, timeout) -> int:
                 failed = exp2.evaluate(
                     bus.session, store, todo, kind=args.kind, eval_timeout_s=args.eval_timeout,
                     agents_timeout_s=timeout,
-                    distance_m=float(source.get("distance_m", 1.0)), duration_s=float(source.get("duration_s", 10.0)),
+                    distance_m=float(source.get("distance_m", defaults.DISTANCE_M)),
+                    duration_s=float(source.get("duration_s", defaults.DURATION_S)),
                     on_result=lambda row: progress.update(
                         task, advance=1, note=f"{row['individual']} on {row['surface']}: {row['status']}"),
                     on_message=(lambda t: progress.console.print(f"[dim]{t}")) if args.verbose else None)

@@ -8,6 +8,8 @@ import os
 import sys
 from pathlib import Path
 
+from common import run_defaults as defaults
+
 RUN_OPTIONS_HELP = "run options (frozen in the run directory; --resume takes them from there)"
 
 
@@ -16,15 +18,16 @@ def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim"
     g.add_argument("--kind", choices=["sim", "robot"], default=default_kind,
                    help="which agents evaluate: simulation agents or the robot")
     g.add_argument("--surface", default="A", help="surface the run evolves on (agents on other surfaces are ignored)")
-    g.add_argument("--population", type=int, default=8, help="individuals per generation")
-    g.add_argument("--generations", type=int, default=32, help="generations, the random first one included")
-    g.add_argument("--seed", type=int, default=0, help="seed of the algorithm and of every simulated evaluation")
-    g.add_argument("--sigma", type=float, default=1 / 6, help="Gaussian mutation sigma, in genome units")
-    g.add_argument("--algorithm", default="nsga2", choices=["nsga2", "nsga3", "random"], help="pymoo algorithm")
-    g.add_argument("--distance", type=float, default=1.0, help="an evaluation walks until this planar distance (m)")
-    g.add_argument("--duration", type=float, default=10.0, help="... or until this time (s)")
+    g.add_argument("--population", type=int, default=defaults.POPULATION, help="individuals per generation")
+    g.add_argument("--generations", type=int, default=defaults.GENERATIONS, help="generations, the random first one included")
+    g.add_argument("--seed", type=int, default=defaults.SEED, help="seed of the algorithm and of every simulated evaluation")
+    g.add_argument("--sigma", type=float, default=defaults.SIGMA, help="Gaussian mutation sigma, in genome units")
+    g.add_argument("--algorithm", default=defaults.ALGORITHM, choices=["nsga2", "nsga3", "random"], help="pymoo algorithm")
+    g.add_argument("--distance", type=float, default=defaults.DISTANCE_M, help="an evaluation walks until this planar distance (m)")
+    g.add_argument("--duration", type=float, default=defaults.DURATION_S, help="... or until this time (s)")
     g.add_argument("--eval-timeout", type=float, default=None,
-                   help="re-queue an evaluation with no progress for this long (s; default 60 sim, 600 robot)")
+                   help="re-queue an evaluation with no progress for this long "
+                   f"(s; default {defaults.eval_timeout_s('sim'):g} sim, {defaults.eval_timeout_s('robot'):g} robot)")
     g.add_argument("--agents-timeout", type=float, default=None,
                    help="give up if no agent appears within this time (s; default: wait forever)")
     g.add_argument("--run-id", default=None, help="the run's id (a slug; default: generated)")
@@ -74,9 +77,9 @@ def settings_for(store, args):
 
     c = store.config
     kind = c.get("kind", "sim")
-    timeout = args.eval_timeout or (60.0 if kind == "sim" else 600.0)
-    return RunSettings(kind=kind, surface=c.get("surface"), distance_m=float(c.get("distance_m", 1.0)),
-                       duration_s=float(c.get("duration_s", 10.0)), eval_timeout_s=timeout,
+    timeout = args.eval_timeout or defaults.eval_timeout_s(kind)
+    return RunSettings(kind=kind, surface=c.get("surface"), distance_m=float(c.get("distance_m", defaults.DISTANCE_M)),
+                       duration_s=float(c.get("duration_s", defaults.DURATION_S)), eval_timeout_s=timeout,
                        agents_timeout_s=args.agents_timeout)
 
 

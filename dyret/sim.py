@@ -11,6 +11,7 @@ import time
 
 from common.bus import add_bus_arguments, options_from_args, open_session
 from common.lifetime import StopSignals
+from common.run_defaults import DISTANCE_M, DURATION_S
 
 EXAMPLES = """examples:
   dyret sim --surface A --id sim-1                       # an agent on the bus (peer, multicast scouting)
@@ -37,8 +38,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--evaluate", metavar="PARAMS.json|mid", default=None,
                         help="evaluate one individual locally and print one JSON object ('mid' = every gene 0.5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation (placement, sensor noise)")
-    parser.add_argument("--distance", type=float, default=1.0, help="walk until this planar distance (m)")
-    parser.add_argument("--duration", type=float, default=10.0, help="or until this time (s)")
+    parser.add_argument("--distance", type=float, default=DISTANCE_M, help="walk until this planar distance (m)")
+    parser.add_argument("--duration", type=float, default=DURATION_S, help="or until this time (s)")
     parser.add_argument("--traces", action="store_true", help="include the raw traces in the --evaluate output")
     parser.add_argument("--no-noise", action="store_true", help="exact sensors (no AHRS/mocap noise)")
     parser.add_argument("--telemetry-every", type=int, default=5, metavar="TICKS",

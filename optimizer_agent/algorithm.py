@@ -38,6 +38,8 @@ from pymoo.operators.selection.tournament import TournamentSelection
 from pymoo.termination.max_gen import MaximumGenerationTermination
 from pymoo.util.ref_dirs import get_reference_directions
 
+from common import run_defaults
+
 from .algorithm_config import ALGORITHMS, AlgorithmConfig  # noqa: F401 - part of this module's API
 from .evolution_state import (STATE_FORMAT, EvolutionState, IndividualState, NormalizationState, StateError,
                               decode_state, encode_state, rng_from_state, rng_to_state)
@@ -72,7 +74,7 @@ def gaussian_reflect(X: np.ndarray, sigma: float, rng: np.random.Generator) -> n
 class GaussianReflectMutation(Mutation):
     """pymoo Mutation: every individual (prob 1), every gene, sigma in genome units."""
 
-    def __init__(self, sigma: float = 1.0 / 6.0):
+    def __init__(self, sigma: float = run_defaults.SIGMA):
         super().__init__(prob=1.0)
         self.sigma = float(sigma)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
+from common import run_defaults as defaults
 from common.parameters import N_PARAMETERS
 
 ALGORITHMS = ("nsga2", "nsga3", "random")
@@ -17,7 +18,7 @@ MAX_N_VAR = 1_000
 
 @dataclass(frozen=True)
 class AlgorithmConfig:
-    """Every setting of the optimiser (defaults = the paper).
+    """Every setting of the optimiser (defaults = the paper, common.run_defaults).
 
     population: individuals per generation (and survivors kept).
     generations: generations including the random first one; evaluations = population * generations.
@@ -30,11 +31,11 @@ class AlgorithmConfig:
     n_var: genes per genome (the 18 parameters).
     """
 
-    population: int = 8
-    generations: int = 32
-    sigma: float = 1.0 / 6.0
-    seed: int = 0
-    algorithm: str = "nsga2"
+    population: int = defaults.POPULATION
+    generations: int = defaults.GENERATIONS
+    sigma: float = defaults.SIGMA
+    seed: int = defaults.SEED
+    algorithm: str = defaults.ALGORITHM
     tournament: str = "rank_and_crowding"
     n_var: int = N_PARAMETERS
 

@@ -22,6 +22,7 @@ import zenoh
 
 from common import keys
 from common import messages as m
+from common import run_defaults
 from common.bus import RemoteError, request
 from common.status import IDLE, INVALID, READY_WAIT, UNAVAILABLE_STATES
 
@@ -74,7 +75,7 @@ class DispatchControl:
 
 class Dispatcher:
     def __init__(self, session: zenoh.Session, *, kind: str = "sim", surface: str | None = None,
-                 eval_timeout_s: float = 300.0, query_timeout_s: float = 5.0,
+                 eval_timeout_s: float = run_defaults.DISPATCHER_EVAL_TIMEOUT_S, query_timeout_s: float = 5.0,
                  on_status: Callable[[str], None] | None = None):
         self.session = session
         self.kind = kind

@@ -28,6 +28,7 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from common import messages as m
+from common import run_defaults
 from common.fitness import OBJECTIVE_UPPER, hypervolume_2d, non_dominated
 from common.status import (RUN_ABORTED, RUN_FINISHED, RUN_PAUSED, RUN_RUNNING, RUN_STARTING, RUN_WAITING,
                            SCORED_STATUSES)
@@ -45,9 +46,9 @@ class RunSettings:
 
     kind: str = "sim"  # robot | sim
     surface: str | None = "A"
-    distance_m: float = 1.0
-    duration_s: float = 10.0
-    eval_timeout_s: float = 300.0  # no progress for this long: the evaluation is re-queued
+    distance_m: float = run_defaults.DISTANCE_M
+    duration_s: float = run_defaults.DURATION_S
+    eval_timeout_s: float = run_defaults.DISPATCHER_EVAL_TIMEOUT_S  # no progress for this long: re-queued
     agents_timeout_s: float | None = None  # give up if no agent appears (None: wait forever)
 
     def to_dict(self) -> dict:
@@ -154,11 +155,11 @@ class EvolutionRun:
 
     @property
     def generations(self) -> int:
-        return int(self.store.config.get("algorithm", {}).get("generations", 32))
+        return int(self.store.config.get("algorithm", {}).get("generations", run_defaults.GENERATIONS))
 
     @property
     def population(self) -> int:
-        return int(self.store.config.get("algorithm", {}).get("population", 8))
+        return int(self.store.config.get("algorithm", {}).get("population", run_defaults.POPULATION))
 
     @property
     def evaluations_done(self) -> int:

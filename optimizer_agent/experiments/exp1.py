@@ -28,6 +28,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from common import run_defaults
 from common.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES
 
 from . import stats
@@ -40,12 +41,12 @@ RAINCLOUD_PARAMETERS = ("air_back_cranial", "air_back_dorsal", "femur_length", "
 @dataclass(frozen=True)
 class Exp1Options:
     runs_per_surface: int = 5
-    population: int = 8
-    generations: int = 32
-    seed: int = 0
+    population: int = run_defaults.POPULATION
+    generations: int = run_defaults.GENERATIONS
+    seed: int = run_defaults.SEED
     surfaces: tuple[str, ...] = ("A", "B")
-    distance_m: float = 1.0
-    duration_s: float = 10.0
+    distance_m: float = run_defaults.DISTANCE_M
+    duration_s: float = run_defaults.DURATION_S
     kind: str = "sim"  # the agents that evaluate: "sim" or "robot"
 
     def __post_init__(self):
@@ -121,7 +122,7 @@ class RunOutcome:
 class Exp1Runner:
     """Runs the planned runs on a session; one worker thread per surface, runs in order."""
 
-    def __init__(self, session, out, options: Exp1Options, exp_id: str, *, eval_timeout_s: float = 60.0,
+    def __init__(self, session, out, options: Exp1Options, exp_id: str, *, eval_timeout_s: float = run_defaults.EVAL_TIMEOUT_S["sim"],
                  agents_timeout_s: float | None = None, write_run_outputs: bool = True,
                  on_progress: Callable[[str, int, int, str], None] | None = None,
                  on_message: Callable[[str], None] | None = None):

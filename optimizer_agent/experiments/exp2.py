@@ -28,6 +28,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from common import run_defaults
 from common.parameters import PARAMETER_NAMES
 from common.status import MEASURED_STATUSES
 
@@ -179,8 +180,9 @@ class Exp2Store:
         self._conn.close()
 
 
-def evaluate(session, store: Exp2Store, jobs: Sequence[Exp2Job], *, kind: str = "sim", eval_timeout_s: float = 60.0,
-             agents_timeout_s: float | None = None, distance_m: float = 1.0, duration_s: float = 10.0,
+def evaluate(session, store: Exp2Store, jobs: Sequence[Exp2Job], *, kind: str = "sim",
+             eval_timeout_s: float = run_defaults.EVAL_TIMEOUT_S["sim"], agents_timeout_s: float | None = None,
+             distance_m: float = run_defaults.DISTANCE_M, duration_s: float = run_defaults.DURATION_S,
              on_result: Callable[[dict], None] | None = None,
              on_message: Callable[[str], None] | None = None) -> dict[str, str]:
     """Run the jobs on the agents (of `kind`) of their surfaces (one Dispatcher and thread per
