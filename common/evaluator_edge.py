@@ -259,8 +259,12 @@ class EvaluatorEdge:
                              reason=str(reason), permanent=permanent)
 
     def _on_result_query(self, query: zenoh.Query) -> None:
-        parts = str(query.key_expr).split("/")
-        eid = parts[-2] if len(parts) >= 2 else ""
+        try:
+            _, eid = keys.parse_eval_result_key(query.key_expr)
+        except ValueError as e:  # e.g. a wildcard query: ask for one eval id
+            reply_error(query, f"{e}: ask {keys.agent(self.agent_id)}/eval/<eval_id>/result for one evaluation",
+                        "malformed", self.agent_id)
+            return
         payload = query_payload(query)
         ack = False
         if payload:

@@ -204,8 +204,11 @@ class ViewerBridge:
             return
         kind = item[0]
         if kind == _LIVELINESS:
-            agent_id = keys.agent_id_from_key(item[1])
-            if agent_id is None or item[1].count("/") != 3:
+            try:
+                topic, agent_id, _ = keys.parse(item[1])
+            except ValueError:
+                return
+            if topic != "agent":  # a liveliness token is dyret/v1/agents/<agent_id> itself
                 return
             self.core.agent_liveliness(agent_id, item[2], item[3])
             if item[2] and self._query_info and not self._stop.is_set():

@@ -55,7 +55,7 @@ log = logging.getLogger("dyret.viewer")
 JOINT_SIGNALS = ("position", "goal", "current", "temperature")
 HIGH_RATE_STREAMS = frozenset({"joints", "imu", "pose"})
 POSE_FRESH_S = 1.0  # use the AHRS for the body pose only if no valid mocap pose this recent
-_PREFIX = keys.PREFIX.split("/")
+_ROUTED = frozenset({"telemetry", "state", "eval", "status", "evaluations", "front"})  # keys.parse topics shown
 _STATE_LEVEL = {FAULT: "ERROR", ESTOPPED: "ERROR", COOLDOWN: "WARN"}
 _TELEMETRY_TYPES = {
     "joints": m.JointTelemetry,
@@ -248,6 +248,8 @@ class ViewerCore:
                 self._routes.clear()
             self._routes[key] = route
         kind, ident, extra = route
+        if kind == "bad":
+            return self._bad(key, extra)
         try:
             if kind == "telemetry":
                 return self._telemetry(ident, extra, key, payload, encoding)
@@ -277,19 +279,16 @@ class ViewerCore:
 
     @staticmethod
     def _route(key: str) -> tuple:
-        """(kind, agent or run id, stream or eval id) of a key, ("unknown", ...) if not ours."""
-        parts = key.split("/")
-        if parts[:2] != _PREFIX or len(parts) < 4:
+        """(kind, agent or run id, stream or eval id) of a key, ("unknown", ...) if not one the
+        viewer shows (common.keys.parse takes it apart)."""
+        try:
+            parsed = keys.parse(key)
+        except keys.BadKeyId as e:  # ours, with an id that is not a slug: a bad message
+            return ("bad", None, str(e))
+        except ValueError:
             return ("unknown", None, None)
-        if parts[2] == "agents":
-            if len(parts) == 6 and parts[4] == "telemetry":
-                return ("telemetry", parts[3], parts[5])
-            if len(parts) == 5 and parts[4] == "state":
-                return ("state", parts[3], None)
-            if len(parts) == 6 and parts[4] == "eval" and parts[5] != "submit":
-                return ("eval", parts[3], parts[5])
-        elif parts[2] == "runs" and len(parts) == 5 and parts[4] in ("status", "evaluations", "front"):
-            return (parts[4], parts[3], None)
+        if parsed.topic in _ROUTED:
+            return parsed
         return ("unknown", None, None)
 
     def agent_liveliness(self, agent_id: str, alive: bool, stamp: float | None = None) -> None:

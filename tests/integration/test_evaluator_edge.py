@@ -108,6 +108,17 @@ def test_results_are_kept_until_acknowledged(agent):
     assert after.state == "acknowledged" and after.result is None
 
 
+@pytest.mark.parametrize("key", [f"{keys.agent('edge-sim')}/eval/*/result", f"{keys.agent('edge-sim')}/eval/E-1/result"])
+def test_a_result_query_for_no_one_eval_id_gets_an_error_naming_the_key(agent, key):
+    """The eval id is taken from the key by common.keys: a wildcard or a non-slug id is refused
+    with the reason and the key to ask, not answered as an evaluation called '*'."""
+    _, client = agent
+    replies = list(client.get(key, timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    err = m.decode(m.ErrorReply, replies[0].err.payload)
+    assert err.code == "malformed" and "slug" in err.error and "/eval/<eval_id>/result" in err.error
+
+
 @pytest.mark.parametrize("payload, fragment", [
     (b"", "empty payload"),
     (b"{not json", "malformed"),
