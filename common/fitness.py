@@ -81,12 +81,18 @@ def is_fallen(q_wxyz, fall_tilt_deg: float = FitnessConfig.fall_tilt_deg) -> boo
     return bool(np.max(tilt_rad(q)) > np.radians(fall_tilt_deg))
 
 
+def planar_distance(dx_m: float, dy_m: float) -> float:
+    """The planar distance (m) of a displacement dx, dy (m) on the floor: the distance every
+    evaluation walks and reports."""
+    return float(np.hypot(dx_m, dy_m))
+
+
 def planar_distance_m(positions_m) -> float:
     """Planar (x, y) distance from the first to the last position, in m."""
     p = np.asarray(positions_m, dtype=float)
     if len(p) < 2:
         return 0.0
-    return float(np.hypot(*(p[-1, :2] - p[0, :2])))
+    return planar_distance(*(p[-1, :2] - p[0, :2]))
 
 
 def speed_m_per_min(times_s, positions_m) -> float:

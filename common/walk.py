@@ -25,7 +25,7 @@ import numpy as np
 from . import geometry as geo
 from . import messages as m
 from . import status
-from .fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness
+from .fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness, planar_distance
 from .gait import Gait, gait_for
 from .kinematics import UnreachableError, legs_ik
 
@@ -295,7 +295,7 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
             early, stop = Stop(status.INVALID, problem), status.INVALID
             break
         px, py = x - x0, y - y0
-        if px * px + py * py >= dist2:
+        if px * px + py * py >= dist2:  # walked distance_m; compared squared, as the recorded results were
             stop = "distance"
             break
         if cos_tilt < cos_fall:
@@ -306,11 +306,13 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
             on_tick(k, t)
         if progress is not None and time.perf_counter() > next_progress:
             next_progress += PROGRESS_PERIOD_S
-            progress(status.WALKING, t, math.sqrt(px * px + py * py))
+            progress(status.WALKING, t, planar_distance(px, py))
     if stop in (status.ABORTED, status.INVALID):
         x, y, _, _ = body.read()
         px, py = x - x0, y - y0
     recorded, traces = body.end_walk(early)
+    # math.hypot, not planar_distance (np.hypot): the two differ in the last bit for about 0.6% of
+    # inputs, and this is the distance of aborted and invalid results, which stay bit-identical.
     return score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
 
 

@@ -252,3 +252,13 @@ def test_non_finite_samples_make_the_evaluation_invalid_not_nan():
         f = evaluate_fitness(t, a, q, t, p)
         assert f.status == "invalid" and "non-finite" in f.reason
         assert np.isfinite([f.speed_m_per_min, f.stability, f.distance_m, f.duration_s]).all()
+
+
+@given(st.lists(st.tuples(*[st.floats(min_value=-50.0, max_value=50.0, allow_nan=False)] * 3), min_size=2, max_size=6))
+def test_planar_distance_of_a_path_is_the_one_planar_distance_of_its_displacement(points):
+    """One planar distance (common.fitness.planar_distance), bit for bit what the fitness measured
+    before it was one function (np.hypot of the x, y displacement)."""
+    p = np.asarray(points, dtype=float)
+    dx, dy = p[-1, :2] - p[0, :2]
+    assert F.planar_distance_m(p) == F.planar_distance(dx, dy) == float(np.hypot(dx, dy))
+    assert F.planar_distance(dx, dy) == F.planar_distance(-dx, dy) == F.planar_distance(dy, dx) >= 0.0
