@@ -1,2 +1,3 @@
 """Shared by all agents: parameter space, gait, kinematics, fitness, the walk procedure (walk),
-the command table (commands), messages, keys, bus helpers and the evaluator edge."""
+the command table (commands), messages, keys (built and parsed), the status names (status), the
+run defaults (run_defaults), bus helpers and the evaluator edge."""
