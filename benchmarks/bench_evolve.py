@@ -18,16 +18,18 @@ import tempfile
 import time
 from pathlib import Path
 
+from common import run_defaults as defaults
+
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--population", type=int, default=8)
-    ap.add_argument("--generations", type=int, default=32)
+    ap.add_argument("--population", type=int, default=defaults.POPULATION)
+    ap.add_argument("--generations", type=int, default=defaults.GENERATIONS)
     ap.add_argument("--agents", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=defaults.SEED)
     a = ap.parse_args()
 
-    from optimizer_agent.store import RunStore
+    from optimizer_agent.store import COUNTING_STATUSES, RunStore
 
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "bench"
@@ -41,7 +43,7 @@ def main() -> int:
             print(p.stdout, p.stderr, file=sys.stderr)
             return 1
         with RunStore.open(run_dir, readonly=True) as store:
-            evals = store.evaluations(statuses=("ok", "fallen", "invalid"))
+            evals = store.evaluations(statuses=COUNTING_STATUSES)
         compute = sum(e["compute_s"] for e in evals)
         cores = min(a.agents, os.cpu_count() or 1)
         ideal = compute / cores

@@ -13,6 +13,7 @@ from typing import Callable, Protocol
 
 from . import commands
 from . import messages as m
+from .status import INVALID
 
 ProgressFn = Callable[[str, float, float], None]  # phase, elapsed_s, distance_m
 
@@ -258,8 +259,12 @@ class EvaluatorEdge:
                              reason=str(reason), permanent=permanent)
 
     def _on_result_query(self, query: zenoh.Query) -> None:
-        parts = str(query.key_expr).split("/")
-        eid = parts[-2] if len(parts) >= 2 else ""
+        try:
+            _, eid = keys.parse_eval_result_key(query.key_expr)
+        except ValueError as e:  # e.g. a wildcard query: ask for one eval id
+            reply_error(query, f"{e}: ask {keys.agent(self.agent_id)}/eval/<eval_id>/result for one evaluation",
+                        "malformed", self.agent_id)
+            return
         payload = query_payload(query)
         ack = False
         if payload:
@@ -380,7 +385,7 @@ class EvaluatorEdge:
             info = self.core.info()
             result = m.EvaluationResult(
                 eval_id=eid, run_id=request.run_id, individual_id=request.individual_id,
-                agent_id=self.agent_id, agent_kind=info.kind, surface=info.surface, status="invalid",
+                agent_id=self.agent_id, agent_kind=info.kind, surface=info.surface, status=INVALID,
                 speed_m_per_min=0.0, stability=-1.0, duration_s=0.0, distance_m=0.0,
                 reason=f"agent error: {type(e).__name__}: {e}", started_at=started,
                 compute_s=time.time() - started, parameters=request.parameters)
@@ -475,7 +480,7 @@ def _make_in_range(result: m.EvaluationResult) -> None:
     if error is None:
         return
     result.reason = (f"non-finite or out-of-range result ({error}); " + result.reason)[:2000]
-    result.status, result.speed_m_per_min, result.stability = "invalid", 0.0, STABILITY_FLOOR
+    result.status, result.speed_m_per_min, result.stability = INVALID, 0.0, STABILITY_FLOOR
     result.duration_s = _clamp(result.duration_s, 0.0, bounds.DURATION_MAX_S)
     result.distance_m = _clamp(result.distance_m, 0.0, bounds.DISTANCE_MAX_M)
     result.compute_s = _clamp(result.compute_s, 0.0, bounds.DURATION_MAX_S)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import hardware as hw
+from .status import FALLEN, INVALID, OK
 
 STABILITY_FLOOR = -1.0
 STABILITY_CEILING = 0.0  # minus a sum of standard deviations is never positive
@@ -81,12 +82,18 @@ def is_fallen(q_wxyz, fall_tilt_deg: float = FitnessConfig.fall_tilt_deg) -> boo
     return bool(np.max(tilt_rad(q)) > np.radians(fall_tilt_deg))
 
 
+def planar_distance(dx_m: float, dy_m: float) -> float:
+    """The planar distance (m) of a displacement dx, dy (m) on the floor: the distance every
+    evaluation walks and reports."""
+    return float(np.hypot(dx_m, dy_m))
+
+
 def planar_distance_m(positions_m) -> float:
     """Planar (x, y) distance from the first to the last position, in m."""
     p = np.asarray(positions_m, dtype=float)
     if len(p) < 2:
         return 0.0
-    return float(np.hypot(*(p[-1, :2] - p[0, :2])))
+    return planar_distance(*(p[-1, :2] - p[0, :2]))
 
 
 def speed_m_per_min(times_s, positions_m) -> float:
@@ -132,18 +139,18 @@ def evaluate_fitness(
     duration = float(pose_t[-1] - pose_t[0]) if len(pose_t) >= 2 else 0.0
     distance = planar_distance_m(pose_pos)
     if len(imu_t) < 2 or len(pose_t) < 2:
-        return Fitness("invalid", 0.0, STABILITY_FLOOR, distance, duration, reason="too few samples to score")
+        return Fitness(INVALID, 0.0, STABILITY_FLOOR, distance, duration, reason="too few samples to score")
     for name, values in (("AHRS time", imu_t), ("acceleration", imu_acc), ("orientation", imu_quat),
                          ("motion-capture time", pose_t), ("position", pose_pos)):
         if not np.isfinite(np.asarray(values, dtype=float)).all():
-            return Fitness("invalid", 0.0, STABILITY_FLOOR, 0.0, duration if np.isfinite(duration) else 0.0,
+            return Fitness(INVALID, 0.0, STABILITY_FLOOR, 0.0, duration if np.isfinite(duration) else 0.0,
                            reason=f"non-finite samples in the {name} trace")
     if is_fallen(imu_quat, config.fall_tilt_deg):
         tilt = float(np.degrees(np.max(tilt_rad(imu_quat))))
-        return Fitness("fallen", 0.0, STABILITY_FLOOR, distance, duration,
+        return Fitness(FALLEN, 0.0, STABILITY_FLOOR, distance, duration,
                        reason=f"body tilted {tilt:.0f} deg (limit {config.fall_tilt_deg:.0f})")
     return Fitness(
-        "ok",
+        OK,
         speed_m_per_min(pose_t, pose_pos),
         stability(imu_acc, imu_quat, config),
         distance,

@@ -16,7 +16,9 @@ from msgspec import Meta, Struct, field
 
 from . import bounds as b
 from . import hardware as hw
+from . import run_defaults
 from .parameters import ParameterError, validate_parameters
+from .status import AgentStateName, EvalStatus, RecordStatus, RunStateName
 
 SCHEMA_VERSION = 1
 ENCODING_JSON = "application/json"
@@ -39,11 +41,6 @@ ParameterDict = Annotated[dict[str, b.Number], Meta(max_length=64, extra_json_sc
 Scalar = str | b.Number | bool
 
 AgentKind = Literal["robot", "sim"]
-AgentStateName = Literal[
-    "idle", "reconfiguring", "posing", "ready_wait", "walking", "cooldown", "fault", "estopped"
-]
-EvalStatus = Literal["ok", "fallen", "invalid", "aborted"]
-RecordStatus = Literal["ok", "fallen", "invalid", "discarded", "retried", "aborted"]
 OperatorAction = Literal["pause", "resume", "retry", "discard", "abort", "ready", "status"]
 
 
@@ -70,8 +67,8 @@ class Message(Struct, kw_only=True, forbid_unknown_fields=True, tag_field="schem
 
 # --- agents --------------------------------------------------------------------------------
 class EvaluationLimits(Struct, kw_only=True, forbid_unknown_fields=True):
-    distance_m: b.EvalDistanceM = 1.0
-    duration_s: b.EvalDurationS = 10.0
+    distance_m: b.EvalDistanceM = run_defaults.DISTANCE_M
+    duration_s: b.EvalDurationS = run_defaults.DURATION_S
 
 
 class AgentInfo(Message, kw_only=True):
@@ -254,7 +251,7 @@ class CommandReply(Message, kw_only=True):
 # --- runs ----------------------------------------------------------------------------------
 class RunStatus(Message, kw_only=True):
     run_id: Slug
-    state: Literal["starting", "running", "paused", "waiting", "finished", "aborted"]
+    state: RunStateName
     generation: int = 0
     generations: int = 0
     evaluations_done: int = 0

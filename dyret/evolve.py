@@ -14,8 +14,10 @@ who reaches it command the agents (targets.md S4). The run then uses the agents 
 
 from __future__ import annotations
 
-EXAMPLES = """examples:
-  dyret evolve                                   # surface A, 8 x 32, seed 0, one agent per core
+from common import run_defaults as defaults
+
+EXAMPLES = f"""examples:
+  dyret evolve                                   # surface A, {defaults.POPULATION} x {defaults.GENERATIONS}, seed {defaults.SEED}, one agent per core
   dyret evolve --surface B --seed 3 --out runs/b3
   dyret evolve --population 8 --generations 4 --agents 2   # a quick look
   dyret evolve --resume runs/b3                  # continue a killed run
@@ -49,6 +51,7 @@ def run(args) -> int:
 
     from common.bus import free_tcp_port, open_session, options_from_args
     from common.lifetime import interrupt_on_sigterm
+    from common.status import RUN_FINISHED
 
     from dyret.run_options import open_store, run_with_progress, settings_for
     from optimizer_agent.local_agents import start_sim_agents, stop_agents
@@ -106,10 +109,10 @@ def run(args) -> int:
         print(f"optimizer time per generation (ask + tell + store): median "
               f"{statistics.median(run.optimizer_ms):.1f} ms wall, "
               f"{statistics.median(run.optimizer_cpu_ms):.1f} ms CPU", file=sys.stderr)
-    if state == "finished" and not args.no_report:
+    if state == RUN_FINISHED and not args.no_report:
         write_outputs(store)
     store.close()
-    return 0 if state == "finished" else 3
+    return 0 if state == RUN_FINISHED else 3
 
 
 def _start_recording(session, path, run_id: str, decimate: int = 1):

@@ -29,6 +29,7 @@ from common import geometry as geo
 from common import hardware as hw
 from common import messages as m
 from common.fitness import tilt_rad
+from common.status import IDLE
 from robot_agent.devices.servos import control_table as ct
 from robot_agent.devices.actuators.board import ActuatorBoardError
 from robot_agent.devices.ahrs.driver import AhrsError
@@ -526,4 +527,4 @@ class ControlLoop:
                       "ahrs_errors": self.counters["ahrs_errors"],
                       **{f"mocap_{k}": v for k, v in self.dev.mocap.counters().items()}}))
 
-    state_hint: Callable = staticmethod(lambda sev: sev[0] if sev else "idle")
+    state_hint: Callable = staticmethod(lambda sev: sev[0] if sev else IDLE)

@@ -28,12 +28,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from common import run_defaults
 from common.parameters import PARAMETER_NAMES
+from common.status import MEASURED_STATUSES
 
 from . import stats
 from .layout import ADDED_LATER, check_kind, open_experiment, read_experiment
 
-USED_STATUSES = ("ok", "fallen")  # invalid walks measured nothing
+USED_STATUSES = MEASURED_STATUSES  # invalid walks measured nothing
 
 
 @dataclass(frozen=True)
@@ -178,8 +180,9 @@ class Exp2Store:
         self._conn.close()
 
 
-def evaluate(session, store: Exp2Store, jobs: Sequence[Exp2Job], *, kind: str = "sim", eval_timeout_s: float = 60.0,
-             agents_timeout_s: float | None = None, distance_m: float = 1.0, duration_s: float = 10.0,
+def evaluate(session, store: Exp2Store, jobs: Sequence[Exp2Job], *, kind: str = "sim",
+             eval_timeout_s: float = run_defaults.EVAL_TIMEOUT_S["sim"], agents_timeout_s: float | None = None,
+             distance_m: float = run_defaults.DISTANCE_M, duration_s: float = run_defaults.DURATION_S,
              on_result: Callable[[dict], None] | None = None,
              on_message: Callable[[str], None] | None = None) -> dict[str, str]:
     """Run the jobs on the agents (of `kind`) of their surfaces (one Dispatcher and thread per
