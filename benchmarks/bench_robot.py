@@ -30,7 +30,7 @@ def _core(emu, rate_hz: float):
     from robot_agent.devices.assembly import open_devices
 
     cfg = with_endpoints(config_from_dict({"control": {"rate_hz": rate_hz}, "servos": {"latency_timer_ms": 50.0}}),
-                         emu.paths)
+                         emu.tables)
     core = RobotCore(cfg, open_devices(cfg)).start()
     return core
 
@@ -56,9 +56,9 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--estops", type=int, default=20)
     args = parser.parse_args()
-    from testbed.emulation import TestbedProcess
+    from testbed.launcher import EmulatorProcess
 
-    with TestbedProcess(actuator_speed_mm_s=50.0) as emu:
+    with EmulatorProcess(body=True, actuator_speed_mm_s=50.0) as emu:
         core = _core(emu, 50.0)
         time.sleep(1.0)
         rate, err, busy, _ = _walk(core, args.seconds)

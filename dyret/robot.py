@@ -52,7 +52,7 @@ def run(args) -> int:
 
 
 def _probe(args) -> int:
-    from robot_agent.config import ConfigError, load_device_config
+    from robot_agent.agent_config import ConfigError, load_device_config
     from robot_agent.probe import probe_devices, render
 
     try:
@@ -72,8 +72,8 @@ def _run_agent(args) -> int:
     from common.bus import open_session, options_from_args
     from common.lifetime import StopSignals
     from robot_agent.agent import RobotAgent
-    from testbed.emulation import TestbedProcess
     from robot_agent.agent_config import ConfigError, load_agent_config
+    from testbed.launcher import EmulatorProcess
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -104,8 +104,8 @@ def _run_agent(args) -> int:
         return 1
     try:
         try:
-            emulator = (TestbedProcess(physics=args.physics, surface=args.surface, actuator_speed_mm_s=speed)
-                        if args.emulate else None)
+            emulator = (EmulatorProcess(body=True, physics=args.physics, surface=args.surface,
+                                        actuator_speed_mm_s=speed) if args.emulate else None)
             agent = RobotAgent(cfg, session, physics=args.physics, agent_id=args.id, emulator=emulator,
                                own_emulator=True).start()
         except Exception as e:  # noqa: BLE001 - a device that does not answer: say which, exit

@@ -1,8 +1,9 @@
 """Assemble and run the robot agent: devices -> RobotCore -> EvaluatorEdge on a zenoh session.
 
-`RobotAgent` is what `dyret robot` runs and what the tests start in-process: with `emulate` the
-devices are the project's emulators in a subprocess (testbed.emulation), with `physics` their
-physical state is the MuJoCo model and the robot resets itself (can_self_reset).
+`RobotAgent` is what `dyret robot` runs and what the tests start in-process. `emulator` is handed in
+by the caller (`dyret robot --emulate`: testbed.launcher.EmulatorProcess with the "body" device):
+the agent points its device tables at `emulator.tables` and, with `physics` (the emulators' physical
+state is the MuJoCo model), resets itself through `emulator.inject("body", "reset")` (can_self_reset).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ class RobotAgent:
         self.emulator = emulator
         self._own_emulator = own_emulator and emulator is not None
         if self.emulator is not None:
-            cfg = with_endpoints(cfg, self.emulator.paths)
+            cfg = with_endpoints(cfg, self.emulator.tables)
             if physics:
                 cfg = replace(cfg, agent=replace(cfg.agent, can_self_reset=True))
         self.cfg = cfg

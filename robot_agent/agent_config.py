@@ -1,25 +1,57 @@
-"""The whole of robot.toml for the robot agent: devices (robot_agent.config) plus the agent's tables.
+"""robot.toml, the robot agent's whole configuration: reading it, refusing unknown tables and keys
+by name, and composing the sections. Each device's section and its checks live in its folder
+(robot_agent.devices.<device>.config); the agent's own tables are here.
 
     [agent]     id, surface, can_self_reset
     [control]   rate_hz, pose_speed_rad_s, length_tolerance_mm, reconfigure_timeout_s, ...
     [pid]       coxa_p, femur_p, tibia_p (e-Manual units; the original 8.0 / 6.6 / 6.6), d
     [limits]    default_rad (goal clamp of every joint) and [limits.joints] NAME = [lo, hi] rad
     [safety]    the thresholds of robot.md's safety table
-    [servos] [actuators] [ahrs] [mocap]  devices, see robot_agent.config
+    [servos]    port = "/dev/dyretDynamixel", baudrate = 1000000, latency_timer_ms = 16, ids = [0, ..., 11]
+    [actuators] port = "/dev/dyretActuatorBoard", baudrate = 57600
+    [ahrs]      port = "/dev/dyretImu", baudrate = 115200, rate_hz = 100
+    [mocap]     source = "natnet" | "qualisys" | "zenoh" | "none" and the protocol's keys
+                (robot_agent.devices.mocap.config)
 
 Unknown tables or keys and values of the wrong type or out of range are refused with a
 ConfigError that names the key (`safety.cooldown_above_c must be ...`), before anything moves.
+`dyret robot probe` reads the device tables alone (load_device_config).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, replace
 
 from common import geometry as geo
 from common import keys
 
-from .config import DEVICE_TABLES, ConfigError, DeviceConfig, device_config_from_dict, read_toml
+from robot_agent.devices.actuators import config as actuators_config
+from robot_agent.devices.actuators.config import ActuatorConfig
+from robot_agent.devices.ahrs import config as ahrs_config
+from robot_agent.devices.ahrs.config import AhrsConfig
+from robot_agent.devices.mocap import config as mocap_config
+from robot_agent.devices.mocap.config import MocapConfig
+from robot_agent.devices.servos import config as servos_config
+from robot_agent.devices.servos.config import ServoConfig
+
+
+class ConfigError(ValueError):
+    """A bad robot.toml; the text names the key."""
+
+
+@dataclass
+class DeviceConfig:
+    servos: ServoConfig = field(default_factory=ServoConfig)
+    actuators: ActuatorConfig = field(default_factory=ActuatorConfig)
+    ahrs: AhrsConfig = field(default_factory=AhrsConfig)
+    mocap: MocapConfig = field(default_factory=MocapConfig)
+
+
+# table -> (its section, its checks: ValueError naming the key)
+DEVICE_TABLES = {"servos": (ServoConfig, servos_config.check), "actuators": (ActuatorConfig, actuators_config.check),
+                 "ahrs": (AhrsConfig, ahrs_config.check), "mocap": (MocapConfig, mocap_config.check)}
 
 
 @dataclass
@@ -96,6 +128,17 @@ AGENT_TABLES = {"agent": AgentSection, "control": ControlSection, "pid": PidSect
                 "safety": SafetySection, "limits": LimitsSection}
 
 
+def read_toml(path: str) -> dict:
+    """The TOML file at path, or ConfigError saying why it cannot be read."""
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as e:
+        raise ConfigError(f"cannot read {path}: {e}") from e
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path} is not valid TOML: {e}") from e
+
+
 def _typed(name: str, key: str, value, expected: type):
     if expected is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
@@ -107,6 +150,7 @@ def _typed(name: str, key: str, value, expected: type):
 
 
 def _section(name: str, cls, table):
+    """The section `cls` from the TOML table `[name]`, every key known and of its default's type."""
     if not isinstance(table, dict):
         raise ConfigError(f"[{name}] must be a table")
     known = {f.name for f in fields(cls)}
@@ -118,6 +162,23 @@ def _section(name: str, cls, table):
         expected = type(getattr(default, key))
         out[key] = value if expected is dict else _typed(name, key, value, expected)
     return cls(**out)
+
+
+def device_config_from_dict(data: dict) -> DeviceConfig:
+    """The device tables of parsed TOML (other tables are left alone); ConfigError names the first bad key."""
+    sections = {}
+    for name, (cls, check) in DEVICE_TABLES.items():
+        sections[name] = _section(name, cls, data[name]) if name in data else cls()
+        try:
+            check(sections[name])
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+    return DeviceConfig(**sections)
+
+
+def load_device_config(path: str) -> DeviceConfig:
+    """The device tables of robot.toml at `path` (what `dyret robot probe` reads)."""
+    return device_config_from_dict(read_toml(path))
 
 
 def _positive(cfg: AgentConfig, *names: str) -> None:
@@ -158,9 +219,6 @@ def _check(cfg: AgentConfig) -> AgentConfig:
         if not ok:
             raise ConfigError(f"limits.joints.{name} must be [lo, hi] rad with -pi <= lo < hi <= pi, got {value!r}")
         cfg.limits.joints[name] = (float(value[0]), float(value[1]))
-    ids = cfg.devices.servos.ids
-    if sorted(ids) != sorted(set(ids)) or len(ids) != 12 or not all(isinstance(i, int) and 0 <= i <= 252 for i in ids):
-        raise ConfigError(f"servos.ids must be 12 distinct ids 0..252 (servo-id order), got {ids!r}")
     return cfg
 
 
@@ -171,8 +229,7 @@ def config_from_dict(data: dict) -> AgentConfig:
         raise ConfigError(f"unknown table [{sorted(unknown)[0]}]; known: "
                           f"{', '.join(sorted(set(AGENT_TABLES) | set(DEVICE_TABLES)))}")
     sections = {name: _section(name, cls, data[name]) for name, cls in AGENT_TABLES.items() if name in data}
-    devices = device_config_from_dict({k: v for k, v in data.items() if k in DEVICE_TABLES})
-    return _check(AgentConfig(**sections, devices=devices))
+    return _check(AgentConfig(**sections, devices=device_config_from_dict(data)))
 
 
 def load_agent_config(path: str | None) -> AgentConfig:
@@ -182,20 +239,13 @@ def load_agent_config(path: str | None) -> AgentConfig:
     return config_from_dict(read_toml(path))
 
 
-def with_endpoints(cfg: AgentConfig, endpoints: dict[str, str]) -> AgentConfig:
-    """The same configuration pointed at emulated devices ({"servos": PATH, ..., "mocap": udp/H:P
-    for the NatNet emulator or tcp/H:P for the QTM one, whose body is `qtm_body`})."""
-    d = cfg.devices
-    if endpoints["mocap"].startswith("tcp/"):
-        mocap = replace(d.mocap, source="qualisys", server=endpoints["mocap"],
-                        body_name=endpoints.get("qtm_body", "dyret"), body_index=0, local_address="")
-    else:  # the emulator is on loopback: the lab's local_address would not reach it
-        mocap = replace(d.mocap, source="natnet", server=endpoints["mocap"], body_name="", body_index=0,
-                        local_address="")
-    devices = DeviceConfig(
-        servos=replace(d.servos, port=endpoints["servos"]),
-        actuators=replace(d.actuators, port=endpoints["actuators"]),
-        ahrs=replace(d.ahrs, port=endpoints["ahrs"]),
-        mocap=mocap,
-    )
-    return replace(cfg, devices=devices)
+def with_endpoints(cfg: AgentConfig, tables: dict[str, dict]) -> AgentConfig:
+    """The same configuration pointed at emulated devices: `tables` are the device tables that reach
+    them, as testbed.launcher.EmulatorProcess.tables gives them ({"servos": {"port": PATH}, ...,
+    "mocap": {"source": "natnet", "server": "udp/H:P", "rigid_body_id": 1}}). A serial device keeps
+    its other keys; the [mocap] table is the emulator's alone (the lab's server, body and local
+    address would not reach it). Checked as robot.toml is: ConfigError names a bad key."""
+    current = {name: asdict(getattr(cfg.devices, name)) for name in DEVICE_TABLES}
+    data = {name: ({**current[name], **tables[name]} if name != "mocap" else dict(tables[name]))
+            if name in tables else current[name] for name in DEVICE_TABLES}
+    return replace(cfg, devices=device_config_from_dict(data))

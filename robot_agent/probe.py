@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import time
-
-from .config import DeviceConfig
+from robot_agent.agent_config import DeviceConfig
+from robot_agent.devices.actuators.board import ActuatorBoard, ActuatorBoardError
+from robot_agent.devices.ahrs.driver import Ahrs, AhrsError
+from robot_agent.devices.mocap import registry as mocap_registry
+from robot_agent.devices.servos import control_table as ct
+from robot_agent.devices.servos.bus import ServoBus, ServoBusError
 
 
 def probe_servos(cfg) -> dict:
-    from robot_agent.devices.servos.bus import ServoBus, ServoBusError
-    from robot_agent.devices.servos import control_table as ct
-
     bus = ServoBus(cfg.port, cfg.baudrate, retries=1, latency_timer_ms=cfg.latency_timer_ms)
     try:
         bus.open()
@@ -39,8 +39,6 @@ def probe_servos(cfg) -> dict:
 
 
 def probe_actuators(cfg) -> dict:
-    from robot_agent.devices.actuators.board import ActuatorBoard, ActuatorBoardError
-
     board = ActuatorBoard(cfg.port, cfg.baudrate)
     try:
         board.open()
@@ -54,8 +52,6 @@ def probe_actuators(cfg) -> dict:
 
 
 def probe_ahrs(cfg) -> dict:
-    from robot_agent.devices.ahrs.driver import Ahrs, AhrsError
-
     ahrs = Ahrs(cfg.port, cfg.baudrate, cfg.rate_hz)
     try:
         ahrs.open()
@@ -70,42 +66,8 @@ def probe_ahrs(cfg) -> dict:
 
 
 def probe_mocap(cfg) -> dict:
-    if cfg.source == "none":
-        return {"ok": True, "source": "none"}
-    if cfg.source not in ("natnet", "qualisys"):
-        return {"ok": False, "source": cfg.source,
-                "error": f"probe reads natnet and qualisys servers, not {cfg.source} (check that one with `dyret view`)"}
-    from robot_agent.devices.mocap.sources import NatNetSource, QualisysError, QualisysSource
-
-    try:
-        if cfg.source == "natnet":
-            src = NatNetSource.from_endpoint(cfg.server, cfg.rigid_body_id, cfg.local_address)
-        else:
-            src = QualisysSource.from_endpoint(cfg.server, cfg.body_name, cfg.body_index)
-    except ValueError as e:  # an address that cannot be resolved or reached
-        return {"ok": False, "source": cfg.source, "server": cfg.server, "error": str(e)}
-    try:
-        src.start()
-    except QualisysError as e:  # QTM answered but has no such body
-        return {"ok": False, "source": cfg.source, "server": cfg.server, "error": str(e)}
-    try:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 1.0 and src.frames < 20:
-            time.sleep(0.01)
-        rate = src.frames / (time.monotonic() - t0)
-        pose = src.latest()
-        out = {"ok": pose is not None, "source": cfg.source, "server": cfg.server,
-               "rate_hz": round(rate, 1), "position_m": list(pose.position_m) if pose else None}
-        if cfg.source == "natnet":
-            out.update(server_name=src.server_name, local_endpoint="%s:%d" % src.local_endpoint,
-                       send_errors=src.send_errors, foreign_frames=src.foreign_frames)
-        if pose is None:
-            out["error"] = "no pose within 1 s: is the server streaming, and is the body tracked?"
-            if src.last_error:
-                out["error"] += f" ({src.last_error})"
-        return out
-    finally:
-        src.stop()
+    """The mocap protocol's own probe (robot_agent.devices.mocap.registry)."""
+    return mocap_registry.protocol(cfg.source).probe(cfg)
 
 
 def probe_devices(cfg: DeviceConfig, skip=frozenset()) -> dict:

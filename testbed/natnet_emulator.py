@@ -12,7 +12,7 @@ import socket
 import threading
 import time
 
-from robot_agent.devices.mocap import natnet
+from robot_agent.devices.mocap.natnet import protocol as natnet
 
 from testbed.physical_state import PhysicalState, StillRobot
 

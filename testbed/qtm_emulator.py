@@ -1,8 +1,8 @@
 """A Qualisys QTM real-time (RT protocol 1.x, little endian) server on loopback, streaming 6DOF bodies.
 
-Speaks the TCP protocol as `qtm-rt` and QTM expect it: every packet is [size u32][type u32][body],
-size including the 8-byte header. On connect the server sends the command packet "QTM RT Interface
-connected"; it answers `Version [1.x]`, `QTMVersion`, `ByteOrder`, `GetState` (an event packet),
+Speaks the TCP protocol as `qtm-rt` and QTM expect it, with the codec of
+robot_agent.devices.mocap.qualisys.protocol (framing, the 6D data packet). On connect the server
+sends the command packet "QTM RT Interface connected"; it answers `Version [1.x]`, `QTMVersion`, `ByteOrder`, `GetState` (an event packet),
 `GetParameters General|6D|All` (XML with the 6DOF body names), `GetCurrentFrame 6D` and
 `StreamFrames AllFrames|Frequency:n|FrequencyDivisor:n 6D` (data packets until `StreamFrames
 Stop`, which gets no answer). Anything else gets an error packet. Commands are case-insensitive.
@@ -20,63 +20,22 @@ body count), "clear".
 
 from __future__ import annotations
 
-import math
 import select
 import socket
-import struct
 import threading
 import time
 from xml.sax.saxutils import escape
 
+from robot_agent.devices.mocap.qualisys.protocol import (EVENT_CONNECTED, HEADER, MAX_VERSION, MIN_VERSION,
+                                                        PACKET_COMMAND, PACKET_DATA, PACKET_ERROR, PACKET_EVENT,
+                                                        PACKET_XML, WELCOME, data_packet, matrix_from_quaternion,
+                                                        packet, text_packet)
+
 from testbed.physical_state import PhysicalState, StillRobot
 
 LOOPBACK = "127.0.0.1"
-QTM_RT_PORT = 22223  # QTM's little-endian RT port
 FAULTS = ("hide", "dropout", "drop", "garbage", "truncated_6d", "clear")
-
-PACKET_ERROR, PACKET_COMMAND, PACKET_XML, PACKET_DATA, PACKET_NO_MORE_DATA = 0, 1, 2, 3, 4
-PACKET_EVENT = 6
-COMPONENT_6D = 5
-EVENT_CONNECTED = 1
-HEADER = struct.Struct("<II")
-DATA_HEADER = struct.Struct("<qII")  # timestamp (us), frame number, component count
-COMPONENT_HEADER = struct.Struct("<II")  # size (with this header), type
-SIXD_HEADER = struct.Struct("<iHH")  # body count, 2D drop rate, 2D out-of-sync rate
-SIXD_BODY = struct.Struct("<3f9f")
-MIN_VERSION, MAX_VERSION = (1, 8), (1, 25)  # qtm-rt supports 1.8 and later
 QTM_VERSION = "QTM Version is 2023.3 (build 9999, emulated)"
-WELCOME = "QTM RT Interface connected"
-
-
-def packet(kind: int, payload: bytes) -> bytes:
-    return HEADER.pack(HEADER.size + len(payload), kind) + payload
-
-
-def text_packet(kind: int, text: str) -> bytes:
-    """A command, error or XML packet: NUL-terminated text."""
-    return packet(kind, text.encode() + b"\0")
-
-
-def matrix_from_quaternion(q) -> tuple[float, ...]:
-    """The rotation matrix of unit quaternion (w, x, y, z), column-major as QTM sends it."""
-    w, x, y, z = q
-    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
-    w, x, y, z = w / n, x / n, y / n, z / n
-    r = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-         (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-         (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
-    return tuple(r[row][col] for col in range(3) for row in range(3))
-
-
-def data_packet(timestamp_us: int, frame: int, bodies, truncate: bool = False) -> bytes:
-    """A data packet with one 6D component; `bodies` is [(position_mm, matrix9) or None = not seen]."""
-    body_bytes = b"".join(SIXD_BODY.pack(*b[0], *b[1]) if b is not None else SIXD_BODY.pack(*[math.nan] * 12)
-                          for b in bodies)
-    if truncate:
-        body_bytes = body_bytes[: SIXD_BODY.size // 2]
-    component = SIXD_HEADER.pack(len(bodies), 0, 0) + body_bytes
-    return packet(PACKET_DATA, DATA_HEADER.pack(timestamp_us, frame, 1)
-                  + COMPONENT_HEADER.pack(COMPONENT_HEADER.size + len(component), COMPONENT_6D) + component)
 
 
 class _Client:

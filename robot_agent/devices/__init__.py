@@ -1,1 +1,1 @@
-"""The robot's devices, one folder each (servos, actuators, ahrs, mocap: codec, driver, configuration); `assembly` opens all four from the configuration, as the control loop uses them."""
+"""The robot's devices, one folder each (servos, actuators, ahrs, mocap: codec, driver, the robot.toml section with its checks in config.py; motion capture has one folder per protocol behind a registry); `assembly` opens all four from the configuration, as the control loop uses them."""

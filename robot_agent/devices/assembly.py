@@ -1,82 +1,21 @@
 """The robot's four devices opened from the configuration, as the control loop uses them.
 
 Only the control-loop thread touches the serial drivers (dynamixel-sdk's port is not thread-safe).
-The motion-capture source runs its own receive thread; the Recording sources also keep every pose
-they receive (not only the latest) so an evaluation's trace has the full 100 Hz.
+The motion-capture source, opened through the registry of robot_agent.devices.mocap, runs its own
+receive thread and keeps every pose it receives (a Recording source), not only the latest, so an
+evaluation's trace has the full 100 Hz.
 """
 
 from __future__ import annotations
 
-import collections
-import threading
 from dataclasses import dataclass
 
-from robot_agent.devices.servos import control_table as ct
+from robot_agent.agent_config import AgentConfig
 from robot_agent.devices.actuators.board import ActuatorBoard
 from robot_agent.devices.ahrs.driver import Ahrs
-from robot_agent.devices.mocap.sources import NatNetSource, PoseSample, QualisysSource, ZenohPoseSource
+from robot_agent.devices.mocap import registry as mocap_registry
+from robot_agent.devices.servos import control_table as ct
 from robot_agent.devices.servos.bus import PidGains, ServoBus
-
-from robot_agent.agent_config import AgentConfig
-
-POSE_BUFFER = 4096  # poses kept between two drains (40 s at 100 Hz)
-
-
-class _Recording:
-    """Mixin for a mocap source: every valid pose also goes into a bounded buffer."""
-
-    def _init_recording(self) -> None:
-        self._buffer: collections.deque[PoseSample] = collections.deque(maxlen=POSE_BUFFER)
-        self._buffer_lock = threading.Lock()
-
-    def put(self, sample: PoseSample) -> None:
-        super().put(sample)  # type: ignore[misc]
-        if sample.valid:
-            with self._buffer_lock:
-                self._buffer.append(sample)
-
-    def drain(self) -> list[PoseSample]:
-        """The poses received since the last drain, oldest first."""
-        with self._buffer_lock:
-            out = list(self._buffer)
-            self._buffer.clear()
-        return out
-
-
-class RecordingNatNet(_Recording, NatNetSource):
-    def __init__(self, *a, **kw):
-        self._init_recording()
-        super().__init__(*a, **kw)
-
-
-class RecordingQualisys(_Recording, QualisysSource):
-    def __init__(self, *a, **kw):
-        self._init_recording()
-        super().__init__(*a, **kw)
-
-
-class RecordingZenohPose(_Recording, ZenohPoseSource):
-    def __init__(self, *a, **kw):
-        self._init_recording()
-        super().__init__(*a, **kw)
-
-
-class NoPose(_Recording):
-    """mocap.source = "none": never a pose (evaluations are then invalid: stale motion capture)."""
-
-    def __init__(self) -> None:
-        self._init_recording()
-
-    def start(self) -> None: ...
-    def stop(self) -> None: ...
-    def latest(self):
-        return None
-
-    def age_s(self, now=None) -> float:
-        return float("inf")
-
-    def counters(self) -> dict[str, int]:
-        return {}
 
 
 @dataclass
@@ -84,7 +23,7 @@ class Devices:
     servos: ServoBus
     actuators: ActuatorBoard
     ahrs: Ahrs
-    mocap: object  # a _Recording pose source
+    mocap: object  # a Recording pose source (robot_agent.devices.mocap.pose)
 
 
 def pid_for(cfg: AgentConfig) -> dict[int, PidGains]:
@@ -113,19 +52,7 @@ def open_devices(cfg: AgentConfig, session=None) -> Devices:
         ahrs = Ahrs(d.ahrs.port, d.ahrs.baudrate, d.ahrs.rate_hz)
         ahrs.open()
         opened.append(ahrs)
-        if d.mocap.source == "natnet":
-            mocap = RecordingNatNet.from_endpoint(d.mocap.server, d.mocap.rigid_body_id, d.mocap.local_address)
-        elif d.mocap.source == "qualisys":
-            mocap = RecordingQualisys.from_endpoint(d.mocap.server, d.mocap.body_name, d.mocap.body_index)
-        elif d.mocap.source == "zenoh":
-            if session is None:
-                raise RuntimeError("mocap.source = 'zenoh' needs the agent's zenoh session")
-            mocap = RecordingZenohPose(session, d.mocap.zenoh_key)
-        elif d.mocap.source == "none":
-            mocap = NoPose()
-        else:
-            raise RuntimeError(f"mocap.source {d.mocap.source!r} is not supported by the agent "
-                               "(use natnet, qualisys, zenoh or none)")
+        mocap = mocap_registry.protocol(d.mocap.source).open(d.mocap, session)
         mocap.start()  # QualisysSource: raises QualisysError if QTM has no such body
     except BaseException:
         servos.close()

@@ -12,7 +12,7 @@ from common.parameters import mid_parameters
 from robot_agent.agent_config import AgentConfig, config_from_dict, with_endpoints
 from robot_agent.core import RobotCore
 from robot_agent.devices.assembly import open_devices
-from testbed.emulation import TestbedProcess
+from testbed.launcher import EmulatorProcess
 from tests.waiting import wait_until  # noqa: F401 - the robot tests import it from here
 
 # as tests/robot_agent/conftest.py: loaded machines miss the SDK's default reply window
@@ -32,7 +32,7 @@ def agent_config_for(**tables) -> AgentConfig:
 
 @pytest.fixture(scope="module")
 def testbed():
-    emu = TestbedProcess(stuck_window_s=0.3, actuator_speed_mm_s=ACTUATOR_SPEED_MM_S)
+    emu = EmulatorProcess(body=True, stuck_window_s=0.3, actuator_speed_mm_s=ACTUATOR_SPEED_MM_S)
     yield emu
     emu.stop()
 
@@ -44,7 +44,7 @@ def clear_faults(emu) -> None:
 
 def start_core(emu, cfg: AgentConfig | None = None, **kw) -> RobotCore:
     clear_faults(emu)
-    cfg = with_endpoints(cfg or agent_config_for(), emu.paths)
+    cfg = with_endpoints(cfg or agent_config_for(), emu.tables)
     core = RobotCore(cfg, open_devices(cfg), **kw)
     core.start()
     if core.sup.has_fault("hardware_error"):  # a latched bit left by an earlier test

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from robot_agent.config import ConfigError, device_config_from_dict
+from robot_agent.agent_config import ConfigError, device_config_from_dict
 
 pytestmark = pytest.mark.timeout(60)
 

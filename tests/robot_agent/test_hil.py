@@ -9,7 +9,7 @@ pytest.importorskip("mujoco")
 
 from common.bus import free_tcp_port, loopback_options, open_session  # noqa: E402
 from robot_agent.agent import RobotAgent  # noqa: E402
-from testbed.emulation import TestbedProcess  # noqa: E402
+from testbed.launcher import EmulatorProcess  # noqa: E402
 
 from ._agent_helpers import agent_config_for, request, wait_until  # noqa: E402
 
@@ -17,7 +17,7 @@ pytestmark = pytest.mark.timeout(90)
 
 
 def test_hil_robot_walks_the_simulated_robot_forward_and_resets_itself():
-    emu = TestbedProcess(physics=True, actuator_speed_mm_s=50.0)
+    emu = EmulatorProcess(body=True, physics=True, actuator_speed_mm_s=50.0)
     session = open_session(loopback_options(listen_port=free_tcp_port()))
     agent = RobotAgent(agent_config_for(agent={"id": "hil-test"}), session, emulator=emu, physics=True).start()
     try:

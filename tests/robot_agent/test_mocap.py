@@ -6,8 +6,10 @@ import time
 
 import pytest
 
-from robot_agent.config import ConfigError, device_config_from_dict
-from robot_agent.devices.mocap.sources import NatNetSource, ZenohPoseSource, bind_address, pose_from_6d
+from robot_agent.agent_config import ConfigError, device_config_from_dict
+from robot_agent.devices.mocap.natnet.source import NatNetSource, bind_address
+from robot_agent.devices.mocap.qualisys.source import pose_from_6d
+from robot_agent.devices.mocap.zenoh.source import ZenohPoseSource
 from testbed.natnet_emulator import NatNetEmulator
 from tests import netns
 

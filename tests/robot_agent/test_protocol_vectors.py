@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robot_agent.devices.servos import protocol as p2
-from robot_agent.devices.mocap import natnet
+from robot_agent.devices.mocap.natnet import protocol as natnet
 from robot_agent.devices.actuators import protocol as rs
 from robot_agent.devices.ahrs import protocol as xbus
 

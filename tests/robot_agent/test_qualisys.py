@@ -20,12 +20,12 @@ qtm_rt = pytest.importorskip("qtm_rt")
 from hypothesis import example, given, settings, strategies as st  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from robot_agent.config import ConfigError, device_config_from_dict  # noqa: E402
-from robot_agent.devices.mocap.sources import (QualisysError, QualisysSource, body_names_from_xml,  # noqa: E402
-                                       parse_qtm_endpoint, pose_from_6d)
+from robot_agent.agent_config import ConfigError, device_config_from_dict  # noqa: E402
+from robot_agent.devices.mocap.qualisys.protocol import (body_names_from_xml, data_packet,  # noqa: E402
+                                                        matrix_from_quaternion, parse_qtm_endpoint)
+from robot_agent.devices.mocap.qualisys.source import QualisysError, QualisysSource, pose_from_6d  # noqa: E402
 from testbed.physical_state import BodyPose, StillRobot  # noqa: E402
-from testbed.qtm_emulator import (QtmEmulator, data_packet,  # noqa: E402
-                                                matrix_from_quaternion)
+from testbed.qtm_emulator import QtmEmulator  # noqa: E402
 
 from ._agent_helpers import Running, agent_config_for, clear_faults, request, testbed, wait_until  # noqa: E402,F401
 
@@ -173,7 +173,7 @@ def test_source_poses_arrive_with_the_state_values(source, emu):
 
 def src_poses(src):
     """The frames a source saw, through a recording subclass's buffer if any, else the latest."""
-    from robot_agent.devices.assembly import RecordingQualisys
+    from robot_agent.devices.mocap.qualisys.source import RecordingQualisys
 
     if isinstance(src, RecordingQualisys):
         return src.drain()
@@ -381,7 +381,7 @@ def qualisys_config(testbed, endpoint: str, **mocap):
     """The testbed's serial devices, and the QTM emulator as motion capture."""
     from robot_agent.agent_config import with_endpoints
 
-    cfg = with_endpoints(agent_config_for(), testbed.paths)
+    cfg = with_endpoints(agent_config_for(), testbed.tables)
     mocap_cfg = replace(cfg.devices.mocap, source="qualisys", server=endpoint, **mocap)
     return replace(cfg, devices=replace(cfg.devices, mocap=mocap_cfg))
 
@@ -400,7 +400,8 @@ def start_qualisys_core(testbed, cfg):
 
 
 def test_agent_runs_on_qualisys_and_a_hidden_body_makes_the_walk_invalid(testbed):
-    from robot_agent.devices.assembly import RecordingQualisys, open_devices
+    from robot_agent.devices.assembly import open_devices
+    from robot_agent.devices.mocap.qualisys.source import RecordingQualisys
 
     emu = QtmEmulator(StillRobot(), ("dyret",), robot="dyret").start()
     try:

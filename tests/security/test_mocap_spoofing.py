@@ -10,9 +10,9 @@ import time
 
 import pytest
 
-from robot_agent.devices.assembly import RecordingNatNet
+from robot_agent.devices.mocap.natnet import protocol as natnet
+from robot_agent.devices.mocap.natnet.source import RecordingNatNet
 from testbed.natnet_emulator import NatNetEmulator
-from robot_agent.devices.mocap import natnet
 from tests.waiting import wait_until
 
 pytestmark = [pytest.mark.security, pytest.mark.timeout(60)]

@@ -1,1 +1,1 @@
-"""The leg-length actuator board: the rosserial codec (protocol) and its driver (board)."""
+"""The leg-length actuator board: the rosserial codec (protocol), its driver (board), the [actuators] table of robot.toml (config)."""

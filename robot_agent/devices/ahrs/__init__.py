@@ -1,1 +1,1 @@
-"""The Xsens AHRS: the Xbus codec (protocol) and its driver (driver)."""
+"""The Xsens AHRS: the Xbus codec (protocol), its driver (driver), the [ahrs] table of robot.toml (config)."""

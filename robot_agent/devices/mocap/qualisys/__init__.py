@@ -1,0 +1,1 @@
+"""Qualisys QTM motion capture: the QTM RT codec (protocol, which the QTM emulator in testbed writes), the pose source through `qtm-rt` with its recording variant, opener and probe (source), the [mocap] checks for source = "qualisys" (config)."""
