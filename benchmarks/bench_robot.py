@@ -58,9 +58,9 @@ def main() -> int:
     parser.add_argument("--estops", type=int, default=20)
     args = parser.parse_args()
     from common.commands import run as run_command
-    from testbed.emulation import TestbedProcess
+    from testbed.launcher import EmulatorProcess
 
-    with TestbedProcess(actuator_speed_mm_s=50.0) as emu:
+    with EmulatorProcess(body=True, actuator_speed_mm_s=50.0) as emu:
         core = _core(emu, 50.0)
         time.sleep(1.0)
         rate, err, busy, _ = _walk(core, args.seconds)

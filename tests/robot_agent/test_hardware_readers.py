@@ -6,7 +6,7 @@ from common import hardware as hw
 from robot_agent import control_loop
 from robot_agent.agent_config import AgentConfig
 from robot_agent.devices.assembly import pid_for
-from robot_agent.devices.mocap import sources
+from robot_agent.devices.mocap import pose as sources
 from robot_agent.devices.servos import bus, control_table as ct
 
 
