@@ -240,6 +240,7 @@ class Outcome:
     stop: str = ""  # distance | duration | fallen | aborted | invalid ("" = never walked)
     sim_steps: int = 0  # physics steps simulated (0 on the robot)
     wall_s: float = 0.0
+    diagnostics: dict = field(default_factory=dict)  # the simulation's contact/actuator diagnostics, if asked
 
     def summary(self) -> dict:
         return {

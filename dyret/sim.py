@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -17,6 +18,7 @@ EXAMPLES = """examples:
   dyret sim --surface B --id sim-b1 -e tcp/127.0.0.1:7447 --mode client
   dyret sim --evaluate mid --surface A --seed 1          # the mid-range genome, one JSON line
   dyret sim --evaluate params.json --surface D --seed 3 --traces
+  dyret sim --evaluate mid --surface B --seed 1 --diagnostics --payload-kg 5
   dyret sim --evaluate mid --surface E --surfaces-config my_surfaces.toml
   dyret sim --evaluate mid --view                        # watch it in the MuJoCo viewer
 
@@ -24,7 +26,7 @@ PARAMS.json is an object of the 18 named parameters (see `dyret schema` / method
 A surfaces config (.toml or .json) adds or overrides surfaces:
   [surfaces.E]
   base = "B"
-  solref_timeconst = 0.06
+  contact_stiffness = 300
   friction = 0.8
 """
 
@@ -41,6 +43,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=10.0, help="or until this time (s)")
     parser.add_argument("--traces", action="store_true", help="include the raw traces in the --evaluate output")
     parser.add_argument("--no-noise", action="store_true", help="exact sensors (no AHRS/mocap noise)")
+    parser.add_argument("--no-randomize", action="store_true",
+                        help="the nominal physics (no per-evaluation randomization of friction, contact, masses, "
+                             "servo gains and latency, start pose and noise level)")
+    parser.add_argument("--diagnostics", action="store_true",
+                        help="--evaluate: add swing_contact_fraction, stance_slip_m, sinkage_mm, "
+                             "torque_saturation_fraction and the foot paths (commanded and measured) to the JSON")
+    parser.add_argument("--payload-kg", type=float, default=0.0, metavar="KG",
+                        help="a payload at the body centre (kg, 0..20)")
     parser.add_argument("--telemetry-every", type=int, default=5, metavar="TICKS",
                         help="agent mode: publish telemetry every N control ticks (50 Hz simulated)")
     parser.add_argument("--reconfigure", choices=["fast", "slow"], default="fast",
@@ -64,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
     from common.messages import EvaluationLimits
 
-    from sim_agent import runner
+    from sim_agent import randomize, runner
     from sim_agent import sensors
     from sim_agent.surfaces import SurfaceError, get_surface, load_surfaces
 
@@ -81,9 +91,13 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"--seed must be >= 0, got {args.seed}")
     if args.telemetry_every < 1:
         return _fail(f"--telemetry-every must be >= 1, got {args.telemetry_every}")
+    if not (math.isfinite(args.payload_kg) and 0 <= args.payload_kg <= 20):
+        return _fail(f"--payload-kg must be 0..20 kg, got {args.payload_kg}")
     config = runner.RunConfig(noise=sensors.EXACT if args.no_noise else sensors.SensorNoise(),
                               telemetry_every=1 if args.view else args.telemetry_every,
-                              reconfigure=args.reconfigure)
+                              reconfigure=args.reconfigure, payload_kg=args.payload_kg,
+                              randomization=randomize.OFF if args.no_randomize else randomize.Randomization(),
+                              diagnostics=args.diagnostics)
 
     if args.evaluate is not None or args.view:
         from dyret.command import BadInput, load_parameters
@@ -133,6 +147,8 @@ def _evaluate(surface, parameters, limits, args, config) -> int:
     out = outcome.summary()
     out.update(surface=surface.name, seed=args.seed, parameters=parameters,
                surface_parameters=outcome.surface_parameters)
+    if args.diagnostics:
+        out.update(outcome.diagnostics)
     if args.traces and outcome.traces is not None:
         import msgspec
 

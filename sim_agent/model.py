@@ -28,15 +28,15 @@ from .surfaces import Surface
 TIMESTEP_S = 0.002
 MM = 1e-3
 
-# Servo model (sim.md): position gain of the quick model that walks the mid genome like the robot,
-# critically damped; torque limited at the MX stall torques. Armature = reflected rotor inertia of
-# a ~200:1 gearbox, which also keeps the stiff servos stable at 2 ms.
+# Servo model (sim.md): a proportional position drive saturating at the servo's stall torque (the
+# Dynamixel's PWM at its limit), plus the motor's back-EMF as joint damping stall / no-load speed
+# (back_emf_damping), so a saturated servo follows the torque-speed line
+# torque = stall x (1 - speed / no-load speed) of common.hardware at 12 V. Armature = reflected rotor
+# inertia of a ~200:1 gearbox, which also keeps the stiff servos stable at 2 ms. The gain is
+# randomized per evaluation (runner.Randomization.servo_gain).
 SERVO_KP_NM_PER_RAD = 40.0
 SERVO_ARMATURE = 0.01  # kg m^2
-# Gearbox friction only: the servos' speed limit is applied to the goals (common.walk.rate_limit, the
-# no-load speed), since joint damping of stall/no-load torque would also slow the unsaturated servo,
-# which the Dynamixel's own PID compensates.
-SERVO_DAMPING = 0.05  # N m s / rad
+SERVO_DAMPING = 0.05  # N m s / rad, gearbox friction (added to the back-EMF damping)
 # Leg-length actuators: lead screws, effectively rigid under the robot's weight.
 EXTENSION_KP_N_PER_M = 50000.0
 EXTENSION_FORCE_N = 400.0
@@ -69,6 +69,10 @@ _CAPSULE, _BOX, _SPHERE = mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_B
 _HINGE, _SLIDE = mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE
 
 
+def _servo_damping(joint: str) -> list[float]:
+    return [SERVO_DAMPING + back_emf_damping(geo.JOINT_NAMES.index(joint)), 0, 0]
+
+
 def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
     hip = geo.HIP_POSITIONS_MM[leg] * MM
     l01 = geo.COXA_TO_FEMUR_MM * MM
@@ -85,13 +89,13 @@ def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
     servo_box = [0.02, 0.018, 0.025]
 
     coxa = trunk.add_body(name=f"{leg}_coxa", pos=_g12(*hip))
-    coxa.add_joint(name=f"{leg}_coxa", type=_HINGE, axis=[0, 1, 0], range=hinge_range)
+    coxa.add_joint(name=f"{leg}_coxa", type=_HINGE, damping=_servo_damping(f"{leg}_coxa"), axis=[0, 1, 0], range=hinge_range)
     coxa.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-l01 * 0.6)], size=[0.012, 0, 0],
                   mass=geo.MASS_BRACKET_FR05_KG, **_VISUAL)
     coxa.add_geom(type=_BOX, pos=[0, 0, _g6(-l01)], size=servo_box, mass=hw.JOINT_SERVO["femur"].mass_kg, **_VISUAL)
 
     femur = coxa.add_body(name=f"{leg}_femur", pos=[0, 0, _g6(-l01)])
-    femur.add_joint(name=f"{leg}_femur", type=_HINGE, axis=[-1, 0, 0], range=hinge_range)
+    femur.add_joint(name=f"{leg}_femur", type=_HINGE, damping=_servo_damping(f"{leg}_femur"), axis=[-1, 0, 0], range=hinge_range)
     femur.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-lf)], size=[0.015, 0, 0], mass=_g6(femur_mass),
                    **_VISUAL)
     femur_ext = femur.add_body(name=f"{leg}_femur_ext")
@@ -104,7 +108,7 @@ def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
                        **_VISUAL)
 
     tibia = femur_ext.add_body(name=f"{leg}_tibia", pos=[0, 0, _g6(-lf)])
-    tibia.add_joint(name=f"{leg}_tibia", type=_HINGE, axis=[-1, 0, 0], range=hinge_range)
+    tibia.add_joint(name=f"{leg}_tibia", type=_HINGE, damping=_servo_damping(f"{leg}_tibia"), axis=[-1, 0, 0], range=hinge_range)
     tibia.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-lt * 0.8)], size=[0.015, 0, 0], mass=_g6(tibia_mass),
                    **_VISUAL)
     tibia_ext = tibia.add_body(name=f"{leg}_tibia_ext")
@@ -113,20 +117,21 @@ def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
                         damping=[EXTENSION_DAMPING, 0, 0])
     tibia_ext.add_geom(type=_CAPSULE, fromto=[0, 0, _g6(-lt * 0.6), 0, 0, _g6(-lt + r)], size=[0.011, 0, 0],
                        mass=_g6(geo.MASS_TIBIA_EXTENDER_KG[1] + geo.MASS_FOOT_KG - 0.018), **_VISUAL)
+    # The foot touches the ground only through the surface's contact pairs (model._add_floor).
     tibia_ext.add_geom(name=f"{leg}_foot", type=_SPHERE, pos=[0, 0, _g6(-lt)], size=[_g6(r), 0, 0], mass=0.018,
-                       contype=2, conaffinity=1, condim=3)
+                       contype=2, conaffinity=0, condim=3)
     tibia_ext.add_site(name=f"{leg}_foot", pos=[0, 0, _g6(-lt)], size=[0.005, 0.005, 0.005])
 
 
 def _add_actuators(s: mujoco.MjSpec) -> None:
-    """Position servos on the hinges (forces limited at each joint's servo stall torque), then the
-    extension actuators (their ctrlrange = the actuators' travel)."""
+    """Position servos on the hinges (proportional, forces limited at each joint's servo stall
+    torque), then the extension actuators (their ctrlrange = the actuators' travel)."""
     hinge_range = _g12(-geo.JOINT_LIMIT_RAD, geo.JOINT_LIMIT_RAD)
     for name, torque in zip(geo.JOINT_NAMES, hw.STALL_TORQUE_NM):
         a = s.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        a.set_to_position(kp=SERVO_KP_NM_PER_RAD, dampratio=1)
+        a.set_to_position(kp=SERVO_KP_NM_PER_RAD, kv=0.0)
         a.ctrlrange = hinge_range
-        a.forcerange = _g12(-torque, torque)
+        a.forcerange = [-torque, torque]
     for name in geo.ACTUATOR_NAMES:
         a = s.add_actuator(name=f"{name}_ext", target=f"{name}_ext", trntype=mujoco.mjtTrn.mjTRN_JOINT)
         a.set_to_position(kp=EXTENSION_KP_N_PER_M, dampratio=1)
@@ -134,19 +139,43 @@ def _add_actuators(s: mujoco.MjSpec) -> None:
         a.forcerange = _g12(-EXTENSION_FORCE_N, EXTENSION_FORCE_N)
 
 
-def _add_floor(s: mujoco.MjSpec, surface: Surface) -> None:
-    """The floor plane and the surface's knots (texture), all with the surface's contact."""
-    def contact(geom: mujoco.MjsGeom) -> None:
-        geom.priority = 1
-        geom.solref = _g12(*surface.solref)
-        geom.solimp = _g12(*surface.solimp)
-        geom.contype, geom.conaffinity, geom.condim = 1, 2, 3
+def back_emf_damping(index: int) -> float:
+    """Joint damping (N m s/rad) of servo `index` that gives its torque-speed envelope: with the
+    drive saturated at stall torque, torque = stall x (1 - speed / no-load speed) (common.hardware)."""
+    servo = hw.servo_at(index)
+    return servo.stall_torque_nm / servo.no_load_speed_rad_s
 
-    contact(s.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[6, 6, 0.1],
-                                 friction=[_g6(surface.friction), 0.005, 0.0001], material="floor"))
-    for i, (x, y, z, r, mu) in enumerate(surface.knots()):
-        contact(s.worldbody.add_geom(name=f"knot{i}", type=_SPHERE, pos=_g12(x, y, z), size=[_g6(r), 0, 0],
-                                     friction=[_g6(mu), 0.005, 0.0001], rgba=[0.45, 0.4, 0.3, 1]))
+
+def _add_floor(s: mujoco.MjSpec, surface: Surface) -> None:
+    """The floor plane and (textured surfaces) the height field of knots; the feet touch them only
+    through explicit contact pairs with the surface's contact (the chassis through ordinary contacts)."""
+    s.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[6, 6, 0.1], material="floor",
+                         contype=1, conaffinity=1, condim=3, priority=1)
+    ground = [("floor", False)]
+    if surface.textured:
+        xs, ys = surface.grid()
+        rx, ry = (xs[-1] - xs[0]) / 2, (ys[-1] - ys[0]) / 2
+        top = surface.knot_height_max + surface.texture_depth
+        s.add_hfield(name="texture", nrow=len(ys), ncol=len(xs), size=[rx, ry, top, 0.01],
+                     userdata=list(texture_elevation(surface, 0).ravel()))
+        s.worldbody.add_geom(name="texture", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="texture",
+                             pos=[(xs[0] + xs[-1]) / 2, (ys[0] + ys[-1]) / 2, -surface.texture_depth],
+                             rgba=[0.45, 0.4, 0.3, 1], contype=1, conaffinity=1, condim=3, priority=1)
+        ground.append(("texture", True))
+    for leg in geo.LEGS:
+        for geom, texture in ground:
+            k, b = (surface.texture_stiffness, surface.texture_damping) if texture else (
+                surface.contact_stiffness, surface.contact_damping)
+            d = surface.contact_impedance
+            s.add_pair(name=f"{leg}_{geom}", geomname1=f"{leg}_foot", geomname2=geom, condim=3, friction=list(surface.pair_friction(texture)),
+                       solref=[-k, -b], solimp=[d, d, 0.001, 0.5, 2.0],
+                       solreffriction=[surface.friction_timeconst, 1.0])
+
+
+def texture_elevation(surface: Surface, seed: int) -> np.ndarray:
+    """The height field's data for an evaluation's seed, normalised to [0, 1] as MuJoCo stores it."""
+    top = surface.knot_height_max + surface.texture_depth
+    return np.clip((surface.heights(seed) + surface.texture_depth) / top, 0.0, 1.0).astype(np.float32)
 
 
 def spec(surface: Surface) -> mujoco.MjSpec:
@@ -160,7 +189,6 @@ def spec(surface: Surface) -> mujoco.MjSpec:
     s.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     s.option.impratio = 10
     s.default.joint.armature = SERVO_ARMATURE
-    s.default.joint.damping = [SERVO_DAMPING, 0, 0]
     s.default.geom.rgba = [0.3, 0.35, 0.45, 1]
     s.visual.global_.offwidth, s.visual.global_.offheight = 1280, 720
     s.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
@@ -208,6 +236,9 @@ class SimModel:
     foot_geoms: np.ndarray  # (4,) geom ids
     floor_geom: int
     trunk_body: int
+    foot_bodies: np.ndarray  # (4,) body ids carrying the feet (tibia extensions)
+    texture_geom: int  # the height field's geom, -1 on a flat surface
+    texture_hfield: int  # its hfield id, -1 on a flat surface
 
 
 def _compile(surface: Surface) -> SimModel:
@@ -226,6 +257,9 @@ def _compile(surface: Surface) -> SimModel:
         foot_geoms=np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in geo.LEGS]),
         floor_geom=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor"),
         trunk_body=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "trunk"),
+        foot_bodies=np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{leg}_tibia_ext") for leg in geo.LEGS]),
+        texture_geom=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "texture"),
+        texture_hfield=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_HFIELD, "texture"),
     )
 
 

@@ -26,8 +26,9 @@ from common.kinematics import UnreachableError, legs_ik
 from common.messages import EvaluationLimits, Traces
 from common.walk import CONTROL_HZ, MAX_GOAL_STEP_RAD, TICK_S, Outcome, Reading, Stop
 
-from . import sensors
+from . import diagnostics, sensors
 from .model import MM, N_SENSORS, N_SERVOS, SENSOR_POS, TIMESTEP_S, SimModel
+from .randomize import Instance, Randomization, instantiate
 
 STEPS_PER_SAMPLE = int(round(1.0 / (sensors.SAMPLE_HZ * TIMESTEP_S)))  # 5
 SAMPLES_PER_TICK = int(round(sensors.SAMPLE_HZ / CONTROL_HZ))  # 2
@@ -54,8 +55,14 @@ class RunConfig:
     # actuators' speed (method.md: about 1 mm/s) while standing, then waits until within 1 mm.
     reconfigure: str = "fast"
     extension_speed_mm_s: float = 1.0
+    # Per-evaluation randomization (randomize.Randomization; randomize.OFF = the nominal physics).
+    randomization: Randomization = field(default_factory=Randomization)
+    payload_kg: float = 0.0  # a payload at the body centre
+    diagnostics: bool = False  # record contact/actuator diagnostics (Outcome.diagnostics)
 
     def __post_init__(self):
+        if not (math.isfinite(self.payload_kg) and 0 <= self.payload_kg <= 20):
+            raise ValueError(f"payload_kg must be 0..20 kg, got {self.payload_kg!r}")
         if self.settle_s < 0 or self.start_jitter_m < 0 or self.start_yaw_jitter_rad < 0:
             raise ValueError("settle_s and the start jitters must be >= 0")
         if self.reconfigure not in ("fast", "slow"):
@@ -84,15 +91,17 @@ def standing_angles(gait: Gait, femur_length: float, tibia_length: float) -> np.
 
 def reset(sim: SimModel, data: mujoco.MjData, gait: Gait, start_angles: np.ndarray,
           rng: np.random.Generator, config: RunConfig = RunConfig(),
-          lengths_mm: tuple[float, float] | None = None) -> None:
+          lengths_mm: tuple[float, float] | None = None, pose_error_rad: np.ndarray | None = None) -> None:
     """Place the robot standing in the start pose, feet just above the floor, with the individual's
     leg lengths (fast reconfiguration: set directly, and held by the extension actuators), or
-    with lengths_mm = (femur, tibia) and start_angles to match (before a slow reconfiguration)."""
+    with lengths_mm = (femur, tibia) and start_angles to match (before a slow reconfiguration).
+    pose_error_rad (12,): the joints are placed that far off the start pose (the servos then pull
+    them onto it while settling)."""
     mujoco.mj_resetData(sim.model, data)
     ef, et = lengths_mm if lengths_mm is not None else (gait.femur_length, gait.tibia_length)
     ext = np.tile([ef * MM, et * MM], 4)
     data.qpos[sim.ext_qpos] = ext
-    data.qpos[sim.servo_qpos] = start_angles
+    data.qpos[sim.servo_qpos] = start_angles if pose_error_rad is None else start_angles + pose_error_rad
     data.ctrl[:N_SERVOS] = start_angles
     data.ctrl[N_SERVOS:] = ext
     jx, jy = rng.uniform(-config.start_jitter_m, config.start_jitter_m, 2) if config.start_jitter_m else (0.0, 0.0)
@@ -183,6 +192,20 @@ def place(sim: SimModel, data: mujoco.MjData, gait: Gait, start: np.ndarray, rng
 
 
 # --- the evaluation --------------------------------------------------------------------------
+def tick_schedule(latency_steps: int) -> tuple[tuple[bool, int, bool], ...]:
+    """One 50 Hz tick as (set the new goal first?, physics steps, sample after?) segments: samples
+    every STEPS_PER_SAMPLE steps, the new goal acting latency_steps into the tick."""
+    n = STEPS_PER_SAMPLE * SAMPLES_PER_TICK
+    if not 0 <= latency_steps < n:
+        raise ValueError(f"servo latency must be 0..{n - 1} physics steps, got {latency_steps}")
+    cuts = sorted({latency_steps, *range(STEPS_PER_SAMPLE, n + 1, STEPS_PER_SAMPLE)} - {0})
+    out, prev = [], 0
+    for c in cuts:
+        out.append((prev == latency_steps, c - prev, c % STEPS_PER_SAMPLE == 0))
+        prev = c
+    return tuple(out)
+
+
 class SimBody:
     """common.walk.Body over MuJoCo: one evaluation's placement, walk and raw sensor rows.
 
@@ -192,8 +215,20 @@ class SimBody:
 
     def __init__(self, sim: SimModel, data: mujoco.MjData, rng: np.random.Generator, config: RunConfig,
                  from_lengths_mm: tuple[float, float] | None = None,
-                 should_abort: Callable[[], bool] | None = None, with_traces: bool = True):
+                 should_abort: Callable[[], bool] | None = None, with_traces: bool = True,
+                 instance: Instance | None = None):
+        """instance: this evaluation's physics (randomize.instantiate); None = sim as compiled."""
+        self.instance = instance
+        sim = instance.sim if instance is not None else sim
         self.sim, self.data, self.rng, self.config = sim, data, rng, config
+        self.noise = instance.noise if instance is not None else config.noise
+        self.pose_error = instance.start_offset_rad if instance is not None else None
+        self.schedule = tick_schedule(instance.latency_steps if instance is not None else 0)
+        self.drag = sim.surface.pile_drag
+        self.recorder: diagnostics.Recorder | None = None
+        self.diagnostics: dict = {}
+        self.gait: Gait | None = None
+        self._vel = np.zeros(6)
         self.with_traces = with_traces
         self.from_lengths_mm = from_lengths_mm
         self.should_abort = should_abort
@@ -210,7 +245,8 @@ class SimBody:
             return None  # set at reset
         from_mm = self.from_lengths_mm if self.from_lengths_mm is not None else (0.0, 0.0)
         sim, d = self.sim, self.data
-        reset(sim, d, gait, standing_angles(gait, *from_mm), self.rng, self.config, lengths_mm=from_mm)
+        reset(sim, d, gait, standing_angles(gait, *from_mm), self.rng, self.config, lengths_mm=from_mm,
+              pose_error_rad=self.pose_error)
         mujoco.mj_step(sim.model, d, nstep=self.settle_steps)
         self.steps += self.settle_steps + reconfigure_slowly(sim, d, gait, from_mm, self.config, self.should_abort)
         if self.should_abort is not None and self.should_abort():
@@ -218,10 +254,11 @@ class SimBody:
         return None
 
     def reset(self, gait: Gait, start: np.ndarray) -> Stop | None:
+        self.gait = gait
         if self.slow_reconfigure:
             self.data.ctrl[:N_SERVOS] = start  # placed by reconfigure, with the old lengths' pose
         else:
-            reset(self.sim, self.data, gait, start, self.rng, self.config)
+            reset(self.sim, self.data, gait, start, self.rng, self.config, pose_error_rad=self.pose_error)
         if self.settle_steps:
             mujoco.mj_step(self.sim.model, self.data, nstep=self.settle_steps)
             self.steps += self.settle_steps
@@ -232,17 +269,44 @@ class SimBody:
         mujoco.mj_forward(self.sim.model, self.data)  # sensors of the settled state = sample 0
         self.raw[0] = self.data.sensordata
         self.i = 0
+        if self.config.diagnostics:
+            self.recorder = diagnostics.Recorder(self.sim, n_ticks * SAMPLES_PER_TICK, n_ticks)
+        if self.drag:
+            self._pile_drag()
         return None
 
     def advance(self, t_s: float, goals: np.ndarray) -> None:
         m, d, raw = self.sim.model, self.data, self.raw
-        d.ctrl[:N_SERVOS] = goals
         i = self.i
-        for _ in range(SAMPLES_PER_TICK):
-            mujoco.mj_step(m, d, nstep=STEPS_PER_SAMPLE)
-            i += 1
-            raw[i] = d.sensordata
+        for set_goal, nstep, sample in self.schedule:
+            if set_goal:
+                d.ctrl[:N_SERVOS] = goals
+            mujoco.mj_step(m, d, nstep=nstep)
+            if sample:
+                i += 1
+                raw[i] = d.sensordata
+                if self.drag:
+                    self._pile_drag()
+                if self.recorder is not None:
+                    self.recorder.sample(d)
         self.i = i
+        if self.recorder is not None:
+            self.recorder.tick(d, goals)
+
+    def _pile_drag(self) -> None:
+        """Pile drag on the feet below the surface until the next sample: -pile_drag x the foot's
+        horizontal velocity, scaled by its depth up to pile_depth (a small force, never Coulomb)."""
+        sim, d, surface = self.sim, self.data, self.sim.surface
+        r = geo.FOOT_RADIUS_MM * MM
+        for leg, (site, body) in enumerate(zip(sim.foot_sites, sim.foot_bodies)):
+            depth = r - d.site_xpos[site, 2]
+            if depth <= 0:
+                d.xfrc_applied[body] = 0.0
+                continue
+            mujoco.mj_objectVelocity(sim.model, d, mujoco.mjtObj.mjOBJ_SITE, site, self._vel, 0)
+            f = np.array([-self._vel[3], -self._vel[4], 0.0]) * (self.drag * min(1.0, depth / surface.pile_depth))
+            d.xfrc_applied[body, :3] = f
+            d.xfrc_applied[body, 3:] = np.cross(d.site_xpos[site] - d.xipos[body], f)
 
     def interrupted(self) -> Stop | None:
         return walk.ABORTED if self.should_abort is not None and self.should_abort() else None
@@ -254,7 +318,9 @@ class SimBody:
     def end_walk(self, stop: Stop | None) -> tuple[sensors.SensorTraces, Traces | None]:
         self.raw = self.raw[: self.i + 1]
         self.steps += self.i * STEPS_PER_SAMPLE
-        tr = sensors.make_traces(self.raw, self.config.noise, self.rng)
+        if self.recorder is not None and self.gait is not None:
+            self.diagnostics = self.recorder.summary(self.gait, sensors.SAMPLE_HZ, CONTROL_HZ)
+        tr = sensors.make_traces(self.raw, self.noise, self.rng)
         if not self.with_traces:
             return tr, None
         return tr, Traces(imu_t=tr.imu_t.tolist(), imu_quat=tr.imu_quat.tolist(), imu_acc=tr.imu_acc.tolist(),
@@ -284,12 +350,14 @@ def evaluate(
     With config.reconfigure == "slow", the legs start at from_lengths_mm (femur, tibia; default 0, 0)."""
     wall0 = time.perf_counter()
     d = data if data is not None else mujoco.MjData(sim.model)
-    body = SimBody(sim, d, np.random.default_rng(seed), config, from_lengths_mm, should_abort, with_traces)
+    inst = instantiate(sim, seed, config.randomization, config.noise, config.payload_kg)
+    body = SimBody(sim, d, np.random.default_rng(seed), config, from_lengths_mm, should_abort, with_traces, inst)
     tick = None if on_tick is None else (lambda k, t: on_tick(d, k, t))
     out = walk.evaluate(body, parameters, limits or EvaluationLimits(), config.fitness,
                         stop_on_fall=config.stop_when_fallen, max_step_rad=MAX_GOAL_STEP_RAD, progress=progress,
                         on_tick=tick, tick_every=config.telemetry_every)
-    out.surface_parameters = sim.surface.parameters()
+    out.surface_parameters = sim.surface.parameters() | inst.drawn
+    out.diagnostics = body.diagnostics
     out.sim_steps = body.steps
     out.wall_s = time.perf_counter() - wall0
     return out

@@ -1,17 +1,28 @@
 """Surfaces A-D as one parametrised family, as data (the one table), extensible from TOML/JSON.
 
-A surface is the floor's contact (hardness via solref/solimp, the floor has priority 1 so its
-values govern every foot contact), its friction and an optional seeded texture of half-buried
-sphere "knots" (coarse surfaces) whose friction may vary from knot to knot (D: "strands in many
-directions"). Lengths in m, times in s. `Surface.parameters()` is the flat dict recorded with every
-evaluation result.
+The paper's surfaces are carpets. A surface is
+- its base contact, applied through explicit foot-floor contact pairs: direct-format compliance
+  (solref = -contact_stiffness -contact_damping with a constant impedance contact_impedance, so the
+  sinkage grows with the load on the foot), a stiff friction constraint (friction_timeconst, so
+  stance feet grip instead of creeping) and a friction that may differ along the contact frame's
+  two tangent axes (friction, friction_cross: "strands");
+- pile drag: a foot below the surface feels a small force against its horizontal velocity,
+  pile_drag N s/m at pile_depth m of penetration or deeper (scaled down above), never Coulomb;
+- an optional texture (coarse surfaces): a height field of knots (paraboloid caps on a jittered grid
+  knot_spacing m apart, radius knot_radius_min..max, protruding knot_height_min..max above the
+  surface), drawn from (texture_seed, the evaluation's seed), so every evaluation meets different
+  ground. Between the knots the field lies texture_depth below the surface (out of the feet's reach),
+  and the knots have their own contact (texture_stiffness, texture_damping, texture_friction,
+  texture_friction_cross): harder than a soft base, as D's strands are.
+Lengths in m, times in s, stiffness in the direct solref format. `Surface.parameters()` is the flat
+dict recorded with every evaluation result (the evaluation adds what its randomization drew).
 
 User surfaces come from a config file (`--surfaces-config FILE`, .toml or .json):
 
     [surfaces.E]                 # JSON: {"surfaces": {"E": {...}}}
     base = "B"                   # start from B's values (optional)
     description = "wet sand"
-    solref_timeconst = 0.06
+    contact_stiffness = 300.0
     friction = 0.8
 """
 
@@ -34,32 +45,36 @@ class SurfaceError(ValueError):
 
 @dataclass(frozen=True)
 class Surface:
-    """One surface. Contact: solref (timeconst s, dampratio), solimp (d0, dwidth, width m,
-    midpoint, power). Texture: knots on a jittered grid `knot_spacing` m apart over the walking
-    area, radius in [knot_radius_min, knot_radius_max] m, protruding [knot_height_min,
-    knot_height_max] m above the floor, friction in [knot_friction_min, knot_friction_max]."""
+    """One surface (see the module docstring for what each group of fields means)."""
 
     name: str
     description: str = ""
     hardness: str = "hard"  # label only: hard | soft
     texture: str = "fine"  # label only: fine | coarse
-    solref_timeconst: float = 0.005
-    solref_dampratio: float = 1.0
-    solimp_d0: float = 0.95
-    solimp_dwidth: float = 0.99
-    solimp_width: float = 0.001
-    solimp_midpoint: float = 0.5
-    solimp_power: float = 2.0
-    friction: float = 1.2
-    knot_spacing: float = 0.0  # 0 = flat floor, no knots
+    # Base contact (foot-floor pairs): direct solref (-stiffness, -damping), constant impedance.
+    contact_stiffness: float = 20000.0
+    contact_damping: float = 300.0
+    contact_impedance: float = 0.95  # solimp d0 = dwidth
+    friction: float = 1.2  # along the contact frame's first tangent
+    friction_cross: float = 0.0  # along the second tangent; 0 = same as friction (isotropic)
+    friction_timeconst: float = 0.004  # s, solreffriction: stiff grip (>= 2 x timestep)
+    # Pile drag on a foot below the surface (N s/m at pile_depth or deeper).
+    pile_drag: float = 0.0
+    pile_depth: float = 0.01
+    # Texture: a seeded height field of knots (knot_spacing 0 = flat, no field).
+    knot_spacing: float = 0.0
     knot_radius_min: float = 0.01
-    knot_radius_max: float = 0.02
+    knot_radius_max: float = 0.025
     knot_height_min: float = 0.004
-    knot_height_max: float = 0.012
-    knot_friction_min: float = 1.2
-    knot_friction_max: float = 1.2
+    knot_height_max: float = 0.015
+    texture_depth: float = 0.002  # m below the surface where there is no knot
+    texture_cell: float = 0.01  # m, height-field resolution
+    texture_stiffness: float = 20000.0
+    texture_damping: float = 300.0
+    texture_friction: float = 1.2
+    texture_friction_cross: float = 0.0  # 0 = same as texture_friction
     texture_seed: int = 0
-    # Area covered by knots (m, world frame; the robot starts at the origin walking +y).
+    # Area covered by the texture (m, world frame; the robot starts at the origin walking +y).
     area_x_min: float = -0.6
     area_x_max: float = 0.6
     area_y_min: float = -0.7
@@ -74,39 +89,48 @@ class Surface:
             v = getattr(self, f.name)
             if isinstance(v, float):
                 need(math.isfinite(v), f"{f.name} must be finite, got {v!r}")
-        need(self.solref_timeconst >= 0.004, f"solref_timeconst must be >= 0.004 s (2 x timestep), got {self.solref_timeconst}")
-        need(self.solref_dampratio > 0, f"solref_dampratio must be > 0, got {self.solref_dampratio}")
-        for f in ("solimp_d0", "solimp_dwidth", "solimp_midpoint"):
-            need(0.0 < getattr(self, f) < 1.0, f"{f} must be in (0, 1), got {getattr(self, f)}")
-        need(self.solimp_width > 0, f"solimp_width must be > 0 m, got {self.solimp_width}")
-        need(self.solimp_power >= 1, f"solimp_power must be >= 1, got {self.solimp_power}")
-        need(self.friction > 0, f"friction must be > 0, got {self.friction}")
+        for f in ("contact_stiffness", "contact_damping", "texture_stiffness", "texture_damping", "friction",
+                  "texture_friction", "pile_depth", "texture_cell"):
+            need(getattr(self, f) > 0, f"{f} must be > 0, got {getattr(self, f)}")
+        for f in ("friction_cross", "texture_friction_cross", "pile_drag"):
+            need(getattr(self, f) >= 0, f"{f} must be >= 0, got {getattr(self, f)}")
+        need(0.0 < self.contact_impedance < 1.0, f"contact_impedance must be in (0, 1), got {self.contact_impedance}")
+        need(self.friction_timeconst >= 0.004,
+             f"friction_timeconst must be >= 0.004 s (2 x timestep), got {self.friction_timeconst}")
         need(self.knot_spacing == 0 or self.knot_spacing >= 0.03,
              f"knot_spacing must be 0 (flat) or >= 0.03 m, got {self.knot_spacing}")
-        need(0 < self.knot_radius_min <= self.knot_radius_max,
-             "need 0 < knot_radius_min <= knot_radius_max")
-        need(0 <= self.knot_height_min <= self.knot_height_max,
-             "need 0 <= knot_height_min <= knot_height_max")
-        need(self.knot_height_max < self.knot_radius_min * 2,
-             "knot_height_max must be below a knot's diameter")
-        need(0 < self.knot_friction_min <= self.knot_friction_max,
-             "need 0 < knot_friction_min <= knot_friction_max")
-        need(self.area_x_min < self.area_x_max and self.area_y_min < self.area_y_max,
-             "the knot area is empty")
+        need(0 < self.knot_radius_min <= self.knot_radius_max, "need 0 < knot_radius_min <= knot_radius_max")
+        need(0 < self.knot_height_min <= self.knot_height_max, "need 0 < knot_height_min <= knot_height_max")
+        need(self.texture_depth > 0, f"texture_depth must be > 0 m, got {self.texture_depth}")
+        need(self.texture_cell <= self.knot_radius_min, "texture_cell must be <= knot_radius_min (knots need cells)")
+        need(self.area_x_min < self.area_x_max and self.area_y_min < self.area_y_max, "the texture area is empty")
+
+    @property
+    def textured(self) -> bool:
+        return self.knot_spacing > 0
 
     @property
     def solref(self) -> tuple[float, float]:
-        return (self.solref_timeconst, self.solref_dampratio)
+        """The base contact's solref, direct format."""
+        return (-self.contact_stiffness, -self.contact_damping)
 
-    @property
-    def solimp(self) -> tuple[float, float, float, float, float]:
-        return (self.solimp_d0, self.solimp_dwidth, self.solimp_width, self.solimp_midpoint, self.solimp_power)
+    def pair_friction(self, texture: bool = False) -> tuple[float, float, float, float, float]:
+        """Five-coefficient friction of a foot contact pair (tangent 1, tangent 2, torsion, roll, roll)."""
+        mu, cross = (self.texture_friction, self.texture_friction_cross) if texture else (self.friction,
+                                                                                          self.friction_cross)
+        return (mu, cross or mu, 0.005, 0.0001, 0.0001)
 
-    def knots(self) -> np.ndarray:
-        """The seeded texture: rows (x, y, z_centre, radius, friction) in m; empty if flat."""
-        if self.knot_spacing <= 0:
-            return np.zeros((0, 5))
-        rng = np.random.default_rng(self.texture_seed)
+    def grid(self) -> tuple[np.ndarray, np.ndarray]:
+        """The height field's cell centres: xs (ncol,), ys (nrow,), m."""
+        nx = int(round((self.area_x_max - self.area_x_min) / self.texture_cell)) + 1
+        ny = int(round((self.area_y_max - self.area_y_min) / self.texture_cell)) + 1
+        return np.linspace(self.area_x_min, self.area_x_max, nx), np.linspace(self.area_y_min, self.area_y_max, ny)
+
+    def knots(self, seed: int = 0) -> np.ndarray:
+        """The texture of an evaluation with this seed: rows (x, y, radius, height) in m; empty if flat."""
+        if not self.textured:
+            return np.zeros((0, 4))
+        rng = np.random.default_rng([self.texture_seed, seed])
         xs = np.arange(self.area_x_min, self.area_x_max, self.knot_spacing)
         ys = np.arange(self.area_y_min, self.area_y_max, self.knot_spacing)
         gx, gy = np.meshgrid(xs, ys, indexing="ij")
@@ -114,8 +138,22 @@ class Surface:
         jitter = (rng.random((n, 2)) - 0.5) * self.knot_spacing * 0.8  # irregular, never overlapping cells
         radius = rng.uniform(self.knot_radius_min, self.knot_radius_max, n)
         height = rng.uniform(self.knot_height_min, self.knot_height_max, n)
-        friction = rng.uniform(self.knot_friction_min, self.knot_friction_max, n)
-        return np.column_stack([gx.ravel() + jitter[:, 0], gy.ravel() + jitter[:, 1], height - radius, radius, friction])
+        return np.column_stack([gx.ravel() + jitter[:, 0], gy.ravel() + jitter[:, 1], radius, height])
+
+    def heights(self, seed: int = 0) -> np.ndarray:
+        """The height field (nrow = len(ys), ncol = len(xs)) of that texture, m relative to the surface:
+        each knot a paraboloid cap, texture_depth below the surface elsewhere."""
+        xs, ys = self.grid()
+        z = np.full((len(ys), len(xs)), -self.texture_depth)
+        for x, y, r, h in self.knots(seed):
+            c0, c1 = np.searchsorted(xs, [x - r, x + r])
+            r0, r1 = np.searchsorted(ys, [y - r, y + r])
+            dx = xs[c0:c1][None, :] - x
+            dy = ys[r0:r1][:, None] - y
+            cap = h * (1.0 - (dx * dx + dy * dy) / (r * r))
+            cap = np.where(cap > 0, cap, -self.texture_depth)
+            z[r0:r1, c0:c1] = np.maximum(z[r0:r1, c0:c1], cap)
+        return z
 
     def parameters(self) -> dict[str, float | str | bool]:
         """Flat description recorded with every result (str -> float | str | bool)."""
@@ -123,22 +161,27 @@ class Surface:
         for f in fields(self):
             v = getattr(self, f.name)
             out[f.name] = float(v) if isinstance(v, int) and not isinstance(v, bool) else v
-        out["textured"] = self.knot_spacing > 0
+        out["textured"] = self.textured
         return out
 
 
-# The one table of built-in surfaces (method.md "Surfaces", sim.md). Soft values after
-# protocols-and-apis.md D.1: low d0 and a wide width give a compliant layer the feet sink into.
-_SOFT = dict(hardness="soft", solref_timeconst=0.04, solref_dampratio=1.0, solimp_d0=0.5,
-             solimp_dwidth=0.95, solimp_width=0.03)
-_COARSE = dict(texture="coarse", knot_spacing=0.07, knot_radius_min=0.01, knot_radius_max=0.025,
+# The one table of built-in surfaces (method.md "Surfaces", sim.md). Hand-set values, to be
+# replaced by calibrated ones: a soft base sinks a few mm standing (sim.md: direct solref -400 -40
+# about 10 mm, -800 -60 about 5 mm), in proportion to the load; knots at centimetre scale.
+_SOFT = dict(hardness="soft", contact_stiffness=1500.0, contact_damping=75.0, contact_impedance=0.9,
+             pile_drag=3.0, pile_depth=0.01)
+_COARSE = dict(texture="coarse", knot_spacing=0.07, knot_radius_min=0.015, knot_radius_max=0.03,
                knot_height_min=0.004, knot_height_max=0.015)
 BUILTIN: dict[str, Surface] = {
-    "A": Surface("A", "hard, fine, high friction (concrete)"),
-    "B": Surface("B", "soft, fine (sand): feet sink 1-3 cm", **_SOFT),
-    "C": Surface("C", "hard, coarse: seeded knots (hard-packed soil)", texture_seed=3, **_COARSE),
-    "D": Surface("D", "soft, coarse: knots of varying friction (grass)", texture_seed=4,
-                 knot_friction_min=0.5, knot_friction_max=1.3, friction=1.0, **_SOFT, **_COARSE),
+    "A": Surface("A", "hard, fine, high friction carpet (concrete)"),
+    "B": Surface("B", "soft, fine pile carpet (sand): feet sink in, in proportion to the load", friction=1.1,
+                 **_SOFT),
+    "C": Surface("C", "hard carpet with large knots (hard-packed soil): seeded height field", texture_seed=3,
+                 **_COARSE),
+    "D": Surface("D", "soft carpet with harder strands in many directions (grass): soft base, seeded knots "
+                      "harder than the base with direction-dependent friction", texture_seed=4, friction=1.0,
+                 friction_cross=0.7, texture_depth=0.015,
+                 texture_friction=1.3, texture_friction_cross=0.6, **_SOFT, **_COARSE),
 }
 
 

@@ -1,0 +1,114 @@
+"""Per-evaluation physics: the seeded texture and the randomization, as a copy of the compiled model.
+
+Every evaluation gets its own MjModel (a copy of the surface's compiled one, which stays read-only
+and shared) with: the texture's height field drawn from the evaluation's seed (coarse surfaces), and,
+drawn from the same seed, the randomization of the real robot's repeat-to-repeat variation
+(sim.md "Repeats vary"): friction, contact stiffness and damping, masses, servo gains, plus a servo
+latency, a start-pose error and a sensor-noise level for the runner to apply. The same seed,
+individual and surface give the same draws. A payload (kg) can be added at the body centre.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, fields, replace
+
+import mujoco
+import numpy as np
+
+from . import sensors
+from .model import N_SERVOS, TIMESTEP_S, SimModel, texture_elevation
+
+RNG_STREAM = 7  # the randomization's draws come from default_rng([seed, RNG_STREAM]), apart from noise
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Spreads of the per-evaluation randomization; every factor is drawn uniform in 1 +- spread
+    (0 = off). Defaults hand-set so the repeats of one individual on A vary by a few percent of
+    speed, as the real robot's do (to be calibrated, issue 14 item 6)."""
+
+    friction: float = 0.1  # the surface's friction (base and texture, one factor each)
+    contact_stiffness: float = 0.25  # the contact pairs' stiffness (base and texture, one factor each)
+    contact_damping: float = 0.25  # and damping
+    mass: float = 0.05  # every body's mass and inertia, a factor per body
+    servo_gain: float = 0.15  # each servo's proportional gain, a factor per servo
+    latency_max_s: float = 0.008  # servo command latency, uniform in [0, max], whole physics steps
+    start_pose_rad: float = 0.03  # each servo's start angle placed off its goal by up to this (uniform +-)
+    sensor_noise: float = 0.3  # the sensors' noise standard deviations, one factor
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"randomization {f.name} must be a number >= 0, got {v!r}")
+            if f.name not in ("latency_max_s", "start_pose_rad") and v >= 1:
+                raise ValueError(f"randomization {f.name} is a relative spread and must be < 1, got {v!r}")
+        if self.latency_max_s > 0.02:
+            raise ValueError(f"randomization latency_max_s must be <= 0.02 s (one control tick), got "
+                             f"{self.latency_max_s!r}")
+
+
+OFF = Randomization(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Instance:
+    """One evaluation's physics: sim with its own model, and what the runner applies itself."""
+
+    sim: SimModel
+    latency_steps: int  # physics steps a new servo goal waits before it acts
+    start_offset_rad: np.ndarray  # (12,) start-pose placement error
+    noise: sensors.SensorNoise
+    drawn: dict[str, float]  # what was drawn (recorded with the result's surface parameters)
+
+
+def _factor(rng: np.random.Generator, spread: float, n: int | None = None):
+    return 1.0 + rng.uniform(-spread, spread, n) if spread else (np.ones(n) if n else 1.0)
+
+
+def instantiate(sim: SimModel, seed: int, randomization: Randomization = Randomization(),
+                noise: sensors.SensorNoise = sensors.SensorNoise(), payload_kg: float = 0.0) -> Instance:
+    """The physics of the evaluation with this seed (the draws are in a fixed order: changing one
+    spread to 0 leaves the others' draws as they were)."""
+    if not (math.isfinite(payload_kg) and 0 <= payload_kg <= 20):
+        raise ValueError(f"payload must be 0..20 kg, got {payload_kg!r}")
+    r = randomization
+    rng = np.random.default_rng([seed, RNG_STREAM])
+    m = copy.copy(sim.model)
+    if sim.texture_hfield >= 0:
+        adr = m.hfield_adr[sim.texture_hfield]
+        data = texture_elevation(sim.surface, seed).ravel()
+        m.hfield_data[adr:adr + len(data)] = data
+    texture_pairs = np.array([m.pair_geom2[i] == sim.texture_geom for i in range(m.npair)], dtype=bool)
+    f_friction = _factor(rng, r.friction, 2)
+    f_stiff = _factor(rng, r.contact_stiffness, 2)
+    f_damp = _factor(rng, r.contact_damping, 2)
+    for k, sel in enumerate((~texture_pairs, texture_pairs)):
+        m.pair_friction[sel, :2] *= f_friction[k]
+        m.pair_solref[sel, 0] *= f_stiff[k]  # direct format: (-stiffness, -damping)
+        m.pair_solref[sel, 1] *= f_damp[k]
+    f_mass = _factor(rng, r.mass, m.nbody)
+    f_mass[0] = 1.0  # the world
+    m.body_mass[:] *= f_mass
+    m.body_inertia[:] *= f_mass[:, None]
+    if payload_kg:
+        m.body_mass[sim.trunk_body] += payload_kg  # a point mass at the body centre
+    f_gain = _factor(rng, r.servo_gain, N_SERVOS)
+    m.actuator_gainprm[:N_SERVOS, 0] *= f_gain
+    m.actuator_biasprm[:N_SERVOS, 1] *= f_gain
+    latency = int(rng.uniform(0.0, r.latency_max_s) / TIMESTEP_S) if r.latency_max_s else 0
+    offset = rng.uniform(-r.start_pose_rad, r.start_pose_rad, N_SERVOS) if r.start_pose_rad else np.zeros(N_SERVOS)
+    f_noise = float(_factor(rng, r.sensor_noise))
+    scaled = replace(noise, **{f.name: getattr(noise, f.name) * f_noise for f in fields(noise)
+                               if f.name.endswith("_std")})
+    mujoco.mj_setConst(m, mujoco.MjData(m)) if r.mass or payload_kg else None
+    drawn = {
+        "randomized_friction": float(f_friction[0]), "randomized_texture_friction": float(f_friction[1]),
+        "randomized_stiffness": float(f_stiff[0]), "randomized_damping": float(f_damp[0]),
+        "randomized_mass_kg": float(np.sum(m.body_mass)), "randomized_servo_gain": float(np.mean(f_gain)),
+        "randomized_latency_s": latency * TIMESTEP_S, "randomized_sensor_noise": f_noise,
+        "payload_kg": float(payload_kg),
+    }
+    return Instance(replace(sim, model=m), latency, offset, scaled, drawn)
