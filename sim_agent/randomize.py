@@ -27,15 +27,15 @@ RNG_STREAM = 7  # the randomization's draws come from default_rng([seed, RNG_STR
 class Randomization:
     """Spreads of the per-evaluation randomization; every factor is drawn uniform in 1 +- spread
     (0 = off). Defaults hand-set so the repeats of one individual on A vary by a few percent of
-    speed, as the real robot's do (to be calibrated, issue 14 item 6)."""
+    speed, as the real robot's do (mid genome, ten seeds: about 5%; to be calibrated, issue 14 item 6)."""
 
-    friction: float = 0.1  # the surface's friction (base and texture, one factor each)
-    contact_stiffness: float = 0.25  # the contact pairs' stiffness (base and texture, one factor each)
-    contact_damping: float = 0.25  # and damping
-    mass: float = 0.05  # every body's mass and inertia, a factor per body
-    servo_gain: float = 0.15  # each servo's proportional gain, a factor per servo
-    latency_max_s: float = 0.008  # servo command latency, uniform in [0, max], whole physics steps
-    start_pose_rad: float = 0.03  # each servo's start angle placed off its goal by up to this (uniform +-)
+    friction: float = 0.25  # the surface's friction (base and texture, one factor each)
+    contact_stiffness: float = 0.3  # the contact pairs' stiffness (base and texture, one factor each)
+    contact_damping: float = 0.3  # and damping
+    mass: float = 0.1  # every body's mass and inertia, a factor per body
+    servo_gain: float = 0.4  # each servo's proportional gain, a factor per servo
+    latency_max_s: float = 0.016  # servo command latency, uniform in [0, max], whole physics steps
+    start_pose_rad: float = 0.05  # each servo's start angle placed off its goal by up to this (uniform +-)
     sensor_noise: float = 0.3  # the sensors' noise standard deviations, one factor
 
     def __post_init__(self):

@@ -9,6 +9,7 @@ from common import bus, keys
 from common import messages as m
 from sim_agent import runner
 from sim_agent.core import SimCore
+from sim_agent.surfaces import get_surface
 
 
 def _request(params, **kw):
@@ -26,7 +27,7 @@ def core():
 def test_info_and_state(core):
     info = core.info()
     assert info.kind == "sim" and info.surface == "A" and info.can_self_reset
-    assert info.surface_parameters["solref_timeconst"] == pytest.approx(0.005)
+    assert info.surface_parameters["contact_stiffness"] == pytest.approx(get_surface("A").contact_stiffness)
     assert len(info.parameters) == 18
     m.decode(m.AgentInfo, m.encode(info))  # valid on the wire
     assert core.state() == ("idle", "")

@@ -9,7 +9,7 @@ from common import hardware as hw
 from common.fitness import tilt_rad
 from common.gait import gait_for
 from common.kinematics import leg_fk, legs_ik
-from sim_agent import model, runner
+from sim_agent import model, randomize, runner
 from sim_agent.surfaces import get_surface
 
 EXTREMES = {"short": (0.0, 0.0), "mid": (25.0, 50.0), "long": (50.0, 100.0)}
@@ -84,13 +84,17 @@ def test_stands_still_for_5_s_without_a_gait(sims, mid, surface, morph):
     assert d.qpos[2] == pytest.approx(-gait.ground_height_mm * model.MM + geo.FOOT_RADIUS_MM * model.MM, abs=0.03)
 
 
-def test_feet_sink_deeper_on_soft_surfaces(sims, mid):
+def test_feet_sink_deeper_on_soft_surfaces_in_proportion_to_the_load(sims, mid):
     sink = {s: runner.foot_sinkage_m(sims[s], runner.stand(sims[s], mid, 2.0)).mean() for s in "ABCD"}
     for soft in "BD":
         for hard in "AC":
-            assert sink[soft] > sink[hard] + 0.005, sink
-    assert 0.01 <= sink["B"] <= 0.03, sink  # sim.md: feet sink 1-3 cm
-    assert sink["A"] < 0.001, sink
+            assert sink[soft] > sink[hard] + 0.0015, sink
+    assert 0.0015 <= sink["B"] <= 0.01, sink  # a few mm standing (force-space compliance)
+    assert sink["A"] < 0.0005, sink
+    # sim.md "Load-proportional sinkage": twice the mass, about twice the sinkage.
+    heavy = randomize.instantiate(sims["B"], 0, randomize.OFF, payload_kg=geo.total_mass_kg()).sim
+    loaded = runner.foot_sinkage_m(heavy, runner.stand(heavy, mid, 2.0)).mean()
+    assert 1.7 < loaded / sink["B"] < 2.4, (loaded, sink["B"])
 
 
 def test_actuators_read_the_hardware_description():

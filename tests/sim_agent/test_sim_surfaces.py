@@ -11,23 +11,29 @@ from sim_agent.surfaces import BUILTIN, SurfaceError, get_surface, load_surfaces
 
 def test_builtin_family():
     assert set(BUILTIN) == {"A", "B", "C", "D"}
-    assert BUILTIN["B"].solref_timeconst > BUILTIN["A"].solref_timeconst
-    assert BUILTIN["A"].knots().shape == (0, 5) and len(BUILTIN["C"].knots()) > 100
-    np.testing.assert_array_equal(BUILTIN["D"].knots(), BUILTIN["D"].knots())  # seeded
-    fr = BUILTIN["D"].knots()[:, 4]
-    assert fr.min() < fr.max()  # varying friction
+    assert BUILTIN["B"].contact_stiffness < BUILTIN["A"].contact_stiffness / 5  # soft
+    assert BUILTIN["A"].knots().shape == (0, 4) and len(BUILTIN["C"].knots()) > 100
+    np.testing.assert_array_equal(BUILTIN["D"].knots(3), BUILTIN["D"].knots(3))  # seeded
+    assert not np.array_equal(BUILTIN["D"].knots(3), BUILTIN["D"].knots(4))  # by the evaluation's seed
+    d = BUILTIN["D"]
+    assert d.texture_stiffness > d.contact_stiffness  # the strands are harder than the soft base
+    assert d.pair_friction(True)[0] != d.pair_friction(True)[1]  # direction-dependent friction
+    z = BUILTIN["C"].heights(1)
+    assert z.max() <= BUILTIN["C"].knot_height_max and z.min() == -BUILTIN["C"].texture_depth
+    assert 0.2 < np.mean(z > 0) < 0.6  # knots cover part of the ground
     for s in BUILTIN.values():
         assert all(isinstance(v, (str, float, bool)) for v in s.parameters().values())
 
 
 def test_user_surfaces_from_toml_and_json(tmp_path):
     toml = tmp_path / "s.toml"
-    toml.write_text('[surfaces.E]\nbase = "B"\ndescription = "mud"\nsolref_timeconst = 0.08\nfriction = 0.7\n')
+    toml.write_text('[surfaces.E]\nbase = "B"\ndescription = "mud"\ncontact_stiffness = 300.0\nfriction = 0.7\n')
     table = load_surfaces(toml)
     e = get_surface("E", table)
-    assert e.solref_timeconst == 0.08 and e.friction == 0.7 and e.solimp_d0 == BUILTIN["B"].solimp_d0
+    assert e.contact_stiffness == 300.0 and e.friction == 0.7 and e.contact_damping == BUILTIN["B"].contact_damping
     sim = model.build(e)
-    assert sim.model.geom_solref[sim.floor_geom][0] == pytest.approx(0.08)
+    assert sim.model.pair_solref[0][0] == pytest.approx(-300.0)  # direct format, the feet's pairs
+    assert sim.model.pair_friction[0][0] == pytest.approx(0.7)
     js = tmp_path / "s.json"
     js.write_text(json.dumps({"surfaces": {"F": {"base": "C", "texture_seed": 9}}}))
     assert not np.array_equal(load_surfaces(js)["F"].knots(), BUILTIN["C"].knots())
@@ -36,7 +42,8 @@ def test_user_surfaces_from_toml_and_json(tmp_path):
 @pytest.mark.parametrize("text, what", [
     ('[surfaces.E]\nhardnes = "soft"\n', "hardnes"),
     ('[surfaces.E]\nfriction = "high"\n', "friction"),
-    ('[surfaces.E]\nsolref_timeconst = 0.001\n', "solref_timeconst"),
+    ('[surfaces.E]\nfriction_timeconst = 0.001\n', "friction_timeconst"),
+    ('[surfaces.E]\ncontact_stiffness = -5\n', "contact_stiffness"),
     ('[surfaces.E]\nbase = "Q"\n', "base"),
     ('surfaces = 3\n', "surfaces"),
     ('[surfaces.E\n', "not valid"),
