@@ -1,6 +1,8 @@
-"""Golden results of mid-genome evaluations in simulation, recorded before the walk procedure moved
-to common.walk: the move must leave them bit-identical (status, speed, stability, duration,
-distance, reason and a hash of every trace sample)."""
+"""Golden results of mid-genome evaluations in simulation, a refactoring guard: a change that is not
+meant to change the physics must leave them bit-identical (status, speed, stability, duration,
+distance, reason and a hash of every trace sample). Recorded from the model of issue 14 (pair
+contacts, torque-speed envelope, seeded textures, per-evaluation randomization on by default); a
+deliberate change of the physics re-records them (print the tuples with the loop of this test)."""
 
 import hashlib
 
@@ -20,14 +22,18 @@ CASES = {
     "A-short": ("A", {}, m.EvaluationLimits(duration_s=1.5)),  # stops on duration
     "A-tipped": ("A", {"start_roll_rad": 2.0}, None),  # stops on the fall
     "B-slow": ("B", {"reconfigure": "slow", "extension_speed_mm_s": 20.0}, None),
+    "C": ("C", {}, None),  # the seeded height field
+    "D": ("D", {}, None),
 }
 # name: (status, speed, stability, duration, distance as float.hex(), reason, traces hash)
 GOLDEN = {
-    "A": ('ok', '0x1.fa62ce4d396d6p+2', '-0x1.1d4504ab9163ap-3', '0x1.e7ae147ae147bp+2', '0x1.013e7b3bb5bfcp+0', '', '44b59af197a7322eadee9f69d836ae97'),
-    "B": ('ok', '0x1.1e72a6ac1e817p+1', '-0x1.23580146e0f6dp-2', '0x1.4000000000000p+3', '0x1.7dee339028ac9p-2', '', '716104b09d70387f77f1ede280017a9b'),
-    "A-short": ('ok', '0x1.f32c7f80ecde0p+2', '-0x1.0a1d969a725e7p-3', '0x1.8000000000000p+0', '0x1.8f56cc6723e4dp-3', '', '518203bcd9c1533c915f66454bb52a0c'),
-    "A-tipped": ('fallen', '0x0.0p+0', '-0x1.0000000000000p+0', '0x1.47ae147ae147bp-6', '0x1.484a7dc443756p-7', 'body tilted 104 deg (limit 60)', '7b653c03f9e8143f8aff4af16859809c'),
-    "B-slow": ('ok', '0x1.1fcf291ffb291p+1', '-0x1.22365a72c1738p-2', '0x1.4000000000000p+3', '0x1.7fbee17ff98c1p-2', '', '02ee5c3e2d5a6734094a8b0627813a34'),
+    "A": ('ok', '0x1.1678fe4b19f9cp+3', '-0x1.48bd056c2a42dp-3', '0x1.bae147ae147aep+2', '0x1.00effa544ff21p+0', '', '3df2a81047c3c1252b62f4a005d34ddf'),
+    "B": ('ok', '0x1.096a705295f4ap+3', '-0x1.7dfc3e1452699p-3', '0x1.cf5c28f5c28f6p+2', '0x1.0036f653d19c5p+0', '', 'cddfaddd77eb1eb4450302b88cb599c3'),
+    "A-short": ('ok', '0x1.0b411653cfa69p+3', '-0x1.ec9066efb7a48p-4', '0x1.8000000000000p+0', '0x1.ab9b56ec7f70fp-3', '', '9d4dc5163d183f13000ba2972f91a32b'),
+    "A-tipped": ('fallen', '0x0.0p+0', '-0x1.0000000000000p+0', '0x1.47ae147ae147bp-6', '0x1.5ce794baedbddp-7', 'body tilted 103 deg (limit 60)', 'c8ab930da18f90d498707d3dbe48d412'),
+    "B-slow": ('ok', '0x1.08f32dbdd43d1p+3', '-0x1.81966666f58eep-3', '0x1.d0a3d70a3d70ap+2', '0x1.0078b57e69185p+0', '', '1eb66046378e676e7cc3a6790d4763d5'),
+    "C": ('ok', '0x1.14d301738a5b0p+3', '-0x1.6a50f4259b560p-3', '0x1.bc28f5c28f5c3p+2', '0x1.00279a42a2d75p+0', '', '9010aa0c98f097bdce5a757e75de5771'),
+    "D": ('ok', '0x1.088e1100e991fp+3', '-0x1.bf1fb8ebff882p-3', '0x1.d0a3d70a3d70ap+2', '0x1.0016d51144665p+0', '', 'd0bba7d27de1578557128b01e87dc2d7'),
 }
 
 
