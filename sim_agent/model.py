@@ -4,8 +4,10 @@ World frame = body frame at rest: x right, y forward, z up, in m (geometry is in
 Per leg: coxa hinge about +y (forward), femur and tibia hinges about -x (lateral), which is exactly
 the FK of common/kinematics: all-zero angles = leg straight down, positive coxa moves the foot to
 -x, positive femur moves it to -y. Femur and tibia extensions are slide joints along the leg
-(positive = longer, m) held by stiff position actuators. Only the foot spheres and the chassis touch
-the floor (legs pass through each other, as the controller never self-collides in practice).
+(positive = longer, m) held by stiff position actuators. Only the foot spheres (through the surface's
+contact pairs) and the chassis touch the floor (legs pass through each other, as the controller
+never self-collides in practice). Textured surfaces add a height field (texture_elevation), whose
+data each evaluation redraws from its seed in its own model copy (sim_agent.randomize).
 
 Actuator order: the 12 joints in geometry.JOINT_NAMES order, then the 8 extensions in
 geometry.ACTUATOR_NAMES order. Sensor order: accelerometer (3), gyro (3), framequat (4) at the IMU
@@ -89,13 +91,15 @@ def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
     servo_box = [0.02, 0.018, 0.025]
 
     coxa = trunk.add_body(name=f"{leg}_coxa", pos=_g12(*hip))
-    coxa.add_joint(name=f"{leg}_coxa", type=_HINGE, damping=_servo_damping(f"{leg}_coxa"), axis=[0, 1, 0], range=hinge_range)
+    coxa.add_joint(name=f"{leg}_coxa", type=_HINGE, damping=_servo_damping(f"{leg}_coxa"), axis=[0, 1, 0],
+                   range=hinge_range)
     coxa.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-l01 * 0.6)], size=[0.012, 0, 0],
                   mass=geo.MASS_BRACKET_FR05_KG, **_VISUAL)
     coxa.add_geom(type=_BOX, pos=[0, 0, _g6(-l01)], size=servo_box, mass=hw.JOINT_SERVO["femur"].mass_kg, **_VISUAL)
 
     femur = coxa.add_body(name=f"{leg}_femur", pos=[0, 0, _g6(-l01)])
-    femur.add_joint(name=f"{leg}_femur", type=_HINGE, damping=_servo_damping(f"{leg}_femur"), axis=[-1, 0, 0], range=hinge_range)
+    femur.add_joint(name=f"{leg}_femur", type=_HINGE, damping=_servo_damping(f"{leg}_femur"), axis=[-1, 0, 0],
+                    range=hinge_range)
     femur.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-lf)], size=[0.015, 0, 0], mass=_g6(femur_mass),
                    **_VISUAL)
     femur_ext = femur.add_body(name=f"{leg}_femur_ext")
@@ -108,7 +112,8 @@ def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
                        **_VISUAL)
 
     tibia = femur_ext.add_body(name=f"{leg}_tibia", pos=[0, 0, _g6(-lf)])
-    tibia.add_joint(name=f"{leg}_tibia", type=_HINGE, damping=_servo_damping(f"{leg}_tibia"), axis=[-1, 0, 0], range=hinge_range)
+    tibia.add_joint(name=f"{leg}_tibia", type=_HINGE, damping=_servo_damping(f"{leg}_tibia"), axis=[-1, 0, 0],
+                    range=hinge_range)
     tibia.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-lt * 0.8)], size=[0.015, 0, 0], mass=_g6(tibia_mass),
                    **_VISUAL)
     tibia_ext = tibia.add_body(name=f"{leg}_tibia_ext")
@@ -167,7 +172,8 @@ def _add_floor(s: mujoco.MjSpec, surface: Surface) -> None:
             k, b = (surface.texture_stiffness, surface.texture_damping) if texture else (
                 surface.contact_stiffness, surface.contact_damping)
             d = surface.contact_impedance
-            s.add_pair(name=f"{leg}_{geom}", geomname1=f"{leg}_foot", geomname2=geom, condim=3, friction=list(surface.pair_friction(texture)),
+            s.add_pair(name=f"{leg}_{geom}", geomname1=f"{leg}_foot", geomname2=geom, condim=3,
+                       friction=list(surface.pair_friction(texture)),
                        solref=[-k, -b], solimp=[d, d, 0.001, 0.5, 2.0],
                        solreffriction=[surface.friction_timeconst, 1.0])
 
