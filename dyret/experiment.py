@@ -192,6 +192,7 @@ def _exp1(args, total: int, timeout) -> int:
     console.print(f"analysis: {analysis.out_dir} (Pareto-optimal individuals: "
                   + ", ".join(f"{s} {n}" for s, n in analysis.n.items()) + ")")
     print(analysis.h1.text)
+    print(analysis.h1_run_level.text)
     if not args.no_report:
         _report([out], out / "report", console)
     if unfinished:

@@ -11,7 +11,9 @@ run's store is crash-safe, so a killed experiment loses nothing).
 
 The analysis (`analyse`) pools each run's final Pareto front per surface ("the Pareto-optimal
 individuals" of that surface), and writes: pareto.png (with lowess lines and each surface's global
-front), hypervolume.png (mean and 95% band), mann_whitney.csv (per parameter, Holm corrected),
+front), hypervolume.png (mean and 95% band), mann_whitney.csv (per parameter, Holm corrected, on
+the pooled members as in the paper), mann_whitney_runs.csv (the same on per-run medians, since the
+members of one run's front are not independent),
 parameters.png (box plots), rainclouds.png, trajectory.png (mean foot path and control-point KDEs),
 pareto_fronts.csv, hypervolume.csv and summary.json (with the H1 verdict).
 """
@@ -277,6 +279,8 @@ class Exp1Analysis:
     n: dict
     figures: dict = field(default_factory=dict)
     summary: dict = field(default_factory=dict)
+    run_level: list = field(default_factory=list)  # stats.RunLevelRow per parameter
+    h1_run_level: stats.Verdict | None = None
 
 
 def analyse(out, finished_only: bool = True) -> Exp1Analysis:
@@ -320,6 +324,23 @@ def analyse(out, finished_only: bool = True) -> Exp1Analysis:
             w.writerow([r.parameter, repr(r.U), repr(r.p), repr(r.p_holm), str(r.significant).lower(),
                         r.n_a, r.n_b, repr(r.median_a), repr(r.median_b)])
     h1 = stats.h1_verdict(table)
+
+    # the same test with the run as the unit: per-run medians (a front's members are not independent)
+    by_run = {s: {} for s in surfaces}
+    for s in (sa, sb):
+        for r in pooled[s]:
+            by_run[s].setdefault(r["run"], {n: [] for n in PARAMETER_NAMES})
+            for n in PARAMETER_NAMES:
+                by_run[s][r["run"]][n].append(r["parameters"][n])
+    run_table = stats.run_level_table(by_run[sa], by_run[sb], PARAMETER_NAMES)
+    with open(adir / "mann_whitney_runs.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["parameter", "U", "p", "p_holm", "significant", "runs_a", "runs_b", "median_a", "median_b",
+                    "min_p"])
+        for r in run_table:
+            w.writerow([r.parameter, repr(r.U), repr(r.p), repr(r.p_holm), str(r.significant).lower(),
+                        r.runs_a, r.runs_b, repr(r.median_a), repr(r.median_b), repr(r.min_p)])
+    h1_runs = stats.h1_run_level_verdict(run_table)
 
     # hypervolume: mean and 95% confidence band per surface
     hv = {}
@@ -365,10 +386,13 @@ def analyse(out, finished_only: bool = True) -> Exp1Analysis:
         "significant": [r.parameter for r in table if r.significant],
         "mann_whitney": [asdict(r) for r in table],
         "h1": {"supported": h1.supported, "text": h1.text},
+        "significant_run_level": [r.parameter for r in run_table if r.significant],
+        "mann_whitney_runs": [asdict(r) for r in run_table],
+        "h1_run_level": {"supported": h1_runs.supported, "text": h1_runs.text},
         "figures": {k: str(Path(v).name) for k, v in figs.items()},
     }
     (adir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
-    return Exp1Analysis(adir, table, h1, summary["pareto_individuals"], figs, summary)
+    return Exp1Analysis(adir, table, h1, summary["pareto_individuals"], figs, summary, run_table, h1_runs)
 
 
 def _json_default(o):

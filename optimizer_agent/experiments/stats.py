@@ -2,6 +2,8 @@
 
 - `holm`: Holm-Bonferroni step-down adjusted p-values;
 - `mann_whitney_table`: two-sided Mann-Whitney U per parameter between two groups, Holm corrected;
+- `run_level_table`: the same test on per-run medians, by permutation of the run labels (the members of one run's front are not
+  independent, so the run is the unit), with the smallest p the run counts can reach;
 - `mean_ci`: mean and t-based confidence band of aligned curves (hypervolume vs evaluations);
 - `minmax`, `distance_matrix`: Experiment 2's normalised performance distances between surfaces;
 - `h1_verdict`, `h2_verdict`: the hypotheses in plain words.
@@ -75,6 +77,88 @@ def mann_whitney_table(a: Mapping[str, Sequence[float]], b: Mapping[str, Sequenc
                            float(np.median(x)) if len(x) else math.nan,
                            float(np.median(y)) if len(y) else math.nan)
             for (name, u, p, x, y), ph in zip(raw, adj)]
+
+
+@dataclass(frozen=True)
+class RunLevelRow:
+    parameter: str
+    U: float  # U statistic of the first group's run medians
+    p: float
+    p_holm: float
+    significant: bool
+    runs_a: int  # runs with at least one Pareto-optimal individual
+    runs_b: int
+    median_a: float  # median of the first group's run medians
+    median_b: float
+    min_p: float  # smallest two-sided p attainable with runs_a and runs_b (complete separation)
+
+
+def run_medians(runs: Mapping[str, Mapping[str, Sequence[float]]], names: Sequence[str]) -> dict[str, list[float]]:
+    """{parameter: [median over each run's members]} of {run: {parameter: values}}, runs in the
+    given order; a run with no members is left out."""
+    out: dict[str, list[float]] = {n: [] for n in names}
+    for by_name in runs.values():
+        for n in names:
+            v = np.asarray(by_name.get(n, ()), dtype=float)
+            if len(v):
+                out[n].append(float(np.median(v)))
+    return out
+
+
+def min_attainable_p(n_a: int, n_b: int) -> float:
+    """The smallest two-sided exact Mann-Whitney p for samples of n_a and n_b: 2 / C(n_a + n_b, n_a)
+    (complete separation without ties; ties in unequal groups can reach half that), 1 when a sample
+    is empty. With 5 runs against 5 it is 0.0079, so after
+    Holm over 18 parameters no run-level test can reach p < 0.01."""
+    if n_a <= 0 or n_b <= 0:
+        return 1.0
+    return min(1.0, 2.0 / math.comb(n_a + n_b, n_a))
+
+
+def permutation_mann_whitney(x: Sequence[float], y: Sequence[float], max_splits: int = 200_000,
+                             seed: int = 0) -> tuple[float, float]:
+    """(U of x, two-sided p) of the Mann-Whitney test by permutation of the group labels: every split
+    of the pooled sample into len(x) and len(y) when there are at most max_splits of them (exact,
+    ties handled by midranks), else max_splits seeded random splits (deterministic per seed).
+    p = share of splits with |U - n_x n_y / 2| at least the observed one. (nan, nan) if a group is
+    empty. For small samples without ties it equals scipy's exact method."""
+    from scipy.stats import rankdata
+
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    nx, ny = len(x), len(y)
+    if nx == 0 or ny == 0:
+        return math.nan, math.nan
+    ranks = rankdata(np.concatenate([x, y]))
+    offset = nx * (nx + 1) / 2
+    u = float(ranks[:nx].sum() - offset)
+    centre = nx * ny / 2
+    if math.comb(nx + ny, nx) <= max_splits:
+        idx = np.array(list(combinations(range(nx + ny), nx)), dtype=np.intp).reshape(-1, nx)
+    else:
+        rng = np.random.default_rng(seed)
+        idx = np.argsort(rng.random((max_splits, nx + ny)), axis=1)[:, :nx]
+    us = ranks[idx].sum(axis=1) - offset
+    p = float(np.mean(np.abs(us - centre) >= abs(u - centre) - 1e-9))
+    return u, min(1.0, p)
+
+
+def run_level_table(a_runs: Mapping[str, Mapping[str, Sequence[float]]],
+                    b_runs: Mapping[str, Mapping[str, Sequence[float]]],
+                    names: Sequence[str], alpha: float = ALPHA) -> list[RunLevelRow]:
+    """Two-sided Mann-Whitney U of the per-run medians of each parameter, A's runs against B's, by
+    exact permutation of the run labels (permutation_mann_whitney: right with ties, where the
+    normal approximation is not), Holm-Bonferroni over all names; significant: p_holm < alpha. The run is the unit of replication:
+    the ~20 members of one run's front share their ancestry and are not independent samples."""
+    ma, mb = run_medians(a_runs, names), run_medians(b_runs, names)
+    tests = [permutation_mann_whitney(ma[n], mb[n]) for n in names]
+    adj = holm([p for _, p in tests])
+    rows = []
+    for n, (u, p), ph in zip(names, tests, adj):
+        x, y = ma[n], mb[n]
+        rows.append(RunLevelRow(n, u, p, float(ph), bool(np.isfinite(ph) and ph < alpha), len(x), len(y),
+                                float(np.median(x)) if x else math.nan, float(np.median(y)) if y else math.nan,
+                                min_attainable_p(len(x), len(y))))
+    return rows
 
 
 def mean_ci(curves: Sequence[Sequence[float]], confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -182,6 +266,32 @@ def h1_verdict(table: Sequence[MannWhitneyRow], alpha: float = ALPHA) -> Verdict
         f"H1 is supported ({both}): {len(sig)} of {len(table)} parameters differ significantly between the "
         f"Pareto-optimal individuals of A (n = {n_a}) and B (n = {n_b}) (two-sided Mann-Whitney U, "
         f"Holm-Bonferroni, p < {alpha}) - " + "; ".join(parts) + "."))
+
+
+def h1_run_level_verdict(table: Sequence[RunLevelRow], alpha: float = ALPHA) -> Verdict:
+    """H1 judged with the run as the unit (per-run medians, Mann-Whitney, Holm), in plain words,
+    saying when the numbers of runs cannot reach the significance level at all."""
+    if not table or all(r.runs_a < 1 or r.runs_b < 1 for r in table):
+        return Verdict(False, "H1 at run level cannot be judged: no run with Pareto-optimal individuals on one "
+                              "of the surfaces.")
+    ra, rb = table[0].runs_a, table[0].runs_b
+    floor = min_attainable_p(ra, rb)
+    m = sum(1 for r in table if np.isfinite(r.p))
+    how = (f"two-sided Mann-Whitney U of the per-run medians, {ra} runs against {rb}, Holm-Bonferroni over "
+           f"{len(table)} parameters, p < {alpha}")
+    sig = [r for r in table if r.significant]
+    if sig:
+        return Verdict(True, f"H1 is supported at run level: {len(sig)} of {len(table)} parameters differ ({how}) - "
+                       + ", ".join(f"{r.parameter} (U = {r.U:.0f}, p_holm = {r.p_holm:.2g})" for r in sig) + ".")
+    low = sorted((r for r in table if np.isfinite(r.p)), key=lambda r: r.p)[:3]
+    lowest = ", ".join(f"{r.parameter} p = {r.p:.2g}" for r in low) or "none"
+    if min(1.0, floor * max(m, 1)) >= alpha:
+        reach = (f" With {ra} and {rb} runs the smallest attainable p is {floor:.2g} ({floor * max(m, 1):.2g} after "
+                 f"Holm over {m}), so no parameter can reach p < {alpha} at run level: more runs are needed.")
+    else:
+        reach = ""
+    return Verdict(False, f"H1 is not supported at run level: no parameter differs ({how}); lowest uncorrected: "
+                   f"{lowest}.{reach}")
 
 
 def h2_verdict(matrix: np.ndarray, surfaces: Sequence[str]) -> Verdict:

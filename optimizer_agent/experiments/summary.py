@@ -103,6 +103,22 @@ def _exp1_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
                         f"median {surfaces[1]}", "significant in the paper"], rows))
     b.append(("p", f"Two-sided Mann-Whitney U (scipy), n_a = {n[surfaces[0]]}, n_b = {n[surfaces[1]]}, Holm-Bonferroni "
               f"over the 18 parameters, significant at p < {stats.ALPHA}. Also in {_rel(fig / 'mann_whitney.csv', d)}."))
+    runs = s.get("mann_whitney_runs")
+    if runs:  # analyses written before the run-level test lack it
+        b.append(("h3", "The same test with the run as the unit: per-run medians, A vs B"))
+        b.append(("table", ["parameter", "U", "p", "p (Holm)", "significant", f"runs {surfaces[0]}",
+                            f"runs {surfaces[1]}", f"median of run medians {surfaces[0]}",
+                            f"median of run medians {surfaces[1]}", "pooled test significant"],
+                  [[r["parameter"], (f"{r['U']:.6g}" if r["U"] is not None and np.isfinite(r["U"]) else "-"),
+                    _fmt(r["p"]), _fmt(r["p_holm"]), "**yes**" if r["significant"] else "no", r["runs_a"],
+                    r["runs_b"], _fmt(r["median_a"]), _fmt(r["median_b"]),
+                    _fmt(r["parameter"] in s["significant"])] for r in runs]))
+        b.append(("p", "The ~20 members of one run's front share their ancestry, so they are not independent "
+                  "samples and the pooled test above (the paper's) overstates the evidence. Here each run counts "
+                  "once: the median of its Pareto-optimal individuals per parameter, two-sided Mann-Whitney U "
+                  f"between the runs' medians, Holm-Bonferroni over the 18 parameters, p < {stats.ALPHA}. The "
+                  f"smallest p the numbers of runs allow is {_fmt(runs[0]['min_p'])}. Also in "
+                  f"{_rel(fig / 'mann_whitney_runs.csv', d)}."))
     b += [("img", fig / "parameters.png", "All 18 parameters of the Pareto-optimal individuals by surface "
            "(*** significant)."),
           ("img", fig / "rainclouds.png", "Raincloud plots of the back air point (cranial, dorsal) and both leg lengths."),
@@ -112,11 +128,13 @@ def _exp1_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
     paper = set(stats.PAPER_H1_SIGNIFICANT)
     b.append(("h3", "H1"))
     b.append(("p", "**Verdict:** " + s["h1"]["text"]))
+    if s.get("h1_run_level"):
+        b.append(("p", "**Run level:** " + s["h1_run_level"]["text"]))
     b.append(("p", PAPER_H1 + " Agreement with the paper: "
               + (f"both find {', '.join(sorted(sig & paper))}" if sig & paper else "no parameter in common")
               + (f"; only here: {', '.join(sorted(sig - paper))}" if sig - paper else "")
               + (f"; only in the paper: {', '.join(sorted(paper - sig))}" if paper - sig else "") + "."))
-    return b, {"h1": s["h1"]}
+    return b, {"h1": s["h1"], "h1_run_level": s.get("h1_run_level")}
 
 
 def _exp2_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
@@ -250,6 +268,8 @@ def experiment_report(dirs: Sequence, out_dir=None, reanalyse: bool = False) -> 
         b, v = _exp1_blocks(d, reanalyse)
         body += b
         verdicts.setdefault("h1", []).append(v["h1"])
+        if v["h1_run_level"]:
+            verdicts.setdefault("h1_run_level", []).append(v["h1_run_level"])
     for d in groups["exp2"]:
         b, v = _exp2_blocks(d, reanalyse)
         body += b
@@ -258,6 +278,7 @@ def experiment_report(dirs: Sequence, out_dir=None, reanalyse: bool = False) -> 
         body += _run_blocks(groups["run"])
     head = [("h1", "DyRET experiments report"), ("h2", "Verdicts")]
     for key, name in (("h1", "H1 (adaptation: evolving on A and B gives different control and morphology)"),
+                      ("h1_run_level", "H1 with the run as the unit (per-run medians)"),
                       ("h2", "H2 (generalisation: performance is most alike on surfaces of the same hardness)")):
         for v in verdicts.get(key, []):
             head.append(("p", f"**{name}:** {v['text']}"))

@@ -220,3 +220,129 @@ def test_h2_verdict_on_the_papers_matrix_and_on_a_contrary_one():
 def test_minmax():
     assert stats.minmax([2.0, 4.0, 3.0]).tolist() == [0.0, 1.0, 0.5]
     assert stats.minmax([1.0, 1.0]).tolist() == [0.0, 0.0]
+
+
+# --- the run-level test (per-run medians) --------------------------------------------------------
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_values = st.lists(st.floats(-100, 100, allow_nan=False), min_size=1, max_size=8)
+_runs = st.lists(_values, min_size=1, max_size=6)
+
+
+def _as_runs(prefix, runs):
+    return {f"{prefix}{k + 1}": {"x": v} for k, v in enumerate(runs)}
+
+
+def test_run_level_test_is_mann_whitney_on_the_run_medians():
+    from scipy.stats import mannwhitneyu
+
+    # three runs each; pooled, the 30 + 30 members look very different, but the runs do not
+    a = {"A1": {"x": [0.0] * 10}, "A2": {"x": [10.0] * 10}, "A3": {"x": [20.0, 21.0, 22.0]}}
+    b = {"B1": {"x": [1.0, 2.0, 3.0]}, "B2": {"x": [11.0] * 10}, "B3": {"x": [19.0] * 10}}
+    row = stats.run_level_table(a, b, ["x"])[0]
+    ref = mannwhitneyu([0.0, 10.0, 21.0], [2.0, 11.0, 19.0], alternative="two-sided")
+    assert (row.U, row.p) == (ref.statistic, pytest.approx(ref.pvalue))
+    assert (row.runs_a, row.runs_b) == (3, 3) and row.median_a == 10.0 and row.median_b == 11.0
+    assert row.min_p == pytest.approx(2 / 20) and not row.significant
+
+
+def test_five_runs_against_five_can_never_be_significant_after_holm_over_18_parameters():
+    # completely separated runs: the most extreme outcome there is
+    a = {f"A{k}": {n: [float(k)] * 20 for n in PARAMETER_NAMES} for k in range(5)}
+    b = {f"B{k}": {n: [100.0 + k] * 20 for n in PARAMETER_NAMES} for k in range(5)}
+    table = stats.run_level_table(a, b, PARAMETER_NAMES)
+    assert all(r.p == pytest.approx(2 / 252) and r.min_p == pytest.approx(2 / 252) for r in table)
+    assert not any(r.significant for r in table)
+    v = stats.h1_run_level_verdict(table)
+    assert not v.supported and "smallest attainable p is 0.0079" in v.text and "more runs" in v.text
+    # the pooled test on the same members calls every parameter significant
+    pooled = stats.mann_whitney_table({n: [x for r in a.values() for x in r[n]] for n in PARAMETER_NAMES},
+                                      {n: [x for r in b.values() for x in r[n]] for n in PARAMETER_NAMES},
+                                      PARAMETER_NAMES)
+    assert all(r.significant for r in pooled)
+    # with enough runs the run-level test can find a difference, and the verdict names it
+    a = {f"A{k}": {"x": [float(k)], "y": [float(k % 3)]} for k in range(12)}
+    b = {f"B{k}": {"x": [100.0 + k], "y": [float(k % 3)]} for k in range(12)}
+    table = stats.run_level_table(a, b, ["x", "y"])
+    assert [r.significant for r in table] == [True, False]
+    v = stats.h1_run_level_verdict(table)
+    assert v.supported and "x (U = 0" in v.text and "y" not in v.text.split(" - ")[1]
+
+
+def test_permutation_mann_whitney_is_exact_and_handles_ties():
+    from scipy.stats import mannwhitneyu
+
+    x, y = [0.3, 4.1, 2.2, 7.5, 1.9], [3.3, 0.8, 5.6, 6.1, 2.7]
+    u, p = stats.permutation_mann_whitney(x, y)
+    ref = mannwhitneyu(x, y, alternative="two-sided", method="exact")
+    assert u == ref.statistic and p == pytest.approx(ref.pvalue)
+    assert stats.permutation_mann_whitney([1.0], [0.0, 0.0]) == (2.0, pytest.approx(1 / 3))  # ties: midranks
+    assert stats.permutation_mann_whitney([2.0, 2.0], [2.0, 2.0]) == (2.0, 1.0)
+    assert all(math.isnan(v) for v in stats.permutation_mann_whitney([], [1.0]))
+    # more splits than max_splits: seeded random splits, deterministic, close to the exact p
+    a, b = list(np.arange(12.0)), list(np.arange(12.0) + 5.5)
+    many = stats.permutation_mann_whitney(a, b)  # 200,000 random splits of C(24, 12) = 2.7 million
+    few = stats.permutation_mann_whitney(a, b, max_splits=20_000)
+    assert few == stats.permutation_mann_whitney(a, b, max_splits=20_000) and few[1] == pytest.approx(many[1], abs=0.01)
+    ref = mannwhitneyu(a, b, alternative="two-sided", method="exact")
+    assert many[1] == pytest.approx(ref.pvalue, abs=0.005)
+
+
+def test_run_level_verdict_without_runs_cannot_judge():
+    table = stats.run_level_table({}, {"B1": {"x": [1.0]}}, ["x"])
+    assert table[0].runs_a == 0 and table[0].min_p == 1.0
+    assert "cannot be judged" in stats.h1_run_level_verdict(table).text
+
+
+@settings(max_examples=60, deadline=None)
+@given(_runs, _runs, st.randoms(use_true_random=False))
+def test_run_level_row_properties(ra, rb, rnd):
+    a, b = _as_runs("A", ra), _as_runs("B", rb)
+    row = stats.run_level_table(a, b, ["x"])[0]
+    assert (row.runs_a, row.runs_b) == (len(ra), len(rb))
+    assert 0.0 <= row.p <= 1.0 and row.p_holm >= row.p - 1e-12
+    assert row.p >= row.min_p / 2 - 1e-12  # never below what the run counts allow (ties: half of it)
+    # the exact permutation distribution: at least the observed split itself counts
+    assert row.p >= 1 / math.comb(len(ra) + len(rb), len(ra)) - 1e-12
+    assert 0.0 <= row.U <= len(ra) * len(rb)
+    assert row.significant == (row.p_holm < stats.ALPHA)
+    # the order of the members inside a run, and the order of the runs, change nothing
+    shuffled_a = {k: {"x": rnd.sample(v["x"], len(v["x"]))} for k, v in reversed(list(a.items()))}
+    again = stats.run_level_table(shuffled_a, b, ["x"])[0]
+    assert (again.U, again.p) == (row.U, pytest.approx(row.p))
+    # swapping the groups mirrors U and keeps p
+    swapped = stats.run_level_table(b, a, ["x"])[0]
+    assert swapped.U == pytest.approx(len(ra) * len(rb) - row.U) and swapped.p == pytest.approx(row.p)
+    # only the run medians matter: adding members that keep each median keeps the result
+    padded = {k: {"x": v["x"] + [float(np.median(v["x"]))] * 2} for k, v in a.items()}
+    p2 = stats.run_level_table(padded, b, ["x"])[0]
+    assert (p2.U, p2.p) == (row.U, pytest.approx(row.p))
+
+
+def test_exp1_analysis_has_the_run_level_test_beside_the_pooled_one(synthetic_exp1):
+    from scipy.stats import mannwhitneyu
+
+    out, analysis = synthetic_exp1
+    medians = {"A": {n: [] for n in PARAMETER_NAMES}, "B": {n: [] for n in PARAMETER_NAMES}}
+    for name in ("A1", "B1", "A2", "B2", "A3", "B3"):
+        with RunStore.open(out / "runs" / name, readonly=True) as s:
+            front = [e["parameters"] for e in s.best_front()]
+        for n in PARAMETER_NAMES:
+            medians[name[0]][n].append(float(np.median([p[n] for p in front])))
+    with open(out / "analysis" / "mann_whitney_runs.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["parameter"] for r in rows] == list(PARAMETER_NAMES)
+    for r in rows:
+        ref = mannwhitneyu(medians["A"][r["parameter"]], medians["B"][r["parameter"]], alternative="two-sided")
+        assert float(r["U"]) == ref.statistic and float(r["p"]) == pytest.approx(ref.pvalue)
+        assert (r["runs_a"], r["runs_b"]) == ("3", "3") and float(r["min_p"]) == pytest.approx(0.1)
+    s = analysis.summary
+    assert s["h1"]["text"].startswith("H1 ") and s["mann_whitney"]  # the pooled fields stay
+    assert s["h1_run_level"]["text"].startswith("H1 ") and len(s["mann_whitney_runs"]) == 18
+    assert s["h1_run_level"]["text"] == analysis.h1_run_level.text
+    assert "smallest attainable p is 0.1" in s["h1_run_level"]["text"]
+    from optimizer_agent.experiments.summary import experiment_report
+
+    rep = experiment_report([out], out / "report-runs")
+    assert s["h1"]["text"] in rep.text and s["h1_run_level"]["text"] in rep.text
+    assert "per-run medians" in rep.text and "mann_whitney_runs.csv" in rep.text
