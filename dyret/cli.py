@@ -31,6 +31,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "export": ("dyret.export", "CSV or Parquet of every evaluation of a run", "optimizer"),
     "report": ("dyret.report", "figures and a summary for one or more runs", "optimizer"),
     "experiment": ("dyret.experiment", "the paper's experiments (exp1, exp2) end to end", "all"),
+    "calibrate": ("dyret.calibrate", "fit the simulated surfaces to real-world observations (Experiment-2-style walks)", "all"),
     "replay": ("dyret.replay", "evaluate a stored individual again on an agent", "optimizer"),
     "schema": ("dyret.schema", "print the JSON Schema of every bus message", ""),
 }

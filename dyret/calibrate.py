@@ -1,0 +1,157 @@
+"""Fit the simulated surfaces' parameters to real-world observations and write a surfaces config.
+
+The objective runs Experiment-2-style evaluations only: a fixed, seeded set of K individuals (from
+an Experiment 1 directory's fronts with --from, as Experiment 2 selects them; otherwise a seeded
+Latin hypercube screened once on the starting surfaces), each walked --repeats times on every
+surface the observations name, with the candidate surfaces, in a pool of --agents processes. It
+compares Experiment 2's distance matrix (computed exactly as `dyret experiment exp2` does) with the
+observations' targets and adds their speed observations as penalties, and CMA-ES (the `cma`
+package) minimises it within --budget candidates. Experiment 1's H1 outcome (which parameters
+differ between A and B) is never a target: it is the validation of a calibration.
+
+Writes OUT (a surfaces config that `--surfaces-config` and sim_agent.surfaces read) and beside it
+OUT_STEM-report.json and OUT_STEM-report.md. The same command and seed give the same files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+from pathlib import Path
+
+from common.errors import UserError
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "calibration"
+DEFAULT_OBSERVATIONS = DOCS / "paper-observations.toml"
+DEFAULT_FREE = DOCS / "free-parameters.toml"
+
+EXAMPLES = f"""examples:
+  dyret calibrate --out calibrated.toml                 # the paper's table, the default free parameters
+  dyret calibrate --from experiments/exp1 --individuals 12 --repeats 4 --budget 200 --out calibrated.toml
+  dyret calibrate --free "B.friction=0.6:1.4,B.solref_timeconst=0.01:0.1:log" --budget 8 --individuals 2 \\
+      --repeats 1 --duration 2 --out /tmp/quick.toml      # a quick look
+  dyret sim --evaluate mid --surface B --surfaces-config calibrated.toml   # use the result
+
+Defaults: --observations {DEFAULT_OBSERVATIONS.relative_to(DOCS.parents[1]) if DOCS.exists() else DEFAULT_OBSERVATIONS.name},
+--free {DEFAULT_FREE.relative_to(DOCS.parents[1]) if DOCS.exists() else DEFAULT_FREE.name} (docs/calibration/README.md explains both).
+Cost: (budget + 1) candidates x individuals x surfaces x repeats walks (+ 4 x individuals x 2 for
+the screening without --from), about 0.1 s each on one core.
+Experiment 1's H1 outcome is the validation, never a target: run `dyret experiment exp1` with
+--surfaces-config OUT afterwards to check it.
+"""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--observations", metavar="FILE", default=str(DEFAULT_OBSERVATIONS),
+                        help="the real-world observations to fit (.toml or .json: distance targets, speed penalties)")
+    parser.add_argument("--out", metavar="FILE", required=True, help="the surfaces config to write (.toml)")
+    parser.add_argument("--free", metavar="SPEC", default=str(DEFAULT_FREE),
+                        help="free parameters and bounds: a spec file, or NAME=LOW:HIGH[:log],... "
+                             "(NAME = SURFACE.FIELD or run.FIELD)")
+    parser.add_argument("--budget", type=int, default=120, metavar="N", help="candidates CMA-ES may evaluate")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the individuals, the walks and CMA-ES")
+    parser.add_argument("--individuals", type=int, default=12, metavar="K", help="individuals in the fixed set")
+    parser.add_argument("--repeats", type=int, default=4, help="walks of each individual on each surface per candidate")
+    parser.add_argument("--agents", type=int, default=None, metavar="N",
+                        help="worker processes (default: one per core; 1: in this process)")
+    parser.add_argument("--from", dest="source", metavar="EXP1_DIR", default=None,
+                        help="take the individuals from this Experiment 1's fronts (as Experiment 2 does)")
+    parser.add_argument("--surfaces-config", metavar="FILE", default=None,
+                        help="start from these surfaces (TOML/JSON, as `dyret sim` reads) instead of the built-in ones")
+    parser.add_argument("--distance", type=float, default=1.0, help="each walk until this distance (m)")
+    parser.add_argument("--duration", type=float, default=10.0, help="... or this time (s)")
+    parser.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default 4 + 3 ln n)")
+    parser.add_argument("--sigma0", type=float, default=0.25, help="CMA-ES initial step, in the unit cube of the bounds")
+    parser.add_argument("--force", action="store_true", help="overwrite OUT and its reports")
+
+
+def _check(args) -> None:
+    for name in ("budget", "individuals", "repeats"):
+        if getattr(args, name) < 1:
+            raise UserError(f"--{name} must be >= 1, got {getattr(args, name)}", 2)
+    if args.seed < 0:
+        raise UserError(f"--seed must be >= 0, got {args.seed}", 2)
+    if args.agents is not None and args.agents < 1:
+        raise UserError(f"--agents must be >= 1, got {args.agents}", 2)
+    if args.popsize is not None and args.popsize < 2:
+        raise UserError(f"--popsize must be >= 2, got {args.popsize}", 2)
+    if not 0 < args.sigma0 <= 1:
+        raise UserError(f"--sigma0 must be in (0, 1], got {args.sigma0}", 2)
+
+
+def outputs(out: Path) -> tuple[Path, Path, Path]:
+    return out, out.with_name(out.stem + "-report.json"), out.with_name(out.stem + "-report.md")
+
+
+def run(args) -> int:
+    import msgspec
+    from rich.console import Console
+
+    from common.messages import EvaluationLimits
+    from optimizer_agent.calibration.errors import CalibrationError
+    from optimizer_agent.calibration.free import load_free
+    from optimizer_agent.calibration.observations import load_observations
+    from sim_agent import overrides, runner
+    from sim_agent.surfaces import SurfaceError, load_surfaces
+
+    _check(args)
+    out = Path(args.out)
+    files = outputs(out)
+    existing = [str(p) for p in files if p.exists()]
+    if existing and not args.force:
+        raise UserError(f"{existing[0]} exists; choose another --out or add --force to overwrite it", 2)
+    if not out.parent.is_dir():
+        raise UserError(f"--out {out}: the directory {out.parent} does not exist", 2)
+    try:
+        limits = msgspec.convert({"distance_m": args.distance, "duration_s": args.duration}, EvaluationLimits)
+    except msgspec.ValidationError as e:
+        raise UserError(f"invalid limits (--distance, --duration): {e}", 2) from None
+    try:
+        observations = load_observations(args.observations)
+        free = load_free(args.free)
+        table = load_surfaces(args.surfaces_config)
+        config = runner.RunConfig()
+        surfaces = observations.surfaces
+        missing = [s for s in surfaces if s not in table]
+        if missing:
+            raise CalibrationError(f"{args.observations}: surface {missing[0]!r} is not in the surface table "
+                                   f"({', '.join(table)}); add it with --surfaces-config")
+        start = {f.name: overrides.current_value(f.name, table, config) for f in free}
+    except (CalibrationError, SurfaceError) as e:
+        raise UserError(str(e), 2) from None
+    from .calibration_run import Calibration
+
+    console = Console(stderr=True)
+    workers = args.agents or os.cpu_count() or 1
+    calib = Calibration(observations, free, table, config, surfaces, limits, args.individuals, args.repeats,
+                        args.seed, workers, args.source)
+    command = "dyret calibrate " + " ".join(shlex.quote(a) for a in _argv(args))
+    try:
+        report, toml = calib.run(start, args.budget, args.popsize, args.sigma0, command, console)
+    except CalibrationError as e:
+        raise UserError(str(e), 2) from None
+    from optimizer_agent.calibration.report import write
+
+    files[0].write_text(toml)
+    write(report, files[1], files[2])
+    best = report["best"]
+    console.print(f"objective {report['start']['total']:.4g} at the start, {best['total']:.4g} fitted "
+                  f"({report['simulations']} walks); wrote {files[0]}, {files[1]}, {files[2]}")
+    for p in report["free"]:
+        print(f"{p['name']} = {p['fitted']!r}")
+    return 0
+
+
+def _argv(args) -> list[str]:
+    """The options that reproduce this calibration (every one spelled out, defaults included)."""
+    a = ["--observations", args.observations, "--free", args.free, "--budget", str(args.budget), "--seed",
+         str(args.seed), "--individuals", str(args.individuals), "--repeats", str(args.repeats),
+         "--distance", repr(args.distance), "--duration", repr(args.duration), "--sigma0", repr(args.sigma0)]
+    if args.popsize:
+        a += ["--popsize", str(args.popsize)]
+    if args.source:
+        a += ["--from", args.source]
+    if args.surfaces_config:
+        a += ["--surfaces-config", args.surfaces_config]
+    return a + ["--out", args.out]

@@ -1,0 +1,76 @@
+"""CMA-ES (the `cma` package) over the unit cube of the free parameters, ask/tell with the caller
+owning the evaluations. Deterministic for a seed: cma's own seed is set (never 0, which cma takes
+as "random"), and results are told in the order they were asked."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import cma
+import numpy as np
+
+
+@dataclass
+class Iteration:
+    iteration: int
+    evaluations: int  # candidates evaluated so far (the start point not counted)
+    best: float  # best objective so far
+    generation_best: float
+    generation_median: float
+    sigma: float
+
+
+@dataclass
+class FitResult:
+    best_unit: np.ndarray
+    best: float
+    history: list[Iteration] = field(default_factory=list)
+    candidates: list[tuple[np.ndarray, float]] = field(default_factory=list)  # every one, in order
+    stop: str = ""
+
+
+def default_popsize(n: int) -> int:
+    return 4 + int(3 * math.log(max(n, 2)))
+
+
+def cmaes(objective: Callable[[Sequence[np.ndarray]], Sequence[float]], x0: Sequence[float], budget: int,
+          seed: int, *, sigma0: float = 0.25, popsize: int | None = None, start_value: float | None = None,
+          on_iteration: Callable[[Iteration], None] | None = None) -> FitResult:
+    """Minimise objective (a batch of unit-cube points -> their values) from x0 with at most
+    `budget` evaluations. One free parameter is searched with a second, ignored coordinate (cma
+    needs two). start_value: the objective at x0 if known (the best until something beats it)."""
+    x0 = np.clip(np.asarray(x0, dtype=float), 0.0, 1.0)
+    n = len(x0)
+    pad = n == 1
+    lam = max(2, min(popsize or default_popsize(n + pad), budget))
+    opts = {"bounds": [0.0, 1.0], "seed": seed % (2**31 - 2) + 1, "popsize": lam, "verbose": -9,
+            "maxfevals": budget, "tolfun": 0.0, "tolflatfitness": 10**9}
+    es = cma.CMAEvolutionStrategy(np.append(x0, 0.5) if pad else x0, sigma0, opts)
+    result = FitResult(x0.copy(), math.inf if start_value is None else float(start_value))
+    done, it = 0, 0
+    while done < budget:
+        xs = es.ask()
+        xs = xs[: budget - done]
+        if len(xs) < 2:
+            break
+        pts = [np.asarray(x[:n], dtype=float) for x in xs]
+        fs = [float(f) for f in objective(pts)]
+        es.tell(xs, fs)
+        done += len(xs)
+        it += 1
+        for p, f in zip(pts, fs):
+            result.candidates.append((p, f))
+            if f < result.best:
+                result.best, result.best_unit = f, p.copy()
+        rec = Iteration(it, done, result.best, min(fs), float(np.median(fs)), float(es.sigma))
+        result.history.append(rec)
+        if on_iteration is not None:
+            on_iteration(rec)
+        stop = {k: v for k, v in es.stop().items() if k != "maxfevals"}
+        if stop:
+            result.stop = ", ".join(stop)
+            break
+    result.stop = result.stop or "budget"
+    return result
