@@ -1,0 +1,153 @@
+"""`dyret calibrate`: a tiny calibration as a real process (2 free parameters, K = 2, 1 s walks),
+reproducible from its command whatever the number of worker processes; its output loads as a
+surfaces config; the objective against a hand calculation; bad files refused with a clear message
+and nothing written; the shipped observations and free-parameter spec parse and name real fields."""
+
+import json
+import os
+import subprocess
+import sys
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dyret.cli import main as dyret
+from optimizer_agent.calibration import objective
+from optimizer_agent.calibration.errors import CalibrationError
+from optimizer_agent.calibration.free import load_free
+from optimizer_agent.calibration.observations import load_observations, parse_observations
+from optimizer_agent.experiments import stats
+from sim_agent import overrides, runner
+from sim_agent.surfaces import BUILTIN, load_surfaces
+
+ROOT = Path(__file__).resolve().parents[2]
+DOCS = ROOT / "docs" / "calibration"
+TINY = ["--free", "B.friction=0.6:1.4,D.friction=0.6:1.4", "--budget", "4", "--individuals", "2",
+        "--repeats", "1", "--duration", "1", "--seed", "3"]
+
+
+def _calibrate(out, *extra):
+    """`dyret calibrate ... --out NAME` run in out's directory (so the commands are the same)."""
+    return subprocess.run([sys.executable, "-m", "dyret.cli", "calibrate", *TINY, *extra, "--out", out.name],
+                          cwd=out.parent, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+def test_a_tiny_calibration_is_reproducible_and_its_config_loads(tmp_path):
+    one, two = tmp_path / "one" / "s.toml", tmp_path / "two" / "s.toml"
+    one.parent.mkdir(), two.parent.mkdir()
+    r1 = _calibrate(one, "--agents", "1")
+    assert r1.returncode == 0, r1.stderr
+    r2 = _calibrate(two, "--agents", "2")  # a pool of worker processes: the same result
+    assert r2.returncode == 0, r2.stderr
+    assert one.read_text() == two.read_text()
+    rep1, rep2 = (json.loads((p.parent / "s-report.json").read_text()) for p in (one, two))
+    assert rep1.pop("timing")["workers"] == 1 and rep2.pop("timing")["workers"] == 2
+    assert rep1 == rep2
+    assert (one.parent / "s-report.md").read_text() == (two.parent / "s-report.md").read_text()
+
+    table = load_surfaces(one)  # the format --surfaces-config reads
+    fitted = {p["name"]: p["fitted"] for p in rep1["free"]}
+    assert table["B"].friction == fitted["B.friction"] and table["D"].friction == fitted["D.friction"]
+    for p in rep1["free"]:
+        assert p["low"] <= p["fitted"] <= p["high"]
+    assert table["B"].solref_timeconst == BUILTIN["B"].solref_timeconst  # the rest as it was
+    # the report: targets, fitted values, achieved matrix, objective over the iterations, command
+    assert [t["name"] for t in rep1["best"]["terms"]][:6] == [f"distance {p}" for p in
+                                                                ("A-C", "B-D", "A-B", "B-C", "A-D", "C-D")]
+    m = np.array(rep1["best"]["matrix"], dtype=float)
+    assert m.shape == (4, 4) and (np.diag(m) == 0).all()
+    assert rep1["best"]["total"] <= rep1["start"]["total"] and rep1["history"][-1]["evaluations"] == 4
+    assert rep1["simulations"] == 5 * 2 * 4  # (budget + start) x K x surfaces x repeats
+    assert "H1" in rep1["objective"] and len(rep1["individuals"]) == 2
+    assert rep1["command"].startswith("dyret calibrate ") and "--seed 3" in rep1["command"]
+    md = (one.parent / "s-report.md").read_text()
+    assert "Achieved distance matrix" in md and "B.friction" in md and rep1["command"] in md
+    assert "Reproduce: dyret calibrate" in one.read_text()
+    # an existing output is never overwritten without --force
+    r3 = _calibrate(one, "--agents", "1")
+    assert r3.returncode == 2 and "exists" in r3.stderr and one.read_text() == two.read_text()
+
+
+def test_the_objective_is_experiment_2s_matrix_plus_the_speed_penalties():
+    obs = parse_observations({
+        "distance": {"scale": 0.1, "targets": [{"pair": "A-B", "value": 0.2, "weight": 2.0}]},
+        "speed": [{"kind": "ceiling", "surfaces": ["B"], "max_m_per_min": 5.0, "scale_m_per_min": 2.0},
+                  {"kind": "reached", "surfaces": ["A"], "min_m_per_min": 20.0, "weight": 0.5},
+                  {"kind": "alike", "surfaces": ["A", "B"], "below_m_per_min": 10.0, "tolerance": 0.1}]})
+    rows = [{"individual": "p", "surface": "A", "status": "ok", "speed": 8.0, "stability": -0.2},
+            {"individual": "p", "surface": "B", "status": "ok", "speed": 4.0, "stability": -0.4},
+            {"individual": "q", "surface": "A", "status": "ok", "speed": 12.0, "stability": -0.3},
+            {"individual": "q", "surface": "B", "status": "ok", "speed": 9.0, "stability": -0.3},
+            {"individual": "q", "surface": "B", "status": "invalid", "speed": 0.0, "stability": -1.0}]
+    s = objective.score(rows, obs, ["A", "B"])
+    used = [r for r in rows if r["status"] != "invalid"]
+    want_d = stats.distance_matrix(used, ["A", "B"])[0][0, 1]
+    terms = {t["kind"]: t for t in s.terms}
+    assert terms["distance"]["achieved"] == pytest.approx(want_d)
+    assert terms["distance"]["cost"] == pytest.approx(2.0 * ((want_d - 0.2) / 0.1) ** 2)
+    assert terms["speed ceiling"]["cost"] == pytest.approx(((9.0 - 5.0) / 2.0) ** 2)
+    assert terms["speed reached"]["cost"] == pytest.approx(0.5 * (20.0 - 12.0) ** 2)
+    # only p is below 10 m/min on A: |8 - 4| / 8 = 0.5, excess (0.5 - 0.1) / 0.1 = 4
+    assert terms["speed alike"]["achieved"] == pytest.approx(0.5) and terms["speed alike"]["cost"] == pytest.approx(16.0)
+    assert s.total == pytest.approx(sum(t["cost"] for t in s.terms))
+    assert s.used == 4 and s.statuses == {"ok": 4, "invalid": 1}
+
+
+def test_the_shipped_observations_and_spec_parse_and_name_real_fields():
+    obs = load_observations(DOCS / "paper-observations.toml")
+    got = {t.pair: t.value for t in obs.distances}
+    assert got == {f"{a}-{b}": v for (a, b), v in stats.PAPER_DISTANCES.items()}  # one fact, two places agree
+    assert obs.surfaces == ["A", "B", "C", "D"] and {o.kind for o in obs.speeds} == {"ceiling", "reached", "alike"}
+    free = load_free(DOCS / "free-parameters.toml")
+    for f in free:  # every name addresses a numeric field of today's surface table
+        overrides.current_value(f.name, BUILTIN, runner.RunConfig())
+    assert len(free) >= 2
+
+
+@pytest.mark.parametrize("content, expect", [
+    ("[distance]\nscale = 0.05\ntargets = [{ pair = \"A-C\", value = 0.05, wieght = 1 }]\n", "unknown key 'wieght'"),
+    ("[distance]\ntargets = [{ pair = \"AC\", value = 0.05 }]\n", "'pair' must name two different surfaces"),
+    ("[[speed]]\nkind = \"fastest\"\nsurfaces = [\"A\"]\n", "'kind' must be one of ceiling, reached, alike"),
+    ("[distance]\ntargets = [{ pair = \"A-Z\", value = 0.05 }]\n", "surface 'Z' is not in the surface table"),
+    ("[distance\n", "is not valid TOML"),
+    ("[source]\ncitation = \"x\"\n", "no observations"),
+])
+def test_a_bad_observations_file_is_refused_with_a_clear_error(tmp_path, capsys, content, expect):
+    f = tmp_path / "obs.toml"
+    f.write_text(content)
+    out = tmp_path / "s.toml"
+    assert dyret(["calibrate", *TINY, "--observations", str(f), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert expect in err and "dyret calibrate:" in err
+    assert list(tmp_path.iterdir()) == [f]  # nothing written
+
+
+@pytest.mark.parametrize("free, expect", [
+    ("B.frictoin=0.5:1.5", "'frictoin' is not a numeric field of a surface; numeric fields: solref_timeconst"),
+    ("Q.friction=0.5:1.5", "unknown surface 'Q'"),
+    ("B.friction=1.5:0.5", "need finite low < high"),
+    ("B.friction=0.5", "expected NAME=LOW:HIGH"),
+    ("B.friction=0:1:log", "a log scale needs low > 0"),
+    ("B.description=0:1", "'description' is not a numeric field"),
+    ("run.no_such=0:1", "the run settings have no field 'no_such'"),
+])
+def test_a_bad_free_parameter_spec_is_refused_with_a_clear_error(tmp_path, capsys, free, expect):
+    out = tmp_path / "s.toml"
+    assert dyret(["calibrate", "--free", free, "--budget", "2", "--out", str(out)]) == 2
+    assert expect in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_bad_spec_file_and_run_settings_by_name(tmp_path):
+    f = tmp_path / "free.toml"
+    f.write_text("[[free]]\nname = \"B.friction\"\nlow = 0.5\nhigh = 1.5\nscael = \"log\"\n")
+    with pytest.raises(CalibrationError, match="unknown key 'scael'"):
+        load_free(f)
+    # run settings are addressable by name too (randomization spreads live there or in the table)
+    table, config = overrides.apply({"run.start_jitter_m": 0.03, "B.friction": 0.7}, BUILTIN, runner.RunConfig())
+    assert config.start_jitter_m == 0.03 and table["B"].friction == 0.7 and table["A"] is BUILTIN["A"]
+    with pytest.raises(ValueError, match="knot_height_max"):  # an invalid surface is refused, not simulated
+        overrides.apply({"C.knot_height_max": 0.5}, BUILTIN, runner.RunConfig())
