@@ -37,8 +37,8 @@ Defaults: --observations {DEFAULT_OBSERVATIONS.relative_to(DOCS.parents[1]) if D
 --free {DEFAULT_FREE.relative_to(DOCS.parents[1]) if DOCS.exists() else DEFAULT_FREE.name} (docs/calibration/README.md explains both).
 Cost: (budget + 1) candidates x individuals x surfaces x repeats walks (+ 4 x individuals x 2 for
 the screening without --from), about 0.1 s each on one core.
-Experiment 1's H1 outcome is the validation, never a target: run `dyret experiment exp1` with
---surfaces-config OUT afterwards to check it.
+Experiment 1's H1 outcome is the validation, never a target: check it afterwards with
+`dyret experiment exp1` on the calibrated surfaces.
 """
 
 
