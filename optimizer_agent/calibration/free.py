@@ -3,13 +3,13 @@ between their values and the unit cube CMA-ES searches (linear, or logarithmic f
 span decades, such as a contact stiffness). docs/calibration/free-parameters.toml is the default.
 
     [[free]]
-    name = "B.solref_timeconst"    # SURFACE.FIELD, or run.FIELD for a run setting
+    name = "B.contact_stiffness"    # SURFACE.FIELD, or run.FIELD for a run setting
     low = 0.01
     high = 0.1
     scale = "log"                  # linear (default) | log
     note = "B's contact time constant (stiffness)"
 
-Inline (the --free option): "B.friction=0.6:1.4,B.solref_timeconst=0.01:0.1:log".
+Inline (the --free option): "B.friction=0.6:1.4,B.contact_stiffness=400:8000:log".
 Which names exist is the simulation's business (sim_agent.overrides checks them).
 """
 

@@ -53,7 +53,7 @@ def test_a_tiny_calibration_is_reproducible_and_its_config_loads(tmp_path):
     assert table["B"].friction == fitted["B.friction"] and table["D"].friction == fitted["D.friction"]
     for p in rep1["free"]:
         assert p["low"] <= p["fitted"] <= p["high"]
-    assert table["B"].solref_timeconst == BUILTIN["B"].solref_timeconst  # the rest as it was
+    assert table["B"].contact_stiffness == BUILTIN["B"].contact_stiffness  # the rest as it was
     # the report: targets, fitted values, achieved matrix, objective over the iterations, command
     assert [t["name"] for t in rep1["best"]["terms"]][:6] == [f"distance {p}" for p in
                                                                 ("A-C", "B-D", "A-B", "B-C", "A-D", "C-D")]
@@ -126,7 +126,7 @@ def test_a_bad_observations_file_is_refused_with_a_clear_error(tmp_path, capsys,
 
 
 @pytest.mark.parametrize("free, expect", [
-    ("B.frictoin=0.5:1.5", "'frictoin' is not a numeric field of a surface; numeric fields: solref_timeconst"),
+    ("B.frictoin=0.5:1.5", "'frictoin' is not a numeric field of a surface; numeric fields: contact_stiffness"),
     ("Q.friction=0.5:1.5", "unknown surface 'Q'"),
     ("B.friction=1.5:0.5", "need finite low < high"),
     ("B.friction=0.5", "expected NAME=LOW:HIGH"),
@@ -150,4 +150,4 @@ def test_a_bad_spec_file_and_run_settings_by_name(tmp_path):
     table, config = overrides.apply({"run.start_jitter_m": 0.03, "B.friction": 0.7}, BUILTIN, runner.RunConfig())
     assert config.start_jitter_m == 0.03 and table["B"].friction == 0.7 and table["A"] is BUILTIN["A"]
     with pytest.raises(ValueError, match="knot_height_max"):  # an invalid surface is refused, not simulated
-        overrides.apply({"C.knot_height_max": 0.5}, BUILTIN, runner.RunConfig())
+        overrides.apply({"C.knot_height_max": 0.001}, BUILTIN, runner.RunConfig())  # below knot_height_min
