@@ -20,6 +20,7 @@ import os
 import shlex
 from pathlib import Path
 
+from common import run_defaults
 from common.errors import UserError
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "calibration"
@@ -59,8 +60,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="take the individuals from this Experiment 1's fronts (as Experiment 2 does)")
     parser.add_argument("--surfaces-config", metavar="FILE", default=None,
                         help="start from these surfaces (TOML/JSON, as `dyret sim` reads) instead of the built-in ones")
-    parser.add_argument("--distance", type=float, default=1.0, help="each walk until this distance (m)")
-    parser.add_argument("--duration", type=float, default=10.0, help="... or this time (s)")
+    parser.add_argument("--distance", type=float, default=run_defaults.DISTANCE_M, help="each walk until this distance (m)")
+    parser.add_argument("--duration", type=float, default=run_defaults.DURATION_S, help="... or this time (s)")
     parser.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default 4 + 3 ln n)")
     parser.add_argument("--sigma0", type=float, default=0.25, help="CMA-ES initial step, in the unit cube of the bounds")
     parser.add_argument("--force", action="store_true", help="overwrite OUT and its reports")

@@ -1,6 +1,6 @@
 import pytest
 
-from .procs import Procs
+from tests.procs import Procs
 
 
 @pytest.fixture()

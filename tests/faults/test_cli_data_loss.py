@@ -11,7 +11,7 @@ import pytest
 
 from common.bus import free_tcp_port
 
-from .procs import run_dyret
+from tests.procs import run_dyret
 
 pytestmark = pytest.mark.faults
 

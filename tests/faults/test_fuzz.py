@@ -28,8 +28,8 @@ from optimizer_agent.run import RunSettings
 from optimizer_agent.store import RunStore
 from sim_agent.core import make_core
 
-from .payloads import invalid_payloads, is_valid, result_template, templates
-from .procs import wait_for
+from .helpers import invalid_payloads, is_valid, result_template, templates
+from tests.procs import wait_for
 
 pytestmark = pytest.mark.faults
 AGENT = "sim-fuzz"

@@ -10,7 +10,7 @@ import pytest
 from common.bus import free_tcp_port
 from optimizer_agent.store import RunStore, RunStoreError
 
-from .procs import wait_for
+from tests.procs import wait_for
 
 POPULATION, GENERATIONS = 4, 4
 PLANNED = POPULATION * GENERATIONS

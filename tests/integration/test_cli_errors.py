@@ -10,7 +10,7 @@ import pytest
 
 from common.bus import free_tcp_port
 from optimizer_agent.store import RunStore
-from tests.faults.procs import run_dyret
+from tests.procs import run_dyret
 from tests.optimizer_agent.synthetic import config_dict, drive
 
 # a session of its own, on loopback only, that reaches nobody

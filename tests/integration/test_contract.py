@@ -73,7 +73,7 @@ def _exercise(client, agent_id: str, eval_id: str, surface: str | None) -> dict[
 def test_sim_and_robot_agents_publish_the_same_keys_and_types(bus):
     robot_agent = pytest.importorskip("robot_agent.agent")
     from testbed.launcher import EmulatorProcess
-    from tests.robot_agent._agent_helpers import agent_config_for
+    from tests.robot_agent.helpers import agent_config_for
 
     sim_edge = EvaluatorEdge(bus.session, SimCore("contract-sim", "A")).start()
     emu = EmulatorProcess(body=True, actuator_speed_mm_s=50.0)

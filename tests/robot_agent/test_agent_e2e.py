@@ -19,7 +19,7 @@ from common import messages as m
 from common.bus import free_tcp_port, loopback_options, open_session, request as bus_request
 from robot_agent.agent import RobotAgent
 
-from ._agent_helpers import agent_config_for, clear_faults, request, testbed, wait_until  # noqa: F401
+from .helpers import agent_config_for, clear_faults, request, testbed, wait_until  # noqa: F401
 
 pytestmark = pytest.mark.timeout(120)
 AID = "robot-test"

@@ -16,7 +16,7 @@ from common.bus import free_tcp_port, loopback_options, open_session
 from common.parameters import mid_parameters
 from robot_agent.agent import RobotAgent
 
-from ._agent_helpers import agent_config_for, clear_faults, testbed, wait_until  # noqa: F401
+from .helpers import agent_config_for, clear_faults, testbed, wait_until  # noqa: F401
 
 pytestmark = pytest.mark.timeout(120)
 AID = "robot-test"

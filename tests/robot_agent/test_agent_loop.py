@@ -12,7 +12,7 @@ import pytest
 from common.commands import run as run_command
 from robot_agent.agent_config import ConfigError, config_from_dict, load_agent_config
 
-from ._agent_helpers import agent_config_for, gait_payload, start_core, testbed, wait_until  # noqa: F401
+from .helpers import agent_config_for, gait_payload, start_core, testbed, wait_until  # noqa: F401
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -11,7 +11,7 @@ from common.bus import free_tcp_port, loopback_options, open_session  # noqa: E4
 from robot_agent.agent import RobotAgent  # noqa: E402
 from testbed.launcher import EmulatorProcess  # noqa: E402
 
-from ._agent_helpers import agent_config_for, request, wait_until  # noqa: E402
+from .helpers import agent_config_for, request, wait_until  # noqa: E402
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -28,7 +28,7 @@ from robot_agent.devices.mocap.qualisys.source import QualisysError, QualisysSou
 from testbed.physical_state import BodyPose, StillRobot  # noqa: E402
 from testbed.qtm_emulator import QtmEmulator  # noqa: E402
 
-from ._agent_helpers import Running, agent_config_for, clear_faults, request, testbed, wait_until  # noqa: E402,F401
+from .helpers import Running, agent_config_for, clear_faults, request, testbed, wait_until  # noqa: E402,F401
 
 pytestmark = pytest.mark.timeout(60)
 

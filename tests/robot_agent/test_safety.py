@@ -12,7 +12,7 @@ from common.commands import run as run_command
 from common import messages as m
 from robot_agent.devices.servos import control_table as ct
 
-from ._agent_helpers import (Running, core, gait_payload, goals_at_emulator, request, start_core,  # noqa: F401
+from .helpers import (Running, core, gait_payload, goals_at_emulator, request, start_core,  # noqa: F401
                              agent_config_for, testbed, wait_until)
 
 pytestmark = pytest.mark.timeout(90)

@@ -15,7 +15,7 @@ import zenoh
 
 from common import keys
 from common.bus import free_tcp_port
-from tests.faults.procs import ROOT, Procs, wait_for
+from tests.procs import ROOT, Procs, wait_for
 
 DEV = ROOT / "deploy" / "zenoh" / "dev"
 AGENT = "sim-1"  # the agent's id is its certificate's CN

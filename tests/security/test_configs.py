@@ -11,7 +11,7 @@ import pytest
 import zenoh
 
 from common import keys
-from tests.faults.procs import ROOT
+from tests.procs import ROOT
 
 from .conftest import DEV, IDENTITIES
 

@@ -24,7 +24,7 @@ from common.bus import BusOptions, free_tcp_port, open_session
 from common.fitness import STABILITY_CEILING, STABILITY_FLOOR
 from common.parameters import mid_parameters
 from optimizer_agent.store import DB_NAME, RunStore, RunStoreError
-from tests.faults.procs import ROOT, Procs, wait_for
+from tests.procs import ROOT, Procs, wait_for
 
 pytestmark = pytest.mark.security
 AGENT, RUN_ID = "sim-s6", "s6-run"

@@ -14,7 +14,7 @@ import zenoh
 from common import keys
 from common import messages as m
 from common.bus import request
-from tests.faults.procs import wait_for
+from tests.procs import wait_for
 
 from .conftest import AGENT, OTHER_AGENT
 

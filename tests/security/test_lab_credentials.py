@@ -14,7 +14,7 @@ import pytest
 
 from common import keys
 from common.bus import free_tcp_port
-from tests.faults.procs import ROOT, Procs, wait_for
+from tests.procs import ROOT, Procs, wait_for
 
 from .conftest import DEV, adapt, open_as
 

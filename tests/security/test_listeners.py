@@ -28,7 +28,7 @@ from common import keys
 from common import messages as m
 from common.bus import free_tcp_port, put_estop, request
 from common.parameters import mid_parameters
-from tests.faults.procs import ROOT, port_open, wait_for
+from tests.procs import ROOT, port_open, wait_for
 
 from .conftest import AGENT
 

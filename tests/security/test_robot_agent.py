@@ -12,7 +12,7 @@ from common import keys
 from common import messages as m
 from common.bus import request
 from common.parameters import mid_parameters
-from tests.faults.procs import wait_for
+from tests.procs import wait_for
 
 from .test_security import COMMANDS
 

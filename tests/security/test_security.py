@@ -18,7 +18,7 @@ from optimizer_agent.operator import OperatorService
 from optimizer_agent.bus_run import zenoh_run
 from optimizer_agent.run import RunSettings
 from optimizer_agent.store import RunStore
-from tests.faults.procs import wait_for
+from tests.procs import wait_for
 
 from .conftest import AGENT, OTHER_AGENT, make_credentials, open_as
 

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from _common_helpers import FAST, MEDIUM
+from .helpers import FAST, MEDIUM
 from common import messages as M
 from common.parameters import mid_parameters
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from _common_helpers import FAST, genomes
+from .helpers import FAST, genomes
 from common import parameters as P
 from common.parameters import PARAMETER_NAMES, ParameterError, to_genome, to_parameters, validate_parameters
 

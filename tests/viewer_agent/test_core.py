@@ -14,7 +14,7 @@ from common import messages as m
 from common.kinematics import leg_fk
 from viewer_agent import robot3d
 from viewer_agent.core import ViewerCore
-from viewer_testlib import column_values, parameters, read_rrd, temporal_rows
+from .helpers import column_values, parameters, read_rrd, temporal_rows
 
 A = "sim-0"
 

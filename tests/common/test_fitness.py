@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from _common_helpers import FAST
+from .helpers import FAST
 from common import fitness as F
 from common.fitness import FitnessConfig
 

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from common import bounds
 from common import messages as M
 from common.fitness import OBJECTIVE_UPPER, hypervolume_2d
-from test_common_messages import EXAMPLES, as_doc
+from .test_messages import EXAMPLES, as_doc
 
 TYPES = list(M.MESSAGE_TYPES)
 

@@ -9,7 +9,7 @@ import pytest
 
 from common import bus, keys
 from viewer_agent.bridge import ViewerBridge
-from viewer_testlib import (FakeAgent, FakeRun, column_values, open_loopback, read_rrd, temporal_rows,
+from .helpers import (FakeAgent, FakeRun, column_values, open_loopback, read_rrd, temporal_rows,
                             wait_for, wait_subscribed)
 
 

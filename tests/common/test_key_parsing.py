@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from common import keys as K
 
-from _common_helpers import FAST
+from .helpers import FAST
 
 slugs = st.from_regex(r"[a-z0-9][a-z0-9_-]{0,62}", fullmatch=True)
 eval_ids = slugs.filter(lambda s: s != "submit")  # eval/submit is the submit queryable (see test below)

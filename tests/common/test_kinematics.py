@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from _common_helpers import FAST, femur_lengths, legs, tibia_lengths, wrap
+from .helpers import FAST, femur_lengths, legs, tibia_lengths, wrap
 from common import geometry as geo
 from common.kinematics import UnreachableError, leg_fk, leg_ik, legs_ik
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from _common_helpers import FAST, MEDIUM, SLOW, parameter_sets
+from .helpers import FAST, MEDIUM, SLOW, parameter_sets
 from common import gait as G
 from common import geometry as geo
 from common.kinematics import legs_ik

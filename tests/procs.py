@@ -12,7 +12,7 @@ from pathlib import Path
 
 from tests.waiting import wait_until
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):

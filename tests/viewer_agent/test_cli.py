@@ -11,7 +11,7 @@ import time
 import pytest
 
 from common import bus, keys
-from viewer_testlib import (FakeAgent, FakeRun, column_values, dyret_view, open_loopback, read_rrd,
+from .helpers import (FakeAgent, FakeRun, column_values, dyret_view, open_loopback, read_rrd,
                             temporal_rows, wait_for, wait_subscribed)
 
 N_JOINTS, N_IMU, N_POSE = 40, 60, 50

@@ -22,7 +22,8 @@ HARDWARE_LITERALS = {
     11.1, 14.8,  # input voltage range
 }
 ALLOWED = {
-    ("testbed/emulation.py", 80.0): "the tilt fault's default roll in degrees, not the stance spread",
+    ("testbed/body.py", 80.0): "the tilt fault's default roll in degrees, not the stance spread",
+    ("sim_agent/randomize.py", 0.016): "the servo latency spread in seconds, not a bracket's mass",
     ("common/parameters.py", -30.0): "air_top_cranial's lower bound, not the rear leg offset",
 }
 

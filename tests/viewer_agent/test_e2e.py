@@ -13,7 +13,7 @@ import time
 import pytest
 
 from common import bus
-from viewer_testlib import column_values, dyret_view, read_rrd, temporal_rows, wait_for
+from .helpers import column_values, dyret_view, read_rrd, temporal_rows, wait_for
 
 RUN = "e2e-view"
 POP, GENS = 4, 2
