@@ -45,6 +45,9 @@ def configure(parser) -> None:
     e1.add_argument("--out", default="experiments/exp1", metavar="DIR", help="experiment directory")
     e1.add_argument("--distance", type=float, default=1.0, help="an evaluation walks until this distance (m)")
     e1.add_argument("--duration", type=float, default=10.0, help="... or until this time (s)")
+    e1.add_argument("--traces", choices=["full", "reduced", "none"], default=None,
+                    help="what each run's store keeps of the raw traces (default: reduced in simulation, full "
+                    "on the robot; frozen in each run: a re-run keeps the runs' own)")
     _common(e1)
     add_bus_arguments(e1)
 
@@ -177,6 +180,7 @@ def _exp1(args, total: int, timeout) -> int:
     try:
         runner = exp1.Exp1Runner(
             bus.session, out, options, meta["id"], eval_timeout_s=args.eval_timeout, agents_timeout_s=timeout,
+            traces=args.traces,
             on_progress=lambda s, done, tot, note: progress.update(tasks[s], completed=done, total=tot, note=note),
             on_message=(lambda text: progress.console.print(f"[dim]{text}")) if args.verbose or args.kind == "robot" else
             (lambda text: progress.console.print(f"[dim]{text}") if "failed" in text else None))

@@ -27,6 +27,10 @@ def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim"
                    help="re-queue an evaluation with no progress for this long (s; default 60 sim, 600 robot)")
     g.add_argument("--agents-timeout", type=float, default=None,
                    help="give up if no agent appears within this time (s; default: wait forever)")
+    g.add_argument("--traces", choices=["full", "reduced", "none"], default=None,
+                   help="what the run store keeps of each evaluation's raw traces: full, reduced (10 Hz, "
+                        "float32: what reports, the viewer and a replay need) or none (default: reduced "
+                        "in simulation, full on the robot)")
     g.add_argument("--run-id", default=None, help="the run's id (a slug; default: generated)")
     g.add_argument("--out", default=None, metavar="RUN_DIR", help="run directory (default runs/<run_id>)")
     g.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR")
@@ -39,6 +43,7 @@ def open_store(args):
     into a directory of other files: out_dir.OutDirError)."""
     from optimizer_agent.algorithm_config import AlgorithmConfig
     from optimizer_agent.out_dir import make_out_dir
+    from optimizer_agent.traces import default_mode as default_traces
     from optimizer_agent.store import DB_NAME, RunExistsError, RunStore, RunStoreError, new_run_id, synchronous_for
 
     if args.resume:
@@ -60,7 +65,8 @@ def open_store(args):
     except ValueError as e:
         raise SystemExit(f"bad run option: {e}")
     config = {"algorithm": algorithm.to_dict(), "kind": args.kind, "surface": args.surface,
-              "distance_m": args.distance, "duration_s": args.duration}
+              "distance_m": args.distance, "duration_s": args.duration,
+              "traces": args.traces or default_traces(args.kind)}
     try:
         return RunStore.create(run_dir, config, run_id=run_id, synchronous=synchronous_for(args.kind))
     except RunExistsError as e:
@@ -71,13 +77,14 @@ def open_store(args):
 
 def settings_for(store, args):
     from optimizer_agent.run import RunSettings
+    from optimizer_agent.traces import MODE_OF_OLD_RUNS
 
     c = store.config
     kind = c.get("kind", "sim")
     timeout = args.eval_timeout or (60.0 if kind == "sim" else 600.0)
     return RunSettings(kind=kind, surface=c.get("surface"), distance_m=float(c.get("distance_m", 1.0)),
                        duration_s=float(c.get("duration_s", 10.0)), eval_timeout_s=timeout,
-                       agents_timeout_s=args.agents_timeout)
+                       agents_timeout_s=args.agents_timeout, traces=c.get("traces", MODE_OF_OLD_RUNS))
 
 
 def run_with_progress(session, store, settings, verbose: bool = False) -> tuple[str, object]:

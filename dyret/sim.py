@@ -6,15 +6,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 
 from common.bus import add_bus_arguments, options_from_args, open_session
-from common.lifetime import StopSignals
+from common.lifetime import StopSignals, child_environment
 
 EXAMPLES = """examples:
   dyret sim --surface A --id sim-1 -e tcp/127.0.0.1:7447  # an agent on that bus (peer; loopback, no scouting by default)
   dyret sim --surface B --id sim-b1 -e tcp/127.0.0.1:7447 --mode client
+  dyret sim --count 8 --id-prefix lab2 -e tcp/127.0.0.1:7447   # agents lab2-1..lab2-8, one process each
+  dyret sim --count 2 --id-prefix sim -c 'deploy/zenoh/dev/{id}.json5'   # one identity per agent
   dyret sim --evaluate mid --surface A --seed 1          # the mid-range genome, one JSON line
   dyret sim --evaluate params.json --surface D --seed 3 --traces
   dyret sim --evaluate mid --surface E --surfaces-config my_surfaces.toml
@@ -32,6 +35,11 @@ A surfaces config (.toml or .json) adds or overrides surfaces:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--surface", default="A", help="surface to simulate: A, B, C, D or one from --surfaces-config")
     parser.add_argument("--id", default="sim-1", dest="agent_id", help="agent id on the bus (a slug)")
+    parser.add_argument("--count", type=int, default=1, metavar="N",
+                        help="run N agents, one process each, with ids PREFIX-1..PREFIX-N (--id-prefix); "
+                             "Ctrl-C or SIGTERM stops them all, and they die with this process")
+    parser.add_argument("--id-prefix", default=None, metavar="PREFIX",
+                        help="with --count: the agents' ids are PREFIX-1..PREFIX-N (default: sim)")
     parser.add_argument("--surfaces-config", metavar="FILE", default=None,
                         help="TOML or JSON file of extra surfaces (table 'surfaces')")
     parser.add_argument("--evaluate", metavar="PARAMS.json|mid", default=None,
@@ -93,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
         except BadInput as e:  # names the file, or the parameter and its range
             return _fail(str(e))
         return _evaluate(surface, parameters, limits, args, config)
+    if args.count != 1 or args.id_prefix is not None:
+        return _fleet(args)
     return _agent(table, args, config)
 
 
@@ -169,3 +179,78 @@ def _agent(table, args, config) -> int:
         edge.close()
         session.close()
     return 0
+
+
+def _child_argv(args, agent_id: str) -> list[str]:
+    """The `dyret sim` command line of one agent of a --count fleet: these options, its own id."""
+    argv = [sys.executable, "-m", "dyret.cli", "sim", "--surface", args.surface, "--id", agent_id,
+            "--telemetry-every", str(args.telemetry_every), "--reconfigure", args.reconfigure,
+            "--queue-depth", str(args.queue_depth)]
+    if args.surfaces_config:
+        argv += ["--surfaces-config", args.surfaces_config]
+    if args.no_noise:
+        argv.append("--no-noise")
+    if args.mode:
+        argv += ["--mode", args.mode]
+    for endpoint in args.connect:
+        argv += ["--connect", endpoint]
+    if args.zenoh_config:
+        argv += ["--zenoh-config", args.zenoh_config.replace("{id}", agent_id)]
+    if args.multicast_scouting is not None:
+        argv.append("--multicast-scouting" if args.multicast_scouting else "--no-multicast-scouting")
+    return argv
+
+
+def _fleet(args) -> int:
+    """--count N: N agents, one `dyret sim` process each (ids PREFIX-1..PREFIX-N), stopped together
+    on Ctrl-C/SIGTERM; each dies with this process even if it is SIGKILLed (common.lifetime)."""
+    from common import keys
+
+    if not 1 <= args.count <= 256:
+        return _fail(f"--count must be 1..256, got {args.count}")
+    if args.listen:
+        return _fail("--listen names one endpoint and --count starts several agents: drop --listen (each "
+                     "agent listens on its own random loopback port) or start the agents one by one")
+    if args.zenoh_config and args.count > 1 and "{id}" not in args.zenoh_config:
+        return _fail("each agent has its own identity (certificate CN = agent id): give --zenoh-config as a "
+                     "path with {id} in it, e.g. -c 'deploy/zenoh/dev/{id}.json5' (one file per agent)")
+    prefix = args.id_prefix or "sim"
+    ids = [f"{prefix}-{k + 1}" for k in range(args.count)]
+    try:
+        for aid in ids:
+            keys.check_slug(aid, "agent id")
+    except ValueError as e:
+        return _fail(f"bad --id-prefix: {e}")
+    stop = StopSignals()
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        for aid in ids:
+            procs[aid] = subprocess.Popen(_child_argv(args, aid), stdin=subprocess.DEVNULL,
+                                          env=child_environment())
+        print(f"dyret sim: {len(ids)} agents {ids[0]}..{ids[-1]} (surface {args.surface}) starting; "
+              f"Ctrl-C to stop them all", file=sys.stderr)
+        running = dict(procs)
+        while running and not stop.wait(0.5):
+            for aid, p in list(running.items()):
+                if p.poll() is not None:
+                    del running[aid]
+                    print(f"dyret sim: agent {aid} exited with code {p.returncode}", file=sys.stderr)
+        failed = [aid for aid, p in procs.items() if p.poll() not in (None, 0)]
+    finally:
+        _stop_all(procs.values())
+    return 1 if failed and not stop.is_set() else 0
+
+
+def _stop_all(procs, timeout_s: float = 10.0) -> None:
+    """SIGTERM to every agent at once, then wait; SIGKILL to any that outlives the timeout."""
+    procs = list(procs)
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    deadline = time.monotonic() + timeout_s
+    for p in procs:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()

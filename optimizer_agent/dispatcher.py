@@ -8,6 +8,13 @@ waits for the robot to come back and asks it for the result. Stuck evaluations t
 counts only from the keys of the agent the job was sent to, with the job's run, evaluation and
 individual ids; any other is counted (`counters["rejected_results"]`), logged and never stored.
 
+Several runs on one bus (other dispatchers, in this process or others) share the agents fairly:
+every dispatcher sees the results of the other runs (`eval/*` of every agent), counts the runs
+active in the last OTHER_RUN_WINDOW_S, and holds at most its share of the agents' slots (running
+plus queued) while others compete; an agent whose state says `idle` may always be taken, so no slot
+stays empty when the others have nothing to run. An agent that refused us as busy with another
+run's work is offered our next job as soon as one of its results shows a slot has freed.
+
 All zenoh callbacks only enqueue events; one loop thread (the caller's, in `run`) owns the state.
 """
 
@@ -29,6 +36,7 @@ from common.bus import RemoteError, request
 log = logging.getLogger(__name__)
 
 POLL_AFTER_S = 2.0  # no news about an evaluation for this long: ask the agent for it
+OTHER_RUN_WINDOW_S = 5.0  # a run whose results we saw this recently competes for the agents
 
 
 @dataclass
@@ -102,7 +110,9 @@ class Dispatcher:
         self._events: queue.Queue = queue.Queue()
         self._entities: list = []
         self.counters = {"requeued": 0, "timeouts": 0, "rejections": 0, "bad_messages": 0, "queued_on_agents": 0,
-                         "duplicate_results": 0, "polls": 0, "rejected_results": 0}
+                         "duplicate_results": 0, "polls": 0, "rejected_results": 0, "held_back": 0}
+        self._run_ids: set[str] = set()  # the runs of the jobs given to this dispatcher
+        self._other_runs: dict[str, float] = {}  # run_id -> monotonic time of its last result seen
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> "Dispatcher":
@@ -197,6 +207,7 @@ class Dispatcher:
         """
         control = control or DispatchControl()
         pending = list(jobs)
+        self._run_ids.update(j.request.run_id for j in jobs)
         inflight: dict[str, Job] = {}
         done: set[str] = set()
         returned: list[Job] = []
@@ -266,7 +277,8 @@ class Dispatcher:
             elif kind == "update":
                 job = inflight.get(payload.eval_id)
                 if job is None:
-                    pass  # finished already (a late duplicate) or never ours
+                    if isinstance(payload, m.EvaluationResult):
+                        self._foreign_result(aid, payload)  # finished already (a late duplicate) or never ours
                 elif isinstance(payload, m.EvaluationResult):
                     why = mismatch(job, aid, payload)
                     if why:
@@ -279,6 +291,29 @@ class Dispatcher:
                 event = self._events.get_nowait()
             except queue.Empty:
                 return
+
+    def _foreign_result(self, aid: str | None, result: m.EvaluationResult) -> None:
+        """Another run's result (or a late duplicate of ours): that run competes for the agents, and
+        the agent has a free slot now, so a busy refusal from it no longer holds us back."""
+        if result.run_id not in self._run_ids:
+            self._other_runs[result.run_id] = time.monotonic()
+        agent = self.agents.get(aid) if aid else None
+        if agent is not None and agent.last_reason.startswith("busy"):
+            agent.rejected_until = 0.0
+
+    def competing_runs(self) -> int:
+        """Runs other than ours seen using the agents in the last OTHER_RUN_WINDOW_S."""
+        now = time.monotonic()
+        for rid, seen in list(self._other_runs.items()):
+            if now - seen > OTHER_RUN_WINDOW_S:
+                del self._other_runs[rid]
+        return len(self._other_runs)
+
+    def _share(self, agents: list[AgentEntry]) -> int:
+        """The slots (running + queued) this dispatcher may hold: all of them alone, else its share."""
+        slots = sum(1 + a.info.queue_depth for a in agents)
+        runs = 1 + self.competing_runs()
+        return slots if runs == 1 else -(-slots // runs)
 
     def _reject(self, result, aid: str | None, why: str) -> None:
         """A result that is not the answer to the job it names: counted and logged, never stored."""
@@ -346,10 +381,19 @@ class Dispatcher:
             return
         now = time.monotonic()
         agents = self.usable_agents()
+        share = self._share(agents) if pending else 0
+
+        def may_take(agent: AgentEntry) -> bool:
+            """Within our share of the slots, or an agent that says it is idle (nobody's)."""
+            if len(inflight) < share or (agent.state == "idle" and not agent.jobs):
+                return True
+            self.counters["held_back"] += 1
+            return False
+
         for agent in agents:  # first every idle agent gets a job...
             if not pending:
                 break
-            if agent.jobs or agent.rejected_until > now:
+            if agent.jobs or agent.rejected_until > now or not may_take(agent):
                 continue
             job = pending[0]
             if job.needs_ready and not agent.info.can_self_reset:
@@ -367,7 +411,8 @@ class Dispatcher:
         # first, so no agent idles at the end while another still has a queue.
         for agent in agents:
             while (len(pending) > len(agents) and agent.jobs and agent.rejected_until <= now
-                   and len(agent.jobs) <= agent.info.queue_depth and not pending[0].needs_ready):
+                   and len(agent.jobs) <= agent.info.queue_depth and not pending[0].needs_ready
+                   and len(inflight) < share):
                 job = pending[0]
                 if not self._submit(agent, job):
                     break

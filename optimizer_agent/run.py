@@ -33,6 +33,7 @@ from common.fitness import OBJECTIVE_UPPER, hypervolume_2d, non_dominated
 from .dispatcher import AgentEntry, DispatchControl, Job
 from .ordering import order_genomes
 from .store import RunStore, RunStoreError
+from .traces import for_store as traces_for_store
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +48,7 @@ class RunSettings:
     duration_s: float = 10.0
     eval_timeout_s: float = 300.0  # no progress for this long: the evaluation is re-queued
     agents_timeout_s: float | None = None  # give up if no agent appears (None: wait forever)
+    traces: str = "full"  # what the store keeps of each result's traces (optimizer_agent.traces)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -298,7 +300,8 @@ class EvolutionRun:
                     stability=result.stability, duration_s=result.duration_s, distance_m=result.distance_m,
                     reason=result.reason, agent_id=result.agent_id, agent_kind=result.agent_kind,
                     surface=result.surface, started_at=result.started_at, compute_s=result.compute_s,
-                    surface_parameters=result.surface_parameters, traces=result.traces)
+                    surface_parameters=result.surface_parameters,
+                    traces=traces_for_store(result.traces, self.settings.traces))
             except RunStoreError as e:  # superseded by the operator meanwhile: keep nothing
                 self.on_message(f"result of {job.eval_id} not used: {e}")
                 return

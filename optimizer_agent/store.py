@@ -46,6 +46,7 @@ from common.parameters import N_PARAMETERS, to_parameters
 
 from .algorithm_config import AlgorithmConfig
 from .evolution_state import MAX_STATE_BYTES, PickledStateError, StateError, decode_state
+from .traces import expand as expand_traces
 
 SCHEMA_VERSION = 1
 DB_NAME = "run.sqlite"
@@ -163,14 +164,15 @@ def encode_traces(traces: Any) -> bytes | None:
 
 
 def decode_traces(blob: bytes | None) -> Any:
-    """The traces as plain data (dicts and lists), or None; reads compressed ones too."""
+    """The traces as plain data (dicts and lists), or None; reads compressed and reduced ones too
+    (optimizer_agent.traces)."""
     if blob is None:
         return None
     import msgspec
 
     if blob[0] == ZLIB_HEADER:
         blob = zlib.decompress(blob)
-    return msgspec.msgpack.decode(blob)
+    return expand_traces(msgspec.msgpack.decode(blob))
 
 
 # --- the store -------------------------------------------------------------------------------

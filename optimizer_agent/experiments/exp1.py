@@ -1,9 +1,9 @@
 """Experiment 1 (the paper's "evolutionary runs"): runs on surfaces A and B, alternating, each a
 normal run directory under OUT/runs/ (A1, B1, A2, B2, ...), then the analysis into OUT/analysis/.
 
-In simulation, runs of different surfaces go at the same time (one worker per surface), each on
-the agents of its surface: embedded agents (split evenly between the surfaces) and/or agents
-already on a bus. On the robot (`kind="robot"`) the runs go one after the other in the alternating
+In simulation, every run goes at once (one thread and dispatcher per run), the runs of a surface
+sharing its agents fairly: embedded agents (split evenly between the surfaces) and/or agents
+already on a bus, so that all of them are busy. On the robot (`kind="robot"`) the runs go one after the other in the alternating
 order, each waiting for a robot agent on its surface: between runs the lab changes the floor and
 restarts the robot agent with the new surface, and the waiting run says so.
 Re-running the same command on the same OUT continues unfinished runs and skips finished ones (each
@@ -85,9 +85,12 @@ def plan_runs(out, options: Exp1Options, exp_id: str) -> list[RunPlan]:
     return plans
 
 
-def _open_run(plan: RunPlan, options: Exp1Options):
+def _open_run(plan: RunPlan, options: Exp1Options, traces: str | None = None):
+    """The run's store: continued (its frozen config wins, traces mode included), or created with
+    `traces` (default: the kind's, optimizer_agent.traces)."""
     from ..algorithm import AlgorithmConfig
     from ..store import RunStore, synchronous_for
+    from ..traces import default_mode
 
     sync = synchronous_for(options.kind)  # a robot's evaluations are too dear to lose to a power cut
     if (plan.run_dir / "run.sqlite").exists():
@@ -96,6 +99,7 @@ def _open_run(plan: RunPlan, options: Exp1Options):
                                 seed=plan.seed)
     config = {"algorithm": algorithm.to_dict(), "kind": options.kind, "surface": plan.surface,
               "distance_m": options.distance_m, "duration_s": options.duration_s,
+              "traces": traces or default_mode(options.kind),
               "experiment": {"kind": "exp1", "run": plan.name}}
     return RunStore.create(plan.run_dir, config, run_id=plan.run_id, synchronous=sync)
 
@@ -119,10 +123,14 @@ class RunOutcome:
 
 
 class Exp1Runner:
-    """Runs the planned runs on a session; one worker thread per surface, runs in order."""
+    """Runs the planned runs on a session. In simulation every run goes at once, in its own thread
+    with its own dispatcher, all the runs of a surface sharing that surface's agents (the
+    dispatchers share them fairly: optimizer_agent.dispatcher); each run is seeded, so its results
+    do not depend on which agent evaluates what. On the robot, the runs go one after the other."""
 
     def __init__(self, session, out, options: Exp1Options, exp_id: str, *, eval_timeout_s: float = 60.0,
                  agents_timeout_s: float | None = None, write_run_outputs: bool = True,
+                 traces: str | None = None,
                  on_progress: Callable[[str, int, int, str], None] | None = None,
                  on_message: Callable[[str], None] | None = None):
         self.session = session
@@ -132,10 +140,12 @@ class Exp1Runner:
         self.eval_timeout_s = eval_timeout_s
         self.agents_timeout_s = agents_timeout_s
         self.write_run_outputs = write_run_outputs
+        self.traces = traces
         self.on_progress = on_progress or (lambda surface, done, total, note: None)
         self.on_message = on_message or (lambda text: None)
         self.outcomes = {p.name: RunOutcome(p) for p in self.plans}
-        self._done_before: dict[str, int] = {}
+        self._done: dict[str, int] = dict.fromkeys((p.name for p in self.plans), 0)  # evaluations per run
+        self._progress_lock = threading.Lock()
 
     @property
     def per_run(self) -> int:
@@ -144,11 +154,11 @@ class Exp1Runner:
     def execute(self) -> dict[str, RunOutcome]:
         if self.options.kind == "robot":  # one robot: the runs in the alternating order
             groups = [self.plans]
-        else:  # simulation: the surfaces at the same time
-            groups = [[p for p in self.plans if p.surface == s] for s in self.options.surfaces]
+        else:  # simulation: every run at once
+            groups = [[p] for p in self.plans]
         threads = []
         for plans in groups:
-            t = threading.Thread(target=self._worker, args=(plans,), name=f"exp1-{plans[0].surface}", daemon=True)
+            t = threading.Thread(target=self._worker, args=(plans,), name=f"exp1-{plans[0].name}", daemon=True)
             t.start()
             threads.append(t)
         for t in threads:
@@ -156,39 +166,47 @@ class Exp1Runner:
                 t.join(0.5)
         return self.outcomes
 
+    def _progress(self, plan: RunPlan, done: int, note: str) -> None:
+        """The surface's progress: the evaluations of all its runs."""
+        with self._progress_lock:
+            self._done[plan.name] = done
+            total = sum(1 for p in self.plans if p.surface == plan.surface) * self.per_run
+            surface_done = sum(n for name, n in self._done.items() if self.outcomes[name].plan.surface == plan.surface)
+        self.on_progress(plan.surface, surface_done, total, note)
+
     def _worker(self, plans: Sequence[RunPlan]) -> None:
-        total = {s: sum(1 for p in self.plans if p.surface == s) * self.per_run for s in self.options.surfaces}
-        done = dict.fromkeys(self.options.surfaces, 0)  # evaluations of the finished runs, per surface
         for plan in plans:
-            surface, outcome = plan.surface, self.outcomes[plan.name]
+            outcome = self.outcomes[plan.name]
             t0 = time.monotonic()
             try:
-                outcome.state = self._one(plan, surface, done[surface], total[surface])
+                outcome.state = self._one(plan)
             except Exception as e:  # noqa: BLE001 - one failed run must not stop the others
                 outcome.state, outcome.error = "failed", f"{type(e).__name__}: {e}"
                 self.on_message(f"run {plan.name} failed: {outcome.error}")
             outcome.seconds = time.monotonic() - t0
-            done[surface] += self.per_run
-            self.on_progress(surface, done[surface], total[surface], f"{plan.name} {outcome.state}")
+            self._progress(plan, self.per_run, f"{plan.name} {outcome.state}")
 
-    def _one(self, plan: RunPlan, surface: str, before: int, total: int) -> str:
+    def _one(self, plan: RunPlan) -> str:
         from ..bus_run import zenoh_run
         from ..run import RunSettings
+        from ..traces import MODE_OF_OLD_RUNS
 
-        store = _open_run(plan, self.options)
+        surface = plan.surface
+        store = _open_run(plan, self.options, self.traces)
         try:
             if store.finished:
                 return "skipped" if store.state == "finished" else store.state
             settings = RunSettings(kind=self.options.kind, surface=surface, distance_m=self.options.distance_m,
                                    duration_s=self.options.duration_s, eval_timeout_s=self.eval_timeout_s,
-                                   agents_timeout_s=self.agents_timeout_s)
+                                   agents_timeout_s=self.agents_timeout_s,
+                                   traces=store.config.get("traces", MODE_OF_OLD_RUNS))
 
             def on_update(run):
                 st = run.status()
                 note = f"{plan.name}: gen {min(st.generation + 1, st.generations)}/{st.generations}, HV {st.hypervolume:.2f}"
                 if st.waiting_for:
                     note += f" (waiting for {st.waiting_for})"
-                self.on_progress(surface, before + st.evaluations_done, total, note)
+                self._progress(plan, st.evaluations_done, note)
 
             def on_message(text: str):
                 if ": ok," not in text:
