@@ -468,10 +468,12 @@ def _make_in_range(result: m.EvaluationResult) -> None:
     and the optimizer's arithmetic can use: traces with non-finite or out-of-range samples are
     dropped, and fitness numbers out of their range (a simulation blow-up, a sensor fault) make
     the evaluation invalid, with the reason said, rather than a result nobody can decode."""
-    if result.traces is not None and (error := m.out_of_range(result.traces)):
-        result.traces = None
+    traces, result.traces = result.traces, None  # checked once, on their own (most of the work)
+    if traces is not None and (error := m.out_of_range(traces)):
+        traces = None
         result.reason = (result.reason + f"; traces dropped: non-finite or out-of-range samples ({error})")[:2000]
     error = m.out_of_range(result)
+    result.traces = traces
     if error is None:
         return
     result.reason = (f"non-finite or out-of-range result ({error}); " + result.reason)[:2000]
