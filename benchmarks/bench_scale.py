@@ -42,6 +42,9 @@ from common.parameters import mid_parameters  # noqa: E402
 from optimizer_agent.dispatcher import Dispatcher, Job  # noqa: E402
 
 
+AGENT_ARGS: list[str] = []  # extra `dyret sim` options (--agent-args)
+
+
 def _dyret(log: Path, *args: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
     with open(log, "ab") as out:
@@ -129,7 +132,7 @@ def _window(results: list[m.EvaluationResult], agents: int) -> tuple[float, floa
 def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s: float, per_agent: int,
             logs: Path, tag: str, routers: list[int], profile: bool = False) -> dict:
     fleet = _dyret(logs / f"fleet-{tag}.log", "sim", "--count", str(count), "--id-prefix", f"b{tag}",
-                   "--connect", agent_endpoint, "--mode", "client", "--no-multicast-scouting")
+                   "--connect", agent_endpoint, "--mode", "client", "--no-multicast-scouting", *AGENT_ARGS)
     session = open_session(BusOptions(mode="client", connect=[optimizer_endpoint], listen=[], multicast_scouting=False))
     dispatcher = Dispatcher(session, kind="sim", surface="A", eval_timeout_s=300.0)
     dispatcher.start()
@@ -180,7 +183,9 @@ def main() -> int:
     ap.add_argument("--no-linked", action="store_true", help="skip the two linked routers")
     ap.add_argument("-v", "--verbose", action="store_true", help="print where the CPU goes, per process kind")
     ap.add_argument("--profile", action="store_true", help="print a profile of the dispatcher at the largest count")
+    ap.add_argument("--agent-args", default="", help="extra `dyret sim` options, e.g. '--telemetry-every 25'")
     a = ap.parse_args()
+    AGENT_ARGS[:] = a.agent_args.split()
     counts = sorted({int(c) for c in a.counts.split(",")})
     cores = os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:

@@ -385,26 +385,32 @@ class EvaluatorEdge:
                 reason=f"agent error: {type(e).__name__}: {e}", started_at=started,
                 compute_s=time.time() - started, parameters=request.parameters)
         result.sender = self.agent_id
-        _make_in_range(result)
         with self._lock:
-            self._results[eid] = result
-            self._known[eid] = "done"
-            while len(self._results) > KEEP_RESULTS:
-                old, _ = self._results.popitem(last=False)
-                self._known[old] = "acknowledged"
             # the next queued request becomes current at once, so a submit arriving now queues
             # behind it instead of jumping ahead
             self._current = self._queued.pop(0) if self._queued else None
             if self._current is not None:
                 self._abort.clear()
             self.counters["evaluations"] += 1
-        # published by its own thread: the next queued evaluation starts now, not after the put
+        # checked, kept and published by the results thread: the next queued evaluation starts now,
+        # not after the range check and the put (until then a query finds this one "running")
         self._outbox.put((key, result))
         self._state_event.set()
+
+    def _keep(self, result: m.EvaluationResult) -> None:
+        """Make the result one every receiver accepts and keep it until acknowledged."""
+        _make_in_range(result)
+        with self._lock:
+            self._results[result.eval_id] = result
+            self._known[result.eval_id] = "done"
+            while len(self._results) > KEEP_RESULTS:
+                old, _ = self._results.popitem(last=False)
+                self._known[old] = "acknowledged"
 
     def _publish_results(self) -> None:
         while (item := self._outbox.get()) is not None:
             key, result = item
+            self._keep(result)
             try:
                 put(self.session, key, result)
             except Exception:  # noqa: BLE001 - the result stays queryable
