@@ -11,7 +11,8 @@ evaluation to the moment the first agent runs out of work):
                   evaluation time): on an idle machine, the throughput against the cores' ideal
   cpu ratio     = one evaluation's own CPU time (measured here, no bus) / the CPU time of all our
                   processes (agents, routers, this optimizer) per evaluation: the throughput against
-                  the ideal for the CPU we got, which other load on a shared machine does not change
+                  the ideal for the CPU we got (less sensitive to other load on a shared machine than the wall
+                  ratio, though contention still inflates CPU time per evaluation)
 Last line: overhead_ms_at_32=X throughput_ratio_at_32=Y (targets <= 2 ms and >= 0.9; Y is the cpu
 ratio), then the extra CPU per evaluation and the wall ratio.
 Usage: python benchmarks/bench_scale.py [--counts 1,2,4,8,16,32] [--duration 1.0] [--per-agent 8]
@@ -92,7 +93,7 @@ def _children(pid: int) -> list[int]:
 
 def evaluation_cpu_s(duration_s: float, n: int = 5) -> float:
     """The CPU time of one evaluation alone (MuJoCo, controller, sensors, fitness; no bus), in this
-    process: the reference, immune to other load on the machine."""
+    process: the reference."""
     from sim_agent import model, runner
     from sim_agent.surfaces import get_surface, load_surfaces
 
@@ -237,7 +238,7 @@ def main() -> int:
                 _stop(p)
     print("idle ms: an agent's wall time waiting for work, per evaluation; extra cpu ms: CPU of agents, routers "
           "and optimizer per evaluation beyond the evaluation's own; cpu ratio: throughput against the ideal "
-          "for the CPU our processes got (immune to other load; the wall ratio is the same on an idle machine)")
+          "for the CPU our processes got (less sensitive to other load; on an idle machine the two ratios agree)")
     print("targets (P9): overhead <= 2 ms per evaluation at 32 agents, throughput >= 0.9 of ideal")
     top = next((r for r in rows if r["topology"] == "one router" and r["agents"] == 32), rows[-1])
     print(f"overhead_ms_at_32={top['idle_ms']:.2f} throughput_ratio_at_32={top['cpu_ratio']:.3f} "
