@@ -36,6 +36,7 @@ from common.status import (RUN_ABORTED, RUN_FINISHED, RUN_PAUSED, RUN_RUNNING, R
 from .dispatcher import AgentEntry, DispatchControl, Job
 from .ordering import order_genomes
 from .store import RunStore, RunStoreError
+from .traces import for_store as traces_for_store
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +51,7 @@ class RunSettings:
     duration_s: float = run_defaults.DURATION_S
     eval_timeout_s: float = run_defaults.DISPATCHER_EVAL_TIMEOUT_S  # no progress for this long: re-queued
     agents_timeout_s: float | None = None  # give up if no agent appears (None: wait forever)
+    traces: str = "full"  # what the store keeps of each result's traces (optimizer_agent.traces)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -301,7 +303,8 @@ class EvolutionRun:
                     stability=result.stability, duration_s=result.duration_s, distance_m=result.distance_m,
                     reason=result.reason, agent_id=result.agent_id, agent_kind=result.agent_kind,
                     surface=result.surface, started_at=result.started_at, compute_s=result.compute_s,
-                    surface_parameters=result.surface_parameters, traces=result.traces)
+                    surface_parameters=result.surface_parameters,
+                    traces=traces_for_store(result.traces, self.settings.traces))
             except RunStoreError as e:  # superseded by the operator meanwhile: keep nothing
                 self.on_message(f"result of {job.eval_id} not used: {e}")
                 return
