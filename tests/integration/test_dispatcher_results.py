@@ -39,7 +39,7 @@ class HeldSimCore(SimCore):
 def _forged(req: m.EvaluationRequest, **changes) -> m.EvaluationResult:
     fields = dict(sender=AGENT, eval_id=req.eval_id, run_id=req.run_id, individual_id=req.individual_id,
                   agent_id=AGENT, agent_kind="sim", surface="A", status="ok", speed_m_per_min=7.77,
-                  stability=0.01, duration_s=10.0, distance_m=1.3, reason="forged", parameters=req.parameters)
+                  stability=-0.01, duration_s=10.0, distance_m=1.3, reason="forged", parameters=req.parameters)
     return m.EvaluationResult(**{**fields, **changes})
 
 
