@@ -151,13 +151,15 @@ class BusOptions:
         return exposed
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+def add_bus_arguments(parser: argparse.ArgumentParser, listen_flags: tuple[str, ...] = ("-l", "--listen")) -> None:
+    """The bus flags; listen_flags spells the zenoh listener flag (a command whose --listen is
+    something else, like `dyret console`'s web address, passes ("--zenoh-listen",))."""
     g = parser.add_argument_group("zenoh")
     g.add_argument("--mode", choices=["peer", "client"], default=None,
                    help="zenoh session mode (default: peer, or the config file's)")
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
+    g.add_argument(*listen_flags, dest="listen", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable; default: a random "
                    "loopback port, or the config file's; with --zenoh-config only tls/ endpoints)")
     g.add_argument("-c", "--zenoh-config", default=None, metavar="FILE",

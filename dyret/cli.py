@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "view": ("dyret.view", "the rerun bridge: watch agents and runs live", "viewer"),
     "router": ("dyret.router", "a zenoh router in a Python process (when zenohd is not installed)", ""),
     "status": ("dyret.status", "list the agents on the bus with kind, surface and state", ""),
+    "console": ("dyret.console", "the operator console: a web page (and HTTP API) for the person beside the robot", "console"),
     "command": ("dyret.command", "send one command to an agent: walk a manual gait, set leg lengths, torque, stop, reset", ""),
     "export": ("dyret.export", "CSV or Parquet of every evaluation of a run", "optimizer"),
     "report": ("dyret.report", "figures and a summary for one or more runs", "optimizer"),
