@@ -41,9 +41,6 @@ def configure(parser) -> None:
     parser.add_argument("--physics", action="store_true",
                         help="with --emulate: the emulators report the MuJoCo model (hardware-in-the-loop)")
     parser.add_argument("--surface", default="A", help="with --physics: the simulated surface")
-    parser.add_argument("--no-self-reset", dest="self_reset", action="store_false",
-                        help="with --physics: wait for the operator's `ready` before each walk, as the real "
-                        "robot does, instead of putting itself back at the start (rehearse the operator's part)")
     parser.add_argument("--actuator-speed", type=float, default=None, metavar="MM_S",
                         help="with --emulate: leg actuator speed (default 1 mm/s, the real one; 20 with --physics)")
     parser.add_argument("--id", default=None, help="agent id (overrides agent.id of the config)")
@@ -124,7 +121,7 @@ def _run_agent(args) -> int:
             emulator = (TestbedProcess(physics=args.physics, surface=args.surface, actuator_speed_mm_s=speed)
                         if args.emulate else None)
             agent = RobotAgent(cfg, session, physics=args.physics, agent_id=args.id, emulator=emulator,
-                               own_emulator=True, self_reset=args.self_reset).start()
+                               own_emulator=True).start()
         except Exception as e:  # noqa: BLE001 - a device that does not answer: say which, exit
             print(f"dyret robot: cannot start: {type(e).__name__}: {e}")
             return 1

@@ -344,6 +344,7 @@ class EvolutionRun:
             self.on_message("paused by the operator: no new evaluation starts")
         elif action == "resume":
             self.control.paused.clear()
+            self.control.waiting_for = ""  # not "paused" any more; the dispatcher says what it waits for next
             self.state = "running"
             self.on_message("resumed by the operator")
         elif action == "abort":

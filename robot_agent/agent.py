@@ -21,16 +21,15 @@ log = logging.getLogger(__name__)
 
 class RobotAgent:
     def __init__(self, cfg: AgentConfig, session, *, physics: bool = False, agent_id: str | None = None,
-                 emulator=None, own_emulator: bool = False, self_reset: bool = True) -> None:
-        """own_emulator: stop the emulator when the agent closes. self_reset=False: with physics, the
-        emulated robot still waits for the operator's `ready` before each walk."""
+                 emulator=None, own_emulator: bool = False) -> None:
+        """own_emulator: stop the emulator when the agent closes."""
         self.session = session
         self.emulator = emulator
         self._own_emulator = own_emulator and emulator is not None
         if self.emulator is not None:
             cfg = with_endpoints(cfg, self.emulator.paths)
             if physics:
-                cfg = replace(cfg, agent=replace(cfg.agent, can_self_reset=self_reset))
+                cfg = replace(cfg, agent=replace(cfg.agent, can_self_reset=True))
         self.cfg = cfg
         self.core: RobotCore | None = None
         self.edge: EvaluatorEdge | None = None

@@ -393,9 +393,15 @@ class ServoBus:
             self.counters.transactions += 1
             result = self._call(lambda _port: group.txRxPacket())
             if result == sdk.COMM_SUCCESS:
-                self.counters.consecutive_failed_reads = 0
                 # data_dict holds each id's raw bytes; getData() would only give unsigned ints
-                return {i: bytes(group.data_dict[i][:size]) for i in self.ids}
+                blocks = {i: bytes(group.data_dict[i][:size]) for i in self.ids}
+                if all(len(b) == size for b in blocks.values()):
+                    self.counters.consecutive_failed_reads = 0
+                    return blocks
+                # a reply of another length (the late answer to an earlier, shorter read that timed
+                # out): the SDK checks only the id, so drop what is buffered and read again
+                result = sdk.COMM_RX_CORRUPT
+                self._call(lambda port: port.clearPort())
             self._count(result)
             last = result
         self.counters.consecutive_failed_reads += 1
