@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import msgspec
 import pytest
 
@@ -40,6 +38,15 @@ def _collect(client, eval_id: str, timeout_s: float = 60.0) -> m.EvaluationResul
     rep = wait_until(lambda: (r := request(client, keys.eval_result("edge-sim", eval_id), None,
                                            m.ResultReply)).state == "done" and r, timeout_s, 0.1)
     return rep.result
+
+
+def _nothing_current(client, agent_id="edge-q"):
+    """True when the agent's state names no evaluation. The edge makes the next queued request
+    current (and counts the one that ended) under the lock hold that marks it done, and a queued
+    request is never without a current one: so from then on nothing is left to run, and every
+    evaluation that ran is counted."""
+    st = request(client, keys.state(agent_id), None, m.AgentState)
+    return st.eval_id is None
 
 
 def test_info_and_state_answer(agent):
@@ -140,7 +147,10 @@ def test_out_of_range_parameter_is_rejected_by_name(agent):
     replies = list(client.get(keys.eval_submit("edge-sim"), payload=bad, timeout=5.0))
     err = m.decode(m.ErrorReply, replies[0].err.payload)
     assert "frequency" in err.error and "[0.25, 1.0]" in err.error and err.code == "out_of_range"
-    time.sleep(0.2)
+    # The edge accepts (and queues) under its lock before it replies, so once the error reply is
+    # here an accepted request would already be the agent's current one, and known by its id.
+    assert _nothing_current(client, "edge-sim")
+    assert request(client, keys.eval_result("edge-sim", "e-range"), None, m.ResultReply).state == "unknown"
     assert edge.counters["evaluations"] == 0
 
 
@@ -250,6 +260,7 @@ def _stop(client, eval_id=""):
     return request(client, keys.command("edge-q", "stop"), m.SimpleCommand(eval_id=eval_id), m.CommandReply)
 
 
+
 def test_a_queued_evaluation_starts_when_the_running_one_ends(queuing):
     edge, client = queuing
     assert request(client, keys.info("edge-q"), None, m.AgentInfo).queue_depth == 1
@@ -278,7 +289,7 @@ def test_stopping_a_queued_evaluation_drops_only_that_one(queuing):
     assert not nothing.ok and "nothing stopped" in nothing.error
     wait_until(lambda: _state_of(client, "q-run").state == "done", 60.0, 0.1)
     assert _state_of(client, "q-run").result.status == "ok"  # neither stop touched it
-    time.sleep(0.3)
+    wait_until(lambda: _nothing_current(client), 60.0, 0.05)  # had q-wait stayed queued, it has run by now
     assert _state_of(client, "q-wait").state == "unknown" and edge.counters["evaluations"] == 1
     again = _submit(client, "q-wait")  # a dropped evaluation can be submitted again and runs
     assert again.accepted and again.state == "accepted"
@@ -302,7 +313,7 @@ def test_a_plain_stop_aborts_the_running_one_and_drops_the_queue(queuing):
     assert _stop(client).ok
     wait_until(lambda: _state_of(client, "q-x").state == "done", 30.0, 0.1)
     assert _state_of(client, "q-x").result.status == "aborted"
-    time.sleep(0.3)
+    wait_until(lambda: _nothing_current(client), 60.0, 0.05)  # had q-y stayed queued, it has run by now
     assert _state_of(client, "q-y").state == "unknown" and edge.counters["evaluations"] == 1
 
 

@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ pytest.importorskip("pymoo")
 
 from optimizer_agent.algorithm import Evolution  # noqa: E402
 from optimizer_agent.store import RunStore  # noqa: E402
+from tests.waiting import wait_until  # noqa: E402
 
 ARGS = ["--population", "4", "--generations", "3", "--seed", "11", "--agents", "2", "--no-rrd",
         "--no-report", "--agents-timeout", "60"]
@@ -65,16 +65,14 @@ def test_sigkill_at_several_points_then_resume(tmp_path):
     run = tmp_path / "killed"
     p = _evolve("--out", str(run), "--run-id", "killed")
     for kill_after in (2, 6, 9):  # mid generation 0, mid generation 1, mid generation 2
-        deadline = time.monotonic() + 120
-        while _counting(run) < kill_after and time.monotonic() < deadline and p.poll() is None:
-            time.sleep(0.02)
+        wait_until(lambda: _counting(run) >= kill_after or p.poll() is not None, 120, 0.02,
+                   f"{kill_after} evaluations in the run store")
         assert p.poll() is None, "the run ended before it could be killed"
         os.kill(p.pid, signal.SIGKILL)
         p.wait(10)
         assert _counting(run) < 12
-        deadline = time.monotonic() + 15  # its simulation agents die with it
-        while _agents_alive("killed-sim") and time.monotonic() < deadline:
-            time.sleep(0.1)
+        # its simulation agents die with it
+        wait_until(lambda: _agents_alive("killed-sim") == 0, 15, 0.05, "the killed run's agents to exit")
         assert _agents_alive("killed-sim") == 0
         p = _evolve("--resume", str(run))
     assert p.wait(180) == 0, p.stdout.read().decode()

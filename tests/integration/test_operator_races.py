@@ -4,7 +4,6 @@ before the generation is told, and the agent table read from other threads."""
 from __future__ import annotations
 
 import threading
-import time
 
 import pytest
 
@@ -60,7 +59,11 @@ def test_retry_while_paused_between_evaluations_retries_the_last_finished(bus, t
         assert run.operator_action("pause", "") is None
         core.gate.set()
         wait_until(lambda: run.evaluations_done == 1, 60.0)
-        time.sleep(0.5)  # paused: nothing else starts
+        # Paused: nothing else starts. The dispatcher's loop says so each time it would assign a
+        # job (`waiting_for`); seeing it say so again after the result proves it has passed the
+        # point where it would have submitted the next one.
+        run.control.waiting_for = ""
+        wait_until(lambda: run.control.waiting_for == "paused by the operator", 10.0, 0.01)
         assert run.operator_action("retry", "slipped") is None
         with run._lock:
             assert store.evaluation(first)["status"] == "retried"  # the one that ran, not a queued one

@@ -69,9 +69,9 @@ def test_natnet_wrong_body_id_never_gives_a_pose(emulators):
     src = NatNetSource.from_endpoint(emulators.paths["mocap"], rigid_body_id=9)
     src.start()
     try:
-        assert wait(lambda: src.frames == 0 and src.server_name is not None)
-        time.sleep(0.1)
-        assert src.latest() is None and src.is_stale()
+        # frames of data have arrived and been read, none with body 9 (the emulator streams body 1)
+        assert wait(lambda: src.frames_without_body >= 3 and src.server_name is not None)
+        assert src.latest() is None and src.is_stale() and src.frames == 0
     finally:
         src.stop()
 

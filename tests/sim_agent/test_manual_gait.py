@@ -50,6 +50,14 @@ class Recorder:
         return math.hypot(x1 - x0, y1 - y0)
 
 
+def _walk_ended(core: SimCore) -> None:
+    """Wait for the thread of the last manual walk to end: from then on nothing simulates it (the
+    only thread that steps it and sends its telemetry)."""
+    walk = core._manual_thread
+    assert walk is not None, "no manual walk was started"
+    wait_until(lambda: not walk.is_alive(), 5.0, what="the manual walk's thread to end")
+
+
 def gait(parameters=None, watchdog_s: float = 5.0) -> bytes:
     return m.encode(m.GaitCommand(parameters=parameters or mid_parameters(), watchdog_s=watchdog_s))
 
@@ -78,7 +86,8 @@ def test_gait_walks_forward_and_new_parameters_replace_the_gait(core):
     slow = {**mid_parameters(), "frequency": 0.25, "ground_front_cranial": 20.0, "air_top_dorsal": 58.0}
     assert run_command(core, "gait", gait(slow)).ok
     switched = len(rec.stream("joints"))
-    time.sleep(0.4)  # the rate-limited catch-up to the new gait
+    # the rate-limited catch-up to the new gait: 0.4 s of walk (20 ticks, every 2nd one sent)
+    wait_until(lambda: len(rec.stream("joints")) >= switched + 10, 5.0)
     settled = len(rec.stream("joints"))
     wait_until(lambda: len(rec.stream("joints")) >= settled + 15, 5.0)
 
@@ -115,8 +124,8 @@ def test_the_watchdog_stops_the_walk_unless_renewed(core):
     assert core.state()[0] == "walking"
     state = wait_until(lambda: core.state()[0] == "idle" and core.state(), 5.0)
     assert state == ("idle", "stopped: manual gait watchdog of 0.5 s expired")
+    _walk_ended(core)
     n = len(rec.stream("pose"))
-    time.sleep(0.3)
     assert len(rec.stream("pose")) == n  # nothing simulated any more
 
 
@@ -131,9 +140,9 @@ def test_stop_and_estop_stop_the_walk(core):
     wait_until(lambda: len(rec.stream("pose")) > 10)
     assert run_command(core, "estop", b"").ok
     assert core.state() == ("estopped", "emergency stop; send cmd/reset")
-    time.sleep(0.2)  # the walk's thread has ended; it must not have changed the state
+    _walk_ended(core)  # the walk's thread has ended; it must not have changed the state
+    assert core.state() == ("estopped", "emergency stop; send cmd/reset")
     n = len(rec.stream("pose"))
-    time.sleep(0.3)
     assert len(rec.stream("pose")) == n
     refused = run_command(core, "gait", gait())
     assert not refused.ok and refused.error.startswith("estopped") and "reset" in refused.error
@@ -154,7 +163,8 @@ def test_an_out_of_range_parameter_is_refused_by_name_and_nothing_starts(core):
     assert not reply.ok and "frequency" in reply.error and "range" in reply.error
     missing = run_command(core, "gait", m.encode(m.GaitCommand(parameters={})))
     assert not missing.ok and "missing" in missing.error
-    time.sleep(0.3)
+    # a walk starts on the command's own thread, before its reply: none was ever started
+    assert core._manual_thread is None
     assert core.state() == ("idle", "") and rec.states == []
     assert [s for s, _ in rec.telemetry] == ["health"]  # only the one sent at attach
 
@@ -204,8 +214,8 @@ def test_an_evaluation_is_refused_while_a_manual_gait_walks_as_on_the_robot(core
     assert result.status == "ok" and result.distance_m > 0.1
     assert core.state() == ("idle", "")
     assert ("walking", "eval e-take") in rec.states
+    _walk_ended(core)
     n = len(rec.stream("pose"))
-    time.sleep(0.3)
     assert len(rec.stream("pose")) == n  # the manual walk did not resume
     assert core.check_request(request) is None  # walk over: evaluations are welcome again
 

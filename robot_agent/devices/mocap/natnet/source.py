@@ -60,8 +60,9 @@ class NatNetSource(LatestPose):
     same socket, with a keep-alive every second. Multicast: joins `multicast_group` on `data_port`.
     The socket binds `bind_address(server, local_address)`, never loopback for a remote server.
     Only datagrams from the server's address are read (data and command replies alike); others are
-    dropped and counted in `foreign_frames`. Failed sends are logged and counted in `send_errors`,
-    with the last one's text in `last_error`.
+    dropped and counted in `foreign_frames`. Frames of data without rigid body `rigid_body_id` are
+    counted in `frames_without_body` (a wrong id in the config shows there). Failed sends are logged
+    and counted in `send_errors`, with the last one's text in `last_error`.
     """
 
     def __init__(self, server: tuple[str, int], rigid_body_id: int = 1, multicast_group: str | None = None,
@@ -77,7 +78,7 @@ class NatNetSource(LatestPose):
         self.multicast_group = multicast_group
         self.server_name: str | None = None
         self.natnet_version: tuple[int, ...] | None = None
-        self.send_errors = self.foreign_frames = 0
+        self.send_errors = self.foreign_frames = self.frames_without_body = 0
         self.last_error: str | None = None
         self._server_ip = ipaddress.ip_address(self.server[0].split("%", 1)[0])  # without an IPv6 scope
         self._foreign_seen: set[str] = set()
@@ -110,7 +111,8 @@ class NatNetSource(LatestPose):
         return self._sock.getsockname()[:2]
 
     def counters(self) -> dict[str, int]:
-        return {**super().counters(), "send_errors": self.send_errors, "foreign_frames": self.foreign_frames}
+        return {**super().counters(), "send_errors": self.send_errors, "foreign_frames": self.foreign_frames,
+                "frames_without_body": self.frames_without_body}
 
     def start(self) -> None:
         self._thread.start()
@@ -171,10 +173,12 @@ class NatNetSource(LatestPose):
                 self.server_name, self.natnet_version = natnet.decode_server_info(payload)
             elif message_id == natnet.NAT_FRAMEOFDATA:
                 frame = natnet.decode_frame(payload)
-                for rb in frame.rigid_bodies:
-                    if rb.body_id == self.rigid_body_id:
-                        x, y, z, w = rb.quaternion_xyzw
-                        self.put(PoseSample(now, rb.position_m, (w, x, y, z), rb.tracking_valid, frame.frame_number))
+                ours = [rb for rb in frame.rigid_bodies if rb.body_id == self.rigid_body_id]
+                if not ours:
+                    self.frames_without_body += 1
+                for rb in ours:
+                    x, y, z, w = rb.quaternion_xyzw
+                    self.put(PoseSample(now, rb.position_m, (w, x, y, z), rb.tracking_valid, frame.frame_number))
         except natnet.NatNetError:
             self.decode_errors += 1
 
