@@ -52,10 +52,11 @@ class Recorder:
 
 def _walk_ended(core: SimCore) -> None:
     """Wait for the thread of the last manual walk to end: from then on nothing simulates it (the
-    only thread that steps it and sends its telemetry)."""
+    only thread that steps it and sends its telemetry). A stopped walk ends at its next tick; the
+    wait is well short of the 5 s watchdog of `gait()`, which would end it anyway."""
     walk = core._manual_thread
     assert walk is not None, "no manual walk was started"
-    wait_until(lambda: not walk.is_alive(), 5.0, what="the manual walk's thread to end")
+    wait_until(lambda: not walk.is_alive(), 2.0, what="the manual walk's thread to end")
 
 
 def gait(parameters=None, watchdog_s: float = 5.0) -> bytes:
