@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import sqlite3
 import threading
-import time
 
 import pytest
 import zenoh
@@ -119,8 +118,16 @@ def test_s5_a_rogue_agent_gets_no_evaluation(secure_bus):
     info = request(bus.optimizer, keys.info(AGENT), None, m.AgentInfo)
     asked: list = []
     entities = _rogue(rogue, ROGUE, info, asked) + _rogue(rogue, AGENT, info, asked)
+    # A queryable the identity may declare, declared after the rogue ones on the same session:
+    # once the optimizer's query reaches it, the router has seen (and refused) the earlier ones.
+    probe_key = keys.info(OTHER_AGENT)
     try:
-        time.sleep(1.0)  # the declarations have had time to reach the router
+        probe = rogue.declare_queryable(probe_key, lambda q: q.reply(probe_key, b"probe"))
+        try:
+            wait_for(lambda: any(r.ok is not None for r in bus.optimizer.get(probe_key, timeout=1)), 10,
+                     "the identity's own queryable through the router")
+        finally:
+            probe.undeclare()
         seen = [str(r.ok.key_expr) for r in bus.optimizer.liveliness().get(keys.AGENTS_ALL, timeout=2) if r.ok]
         p, db = _optimize(bus, "sec-rogue")
         _finish(bus, p, "sec-rogue")
@@ -137,11 +144,22 @@ def test_s5_state_and_telemetry_under_another_agents_id_are_not_delivered(secure
     bus = secure_bus
     forger = bus.session(OTHER_AGENT)
     got: dict[str, list[str]] = {AGENT: [], OTHER_AGENT: []}
-    subs = [bus.optimizer.declare_subscriber(f"{keys.agent(a)}/**",
-                                             lambda s, a=a: b"forger" in s.payload.to_bytes() and got[a].append(str(s.key_expr)))
-            for a in got]
+    probes: list[str] = []
+
+    def on_sample(sample: zenoh.Sample, aid: str) -> None:
+        payload = sample.payload.to_bytes()
+        if b"forger" in payload:
+            got[aid].append(str(sample.key_expr))
+        elif b"ready-probe" in payload:
+            probes.append(str(sample.key_expr))
+
+    subs = [bus.optimizer.declare_subscriber(f"{keys.agent(a)}/**", lambda s, a=a: on_sample(s, a)) for a in got]
     try:
-        time.sleep(0.5)
+        # Both subscriptions have reached the router once a legitimate put on the identity's own
+        # keys is delivered (the other agent's was declared first, on the same session).
+        probe = m.HealthTelemetry(sender="ready-probe", state="idle")
+        wait_for(lambda: forger.put(keys.telemetry(OTHER_AGENT, "health"), m.encode(probe),
+                                    encoding=m.ENCODING_JSON) or probes, 10, "the optimizer's subscriptions")
         for aid in (AGENT, OTHER_AGENT):
             spoof = {
                 keys.state(aid): m.AgentState(sender="forger", agent_id=aid, state="fault", detail="forged"),
@@ -152,8 +170,9 @@ def test_s5_state_and_telemetry_under_another_agents_id_are_not_delivered(secure
             for key, msg in spoof.items():
                 forger.put(key, m.encode(msg), encoding=m.ENCODING_JSON)
         # Control: its own keys are delivered (so the observer works); the other agent's never.
+        # They were put after the forgeries, on the same session and link and at the same
+        # priority, so a forgery let through would have arrived before them.
         wait_for(lambda: len(got[OTHER_AGENT]) == 3, 10, "the identity's puts on its own keys")
-        time.sleep(0.5)
         assert got[AGENT] == []
         state = request(bus.optimizer, keys.state(AGENT), None, m.AgentState)
         assert state.sender == AGENT and state.state != "fault"

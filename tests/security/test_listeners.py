@@ -293,8 +293,9 @@ def test_s4_sim_without_config_listens_on_loopback_only_without_scouting(tmp_pat
     log = tmp_path / "sim.log"
     p = _spawn(_in_own_netns("sim", "--surface", "A", "--id", "sim-defaults"), log)
     try:
-        wait_for(lambda: p.poll() is not None or sockets(p.pid), 60, "dyret sim to open its session")
-        time.sleep(1.0)  # scouting sockets open with the session
+        # "is up" comes after the session has opened (scouting sockets included) and the agent
+        # has declared everything it serves
+        wait_for(lambda: p.poll() is not None or "is up" in log.read_text(), 60, "dyret sim to say it is up")
         assert p.poll() is None, log.read_text()
         tcp, udp = sockets(p.pid, "tcp"), sockets(p.pid, "udp")
     finally:
