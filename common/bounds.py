@@ -18,6 +18,7 @@ from typing import Annotated
 from msgspec import Meta
 
 from .fitness import SPEED_MAX_M_PER_MIN, STABILITY_CEILING, STABILITY_FLOOR
+from .geometry import COXA_TO_FEMUR_MM, femur_mm, tibia_mm
 from .hardware import FEMUR_EXTENSION_MM, TIBIA_EXTENSION_MM
 from .parameters import PARAMETERS
 
@@ -37,6 +38,9 @@ CURRENT_MAX_A = 120.0  # the servos' signed current register spans +-110 A (the 
 VOLTAGE_MAX_V = 100.0  # the servos run at 12 V
 TEMPERATURE_MIN_C, TEMPERATURE_MAX_C = -60.0, 300.0  # the servos' temperature register is 0..255 C
 LEG_LENGTH_MAX_MM = 2 * max(FEMUR_EXTENSION_MM[1], TIBIA_EXTENSION_MM[1])  # measured, with overshoot
+# a foot in its hip frame: never further than the fully extended leg (twice that, generously)
+FOOT_REACH_MAX_MM = 2 * (COXA_TO_FEMUR_MM + femur_mm(FEMUR_EXTENSION_MM[1]) + tibia_mm(TIBIA_EXTENSION_MM[1]))
+FOOT_PATH_MAX_SAMPLES = int(EVAL_DURATION_MAX_S * 25) + 1  # foot paths at up to 25 Hz over the longest walk
 NUMBER_MAX = 1e12  # a descriptive number with no physical unit (surface parameters, table entries)
 
 
@@ -62,6 +66,7 @@ Amperes = _range(-CURRENT_MAX_A, CURRENT_MAX_A, "current, A")
 Volts = _range(0.0, VOLTAGE_MAX_V, "voltage, V")
 Celsius = _range(TEMPERATURE_MIN_C, TEMPERATURE_MAX_C, "temperature, C")
 LegLengthMm = _range(-LEG_LENGTH_MAX_MM, LEG_LENGTH_MAX_MM, "measured leg extension, mm")
+FootMm = _range(-FOOT_REACH_MAX_MM, FOOT_REACH_MAX_MM, "foot coordinate in its hip frame, mm")
 FemurLengthMm = _range(*FEMUR_EXTENSION_MM, "femur extension, mm")
 TibiaLengthMm = _range(*TIBIA_EXTENSION_MM, "tibia extension, mm")
 EvalDistanceM = Annotated[float, Meta(gt=0, le=EVAL_DISTANCE_MAX_M, description="walk until this distance, m")]

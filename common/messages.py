@@ -106,8 +106,20 @@ class EvaluationRequest(Message, kw_only=True):
         self.parameters = validate_parameters(self.parameters)
 
 
+class FootPaths(Struct, kw_only=True, forbid_unknown_fields=True):
+    """The feet during the walk at a reduced rate (common.foot_paths, 10 Hz), each in its leg's hip
+    frame (common.kinematics; mm, 0.1 mm resolution): commanded = the servo goals through the forward
+    kinematics, measured = the joint angles (the robot's servo positions, the simulation's link
+    angles) through the same kinematics. One row per sample: FL x, y, z, FR x, y, z, BR ..., BL ..."""
+
+    t: Annotated[list[b.TraceSeconds], Meta(max_length=b.FOOT_PATH_MAX_SAMPLES)] = []  # walk time, s
+    commanded: Annotated[list[Per12[b.FootMm]], Meta(max_length=b.FOOT_PATH_MAX_SAMPLES)] = []
+    measured: Annotated[list[Per12[b.FootMm]], Meta(max_length=b.FOOT_PATH_MAX_SAMPLES)] = []
+
+
 class Traces(Struct, kw_only=True, forbid_unknown_fields=True):
-    """Raw signals of the walk window: AHRS at 100 Hz, motion capture at 100 Hz (SI units)."""
+    """Raw signals of the walk window: AHRS at 100 Hz, motion capture at 100 Hz (SI units), and
+    the foot paths (optional: None from agents that do not record them)."""
 
     imu_t: list[b.TraceSeconds] = []
     imu_quat: list[Quat] = []  # w, x, y, z
@@ -116,6 +128,7 @@ class Traces(Struct, kw_only=True, forbid_unknown_fields=True):
     pose_t: list[b.TraceSeconds] = []
     pose_pos: list[Vec3[b.PositionM]] = []
     pose_quat: list[Quat] = []  # w, x, y, z
+    foot_paths: FootPaths | None = None
 
 
 class EvaluationProgress(Message, kw_only=True):
@@ -150,6 +163,10 @@ class EvaluationResult(Message, kw_only=True):
 
     def validate(self) -> None:
         self.parameters = _validate_parameters_if_any(self.parameters)
+        paths = self.traces.foot_paths if self.traces is not None else None
+        if paths is not None and not len(paths.t) == len(paths.commanded) == len(paths.measured):
+            raise ValueError(f"traces.foot_paths: t, commanded and measured must have one row per sample, got "
+                             f"{len(paths.t)}, {len(paths.commanded)} and {len(paths.measured)}")
 
 
 class SubmitReply(Message, kw_only=True):

@@ -7,7 +7,9 @@ few vectorised numpy calls: a gait the legs cannot follow is refused before anyt
 walk then hands one row of goals per tick to a `Body` and applies the stop rule to what the body
 senses: an interruption (estop, fault, abort), a sensor the walk cannot go on without, the
 distance walked (planar, from the start) or a fall; otherwise it ends after the planned duration.
-Fitness comes from common.fitness on the traces the body recorded.
+Fitness comes from common.fitness on the traces the body recorded. Every few ticks the walk also
+keeps the goals and the angles the body measured, and the traces it reports carry them as the
+commanded and measured foot paths (common.foot_paths), for the robot and the simulation alike.
 
 A `Body` is what walks: the robot (robot_agent.body, over its control loop and devices) and the
 simulation (sim_agent.runner, over MuJoCo). Pure: no Zenoh, no MuJoCo, no devices here.
@@ -27,6 +29,7 @@ from . import hardware as hw
 from . import messages as m
 from . import status
 from .fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness, planar_distance
+from .foot_paths import FootPathRecorder
 from .gait import Gait, gait_for
 from .kinematics import UnreachableError, legs_ik
 
@@ -211,6 +214,9 @@ class Body(Protocol):
     def read(self) -> Reading:
         """The body's state now, for the stop rule."""
 
+    def measured_angles(self) -> np.ndarray:
+        """The joint angles (12 rad, JOINT_NAMES order) as last measured (NaN where unknown)."""
+
     def end_walk(self, stop: Stop | None) -> tuple[Recorded, m.Traces | None]:
         """Stop recording and hold the pose: the traces to score and the traces to report."""
 
@@ -270,10 +276,12 @@ def score(stop: str, early: Stop | None, recorded: Recorded, traces: m.Traces | 
 # --- the procedure ---------------------------------------------------------------------------
 def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, *, rate_hz: float = CONTROL_HZ,
          progress: ProgressFn | None = None, on_tick: Callable[[int, float], None] | None = None,
-         tick_every: int = 1) -> Outcome:
+         tick_every: int = 1, lengths_mm: tuple[float, float] | None = None) -> Outcome:
     """Play goals (n, 12) on a body standing in the start pose, one row per tick at rate_hz, until
     the stop rule ends it, and score it. on_tick(k, t) every tick_every ticks (telemetry);
-    progress("walking", t, distance) about every PROGRESS_PERIOD_S of wall time."""
+    progress("walking", t, distance) about every PROGRESS_PERIOD_S of wall time. With lengths_mm
+    (femur, tibia extensions) the reported traces carry the foot paths (common.foot_paths)."""
+    paths = FootPathRecorder(len(goals)) if lengths_mm is not None else None
     early = body.start_walk(len(goals))
     if early is not None:
         return Outcome(early.status, reason=early.reason, stop=early.status)
@@ -285,6 +293,8 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
     for k in range(len(goals)):
         t = (k + 1) / rate_hz
         body.advance(t, goals[k])
+        if paths is not None and paths.wants(k):
+            paths.add(t, goals[k], body.measured_angles())
         early = body.interrupted()
         if early is not None:
             stop = early.status
@@ -310,6 +320,8 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
         x, y, _, _ = body.read()
         px, py = x - x0, y - y0
     recorded, traces = body.end_walk(early)
+    if traces is not None and paths is not None:
+        traces.foot_paths = paths.paths(*lengths_mm)
     # math.hypot, not planar_distance (np.hypot): the two differ in the last bit for about 0.6% of
     # inputs, and this is the distance of aborted and invalid results, which stay bit-identical.
     return score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
@@ -349,7 +361,8 @@ def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: 
         if progress:
             progress(status.WALKING, 0.0, 0.0)
         out = walk(body, p.goals, StopRule(limits.distance_m, fitness.fall_tilt_deg, stop_on_fall), fitness,
-                   rate_hz=p.rate_hz, progress=progress, on_tick=on_tick, tick_every=tick_every)
+                   rate_hz=p.rate_hz, progress=progress, on_tick=on_tick, tick_every=tick_every,
+                   lengths_mm=(gait.femur_length, gait.tibia_length))
     out.wall_s = time.perf_counter() - wall0
     return out
 

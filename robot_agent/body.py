@@ -179,6 +179,10 @@ class RobotBody:
         tilt = loop.tilt_deg()
         return Reading(self._xy[0], self._xy[1], 1.0 if tilt is None else math.cos(math.radians(tilt)), problem)
 
+    def measured_angles(self) -> np.ndarray:
+        """The servos' positions as the loop last read them (rad; a snapshot, the loop replaces the array)."""
+        return np.array(self.loop.present, dtype=float)
+
     def end_walk(self, stop: Stop | None) -> tuple[Traces, Traces]:
         # one more tick (holding): the last goals' period is recorded, as the walk's samples are
         # read after the goals are written

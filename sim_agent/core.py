@@ -73,7 +73,7 @@ class SimCore:
                  config: runner.RunConfig = runner.RunConfig(), with_traces: bool = True):
         self.agent_id = agent_id
         self.surface: Surface = get_surface(surface, surfaces)
-        self.sim = model.build(self.surface)
+        self.sim = model.build(self.surface, config.backlash_deg)
         self.data = mujoco.MjData(self.sim.model)
         self.config = config
         self.with_traces = with_traces

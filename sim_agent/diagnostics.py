@@ -8,8 +8,8 @@ Recorded at the sensor rate (100 Hz) while walking, only when asked for (it cost
 - torque_saturation_fraction: share of servo-samples with the drive at its stall-torque limit (on the
   torque-speed envelope);
 - foot paths at 50 Hz, each foot in its hip frame (mm): commanded (the servo goals through the
-  forward kinematics) against measured (the joint angles through the same kinematics), and their
-  RMS difference per leg.
+  forward kinematics) against measured (the link angles through the same kinematics), and their
+  RMS difference per leg (common.foot_paths, which also gives every result's 10 Hz foot paths).
 """
 
 from __future__ import annotations
@@ -17,10 +17,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from common import geometry as geo
+from common import foot_paths
 from common import hardware as hw
 from common.gait import Gait
-from common.kinematics import legs_fk
 
 from .model import MM, N_SERVOS, SimModel
 
@@ -38,11 +37,9 @@ class Recorder:
         self.touch = np.zeros((n_samples, 4), dtype=bool)
         self.xy = np.zeros((n_samples, 4, 2))
         self.saturated = np.zeros((n_samples, N_SERVOS), dtype=bool)
-        self.goals = np.zeros((n_ticks, N_SERVOS))
-        self.angles = np.zeros((n_ticks, N_SERVOS))
+        self.paths = foot_paths.FootPathRecorder(n_ticks, every=1)
         self.limit = np.array(hw.STALL_TORQUE_NM) * SATURATED
         self.n = 0
-        self.k = 0
 
     def sample(self, d: mujoco.MjData) -> None:
         i = self.n
@@ -58,13 +55,11 @@ class Recorder:
         self.n += 1
 
     def tick(self, d: mujoco.MjData, goals: np.ndarray) -> None:
-        if self.k < len(self.goals):
-            self.goals[self.k] = goals
-            self.angles[self.k] = d.qpos[self.sim.servo_qpos]
-            self.k += 1
+        if self.paths.wants(self.paths.n):
+            self.paths.add(0.0, goals, self.sim.link_angles(d))
 
     def summary(self, gait: Gait, sample_hz: float, tick_hz: float) -> dict:
-        n, k = self.n, self.k
+        n = self.n
         t = np.arange(1, n + 1) / sample_hz
         swing = gait.phases(t[:, None]) >= 1.0 - gait.lift_duration  # (n, 4)
         touch, pen = self.touch[:n], self.pen[:n]
@@ -78,16 +73,15 @@ class Recorder:
             for a, b in zip(edges[::2], edges[1::2]):
                 if b - a >= 3:
                     deepest.append(pen[a:b, leg].max())
-        fl, tl = gait.femur_length, gait.tibia_length
-        commanded = legs_fk(self.goals[:k].reshape(k, 4, 3), fl, tl)
-        measured = legs_fk(self.angles[:k].reshape(k, 4, 3), fl, tl)
-        err = np.sqrt(np.mean(np.sum((commanded - measured) ** 2, axis=2), axis=0)) if k else np.zeros(4)
+        paths = self.paths.paths(gait.femur_length, gait.tibia_length)
+        k = len(paths.t)
         return {
             "swing_contact_fraction": float(touch[swing].mean()) if swing.any() else 0.0,
             "stance_slip_m": float(step[both].sum()),
             "sinkage_mm": float(np.median(deepest)) / MM if deepest else 0.0,
             "torque_saturation_fraction": float(self.saturated[:n].mean()) if n else 0.0,
-            "foot_path_error_mm": {leg: float(e) for leg, e in zip(geo.LEGS, err)},
+            "foot_path_error_mm": foot_paths.error_mm(paths),
             "foot_paths": {"t": (np.arange(k) / tick_hz).round(3).tolist(),
-                           "commanded_mm": commanded.round(1).tolist(), "measured_mm": measured.round(1).tolist()},
+                           "commanded_mm": np.reshape(paths.commanded, (k, 4, 3)).tolist(),
+                           "measured_mm": np.reshape(paths.measured, (k, 4, 3)).tolist()},
         }

@@ -9,6 +9,11 @@ contact pairs) and the chassis touch the floor (legs pass through each other, as
 never self-collides in practice). Textured surfaces add a height field (texture_elevation), whose
 data each evaluation redraws from its seed in its own model copy (sim_agent.randomize).
 
+Backlash (an option, off by default: `build(surface, backlash_deg)`): each servo hinge gets a second,
+unactuated hinge on the same axis in the same body (MuJoCo composes them in series: the servo's
+output, then the link), free within +-backlash/2 (its joint range is the dead band) with a little
+damping. Off, the model has no such joints (and stays bit-identical to the model of record).
+
 Actuator order: the 12 joints in geometry.JOINT_NAMES order, then the 8 extensions in
 geometry.ACTUATOR_NAMES order. Sensor order: accelerometer (3), gyro (3), framequat (4) at the IMU
 site, then framepos (3) of the motion-capture marker (same point, the body centre).
@@ -16,7 +21,8 @@ site, then framepos (3) of the motion-capture marker (same point, the body centr
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import mujoco
@@ -39,6 +45,10 @@ MM = 1e-3
 SERVO_KP_NM_PER_RAD = 40.0
 SERVO_ARMATURE = 0.01  # kg m^2
 SERVO_DAMPING = 0.05  # N m s / rad, gearbox friction (added to the back-EMF damping)
+# Backlash: the free hinge between a servo's output and its link (only with backlash_deg > 0).
+BACKLASH_MAX_DEG = 10.0  # of play per joint; the MX servos' gearboxes have well under 1 deg
+PLAY_ARMATURE = 1e-4  # kg m^2: the link's own inertia carries it; a little keeps 2 ms steps stable
+PLAY_DAMPING = 0.02  # N m s / rad, friction in the play
 # Leg-length actuators: lead screws, effectively rigid under the robot's weight.
 EXTENSION_KP_N_PER_M = 50000.0
 EXTENSION_FORCE_N = 400.0
@@ -75,7 +85,22 @@ def _servo_damping(joint: str) -> list[float]:
     return [SERVO_DAMPING + back_emf_damping(geo.JOINT_NAMES.index(joint)), 0, 0]
 
 
-def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
+def check_backlash(backlash_deg: float) -> float:
+    """backlash_deg (deg of play per joint) if it is a number in 0..BACKLASH_MAX_DEG; else ValueError."""
+    if isinstance(backlash_deg, bool) or not isinstance(backlash_deg, (int, float)) or not (
+            math.isfinite(backlash_deg) and 0 <= backlash_deg <= BACKLASH_MAX_DEG):
+        raise ValueError(f"backlash must be 0..{BACKLASH_MAX_DEG:g} deg of play per joint, got {backlash_deg!r}")
+    return float(backlash_deg)
+
+
+def _add_play(body: mujoco.MjsBody, joint: str, axis: list[float], backlash_rad: float) -> None:
+    """The backlash of `joint`: a free hinge after it on the same axis, within +-backlash_rad/2."""
+    if backlash_rad > 0:
+        body.add_joint(name=f"{joint}_play", type=_HINGE, axis=axis, range=[-backlash_rad / 2, backlash_rad / 2],
+                       armature=PLAY_ARMATURE, damping=[PLAY_DAMPING, 0, 0])
+
+
+def _add_leg(trunk: mujoco.MjsBody, leg: str, backlash_rad: float = 0.0) -> None:
     hip = geo.HIP_POSITIONS_MM[leg] * MM
     l01 = geo.COXA_TO_FEMUR_MM * MM
     lf = geo.FEMUR_MIN_MM * MM
@@ -93,6 +118,7 @@ def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
     coxa = trunk.add_body(name=f"{leg}_coxa", pos=_g12(*hip))
     coxa.add_joint(name=f"{leg}_coxa", type=_HINGE, damping=_servo_damping(f"{leg}_coxa"), axis=[0, 1, 0],
                    range=hinge_range)
+    _add_play(coxa, f"{leg}_coxa", [0, 1, 0], backlash_rad)
     coxa.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-l01 * 0.6)], size=[0.012, 0, 0],
                   mass=geo.MASS_BRACKET_FR05_KG, **_VISUAL)
     coxa.add_geom(type=_BOX, pos=[0, 0, _g6(-l01)], size=servo_box, mass=hw.JOINT_SERVO["femur"].mass_kg, **_VISUAL)
@@ -100,6 +126,7 @@ def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
     femur = coxa.add_body(name=f"{leg}_femur", pos=[0, 0, _g6(-l01)])
     femur.add_joint(name=f"{leg}_femur", type=_HINGE, damping=_servo_damping(f"{leg}_femur"), axis=[-1, 0, 0],
                     range=hinge_range)
+    _add_play(femur, f"{leg}_femur", [-1, 0, 0], backlash_rad)
     femur.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-lf)], size=[0.015, 0, 0], mass=_g6(femur_mass),
                    **_VISUAL)
     femur_ext = femur.add_body(name=f"{leg}_femur_ext")
@@ -114,6 +141,7 @@ def _add_leg(trunk: mujoco.MjsBody, leg: str) -> None:
     tibia = femur_ext.add_body(name=f"{leg}_tibia", pos=[0, 0, _g6(-lf)])
     tibia.add_joint(name=f"{leg}_tibia", type=_HINGE, damping=_servo_damping(f"{leg}_tibia"), axis=[-1, 0, 0],
                     range=hinge_range)
+    _add_play(tibia, f"{leg}_tibia", [-1, 0, 0], backlash_rad)
     tibia.add_geom(type=_CAPSULE, fromto=[0, 0, 0, 0, 0, _g6(-lt * 0.8)], size=[0.015, 0, 0], mass=_g6(tibia_mass),
                    **_VISUAL)
     tibia_ext = tibia.add_body(name=f"{leg}_tibia_ext")
@@ -184,8 +212,10 @@ def texture_elevation(surface: Surface, seed: int) -> np.ndarray:
     return np.clip((surface.heights(seed) + surface.texture_depth) / top, 0.0, 1.0).astype(np.float32)
 
 
-def spec(surface: Surface) -> mujoco.MjSpec:
-    """DyRET on this surface as a mujoco.MjSpec, built from common.hardware (via common.geometry)."""
+def spec(surface: Surface, backlash_deg: float = 0.0) -> mujoco.MjSpec:
+    """DyRET on this surface as a mujoco.MjSpec, built from common.hardware (via common.geometry),
+    with backlash_deg of play at every servo (0 = none)."""
+    backlash_rad = math.radians(check_backlash(backlash_deg))
     s = mujoco.MjSpec()
     s.modelname = "dyret"
     s.compiler.degree = False
@@ -213,7 +243,7 @@ def spec(surface: Surface) -> mujoco.MjSpec:
                        mass=hw.JOINT_SERVO["coxa"].mass_kg, **_VISUAL)
     trunk.add_site(name="imu", pos=[0, 0, 0], size=[0.01, 0.005, 0.005])
     for leg in geo.LEGS:
-        _add_leg(trunk, leg)
+        _add_leg(trunk, leg, backlash_rad)
     _add_actuators(s)
     imu = dict(objtype=mujoco.mjtObj.mjOBJ_SITE, objname="imu")
     s.add_sensor(name="acc", type=mujoco.mjtSensor.mjSENS_ACCELEROMETER, **imu)
@@ -223,10 +253,10 @@ def spec(surface: Surface) -> mujoco.MjSpec:
     return s
 
 
-def mjcf(surface: Surface) -> str:
+def mjcf(surface: Surface, backlash_deg: float = 0.0) -> str:
     """The MJCF text of DyRET on this surface (MjSpec.to_xml, for reading and other tools; it
     prints fewer digits, so compile spec(surface) rather than this text for the model of record)."""
-    return spec(surface).to_xml()
+    return spec(surface, backlash_deg).to_xml()
 
 
 @dataclass(frozen=True)
@@ -245,10 +275,19 @@ class SimModel:
     foot_bodies: np.ndarray  # (4,) body ids carrying the feet (tibia extensions)
     texture_geom: int  # the height field's geom, -1 on a flat surface
     texture_hfield: int  # its hfield id, -1 on a flat surface
+    backlash_deg: float = 0.0  # play per servo joint (model docstring)
+    play_qpos: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # (12,) with backlash
+
+    def link_angles(self, data: mujoco.MjData) -> np.ndarray:
+        """The links' angles (12 rad, JOINT_NAMES order): the servo hinges plus their play, if any."""
+        q = data.qpos[self.servo_qpos]
+        if len(self.play_qpos):
+            q += data.qpos[self.play_qpos]
+        return q
 
 
-def _compile(surface: Surface) -> SimModel:
-    m = spec(surface).compile()
+def _compile(surface: Surface, backlash_deg: float = 0.0) -> SimModel:
+    m = spec(surface, backlash_deg).compile()
     jid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)  # noqa: E731
     servo = np.array([jid(n) for n in geo.JOINT_NAMES])
     ext = np.array([jid(f"{n}_ext") for n in geo.ACTUATOR_NAMES])
@@ -266,11 +305,24 @@ def _compile(surface: Surface) -> SimModel:
         foot_bodies=np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{leg}_tibia_ext") for leg in geo.LEGS]),
         texture_geom=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "texture"),
         texture_hfield=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_HFIELD, "texture"),
+        backlash_deg=float(backlash_deg),
+        play_qpos=m.jnt_qposadr[[jid(f"{n}_play") for n in geo.JOINT_NAMES]].copy() if backlash_deg else
+        np.zeros(0, dtype=int),
     )
 
 
+def build(surface: Surface, backlash_deg: float = 0.0) -> SimModel:
+    """The compiled model for a surface (with backlash_deg of play per servo joint), cached
+    (compiling a textured floor takes ~0.1 s). The MjModel is shared: treat it as read-only and
+    give each evaluation its own MjData."""
+    return _cached(surface, check_backlash(backlash_deg))
+
+
 @lru_cache(maxsize=16)
-def build(surface: Surface) -> SimModel:
-    """The compiled model for a surface, cached (compiling a textured floor takes ~0.1 s). The
-    MjModel is shared: treat it as read-only and give each evaluation its own MjData."""
-    return _compile(surface)
+def _cached(surface: Surface, backlash_deg: float) -> SimModel:
+    return _compile(surface, backlash_deg)
+
+
+def with_backlash(sim: SimModel, backlash_deg: float) -> SimModel:
+    """sim itself if it has this backlash, else the same surface's model with it (cached)."""
+    return sim if sim.backlash_deg == backlash_deg else build(sim.surface, backlash_deg)

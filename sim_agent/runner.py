@@ -26,7 +26,7 @@ from common.kinematics import UnreachableError, legs_ik
 from common.messages import EvaluationLimits, Traces
 from common.walk import CONTROL_HZ, MAX_GOAL_STEP_RAD, TICK_S, Outcome, Reading, Stop
 
-from . import diagnostics, sensors
+from . import diagnostics, model, sensors
 from .model import MM, N_SENSORS, N_SERVOS, SENSOR_POS, TIMESTEP_S, SimModel
 from .randomize import Instance, Randomization, instantiate
 
@@ -58,6 +58,7 @@ class RunConfig:
     # Per-evaluation randomization (randomize.Randomization; randomize.OFF = the nominal physics).
     randomization: Randomization = field(default_factory=Randomization)
     payload_kg: float = 0.0  # a payload at the body centre
+    backlash_deg: float = 0.0  # play of every servo joint (model.py: a free hinge with a dead band); 0 = none
     diagnostics: bool = False  # record contact/actuator diagnostics (Outcome.diagnostics)
 
     def __post_init__(self):
@@ -69,6 +70,7 @@ class RunConfig:
             raise ValueError(f"reconfigure must be 'fast' or 'slow', got {self.reconfigure!r}")
         if not self.extension_speed_mm_s > 0:
             raise ValueError(f"extension_speed_mm_s must be > 0, got {self.extension_speed_mm_s}")
+        model.check_backlash(self.backlash_deg)
         if self.telemetry_every < 1:
             raise ValueError(f"telemetry_every must be >= 1 tick, got {self.telemetry_every}")
 
@@ -308,6 +310,9 @@ class SimBody:
             d.xfrc_applied[body, :3] = f
             d.xfrc_applied[body, 3:] = np.cross(d.site_xpos[site] - d.xipos[body], f)
 
+    def measured_angles(self) -> np.ndarray:
+        return self.sim.link_angles(self.data)
+
     def interrupted(self) -> Stop | None:
         return walk.ABORTED if self.should_abort is not None and self.should_abort() else None
 
@@ -347,8 +352,14 @@ def evaluate(
     score with common.fitness. Raises common.parameters.ParameterError for invalid parameters; an
     unreachable gait is an `invalid` Outcome. progress(phase, elapsed_s, distance_m) is called at
     phase changes and about 4 times a second of wall time; should_abort() is polled every tick.
-    With config.reconfigure == "slow", the legs start at from_lengths_mm (femur, tibia; default 0, 0)."""
+    With config.reconfigure == "slow", the legs start at from_lengths_mm (femur, tibia; default 0, 0).
+    sim is taken with config.backlash_deg (model.with_backlash); data, if given, must be of that model."""
     wall0 = time.perf_counter()
+    sim = model.with_backlash(sim, config.backlash_deg)
+    if data is not None and data.qpos.shape[0] != sim.model.nq:
+        raise ValueError(f"data was made for another model ({data.qpos.shape[0]} qpos, the model with "
+                         f"{config.backlash_deg:g} deg of backlash has {sim.model.nq}): make it with "
+                         f"mujoco.MjData(model.build(surface, backlash_deg).model)")
     d = data if data is not None else mujoco.MjData(sim.model)
     inst = instantiate(sim, seed, config.randomization, config.noise, config.payload_kg)
     body = SimBody(sim, d, np.random.default_rng(seed), config, from_lengths_mm, should_abort, with_traces, inst)
@@ -357,6 +368,8 @@ def evaluate(
                         stop_on_fall=config.stop_when_fallen, max_step_rad=MAX_GOAL_STEP_RAD, progress=progress,
                         on_tick=tick, tick_every=config.telemetry_every)
     out.surface_parameters = sim.surface.parameters() | inst.drawn
+    if config.backlash_deg:
+        out.surface_parameters["backlash_deg"] = config.backlash_deg
     out.diagnostics = body.diagnostics
     out.sim_steps = body.steps
     out.wall_s = time.perf_counter() - wall0
