@@ -41,6 +41,8 @@ def configure(parser):
     g.add_argument("--rrd-decimate", type=int, default=4, metavar="N",
                    help="keep 1 in N high-rate telemetry samples in the recording (1 = all)")
     g.add_argument("--surfaces-config", default=None, metavar="FILE", help="extra surfaces for the agents")
+    g.add_argument("--sim-config", default=None, metavar="FILE",
+                   help="the agents' simulation config (table 'randomization': the spreads; see `dyret sim`)")
     add_bus_arguments(parser)
 
 
@@ -56,6 +58,7 @@ def run(args) -> int:
     from dyret.run_options import open_store, run_with_progress, settings_for
     from optimizer_agent.local_agents import start_sim_agents, stop_agents
     from optimizer_agent.outputs import write_outputs
+    from sim_agent.sim_config import SimConfigError, checked_path
 
     if args.kind != "sim":
         print("dyret evolve runs in simulation; for the robot use `dyret optimize --kind robot`", file=sys.stderr)
@@ -63,6 +66,11 @@ def run(args) -> int:
     count = (0 if args.zenoh_config else (os.cpu_count() or 1)) if args.agents is None else args.agents
     if count < 0:
         print("--agents must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        sim_config = checked_path(args.sim_config)  # refused before the run directory is touched
+    except SimConfigError as e:
+        print(f"dyret evolve: {e}", file=sys.stderr)
         return 2
     # The session's options, checked before the run directory is touched (common.bus: BusError).
     options = options_from_args(args)
@@ -81,7 +89,7 @@ def run(args) -> int:
     # SIGTERM ends the run like Ctrl-C: children stopped, store consistent, resumable.
     interrupt_on_sigterm()
     procs = start_sim_agents(count, settings.surface or "A", endpoint, f"{store.run_id}-sim",
-                             run_dir / "agents", args.surfaces_config)
+                             run_dir / "agents", args.surfaces_config, sim_config)
     from optimizer_agent import algorithm  # noqa: F401 - pymoo loads while the agents start, not after
     bridge = None
     if not args.no_rrd:

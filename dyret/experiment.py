@@ -77,6 +77,8 @@ def _common(p) -> None:
     p.add_argument("--agents-timeout", type=float, default=None,
                    help="give up on a surface if no agent appears within this time (s; default 120 with "
                    "embedded agents, wait forever with --agents 0)")
+    p.add_argument("--sim-config", default=None, metavar="FILE",
+                   help="the embedded agents' simulation config (table 'randomization': the spreads; see `dyret sim`)")
     p.add_argument("--no-report", action="store_true", help="do not write OUT/report/ at the end")
     p.add_argument("-v", "--verbose", action="store_true", help="print agent and evaluation messages")
 
@@ -90,6 +92,17 @@ def run(args) -> int:
     from optimizer_agent.experiments.layout import ExperimentError
 
     interrupt_on_sigterm()
+    if args.sim_config is not None:
+        from sim_agent.sim_config import SimConfigError, checked_path
+
+        if args.kind == "robot":
+            print("--sim-config configures embedded simulation agents; drop it with --kind robot", file=sys.stderr)
+            return 2
+        try:
+            args.sim_config = checked_path(args.sim_config)
+        except SimConfigError as e:
+            print(f"dyret experiment {args.experiment}: {e}", file=sys.stderr)
+            return 2
     if args.kind == "robot":
         if args.agents:
             print("--kind robot evaluates on the robot agent of the --connect bus; drop --agents", file=sys.stderr)
@@ -171,7 +184,7 @@ def _exp1(args, total: int, timeout) -> int:
                    "surface" if args.kind == "robot" else f"{per} embedded agent(s) per surface")
                   + (f", bus {', '.join(args.connect)}" if args.connect else ""))
     need = sorted({p.surface for p in exp1.plan_runs(out, options, meta["id"]) if not exp1.run_finished(p)})
-    bus = open_bus(need, per, f"e1-{meta['id']}", out / "agents", args.bus)
+    bus = open_bus(need, per, f"e1-{meta['id']}", out / "agents", args.bus, sim_config=args.sim_config)
     progress = _progress(console)
     per_run = options.population * options.generations
     tasks = {s: progress.add_task(f"surface {s}", total=options.runs_per_surface * per_run, note="")
@@ -237,7 +250,7 @@ def _exp2(args, total: int, timeout) -> int:
     failed = {}
     if todo:
         need = sorted({j.surface for j in todo})
-        bus = open_bus(need, per, f"e2-{meta['id']}", out / "agents", args.bus)
+        bus = open_bus(need, per, f"e2-{meta['id']}", out / "agents", args.bus, sim_config=args.sim_config)
         progress = _progress(console)
         task = progress.add_task("evaluations", total=len(jobs), completed=len(jobs) - len(todo), note="")
         try:

@@ -21,6 +21,7 @@ EXAMPLES = """examples:
   dyret sim --evaluate params.json --surface D --seed 3 --traces
   dyret sim --evaluate mid --surface B --seed 1 --diagnostics --payload-kg 5
   dyret sim --evaluate mid --surface E --surfaces-config my_surfaces.toml
+  dyret sim --evaluate mid --sim-config sim.toml --backlash-deg 1 --diagnostics
   dyret sim --evaluate mid --view                        # watch it in the MuJoCo viewer
 
 PARAMS.json is an object of the 18 named parameters (see `dyret schema` / method.md).
@@ -29,6 +30,10 @@ A surfaces config (.toml or .json) adds or overrides surfaces:
   base = "B"
   contact_stiffness = 300
   friction = 0.8
+A simulation config (.toml or .json) sets the randomization spreads (sim_agent/README.md):
+  [randomization]
+  friction = 0.1
+  servo_gain = 0.2
 """
 
 
@@ -37,6 +42,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--id", default="sim-1", dest="agent_id", help="agent id on the bus (a slug)")
     parser.add_argument("--surfaces-config", metavar="FILE", default=None,
                         help="TOML or JSON file of extra surfaces (table 'surfaces')")
+    parser.add_argument("--sim-config", metavar="FILE", default=None,
+                        help="TOML or JSON file of the simulation's settings (table 'randomization': the spreads)")
+    parser.add_argument("--backlash-deg", type=float, default=0.0, metavar="DEG",
+                        help="play of every servo joint (deg, 0..10; default 0 = none)")
     parser.add_argument("--evaluate", metavar="PARAMS.json|mid", default=None,
                         help="evaluate one individual locally and print one JSON object ('mid' = every gene 0.5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation (placement, sensor noise)")
@@ -75,8 +84,9 @@ def run(args: argparse.Namespace) -> int:
 
     from common.messages import EvaluationLimits
 
-    from sim_agent import randomize, runner
+    from sim_agent import model, randomize, runner
     from sim_agent import sensors
+    from sim_agent.sim_config import SimConfig, SimConfigError, load_sim_config
     from sim_agent.surfaces import SurfaceError, get_surface, load_surfaces
 
     try:
@@ -94,11 +104,21 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"--telemetry-every must be >= 1, got {args.telemetry_every}")
     if not (math.isfinite(args.payload_kg) and 0 <= args.payload_kg <= 20):
         return _fail(f"--payload-kg must be 0..20 kg, got {args.payload_kg}")
+    try:
+        model.check_backlash(args.backlash_deg)
+    except ValueError as e:
+        return _fail(f"--backlash-deg: {e}")
+    try:
+        sim_config = load_sim_config(args.sim_config) if args.sim_config else SimConfig()
+    except SimConfigError as e:
+        return _fail(str(e))
+    if args.no_randomize and sim_config.has_randomization:
+        return _fail(f"--no-randomize contradicts the [randomization] table of {args.sim_config}; drop one of them")
     config = runner.RunConfig(noise=sensors.EXACT if args.no_noise else sensors.SensorNoise(),
                               telemetry_every=1 if args.view else args.telemetry_every,
                               reconfigure=args.reconfigure, payload_kg=args.payload_kg,
-                              randomization=randomize.OFF if args.no_randomize else randomize.Randomization(),
-                              diagnostics=args.diagnostics)
+                              randomization=randomize.OFF if args.no_randomize else sim_config.randomization,
+                              diagnostics=args.diagnostics, backlash_deg=args.backlash_deg)
 
     if args.evaluate is not None or args.view:
         from dyret.command import BadInput, load_parameters
@@ -115,7 +135,7 @@ def _evaluate(surface, parameters, limits, args, config) -> int:
     from sim_agent import model
     from sim_agent import runner
 
-    sim = model.build(surface)
+    sim = model.build(surface, config.backlash_deg)
     on_tick = None
     viewer = None
     if args.view:

@@ -11,8 +11,10 @@ from pathlib import Path
 from common.lifetime import child_environment
 
 
-def start_sim_agents(count: int, surface: str, endpoint: str, prefix: str, log_dir, surfaces_config=None):
-    """Start `count` simulation agents connecting to endpoint; returns the Popen objects."""
+def start_sim_agents(count: int, surface: str, endpoint: str, prefix: str, log_dir, surfaces_config=None,
+                     sim_config=None):
+    """Start `count` simulation agents connecting to endpoint, with the surfaces and simulation
+    config files given (paths, or None); returns the Popen objects."""
     log_dir = Path(log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     procs = []
@@ -21,6 +23,8 @@ def start_sim_agents(count: int, surface: str, endpoint: str, prefix: str, log_d
                "--mode", "peer", "--connect", endpoint, "--no-multicast-scouting"]
         if surfaces_config:
             cmd += ["--surfaces-config", str(surfaces_config)]
+        if sim_config:
+            cmd += ["--sim-config", str(sim_config)]
         log = open(log_dir / f"sim-{k + 1}.log", "ab")
         # the children die with this process even when it is SIGKILLed (common.lifetime)
         procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,

@@ -34,9 +34,11 @@ def agents_per_surface(total: int, surfaces: Sequence[str]) -> int:
     return max(1, total // len(surfaces))
 
 
-def open_bus(surfaces: Sequence[str], per_surface: int, prefix: str, log_dir, options) -> ExperimentBus:
+def open_bus(surfaces: Sequence[str], per_surface: int, prefix: str, log_dir, options,
+             sim_config: str | None = None) -> ExperimentBus:
     """Open the experiment's session with `options` (common.bus.BusOptions, from the command line)
-    and start `per_surface` simulation agents for each surface, connected to it on
+    and start `per_surface` simulation agents for each surface (with the simulation config file
+    sim_config, if given), connected to it on
     tcp/127.0.0.1:<free port>. The embedded agents' listener is opened only when there are embedded
     agents, and never next to a zenoh config (BusError)."""
     from common.bus import free_tcp_port, open_session
@@ -53,7 +55,7 @@ def open_bus(surfaces: Sequence[str], per_surface: int, prefix: str, log_dir, op
         for s in surfaces:
             if per_surface > 0:
                 bus.procs += start_sim_agents(per_surface, s, endpoint, f"{prefix}-{s.lower()}",
-                                              Path(log_dir) / f"agents-{s}")
+                                              Path(log_dir) / f"agents-{s}", sim_config=sim_config)
     except Exception:
         bus.close()
         raise
