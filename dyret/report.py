@@ -1,7 +1,8 @@
 """Figures and a summary for runs, or a report across experiments.
 
-Run directories only: the Pareto front (speed vs stability) and the hypervolume against
-evaluations as PNG, and summary.md (also printed), in the first run's RUN_DIR/report/.
+Run directories only: the Pareto front (speed vs stability), the hypervolume against
+evaluations and (when the results carry them) the best individuals' commanded vs measured foot
+paths as PNG, and summary.md (also printed), in the first run's RUN_DIR/report/.
 
 With experiment directories (`dyret experiment exp1|exp2 --out DIR`): each experiment's analysis is
 brought up to date, then report.md and report.html (figures embedded) with the figures, the tables
@@ -14,7 +15,7 @@ from __future__ import annotations
 import sys
 
 EXAMPLES = """examples:
-  dyret report runs/a1                          # runs/a1/report/{pareto,hypervolume}.png, summary.md
+  dyret report runs/a1                          # runs/a1/report/{pareto,hypervolume,foot_paths}.png, summary.md
   dyret report runs/a1 runs/b1 --out figures/   # two runs in one figure, each its colour
   dyret report experiments/exp1 experiments/exp2 --out report/   # report.md, report.html: H1 and H2
 """
@@ -40,7 +41,8 @@ def run(args) -> int:
         return 1
     if isinstance(rep, Report):
         print(rep.summary)
-        print(f"wrote {rep.pareto_png}, {rep.hypervolume_png}, {rep.summary_md}", file=sys.stderr)
+        figures = [rep.pareto_png, rep.hypervolume_png] + ([rep.foot_paths_png] if rep.foot_paths_png else [])
+        print(f"wrote {', '.join(map(str, figures))}, {rep.summary_md}", file=sys.stderr)
         return 0
     print(rep.text)
     print(f"wrote {rep.markdown}, {rep.html}", file=sys.stderr)

@@ -4,6 +4,9 @@
   non-dominated front highlighted in its own colour;
 - hypervolume.png: hypervolume of the non-dominated set so far against evaluations (reference
   speed 0 m/min, stability -1), one line per run;
+- foot_paths.png (when the results carry foot paths): commanded against measured foot paths of the
+  best individuals (the fastest, the steadiest and the middle of each run's front), each leg in its
+  hip frame seen from the side (forward y against up z, mm);
 - summary.md: runs, evaluations by status, best speed, best stability, final hypervolume, and the
   key parameters of the front members.
 
@@ -16,8 +19,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from common import foot_paths as fp
+from common import geometry as geo
+
 from .store import COUNTING_STATUSES, STATUSES, RunStore
 
+FOOT_PATH_INDIVIDUALS = 3  # per run: the fastest, the steadiest and the middle of the front
 KEY_PARAMETERS = ("frequency", "lift_duration", "ground_front_cranial", "ground_back_cranial",
                   "femur_length", "tibia_length")
 
@@ -34,6 +41,7 @@ class RunData:
     points: list[tuple[float, float]]  # (speed m/min, stability) of every counting evaluation
     front: list[dict] = field(default_factory=list)  # store.best_front()
     hypervolume: list[tuple[int, float]] = field(default_factory=list)  # (evaluations, hv)
+    foot_paths: list[tuple[dict, dict]] = field(default_factory=list)  # (front member, traces["foot_paths"])
 
     @property
     def final_hypervolume(self) -> float:
@@ -53,7 +61,26 @@ def load_run(run_dir) -> RunData:
             points=[(e["speed_m_per_min"], e["stability"]) for e in evals],
             front=s.best_front(),
             hypervolume=s.hypervolume_history(),
+            foot_paths=_best_foot_paths(s, s.best_front()),
         )
+
+
+def _best_foot_paths(store: RunStore, front: list[dict]) -> list[tuple[dict, dict]]:
+    """(member, foot paths) of the fastest, the steadiest and the middle front members whose
+    stored traces carry foot paths (only their traces are read)."""
+    if not front:
+        return []
+    picks = [front[0], max(front, key=lambda e: e["stability"]), front[len(front) // 2]]
+    out, seen = [], set()
+    for e in picks:
+        if e["eval_id"] in seen or len(out) >= FOOT_PATH_INDIVIDUALS:
+            continue
+        seen.add(e["eval_id"])
+        traces = store.traces(e["eval_id"]) if e.get("has_traces") else None
+        paths = traces.get("foot_paths") if isinstance(traces, dict) else None
+        if isinstance(paths, dict) and paths.get("t"):
+            out.append((e, paths))
+    return out
 
 
 def _pyplot():
@@ -114,6 +141,40 @@ def hypervolume_figure(runs: Sequence[RunData], path) -> Path:
     return path
 
 
+def foot_paths_figure(runs: Sequence[RunData], path) -> Path | None:
+    """Commanded (solid) against measured (dashed) foot paths of the runs' best individuals: one
+    row per individual, one column per leg, side view of the hip frame (y forward, z up, mm) with
+    each leg's RMS error; None (nothing drawn) when no run has foot paths."""
+    rows = [(r, e, paths) for r in runs for e, paths in r.foot_paths]
+    if not rows:
+        return None
+    plt = _pyplot()
+    fig, axes = plt.subplots(len(rows), 4, figsize=(12, 2.8 * len(rows)), dpi=110, squeeze=False,
+                             sharex=True, sharey=True)
+    for i, (r, e, paths) in enumerate(rows):
+        _, commanded, measured = fp.as_arrays(paths)
+        err = fp.error_mm(paths)
+        for j, leg in enumerate(geo.LEGS):
+            ax = axes[i, j]
+            ax.plot(commanded[:, j, 1], commanded[:, j, 2], color="C0", lw=1.2, label="commanded")
+            ax.plot(measured[:, j, 1], measured[:, j, 2], color="C3", lw=1.0, ls="--", label="measured")
+            ax.set_title(f"{leg}: RMS {err[leg]:.1f} mm", fontsize="small")
+            ax.grid(alpha=0.3)
+            ax.set_aspect("equal", adjustable="datalim")
+            if j == 0:
+                ax.set_ylabel(f"{r.run_id} {e['individual_id']}\n{e['speed_m_per_min']:.2f} m/min, "
+                              f"{e['stability']:.3f}\nz up (mm)", fontsize="small")
+            if i == len(rows) - 1:
+                ax.set_xlabel("y forward (mm)")
+    axes[0, 0].legend(fontsize="x-small", loc="best")
+    fig.suptitle("Foot paths from joint angles: commanded vs measured (hip frames)")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def summary_markdown(runs: Sequence[RunData]) -> str:
     """A short Markdown summary of the runs."""
     lines = ["# DyRET run report", "", "| run | surface | state | " + " | ".join(STATUSES[1:]) +
@@ -146,11 +207,12 @@ class Report:
     hypervolume_png: Path
     summary_md: Path
     summary: str
+    foot_paths_png: Path | None = None  # only when a run's results carry foot paths
 
 
 def make_report(run_dirs: Sequence, out_dir=None) -> Report:
-    """Write pareto.png, hypervolume.png and summary.md for the runs into out_dir (default:
-    the first run's RUN_DIR/report/)."""
+    """Write pareto.png, hypervolume.png, summary.md and (when the results carry them)
+    foot_paths.png for the runs into out_dir (default: the first run's RUN_DIR/report/)."""
     if not run_dirs:
         raise ValueError("no run directories given")
     runs = [load_run(d) for d in run_dirs]
@@ -160,7 +222,7 @@ def make_report(run_dirs: Sequence, out_dir=None) -> Report:
     md = out / "summary.md"
     md.write_text(summary)
     return Report(out, pareto_figure(runs, out / "pareto.png"), hypervolume_figure(runs, out / "hypervolume.png"),
-                  md, summary)
+                  md, summary, foot_paths_figure(runs, out / "foot_paths.png"))
 
 
 def is_run_dir(path) -> bool:

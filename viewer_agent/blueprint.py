@@ -50,6 +50,7 @@ def default_blueprint(agent_ids=(), run_ids=()):
                               contents=[f"+ {base}/front", f"+ {base}/evaluations"]),
             rrb.TimeSeriesView(name=f"{r} hypervolume", origin=base, contents=[f"+ {base}/hypervolume"]),
             rrb.TimeSeriesView(name=f"{r} evaluations", origin=f"{base}/evaluations"),
+            rrb.Spatial3DView(name=f"{r} foot paths (commanded blue, measured red)", origin=f"{base}/foot_paths"),
             name=r,
         ))
     if not run_tabs:

@@ -19,6 +19,7 @@ it with common.messages.decode and turns it into rerun data on entity paths that
     /runs/<run_id>/evaluations/{speed,stability}                             Scalars
     /runs/<run_id>/evaluations                                               Points2D (every evaluation so far)
     /runs/<run_id>/front                                                     Points2D per generation
+    /runs/<run_id>/foot_paths/<individual_id>/{commanded,measured}           LineStrips3D (from a result's traces)
     /viewer/{received,logged,dropped,bad,decimated}, /viewer/events          the viewer's own counters
 
 Timelines: `wall` (sender's timestamp), `eval_time` (seconds since the agent's current evaluation
@@ -651,6 +652,8 @@ class ViewerCore:
                           wall=msg.stamp, **self._eval_times(a, msg.stamp))
             if msg.parameters and getattr(a, "paths_eval", None) != msg.eval_id:
                 self._foot_paths(a, msg.parameters, msg.eval_id, msg.stamp)
+            if msg.traces is not None and msg.traces.foot_paths is not None and msg.traces.foot_paths.t:
+                self._result_foot_paths(msg)
             a.end_eval(msg.eval_id, msg.stamp)
         return self._done(key, msg)
 
@@ -661,6 +664,15 @@ class ViewerCore:
                           self.rr.LineStrips3D(paths, radii=0.003, colors=(120, 120, 255)), wall=stamp)
         except Exception as e:  # noqa: BLE001 - partial parameter sets: no path
             log.debug("viewer: no foot path for %s: %s", eval_id, e)
+
+    def _result_foot_paths(self, msg: m.EvaluationResult) -> None:
+        """The result's commanded and measured foot paths (4 strips each, body frame, m)."""
+        commanded, measured = robot3d.result_foot_paths_m(msg.traces.foot_paths)
+        base = f"{self._run(msg.run_id).base}/foot_paths/{msg.individual_id}"
+        self._log_now(f"{base}/commanded", self.rr.LineStrips3D(commanded, radii=0.002, colors=(60, 120, 230)),
+                      wall=msg.stamp)
+        self._log_now(f"{base}/measured", self.rr.LineStrips3D(measured, radii=0.002, colors=(230, 80, 60)),
+                      wall=msg.stamp)
 
     # --- runs -----------------------------------------------------------------------------
     def _run_times(self, r: _Run) -> dict:

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from common import foot_paths as fp
 from common import geometry as geo
 from common.gait import gait_for
 from common.kinematics import leg_points
@@ -69,6 +70,14 @@ def foot_paths_m(parameters) -> list[np.ndarray]:
         pts = np.vstack([pts, pts[:1]]) / 1000.0 + HIPS_M[i]
         paths.append(pts)
     return paths
+
+
+def result_foot_paths_m(paths) -> tuple[np.ndarray, np.ndarray]:
+    """A result's foot paths (messages.FootPaths, hip frames, mm) as (commanded, measured), each
+    (4 legs, n, 3) in metres, body frame."""
+    _, commanded, measured = fp.as_arrays(paths)
+    to_body = lambda a: a.transpose(1, 0, 2) / 1000.0 + HIPS_M[:, None, :]  # noqa: E731
+    return to_body(commanded), to_body(measured)
 
 
 def leg_polylines_batch_m(angles, femur_ext_mm, tibia_ext_mm) -> np.ndarray:
