@@ -48,7 +48,8 @@ def load_sim_config(path: str | Path) -> SimConfig:
     except OSError as e:
         raise SimConfigError(f"cannot read simulation config {p}: {e}") from None
     except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise SimConfigError(f"simulation config {p} is not valid {p.suffix.lstrip('.') or 'TOML'}: {e}") from None
+        raise SimConfigError(f"simulation config {p} is not valid {'JSON' if p.suffix.lower() == '.json' else 'TOML'}: "
+                             f"{e}") from None
     if not isinstance(data, Mapping):
         raise SimConfigError(f"simulation config {p}: expected tables ({', '.join(TABLES)}), got {type(data).__name__}")
     unknown = [k for k in data if k not in TABLES]
