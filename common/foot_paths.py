@@ -1,7 +1,8 @@
 """Commanded against measured foot paths of a walk (the paper's future-work analysis), as data.
 
 Recorded by the one walk procedure (common.walk) for the robot and the simulation alike, at a
-reduced rate (every TICKS_PER_SAMPLE control ticks: 10 Hz at 50 Hz): each sample keeps the tick's
+reduced rate (every TICKS_PER_SAMPLE control ticks: 25 Hz at 50 Hz; a swing lasts 0.13-0.8 s, so even
+the fastest gait's swing gets three samples or more): each sample keeps the tick's
 servo goals and the joint angles the body measured, and only when the walk is over are both
 turned into foot positions with the one forward kinematics (common.kinematics.legs_fk), each foot
 in its leg's hip frame, in mm rounded to 0.1 mm (common.messages.FootPaths). Pure: no I/O.
@@ -16,7 +17,7 @@ from . import hardware as hw
 from . import messages as m
 from .kinematics import legs_fk
 
-SAMPLE_HZ = 10.0  # foot-path samples per second of walk (bounds.FOOT_PATH_MAX_SAMPLES allows up to 25)
+SAMPLE_HZ = 25.0  # foot-path samples per second of walk (bounds.FOOT_PATH_MAX_SAMPLES allows up to 25)
 TICKS_PER_SAMPLE = max(1, int(round(hw.CONTROL_HZ / SAMPLE_HZ)))
 N_JOINTS = len(geo.JOINT_NAMES)
 

@@ -107,7 +107,7 @@ class EvaluationRequest(Message, kw_only=True):
 
 
 class FootPaths(Struct, kw_only=True, forbid_unknown_fields=True):
-    """The feet during the walk at a reduced rate (common.foot_paths, 10 Hz), each in its leg's hip
+    """The feet during the walk at a reduced rate (common.foot_paths, 25 Hz), each in its leg's hip
     frame (common.kinematics; mm, 0.1 mm resolution): commanded = the servo goals through the forward
     kinematics, measured = the joint angles (the robot's servo positions, the simulation's link
     angles) through the same kinematics. One row per sample: FL x, y, z, FR x, y, z, BR ..., BL ..."""

@@ -149,7 +149,7 @@ def foot_paths_figure(runs: Sequence[RunData], path) -> Path | None:
     if not rows:
         return None
     plt = _pyplot()
-    fig, axes = plt.subplots(len(rows), 4, figsize=(12, 2.8 * len(rows)), dpi=110, squeeze=False,
+    fig, axes = plt.subplots(len(rows), 4, figsize=(12, 2.3 * len(rows) + 0.6), dpi=110, squeeze=False,
                              sharex=True, sharey=True)
     for i, (r, e, paths) in enumerate(rows):
         _, commanded, measured = fp.as_arrays(paths)
@@ -160,7 +160,7 @@ def foot_paths_figure(runs: Sequence[RunData], path) -> Path | None:
             ax.plot(measured[:, j, 1], measured[:, j, 2], color="C3", lw=1.0, ls="--", label="measured")
             ax.set_title(f"{leg}: RMS {err[leg]:.1f} mm", fontsize="small")
             ax.grid(alpha=0.3)
-            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_aspect("equal", adjustable="box")
             if j == 0:
                 ax.set_ylabel(f"{r.run_id} {e['individual_id']}\n{e['speed_m_per_min']:.2f} m/min, "
                               f"{e['stability']:.3f}\nz up (mm)", fontsize="small")

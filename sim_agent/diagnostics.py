@@ -9,7 +9,7 @@ Recorded at the sensor rate (100 Hz) while walking, only when asked for (it cost
   torque-speed envelope);
 - foot paths at 50 Hz, each foot in its hip frame (mm): commanded (the servo goals through the
   forward kinematics) against measured (the link angles through the same kinematics), and their
-  RMS difference per leg (common.foot_paths, which also gives every result's 10 Hz foot paths).
+  RMS difference per leg (common.foot_paths, which also gives every result's 25 Hz foot paths).
 """
 
 from __future__ import annotations

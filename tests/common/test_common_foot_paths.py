@@ -42,21 +42,21 @@ def test_the_recorder_samples_at_the_reduced_rate_through_the_forward_kinematics
     gait, goals, rec = _recorded()
     paths = rec.paths(gait.femur_length, gait.tibia_length)
     every = foot_paths.TICKS_PER_SAMPLE
-    assert every == 5 and len(paths.t) == len(paths.commanded) == len(paths.measured) == 20
-    assert paths.t[:2] == [0.02, 0.12]  # 10 Hz
+    assert every == 2 and len(paths.t) == len(paths.commanded) == len(paths.measured) == 50
+    assert paths.t[:2] == [0.02, 0.06]  # 25 Hz
     want = legs_fk(goals[::every].reshape(-1, 4, 3), gait.femur_length, gait.tibia_length).reshape(-1, 12)
     np.testing.assert_allclose(paths.commanded, want, atol=0.05)  # rounded to 0.1 mm
     err = foot_paths.error_mm(paths)
     assert set(err) == {"FL", "FR", "BR", "BL"} and all(1.0 < e < 50.0 for e in err.values()), err
     t, c, meas = foot_paths.as_arrays(msgspec.to_builtins(paths))  # the stored (plain data) form too
-    assert c.shape == meas.shape == (20, 4, 3) and len(t) == 20
+    assert c.shape == meas.shape == (50, 4, 3) and len(t) == 50
 
 
 def test_a_non_finite_measurement_drops_its_sample_not_the_record():
     gait, goals, rec = _recorded()
     rec.angles[3, 4] = np.nan
     paths = rec.paths(gait.femur_length, gait.tibia_length)
-    assert len(paths.t) == 19 and M.out_of_range(M.Traces(foot_paths=paths)) is None
+    assert len(paths.t) == 49 and M.out_of_range(M.Traces(foot_paths=paths)) is None
 
 
 def test_foot_paths_round_trip_in_a_result_and_old_results_still_decode():

@@ -113,3 +113,29 @@ def test_cli_modules_are_light_and_documented():
             "    m, p = subcommand_parser(n); assert m.EXAMPLES and m.__doc__; p.format_help()\n"
             "assert 'pymoo' not in sys.modules and 'matplotlib' not in sys.modules, sorted(sys.modules)")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_report_draws_the_best_individuals_foot_paths_from_stored_results(run_dir, tmp_path, capsys):
+    """Real simulated results (their traces carry foot paths) stored as the optimizer stores them."""
+    from common.messages import EvaluationLimits
+    from sim_agent import model, runner
+    from sim_agent.surfaces import BUILTIN
+
+    walked = tmp_path / "fp"
+    with RunStore.create(walked, config_dict(seed=4, generations=1), run_id="fp") as s:
+        ids = s.start_generation(0, list(np.random.default_rng(4).random((4, 18))))
+        sim = model.build(BUILTIN["A"])
+        for k, eval_id in enumerate(ids):
+            ind = s.individual(s.evaluation(eval_id)["individual_id"])
+            out = runner.evaluate(sim, ind["parameters"], seed=k, limits=EvaluationLimits(duration_s=2.0))
+            s.record_result(eval_id, status=out.status, speed_m_per_min=out.speed_m_per_min,
+                            stability=out.stability, duration_s=out.duration_s, distance_m=out.distance_m,
+                            surface="A", traces=out.traces)
+        stored = s.traces(s.best_front()[0]["eval_id"])["foot_paths"]
+    assert len(stored["t"]) == len(stored["commanded"]) == len(stored["measured"]) > 5
+    assert dyret(["report", str(walked)]) == 0
+    png = walked / "report" / "foot_paths.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert "foot_paths.png" in capsys.readouterr().err
+    assert dyret(["report", str(run_dir)]) == 0  # results without foot paths: no figure, no error
+    assert not (run_dir / "report" / "foot_paths.png").exists()

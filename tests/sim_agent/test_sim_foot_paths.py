@@ -51,7 +51,7 @@ def test_the_agent_result_carries_them_on_the_bus(nominal):
                               limits=M.EvaluationLimits(duration_s=1.0), seed=1)
     res = core.evaluate(req, lambda *a: None, lambda: False)
     back = M.decode(M.EvaluationResult, M.encode(res))
-    assert back.traces.foot_paths is not None and len(back.traces.foot_paths.t) == 10
+    assert back.traces.foot_paths is not None and len(back.traces.foot_paths.t) == 25
 
 
 def test_backlash_is_off_by_default_and_adds_one_free_hinge_per_servo():
@@ -130,7 +130,7 @@ def test_cli_sim_config_and_backlash(tmp_path):
     out = json.loads(r.stdout)
     sp = out["surface_parameters"]
     assert sp["randomized_friction"] == 1.0 and sp["randomized_stiffness"] != 1.0 and sp["backlash_deg"] == 1.0
-    assert len(out["traces"]["foot_paths"]["t"]) == 10
+    assert len(out["traces"]["foot_paths"]["t"]) == 25
     bad = _file(tmp_path, "[randomization]\nfrition = 0.1\n", "bad.toml")
     r = _dyret("sim", "--evaluate", "mid", "--sim-config", str(bad))
     assert r.returncode == 2 and "unknown key 'frition'" in r.stderr and r.stdout == ""
