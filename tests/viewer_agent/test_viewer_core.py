@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
+from common import foot_paths
 from common import geometry as geo
 from common import keys
 from common import messages as m
@@ -179,6 +180,27 @@ def test_eval_phases_eval_time_and_foot_paths(core_rrd):
     assert temporal_rows(chunks)[f"/agents/{A}/joints/FL_coxa/position"] == 2
     paths = column_values(chunks, f"/agents/{A}/robot/foot_paths", "LineStrips3D:strips")
     assert len(paths) == 1 and len(paths[0][1]) == 4  # one closed loop per leg
+
+
+def test_a_results_commanded_and_measured_foot_paths_under_its_run(core_rrd):
+    core, finish = core_rrd
+    rec = foot_paths.FootPathRecorder(10, every=1)
+    for k in range(10):
+        rec.add(k / 50, [0.0, 0.1 * k / 10, -0.2] * 4, [0.0, 0.1 * k / 10 - 0.02, -0.2] * 4)
+    res = m.EvaluationResult(eval_id="e-2", run_id="run-1", individual_id="ind-2", agent_id=A, agent_kind="sim",
+                             status="ok", speed_m_per_min=4.5, stability=-0.12, duration_s=10.0, distance_m=0.75,
+                             parameters=parameters(), stamp=1003.0,
+                             traces=m.Traces(foot_paths=rec.paths(50.0, 50.0)))
+    core.handle(keys.eval_updates(A, "e-2"), *enc(res))
+    chunks = finish()
+    for kind in ("commanded", "measured"):
+        strips = column_values(chunks, f"/runs/run-1/foot_paths/ind-2/{kind}", "LineStrips3D:strips")
+        assert len(strips) == 1 and len(strips[0][1]) == 4 and all(len(s) == 10 for s in strips[0][1])
+    c = column_values(chunks, "/runs/run-1/foot_paths/ind-2/commanded", "LineStrips3D:strips")[0][1]
+    meas = column_values(chunks, "/runs/run-1/foot_paths/ind-2/measured", "LineStrips3D:strips")[0][1]
+    fl = [p for p in c[0]]
+    assert fl[0][0] == pytest.approx(geo.HIP_POSITIONS_MM["FL"][0] / 1000, abs=0.05)  # body frame, metres
+    assert not np.allclose(c[0], meas[0])
 
 
 def test_runs_front_hypervolume_and_evaluations(core_rrd):
