@@ -470,12 +470,15 @@ class EvaluatorEdge:
 
 def _make_in_range(result: m.EvaluationResult) -> None:
     """A result must be one every receiver accepts (the ranges of common.bounds; JSON has no NaN)
-    and the optimizer's arithmetic can use: traces with non-finite or out-of-range samples are
-    dropped, and fitness numbers out of their range (a simulation blow-up, a sensor fault) make
+    and the optimizer's arithmetic can use: traces and foot paths with non-finite or out-of-range
+    samples are dropped, and fitness numbers out of their range (a simulation blow-up, a sensor fault) make
     the evaluation invalid, with the reason said, rather than a result nobody can decode."""
     if result.traces is not None and (error := m.out_of_range(result.traces)):
         result.traces = None
         result.reason = (result.reason + f"; traces dropped: non-finite or out-of-range samples ({error})")[:2000]
+    if result.foot_paths is not None and (error := m.out_of_range(result.foot_paths)):
+        result.foot_paths = None
+        result.reason = (result.reason + f"; foot paths dropped: out-of-range samples ({error})")[:2000]
     error = m.out_of_range(result)
     if error is None:
         return

@@ -118,8 +118,7 @@ class FootPaths(Struct, kw_only=True, forbid_unknown_fields=True):
 
 
 class Traces(Struct, kw_only=True, forbid_unknown_fields=True):
-    """Raw signals of the walk window: AHRS at 100 Hz, motion capture at 100 Hz (SI units), and
-    the foot paths (optional: None from agents that do not record them)."""
+    """Raw signals of the walk window: AHRS at 100 Hz, motion capture at 100 Hz (SI units)."""
 
     imu_t: list[b.TraceSeconds] = []
     imu_quat: list[Quat] = []  # w, x, y, z
@@ -128,7 +127,6 @@ class Traces(Struct, kw_only=True, forbid_unknown_fields=True):
     pose_t: list[b.TraceSeconds] = []
     pose_pos: list[Vec3[b.PositionM]] = []
     pose_quat: list[Quat] = []  # w, x, y, z
-    foot_paths: FootPaths | None = None
 
 
 class EvaluationProgress(Message, kw_only=True):
@@ -160,12 +158,13 @@ class EvaluationResult(Message, kw_only=True):
     parameters: ParameterDict = {}
     surface_parameters: dict[str, Scalar] = {}
     traces: Traces | None = None
+    foot_paths: FootPaths | None = None  # None from agents that do not record them
 
     def validate(self) -> None:
         self.parameters = _validate_parameters_if_any(self.parameters)
-        paths = self.traces.foot_paths if self.traces is not None else None
+        paths = self.foot_paths
         if paths is not None and not len(paths.t) == len(paths.commanded) == len(paths.measured):
-            raise ValueError(f"traces.foot_paths: t, commanded and measured must have one row per sample, got "
+            raise ValueError(f"foot_paths: t, commanded and measured must have one row per sample, got "
                              f"{len(paths.t)}, {len(paths.commanded)} and {len(paths.measured)}")
 
 

@@ -8,8 +8,8 @@ walk then hands one row of goals per tick to a `Body` and applies the stop rule 
 senses: an interruption (estop, fault, abort), a sensor the walk cannot go on without, the
 distance walked (planar, from the start) or a fall; otherwise it ends after the planned duration.
 Fitness comes from common.fitness on the traces the body recorded. Every few ticks the walk also
-keeps the goals and the angles the body measured, and the traces it reports carry them as the
-commanded and measured foot paths (common.foot_paths), for the robot and the simulation alike.
+keeps the goals and the angles the body measured: the outcome's commanded and measured foot paths
+(common.foot_paths), for the robot and the simulation alike.
 
 A `Body` is what walks: the robot (robot_agent.body, over its control loop and devices) and the
 simulation (sim_agent.runner, over MuJoCo). Pure: no Zenoh, no MuJoCo, no devices here.
@@ -248,6 +248,7 @@ class Outcome:
     sim_steps: int = 0  # physics steps simulated (0 on the robot)
     wall_s: float = 0.0
     diagnostics: dict = field(default_factory=dict)  # the simulation's contact/actuator diagnostics, if asked
+    foot_paths: m.FootPaths | None = None  # commanded and measured (common.foot_paths), if it walked
 
     def summary(self) -> dict:
         return {
@@ -280,7 +281,7 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
     """Play goals (n, 12) on a body standing in the start pose, one row per tick at rate_hz, until
     the stop rule ends it, and score it. on_tick(k, t) every tick_every ticks (telemetry);
     progress("walking", t, distance) about every PROGRESS_PERIOD_S of wall time. With lengths_mm
-    (femur, tibia extensions) the reported traces carry the foot paths (common.foot_paths)."""
+    (femur, tibia extensions) the outcome carries the foot paths (common.foot_paths)."""
     paths = FootPathRecorder(len(goals)) if lengths_mm is not None else None
     early = body.start_walk(len(goals))
     if early is not None:
@@ -320,11 +321,12 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
         x, y, _, _ = body.read()
         px, py = x - x0, y - y0
     recorded, traces = body.end_walk(early)
-    if traces is not None and paths is not None:
-        traces.foot_paths = paths.paths(*lengths_mm)
     # math.hypot, not planar_distance (np.hypot): the two differ in the last bit for about 0.6% of
     # inputs, and this is the distance of aborted and invalid results, which stay bit-identical.
-    return score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
+    out = score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
+    if paths is not None:
+        out.foot_paths = paths.paths(*lengths_mm)
+    return out
 
 
 def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: m.EvaluationLimits,
@@ -376,4 +378,4 @@ def result_for(request: m.EvaluationRequest, outcome: Outcome, *, agent_id: str,
         speed_m_per_min=outcome.speed_m_per_min, stability=outcome.stability, duration_s=outcome.duration_s,
         distance_m=outcome.distance_m, reason=outcome.reason, started_at=started_at,
         compute_s=time.time() - started_at, parameters=dict(request.parameters),
-        surface_parameters=outcome.surface_parameters, traces=outcome.traces)
+        surface_parameters=outcome.surface_parameters, traces=outcome.traces, foot_paths=outcome.foot_paths)

@@ -173,7 +173,9 @@ def _evaluate(surface, parameters, limits, args, config) -> int:
     if args.traces and outcome.traces is not None:
         import msgspec
 
-        out["traces"] = msgspec.to_builtins(outcome.traces)
+        out["traces"] = msgspec.to_builtins(outcome.traces)  # as the optimizer stores them: with the foot paths
+        if outcome.foot_paths is not None:
+            out["traces"]["foot_paths"] = msgspec.to_builtins(outcome.foot_paths)
     print(json.dumps(out))
     return 0
 

@@ -301,7 +301,7 @@ class EvolutionRun:
                     stability=result.stability, duration_s=result.duration_s, distance_m=result.distance_m,
                     reason=result.reason, agent_id=result.agent_id, agent_kind=result.agent_kind,
                     surface=result.surface, started_at=result.started_at, compute_s=result.compute_s,
-                    surface_parameters=result.surface_parameters, traces=result.traces)
+                    surface_parameters=result.surface_parameters, traces=result.traces, foot_paths=result.foot_paths)
             except RunStoreError as e:  # superseded by the operator meanwhile: keep nothing
                 self.on_message(f"result of {job.eval_id} not used: {e}")
                 return

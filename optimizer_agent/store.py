@@ -155,14 +155,18 @@ def _enc_hook(obj):
 ZLIB_HEADER = 0x78  # traces written by earlier versions were zlib-compressed; MessagePack never starts so
 
 
-def encode_traces(traces: Any) -> bytes | None:
-    """MessagePack(traces); traces may be a msgspec Struct (common.messages.Traces), a dict of
+def encode_traces(traces: Any, foot_paths: Any = None) -> bytes | None:
+    """MessagePack(traces), with the foot paths (common.messages.FootPaths or its plain data) under
+    "foot_paths" when given; traces may be a msgspec Struct (common.messages.Traces), a dict of
     lists or numpy arrays, or None. Not compressed: float samples shrink by under 20% with zlib,
     which cost about 3 ms per evaluation on the optimizer's critical path."""
-    if traces is None:
-        return None
     import msgspec
 
+    if foot_paths is not None:
+        traces = dict(msgspec.to_builtins(traces, enc_hook=_enc_hook) if traces is not None else {},
+                      foot_paths=foot_paths)
+    if traces is None:
+        return None
     return msgspec.msgpack.encode(traces, enc_hook=_enc_hook)
 
 
@@ -431,8 +435,10 @@ class RunStore:
         compute_s: float = 0.0,
         surface_parameters: Mapping[str, Any] | None = None,
         traces: Any = None,
+        foot_paths: Any = None,
     ) -> int:
-        """Commit the result of a pending evaluation (durable when this returns).
+        """Commit the result of a pending evaluation (durable when this returns); foot_paths are
+        kept with the traces (traces(eval_id)["foot_paths"]).
 
         status: ok | fallen | invalid | aborted (the agent's verdict). speed in m/min, durations
         in s, distance in m, started_at in Unix seconds. Returns the result's sequence number
@@ -444,7 +450,7 @@ class RunStore:
             raise ValueError(f"result status must be {', '.join(EVAL_STATUSES[:-1])} or {EVAL_STATUSES[-1]}, "
                              f"got {status!r}")
         _check_fitness(eval_id, speed_m_per_min, stability, duration_s, distance_m, compute_s)
-        blob = encode_traces(traces)  # outside the transaction
+        blob = encode_traces(traces, foot_paths)  # outside the transaction
         sp = json.dumps(dict(surface_parameters)) if surface_parameters else None
         with self._tx() as c:
             row = c.execute("SELECT status FROM evaluations WHERE eval_id=?", (eval_id,)).fetchone()

@@ -19,7 +19,7 @@ it with common.messages.decode and turns it into rerun data on entity paths that
     /runs/<run_id>/evaluations/{speed,stability}                             Scalars
     /runs/<run_id>/evaluations                                               Points2D (every evaluation so far)
     /runs/<run_id>/front                                                     Points2D per generation
-    /runs/<run_id>/foot_paths/<individual_id>/{commanded,measured}           LineStrips3D (from a result's traces)
+    /runs/<run_id>/foot_paths/<individual_id>/{commanded,measured}           LineStrips3D (from a result)
     /viewer/{received,logged,dropped,bad,decimated}, /viewer/events          the viewer's own counters
 
 Timelines: `wall` (sender's timestamp), `eval_time` (seconds since the agent's current evaluation
@@ -652,7 +652,7 @@ class ViewerCore:
                           wall=msg.stamp, **self._eval_times(a, msg.stamp))
             if msg.parameters and getattr(a, "paths_eval", None) != msg.eval_id:
                 self._foot_paths(a, msg.parameters, msg.eval_id, msg.stamp)
-            if msg.traces is not None and msg.traces.foot_paths is not None and msg.traces.foot_paths.t:
+            if msg.foot_paths is not None and msg.foot_paths.t:
                 self._result_foot_paths(msg)
             a.end_eval(msg.eval_id, msg.stamp)
         return self._done(key, msg)
@@ -667,7 +667,7 @@ class ViewerCore:
 
     def _result_foot_paths(self, msg: m.EvaluationResult) -> None:
         """The result's commanded and measured foot paths (4 strips each, body frame, m)."""
-        commanded, measured = robot3d.result_foot_paths_m(msg.traces.foot_paths)
+        commanded, measured = robot3d.result_foot_paths_m(msg.foot_paths)
         base = f"{self._run(msg.run_id).base}/foot_paths/{msg.individual_id}"
         self._log_now(f"{base}/commanded", self.rr.LineStrips3D(commanded, radii=0.002, colors=(60, 120, 230)),
                       wall=msg.stamp)

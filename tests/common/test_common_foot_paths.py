@@ -1,5 +1,5 @@
-"""Foot paths in the result (issue 14 item 5): recorded by the one walk procedure, carried in the
-traces as messages.FootPaths (bounded, optional, default none), from joint angles through the one
+"""Foot paths in the result (issue 14 item 5): recorded by the one walk procedure, carried by the
+result as messages.FootPaths (bounded, optional, default none), from joint angles through the one
 forward kinematics."""
 
 from __future__ import annotations
@@ -20,11 +20,11 @@ from common.walk import plan
 P = mid_parameters()
 
 
-def _result(traces):
+def _result(foot_paths):
     return M.EvaluationResult(
         sender="sim-1", eval_id="e-1", run_id="run-1", individual_id="ind-3", agent_id="sim-1",
         agent_kind="sim", surface="A", status="ok", speed_m_per_min=4.2, stability=-0.3, duration_s=10.0,
-        distance_m=0.7, parameters=P, traces=traces)
+        distance_m=0.7, parameters=P, foot_paths=foot_paths)
 
 
 def _recorded(n_ticks=100, lag=0.02):
@@ -56,17 +56,17 @@ def test_a_non_finite_measurement_drops_its_sample_not_the_record():
     gait, goals, rec = _recorded()
     rec.angles[3, 4] = np.nan
     paths = rec.paths(gait.femur_length, gait.tibia_length)
-    assert len(paths.t) == 49 and M.out_of_range(M.Traces(foot_paths=paths)) is None
+    assert len(paths.t) == 49 and M.out_of_range(paths) is None
 
 
 def test_foot_paths_round_trip_in_a_result_and_old_results_still_decode():
     gait, _, rec = _recorded()
-    res = _result(M.Traces(foot_paths=rec.paths(gait.femur_length, gait.tibia_length)))
+    res = _result(rec.paths(gait.femur_length, gait.tibia_length))
     back = M.decode(M.EvaluationResult, M.encode(res))
-    assert back.traces.foot_paths == res.traces.foot_paths
-    old = json.loads(M.encode(_result(M.Traces())))  # a result from an agent that records none
-    del old["traces"]["foot_paths"]
-    assert M.decode(M.EvaluationResult, json.dumps(old)).traces.foot_paths is None
+    assert back.foot_paths == res.foot_paths and len(back.foot_paths.t) == 50
+    old = json.loads(M.encode(_result(None)))  # a result from an agent that records none
+    del old["foot_paths"]
+    assert M.decode(M.EvaluationResult, json.dumps(old)).foot_paths is None
 
 
 @pytest.mark.parametrize("field, value, why", [
@@ -77,7 +77,7 @@ def test_foot_paths_round_trip_in_a_result_and_old_results_still_decode():
 def test_out_of_range_foot_paths_are_refused_by_name(field, value, why):
     fp = {"t": [0.1], "commanded": [[0.0] * 12], "measured": [[0.0] * 12], field: value}
     res = msgspec.to_builtins(_result(None))
-    res["traces"] = {"foot_paths": fp}
+    res["foot_paths"] = fp
     payload = msgspec.msgpack.encode(res)  # MessagePack can carry NaN; the decoder refuses it
     with pytest.raises(M.MessageError, match=why):
         M.decode(M.EvaluationResult, payload, M.ENCODING_MSGPACK)
@@ -85,7 +85,7 @@ def test_out_of_range_foot_paths_are_refused_by_name(field, value, why):
 
 def test_foot_paths_with_rows_missing_are_refused():
     res = msgspec.to_builtins(_result(None))
-    res["traces"] = {"foot_paths": {"t": [0.1, 0.2], "commanded": [[0.0] * 12] * 2, "measured": [[0.0] * 12]}}
+    res["foot_paths"] = {"t": [0.1, 0.2], "commanded": [[0.0] * 12] * 2, "measured": [[0.0] * 12]}
     with pytest.raises(M.MessageError, match="one row per sample"):
         M.decode(M.EvaluationResult, json.dumps(res))
 

@@ -66,6 +66,7 @@ def test_bus_result_equals_local_runner(agent):
     assert result.stability == pytest.approx(local.stability, rel=1e-9)
     assert result.speed_m_per_min > 2.0  # the mid-range gait walks on the hard floor
     assert result.traces is not None and len(result.traces.imu_t) > 50
+    assert result.foot_paths == local.foot_paths and len(result.foot_paths.t) > 100  # 25 Hz, as walked
     wait_until(lambda: any(isinstance(x, m.EvaluationResult) for x in seen), 5.0)
     assert any(isinstance(x, m.EvaluationProgress) and x.phase == "walking" for x in seen)
     assert all(x.parameters == mid_parameters() for x in seen if isinstance(x, m.EvaluationProgress))
@@ -199,6 +200,26 @@ def test_a_result_out_of_its_physical_range_is_sent_as_invalid(bus):
         assert (res.status, res.speed_m_per_min, res.stability) == ("invalid", 0.0, -1.0)
         assert res.traces is None and "$.pose_pos" in res.reason and "$.speed_m_per_min" in res.reason
         assert res.distance_m == 1000.0 and m.out_of_range(res) is None
+    finally:
+        edge.close()
+
+
+def test_absurd_foot_paths_are_dropped_and_the_result_kept(bus):
+    class BadPathsCore(SimCore):  # a real agent whose foot paths came out absurd (a blown-up model)
+        def evaluate(self, request, progress, should_abort):
+            result = super().evaluate(request, progress, should_abort)
+            result.foot_paths.measured[2][5] = 1e9
+            return result
+
+    edge = EvaluatorEdge(bus.session, BadPathsCore("paths-sim", "A")).start()
+    try:
+        client = bus.connect()
+        assert request(client, keys.eval_submit("paths-sim"), _request("e-paths"), m.SubmitReply).accepted
+        rep = wait_until(lambda: (r := request(client, keys.eval_result("paths-sim", "e-paths"), None,
+                                               m.ResultReply)).state == "done" and r, 60.0, 0.1)
+        res = rep.result
+        assert res.status == "ok" and res.foot_paths is None and "foot paths dropped" in res.reason
+        assert res.traces is not None and m.out_of_range(res) is None
     finally:
         edge.close()
 

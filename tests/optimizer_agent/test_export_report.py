@@ -130,7 +130,7 @@ def test_report_draws_the_best_individuals_foot_paths_from_stored_results(run_di
             out = runner.evaluate(sim, ind["parameters"], seed=k, limits=EvaluationLimits(duration_s=2.0))
             s.record_result(eval_id, status=out.status, speed_m_per_min=out.speed_m_per_min,
                             stability=out.stability, duration_s=out.duration_s, distance_m=out.distance_m,
-                            surface="A", traces=out.traces)
+                            surface="A", traces=out.traces, foot_paths=out.foot_paths)
         stored = s.traces(s.best_front()[0]["eval_id"])["foot_paths"]
     assert len(stored["t"]) == len(stored["commanded"]) == len(stored["measured"]) > 5
     assert dyret(["report", str(walked)]) == 0

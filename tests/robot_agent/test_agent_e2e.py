@@ -77,7 +77,7 @@ def test_evaluation_over_zenoh_with_progress_traces_and_ack(bus_agent):
     res = _result(client, "e-bus-1").result
     assert res.status == "ok" and res.agent_kind == "robot"
     assert res.traces is not None and len(res.traces.imu_t) >= 80 and len(res.traces.pose_t) >= 80
-    fp = res.traces.foot_paths  # from the servos' positions through common.kinematics, at 25 Hz
+    fp = res.foot_paths  # from the servos' positions through common.kinematics, at 25 Hz
     assert fp is not None and 20 <= len(fp.t) <= 26 and len(fp.measured) == len(fp.commanded) == len(fp.t)
     assert all(e < 60.0 for e in foot_paths.error_mm(fp).values()), foot_paths.error_mm(fp)
     assert 0.9 <= res.duration_s <= 1.2  # still robot: walks the 10 s (here 1 s) limit

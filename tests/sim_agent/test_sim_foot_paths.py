@@ -32,7 +32,7 @@ def nominal():
 
 
 def test_every_result_carries_commanded_and_measured_foot_paths(nominal):
-    fp = nominal.traces.foot_paths
+    fp = nominal.foot_paths
     n = len(fp.t)
     assert nominal.status == "ok" and n == pytest.approx(nominal.duration_s * foot_paths.SAMPLE_HZ, abs=1)
     gait = runner.gait_for(mid_parameters())
@@ -42,7 +42,7 @@ def test_every_result_carries_commanded_and_measured_foot_paths(nominal):
     np.testing.assert_allclose(fp.commanded, want, atol=0.05)  # commanded = the plan's goals
     err = foot_paths.error_mm(fp)
     assert all(0.5 < e < 40 for e in err.values()), err  # measured: close, but servos lag
-    assert M.out_of_range(nominal.traces) is None
+    assert M.out_of_range(fp) is None
 
 
 def test_the_agent_result_carries_them_on_the_bus(nominal):
@@ -51,7 +51,7 @@ def test_the_agent_result_carries_them_on_the_bus(nominal):
                               limits=M.EvaluationLimits(duration_s=1.0), seed=1)
     res = core.evaluate(req, lambda *a: None, lambda: False)
     back = M.decode(M.EvaluationResult, M.encode(res))
-    assert back.traces.foot_paths is not None and len(back.traces.foot_paths.t) == 25
+    assert back.foot_paths is not None and len(back.foot_paths.t) == 25
 
 
 def test_backlash_is_off_by_default_and_adds_one_free_hinge_per_servo():
@@ -70,8 +70,8 @@ def test_with_backlash_the_measured_foot_path_departs_more_from_the_commanded(no
     loose = _walk(dataclasses.replace(NOMINAL, backlash_deg=2.0))
     assert loose.status == "ok" and loose.surface_parameters["backlash_deg"] == 2.0
     assert "backlash_deg" not in nominal.surface_parameters
-    tight_err = foot_paths.error_mm(nominal.traces.foot_paths)
-    loose_err = foot_paths.error_mm(loose.traces.foot_paths)
+    tight_err = foot_paths.error_mm(nominal.foot_paths)
+    loose_err = foot_paths.error_mm(loose.foot_paths)
     assert np.mean(list(loose_err.values())) > 1.2 * np.mean(list(tight_err.values())), (tight_err, loose_err)
 
 

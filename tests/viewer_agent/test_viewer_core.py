@@ -190,7 +190,7 @@ def test_a_results_commanded_and_measured_foot_paths_under_its_run(core_rrd):
     res = m.EvaluationResult(eval_id="e-2", run_id="run-1", individual_id="ind-2", agent_id=A, agent_kind="sim",
                              status="ok", speed_m_per_min=4.5, stability=-0.12, duration_s=10.0, distance_m=0.75,
                              parameters=parameters(), stamp=1003.0,
-                             traces=m.Traces(foot_paths=rec.paths(50.0, 50.0)))
+                             foot_paths=rec.paths(50.0, 50.0))
     core.handle(keys.eval_updates(A, "e-2"), *enc(res))
     chunks = finish()
     for kind in ("commanded", "measured"):
