@@ -6,11 +6,13 @@ import json
 import subprocess
 import sys
 
+import mujoco
 import numpy as np
 import pytest
 
-from common import foot_paths
+from common import foot_paths, walk
 from common import messages as M
+from common.gait import gait_for
 from common.kinematics import legs_fk
 from common.parameters import mid_parameters
 from sim_agent import model, randomize, runner, sensors
@@ -35,8 +37,8 @@ def test_every_result_carries_commanded_and_measured_foot_paths(nominal):
     fp = nominal.foot_paths
     n = len(fp.t)
     assert nominal.status == "ok" and n == pytest.approx(nominal.duration_s * foot_paths.SAMPLE_HZ, abs=1)
-    gait = runner.gait_for(mid_parameters())
-    goals = runner.walk.plan(gait, LIMITS.duration_s, max_step_rad=runner.MAX_GOAL_STEP_RAD).goals
+    gait = gait_for(mid_parameters())
+    goals = walk.plan(gait, LIMITS.duration_s, max_step_rad=runner.MAX_GOAL_STEP_RAD).goals
     want = legs_fk(goals[::foot_paths.TICKS_PER_SAMPLE][:n].reshape(n, 4, 3), gait.femur_length,
                    gait.tibia_length).reshape(n, 12)
     np.testing.assert_allclose(fp.commanded, want, atol=0.05)  # commanded = the plan's goals
@@ -76,8 +78,6 @@ def test_with_backlash_the_measured_foot_path_departs_more_from_the_commanded(no
 
 
 def test_data_of_another_model_is_refused():
-    import mujoco
-
     sim = model.build(BUILTIN["A"])
     with pytest.raises(ValueError, match="another model"):
         runner.evaluate(sim, mid_parameters(), config=dataclasses.replace(NOMINAL, backlash_deg=1.0),
