@@ -106,6 +106,17 @@ class EvaluationRequest(Message, kw_only=True):
         self.parameters = validate_parameters(self.parameters)
 
 
+class FootPaths(Struct, kw_only=True, forbid_unknown_fields=True):
+    """The feet during the walk at a reduced rate (common.foot_paths, 25 Hz), each in its leg's hip
+    frame (common.kinematics; mm, 0.1 mm resolution): commanded = the servo goals through the forward
+    kinematics, measured = the joint angles (the robot's servo positions, the simulation's link
+    angles) through the same kinematics. One row per sample: FL x, y, z, FR x, y, z, BR ..., BL ..."""
+
+    t: Annotated[list[b.TraceSeconds], Meta(max_length=b.FOOT_PATH_MAX_SAMPLES)] = []  # walk time, s
+    commanded: Annotated[list[Per12[b.FootMm]], Meta(max_length=b.FOOT_PATH_MAX_SAMPLES)] = []
+    measured: Annotated[list[Per12[b.FootMm]], Meta(max_length=b.FOOT_PATH_MAX_SAMPLES)] = []
+
+
 class Traces(Struct, kw_only=True, forbid_unknown_fields=True):
     """Raw signals of the walk window: AHRS at 100 Hz, motion capture at 100 Hz (SI units)."""
 
@@ -147,9 +158,14 @@ class EvaluationResult(Message, kw_only=True):
     parameters: ParameterDict = {}
     surface_parameters: dict[str, Scalar] = {}
     traces: Traces | None = None
+    foot_paths: FootPaths | None = None  # None from agents that do not record them
 
     def validate(self) -> None:
         self.parameters = _validate_parameters_if_any(self.parameters)
+        paths = self.foot_paths
+        if paths is not None and not len(paths.t) == len(paths.commanded) == len(paths.measured):
+            raise ValueError(f"foot_paths: t, commanded and measured must have one row per sample, got "
+                             f"{len(paths.t)}, {len(paths.commanded)} and {len(paths.measured)}")
 
 
 class SubmitReply(Message, kw_only=True):

@@ -7,7 +7,9 @@ few vectorised numpy calls: a gait the legs cannot follow is refused before anyt
 walk then hands one row of goals per tick to a `Body` and applies the stop rule to what the body
 senses: an interruption (estop, fault, abort), a sensor the walk cannot go on without, the
 distance walked (planar, from the start) or a fall; otherwise it ends after the planned duration.
-Fitness comes from common.fitness on the traces the body recorded.
+Fitness comes from common.fitness on the traces the body recorded. Every few ticks the walk also
+keeps the goals and the angles the body measured: the outcome's commanded and measured foot paths
+(common.foot_paths), for the robot and the simulation alike.
 
 A `Body` is what walks: the robot (robot_agent.body, over its control loop and devices) and the
 simulation (sim_agent.runner, over MuJoCo). Pure: no Zenoh, no MuJoCo, no devices here.
@@ -27,6 +29,7 @@ from . import hardware as hw
 from . import messages as m
 from . import status
 from .fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness, planar_distance
+from .foot_paths import FootPathRecorder
 from .gait import Gait, gait_for
 from .kinematics import UnreachableError, legs_ik
 
@@ -211,6 +214,9 @@ class Body(Protocol):
     def read(self) -> Reading:
         """The body's state now, for the stop rule."""
 
+    def measured_angles(self) -> np.ndarray:
+        """The joint angles (12 rad, JOINT_NAMES order) as last measured (NaN where unknown)."""
+
     def end_walk(self, stop: Stop | None) -> tuple[Recorded, m.Traces | None]:
         """Stop recording and hold the pose: the traces to score and the traces to report."""
 
@@ -242,6 +248,7 @@ class Outcome:
     sim_steps: int = 0  # physics steps simulated (0 on the robot)
     wall_s: float = 0.0
     diagnostics: dict = field(default_factory=dict)  # the simulation's contact/actuator diagnostics, if asked
+    foot_paths: m.FootPaths | None = None  # commanded and measured (common.foot_paths), if it walked
 
     def summary(self) -> dict:
         return {
@@ -270,10 +277,12 @@ def score(stop: str, early: Stop | None, recorded: Recorded, traces: m.Traces | 
 # --- the procedure ---------------------------------------------------------------------------
 def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, *, rate_hz: float = CONTROL_HZ,
          progress: ProgressFn | None = None, on_tick: Callable[[int, float], None] | None = None,
-         tick_every: int = 1) -> Outcome:
+         tick_every: int = 1, lengths_mm: tuple[float, float] | None = None) -> Outcome:
     """Play goals (n, 12) on a body standing in the start pose, one row per tick at rate_hz, until
     the stop rule ends it, and score it. on_tick(k, t) every tick_every ticks (telemetry);
-    progress("walking", t, distance) about every PROGRESS_PERIOD_S of wall time."""
+    progress("walking", t, distance) about every PROGRESS_PERIOD_S of wall time. With lengths_mm
+    (femur, tibia extensions) the outcome carries the foot paths (common.foot_paths)."""
+    paths = FootPathRecorder(len(goals)) if lengths_mm is not None else None
     early = body.start_walk(len(goals))
     if early is not None:
         return Outcome(early.status, reason=early.reason, stop=early.status)
@@ -285,6 +294,8 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
     for k in range(len(goals)):
         t = (k + 1) / rate_hz
         body.advance(t, goals[k])
+        if paths is not None and paths.wants(k):
+            paths.add(t, goals[k], body.measured_angles())
         early = body.interrupted()
         if early is not None:
             stop = early.status
@@ -312,7 +323,10 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
     recorded, traces = body.end_walk(early)
     # math.hypot, not planar_distance (np.hypot): the two differ in the last bit for about 0.6% of
     # inputs, and this is the distance of aborted and invalid results, which stay bit-identical.
-    return score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
+    out = score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
+    if paths is not None:
+        out.foot_paths = paths.paths(*lengths_mm)
+    return out
 
 
 def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: m.EvaluationLimits,
@@ -349,7 +363,8 @@ def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: 
         if progress:
             progress(status.WALKING, 0.0, 0.0)
         out = walk(body, p.goals, StopRule(limits.distance_m, fitness.fall_tilt_deg, stop_on_fall), fitness,
-                   rate_hz=p.rate_hz, progress=progress, on_tick=on_tick, tick_every=tick_every)
+                   rate_hz=p.rate_hz, progress=progress, on_tick=on_tick, tick_every=tick_every,
+                   lengths_mm=(gait.femur_length, gait.tibia_length))
     out.wall_s = time.perf_counter() - wall0
     return out
 
@@ -363,4 +378,4 @@ def result_for(request: m.EvaluationRequest, outcome: Outcome, *, agent_id: str,
         speed_m_per_min=outcome.speed_m_per_min, stability=outcome.stability, duration_s=outcome.duration_s,
         distance_m=outcome.distance_m, reason=outcome.reason, started_at=started_at,
         compute_s=time.time() - started_at, parameters=dict(request.parameters),
-        surface_parameters=outcome.surface_parameters, traces=outcome.traces)
+        surface_parameters=outcome.surface_parameters, traces=outcome.traces, foot_paths=outcome.foot_paths)

@@ -36,6 +36,7 @@ from common.status import (RUN_ABORTED, RUN_FINISHED, RUN_PAUSED, RUN_RUNNING, R
 from .dispatcher import AgentEntry, DispatchControl, Job
 from .ordering import order_genomes
 from .store import RunStore, RunStoreError
+from .traces import foot_paths_for_store
 from .traces import for_store as traces_for_store
 
 log = logging.getLogger(__name__)
@@ -304,7 +305,8 @@ class EvolutionRun:
                     reason=result.reason, agent_id=result.agent_id, agent_kind=result.agent_kind,
                     surface=result.surface, started_at=result.started_at, compute_s=result.compute_s,
                     surface_parameters=result.surface_parameters,
-                    traces=traces_for_store(result.traces, self.settings.traces))
+                    traces=traces_for_store(result.traces, self.settings.traces),
+                    foot_paths=foot_paths_for_store(result.foot_paths, self.settings.traces))
             except RunStoreError as e:  # superseded by the operator meanwhile: keep nothing
                 self.on_message(f"result of {job.eval_id} not used: {e}")
                 return

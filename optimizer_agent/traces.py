@@ -21,7 +21,7 @@ MODES = ("full", "reduced", "none")
 REDUCED_RATE_HZ = 10.0
 MODE_OF_OLD_RUNS = "full"  # runs stored before the option existed
 # the time base of each group of fields (common.messages.Traces): fields named <group>_*
-TIME_FIELDS = {"imu": "imu_t", "pose": "pose_t"}
+TIME_FIELDS = {"imu": "imu_t", "pose": "pose_t", "foot": "foot_t"}
 
 
 def default_mode(kind: str) -> str:
@@ -45,6 +45,19 @@ def for_store(traces: Any, mode: str) -> Any:
     return reduce(traces)
 
 
+def foot_paths_for_store(foot_paths: Any, mode: str) -> Any:
+    """A result's foot paths as the run store keeps them: whole (full), at REDUCED_RATE_HZ as
+    float32 like the traces (reduced: what the report's foot-path figure needs), or not at all (none)."""
+    if foot_paths is None or mode == "none":
+        return None
+    if mode == "full":
+        return foot_paths
+    check_mode(mode)
+    plain = foot_paths if isinstance(foot_paths, dict) else msgspec.to_builtins(foot_paths)
+    return reduce({"foot_t": plain.get("t") or [], "foot_commanded": plain.get("commanded") or [],
+                   "foot_measured": plain.get("measured") or []})
+
+
 def reduce(traces: Any, rate_hz: float = REDUCED_RATE_HZ) -> dict:
     """Every signal at `rate_hz` (the first sample of each 1/rate_hz slot of its group's time base)
     as float32 bytes; fields without a time base are kept whole, as float32."""
@@ -65,12 +78,24 @@ def reduce(traces: Any, rate_hz: float = REDUCED_RATE_HZ) -> dict:
 
 def expand(plain: Any) -> Any:
     """A stored traces record as plain data: a reduced one back to lists of floats per field."""
-    if not isinstance(plain, dict) or "reduced" not in plain:
+    if not isinstance(plain, dict):
         return plain
+    if "reduced" not in plain:  # full traces (or none), perhaps with reduced foot paths beside them
+        return {**plain, "foot_paths": _expand_foot_paths(plain["foot_paths"])} if "foot_paths" in plain else plain
     out: dict[str, Any] = {"reduced": dict(plain["reduced"])}
     for name, v in plain.items():
         if name == "reduced":
             continue
+        if name == "foot_paths":  # kept beside the traces, reduced the same way
+            out[name] = _expand_foot_paths(v)
+            continue
         a = np.frombuffer(v["f4"], dtype="<f4").reshape(v["shape"])
         out[name] = a.astype(np.float64).tolist()
     return out
+
+
+def _expand_foot_paths(v: Any) -> Any:
+    if not isinstance(v, dict) or "reduced" not in v:
+        return v
+    e = expand(v)
+    return {"t": e.get("foot_t", []), "commanded": e.get("foot_commanded", []), "measured": e.get("foot_measured", [])}

@@ -13,7 +13,7 @@ import pytest
 from common.messages import EvaluationLimits
 from dyret.cli import main as dyret
 from optimizer_agent.store import RunStore
-from optimizer_agent.traces import REDUCED_RATE_HZ, default_mode, for_store
+from optimizer_agent.traces import REDUCED_RATE_HZ, default_mode, foot_paths_for_store, for_store
 from tests.procs import run_dyret
 
 from .synthetic import config_dict, objective
@@ -23,8 +23,9 @@ EVALUATIONS = 16
 
 
 @pytest.fixture(scope="module")
-def real_traces():
-    """The traces of one real 10 s simulated walk (1001 AHRS and motion-capture samples)."""
+def real_walk():
+    """The traces and foot paths of one real 10 s simulated walk (1001 AHRS and motion-capture
+    samples; foot paths at 25 Hz)."""
     from dyret.command import load_parameters
     from sim_agent import model, runner
     from sim_agent.surfaces import get_surface, load_surfaces
@@ -33,11 +34,19 @@ def real_traces():
     outcome = runner.evaluate(sim, load_parameters("mid"), limits=EvaluationLimits(distance_m=10.0, duration_s=10.0),
                               seed=1, with_traces=True)
     assert outcome.traces is not None and len(outcome.traces.imu_t) > 500
-    return outcome.traces
+    assert outcome.foot_paths is not None and len(outcome.foot_paths.t) > 200
+    return outcome.traces, outcome.foot_paths
 
 
-def _store_with(run_dir, traces, mode: str, n: int = EVALUATIONS) -> float:
-    """A run whose first n evaluations carry `traces` stored in `mode`; KB of store per evaluation."""
+@pytest.fixture(scope="module")
+def real_traces(real_walk):
+    return real_walk[0]
+
+
+def _store_with(run_dir, walk, mode: str, n: int = EVALUATIONS) -> float:
+    """A run whose first n evaluations carry a walk's traces and foot paths stored in `mode`; KB of
+    store per evaluation."""
+    traces, foot_paths = walk
     config = {**config_dict(seed=1, generations=2), "kind": "sim", "traces": mode}
     config["algorithm"]["population"] = n
     with RunStore.create(run_dir, config, run_id=f"t-{mode}") as s:
@@ -49,20 +58,20 @@ def _store_with(run_dir, traces, mode: str, n: int = EVALUATIONS) -> float:
             speed, stab = objective(s.individual(s.evaluation(eid)["individual_id"])["genome"])
             s.record_result(eid, status="ok", speed_m_per_min=speed, stability=stab, duration_s=10.0,
                             agent_id="sim-1", agent_kind="sim", surface="A", started_at=1.0, compute_s=0.2,
-                            traces=for_store(traces, mode))
+                            traces=for_store(traces, mode), foot_paths=foot_paths_for_store(foot_paths, mode))
     return ((run_dir / "run.sqlite").stat().st_size - before) / n / 1024
 
 
-def test_a_simulated_evaluation_costs_at_most_30_kb_by_default(real_traces, tmp_path):
+def test_a_simulated_evaluation_costs_at_most_30_kb_by_default(real_walk, tmp_path):
     assert default_mode("sim") == "reduced" and default_mode("robot") == "full"
-    kb = {mode: _store_with(tmp_path / mode, real_traces, mode) for mode in ("full", "reduced", "none")}
+    kb = {mode: _store_with(tmp_path / mode, real_walk, mode) for mode in ("full", "reduced", "none")}
     assert kb["reduced"] <= P10_KB, kb
     assert kb["none"] <= kb["reduced"] < kb["full"], kb
     assert kb["full"] > 100, kb  # what it cost before (about 130 KB per 10 s walk)
 
 
-def test_reduced_traces_read_back_as_the_full_ones_at_10_hz_in_float32(real_traces, tmp_path):
-    _store_with(tmp_path / "r", real_traces, "reduced", n=2)
+def test_reduced_traces_read_back_as_the_full_ones_at_10_hz_in_float32(real_walk, real_traces, tmp_path):
+    _store_with(tmp_path / "r", real_walk, "reduced", n=2)
     with RunStore.open(tmp_path / "r", readonly=True) as s:
         eid = s.evaluations()[0]["eval_id"]
         back = s.traces(eid)
@@ -78,6 +87,13 @@ def test_reduced_traces_read_back_as_the_full_ones_at_10_hz_in_float32(real_trac
         np.testing.assert_allclose(np.array(back[name]), np.array(getattr(real_traces, name))[idx], rtol=1e-6, atol=1e-6)
     pose_idx = np.searchsorted(np.array(real_traces.pose_t), np.array(back["pose_t"]) - 1e-4)
     np.testing.assert_allclose(np.array(back["pose_pos"]), np.array(real_traces.pose_pos)[pose_idx], atol=1e-6)
+    # the foot paths beside them, at 10 Hz too, each kept sample one of the 25 Hz ones
+    paths, full_paths = back["foot_paths"], real_walk[1]
+    ft = np.array(paths["t"])
+    assert 0 < len(ft) <= len(full_paths.t) and np.all(np.diff(ft) >= 1 / REDUCED_RATE_HZ - 1e-3)
+    fidx = np.searchsorted(np.array(full_paths.t), ft - 1e-4)
+    for key in ("commanded", "measured"):
+        np.testing.assert_allclose(np.array(paths[key]), np.array(getattr(full_paths, key))[fidx], atol=1e-3)
 
 
 def _args(**kw):
@@ -105,9 +121,9 @@ def test_the_mode_is_frozen_in_the_run_and_a_resume_keeps_it(tmp_path):
 
 
 @pytest.mark.parametrize("mode", ["reduced", "none"])
-def test_export_report_and_replay_work_on_reduced_and_none_stores(real_traces, tmp_path, mode, capsys):
+def test_export_report_and_replay_work_on_reduced_and_none_stores(real_walk, tmp_path, mode, capsys):
     run_dir = tmp_path / "run"
-    _store_with(run_dir, real_traces, mode, n=4)
+    _store_with(run_dir, real_walk, mode, n=4)
     assert dyret(["export", str(run_dir), "--out", str(tmp_path / "e.csv")]) == 0
     assert len((tmp_path / "e.csv").read_text().splitlines()) == 5
     assert dyret(["report", str(run_dir), "--out", str(tmp_path / "report")]) == 0
