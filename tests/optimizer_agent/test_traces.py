@@ -90,7 +90,8 @@ def test_reduced_traces_read_back_as_the_full_ones_at_10_hz_in_float32(real_walk
     # the foot paths beside them, at 10 Hz too, each kept sample one of the 25 Hz ones
     paths, full_paths = back["foot_paths"], real_walk[1]
     ft = np.array(paths["t"])
-    assert 0 < len(ft) <= len(full_paths.t) and np.all(np.diff(ft) >= 1 / REDUCED_RATE_HZ - 1e-3)
+    slots = np.floor(ft * REDUCED_RATE_HZ + 1e-4)  # one sample in each 1/10 s slot of the walk
+    assert 0 < len(ft) < len(full_paths.t) and len(np.unique(slots)) == len(ft)
     fidx = np.searchsorted(np.array(full_paths.t), ft - 1e-4)
     for key in ("commanded", "measured"):
         np.testing.assert_allclose(np.array(paths[key]), np.array(getattr(full_paths, key))[fidx], atol=1e-3)
