@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import zenoh
 
-from . import messages
+from . import keys, messages
 from .errors import UserError
 
 # where in zenoh's Rust sources an error was raised (" at /root/.cargo/.../orchestrator.rs:447."):
@@ -222,7 +222,6 @@ def put(session_or_publisher, key_or_message, message: messages.Message | None =
 def put_estop(session: zenoh.Session, agent_id: str, message: messages.Message) -> None:
     """The emergency stop as a put: express, real-time priority, never dropped (the agent's estop
     subscriber acts on it even while its queryables are busy)."""
-    from . import keys
 
     put(session, keys.command(agent_id, "estop"), message, priority=zenoh.Priority.REAL_TIME, express=True,
         congestion_control=zenoh.CongestionControl.BLOCK)

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
+import time
 
 PARENT_ENV = "DYRET_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
@@ -60,8 +62,6 @@ class StopSignals:
     POLL_S = 0.05
 
     def __init__(self, signals=(signal.SIGINT, signal.SIGTERM)) -> None:
-        import threading
-
         self.signum: int | None = None
         self._event = threading.Event()
         self._previous = {s: signal.signal(s, self._on_signal) for s in signals}
@@ -80,7 +80,6 @@ class StopSignals:
 
     def wait(self, timeout: float | None = None) -> bool:
         """Sleep until a stop is requested or timeout seconds pass; True if a stop was requested."""
-        import time
 
         deadline = None if timeout is None else time.monotonic() + timeout
         while not self.is_set():

@@ -20,8 +20,17 @@ import os
 import shlex
 from pathlib import Path
 
+import msgspec
+from rich.console import Console
+
 from common import run_defaults
 from common.errors import UserError
+from common.messages import EvaluationLimits
+from optimizer_agent.calibration.errors import CalibrationError
+from optimizer_agent.calibration.free import load_free
+from optimizer_agent.calibration.observations import load_observations
+from optimizer_agent.calibration.report import write
+from sim_agent.surfaces import SurfaceError, load_surfaces
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "calibration"
 DEFAULT_OBSERVATIONS = DOCS / "paper-observations.toml"
@@ -86,15 +95,7 @@ def outputs(out: Path) -> tuple[Path, Path, Path]:
 
 
 def run(args) -> int:
-    import msgspec
-    from rich.console import Console
-
-    from common.messages import EvaluationLimits
-    from optimizer_agent.calibration.errors import CalibrationError
-    from optimizer_agent.calibration.free import load_free
-    from optimizer_agent.calibration.observations import load_observations
     from sim_agent import overrides, runner
-    from sim_agent.surfaces import SurfaceError, load_surfaces
 
     _check(args)
     out = Path(args.out)
@@ -132,7 +133,6 @@ def run(args) -> int:
         report, toml = calib.run(start, args.budget, args.popsize, args.sigma0, command, console)
     except CalibrationError as e:
         raise UserError(str(e), 2) from None
-    from optimizer_agent.calibration.report import write
 
     files[0].write_text(toml)
     write(report, files[1], files[2])

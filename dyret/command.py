@@ -12,8 +12,17 @@ import argparse
 import json
 import math
 import sys
+import threading
+import time
 
 from common import hardware as hw
+from common import keys
+from common import messages as m
+from common.bus import NotAnsweredError, RemoteError, add_bus_arguments, open_session, options_from_args, request
+from common.lifetime import StopSignals
+from common.messages import MAX_MESSAGE_BYTES
+from common.parameters import PARAMETER_BY_NAME, ParameterError, mid_parameters, validate_parameters
+from common.status import WALKING
 
 EXAMPLES = """examples:
   dyret command --agent sim-1 gait mid --duration 10      # the mid-range gait for 10 s, then stop
@@ -38,8 +47,6 @@ class BadInput(ValueError):
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from common.bus import add_bus_arguments
-
     parser.add_argument("action", choices=ACTIONS, help="the command to send")
     parser.add_argument("value", nargs="?", default=None, metavar="PARAMS.json|mid|on|off",
                         help="gait: the parameters (a JSON file or 'mid'); torque: on or off")
@@ -57,8 +64,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def load_parameters(spec: str) -> dict[str, float]:
     """The 18 parameters from 'mid' or a JSON file; BadInput naming the file or the parameter."""
-    from common.messages import MAX_MESSAGE_BYTES
-    from common.parameters import ParameterError, mid_parameters, validate_parameters
 
     if spec == "mid":
         return mid_parameters()
@@ -87,9 +92,6 @@ def load_parameters(spec: str) -> dict[str, float]:
 
 def build_message(args):
     """The message for args.action, checked locally; BadInput says what is wrong."""
-    from common import keys
-    from common import messages as m
-    from common.parameters import PARAMETER_BY_NAME, ParameterError
 
     try:
         keys.check_slug(args.agent, "agent id")
@@ -132,8 +134,6 @@ def _fail(message: str, code: int) -> int:
 
 
 def run(args) -> int:
-    from common.bus import open_session, options_from_args
-
     try:
         message = build_message(args)
     except BadInput as e:
@@ -156,9 +156,6 @@ def run(args) -> int:
 
 def _send(session, args, name: str, message, timeout_s: float | None = None, quiet: bool = False):
     """Send cmd/<name>; (exit status, reply or None), the answer printed in words."""
-    from common import keys
-    from common import messages as m
-    from common.bus import NotAnsweredError, RemoteError, request
 
     timeout_s = args.timeout if timeout_s is None else timeout_s
     try:
@@ -181,13 +178,6 @@ def _send(session, args, name: str, message, timeout_s: float | None = None, qui
 
 def _walk(session, args, message) -> int:
     """Send the gait, renew it every watchdog/3, then stop (after --duration or a signal)."""
-    import threading
-    import time
-
-    from common import keys
-    from common import messages as m
-    from common.lifetime import StopSignals
-    from common.status import WALKING
 
     stop = StopSignals()
     lock = threading.Lock()

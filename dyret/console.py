@@ -18,6 +18,7 @@ POST /api/runs/RUN_ID/ACTION (pause, resume, retry, discard, abort, ready, statu
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import secrets
@@ -25,7 +26,11 @@ import socket
 import stat
 import sys
 
+from common.bus import add_bus_arguments, is_loopback, open_session, options_from_args
 from common.errors import UserError
+from console_agent.actions import ConsoleActions
+from console_agent.core import ConsoleCore
+from console_agent.edge import ConsoleEdge
 
 EXAMPLES = """examples:
   dyret console --connect tcp/127.0.0.1:7447
@@ -40,8 +45,6 @@ _TOKEN = re.compile(r"^[A-Za-z0-9_-]{16,256}$")
 
 
 def configure(parser) -> None:
-    from common.bus import add_bus_arguments
-
     parser.add_argument("--listen", dest="http_listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
                         help="where the web page is served (port 0: any free port)")
     parser.add_argument("--token-file", default=None, metavar="FILE",
@@ -67,8 +70,6 @@ def parse_listen(value: str) -> tuple[str, int]:
 
 
 def _is_loopback(host: str) -> bool:
-    from common.bus import is_loopback
-
     return is_loopback(f"tcp/{host}:0") if ":" not in host else is_loopback(f"tcp/[{host}]:0")
 
 
@@ -115,14 +116,8 @@ def _bind(host: str, port: int) -> socket.socket:
 
 
 def run(args) -> int:
-    import logging
-
     import uvicorn
 
-    from common.bus import open_session, options_from_args
-    from console_agent.actions import ConsoleActions
-    from console_agent.core import ConsoleCore
-    from console_agent.edge import ConsoleEdge
     from console_agent.web import ConsoleApp, create_app
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,

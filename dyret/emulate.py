@@ -10,6 +10,8 @@ pseudo-device, --physics drives the emulators from the MuJoCo model.
 
 from __future__ import annotations
 
+from testbed.host import add_arguments, serve
+
 EXAMPLES = """examples:
   dyret emulate
   dyret emulate --dir /tmp/dyret-dev --devices servos,ahrs
@@ -19,12 +21,8 @@ EXAMPLES = """examples:
 
 
 def configure(parser) -> None:
-    from testbed.host import add_arguments
-
     add_arguments(parser)
 
 
 def run(args) -> int:
-    from testbed.host import serve
-
     return serve(args)

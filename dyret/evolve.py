@@ -14,7 +14,18 @@ who reaches it command the agents (targets.md S4). The run then uses the agents 
 
 from __future__ import annotations
 
+import os
+import statistics
+import sys
+from pathlib import Path
+
 from common import run_defaults as defaults
+from common.bus import add_bus_arguments, free_tcp_port, open_session, options_from_args
+from common.lifetime import interrupt_on_sigterm
+from common.status import RUN_FINISHED
+from dyret.run_options import add_run_arguments, open_store, run_with_progress, settings_for
+from optimizer_agent.local_agents import start_sim_agents, stop_agents
+from optimizer_agent.outputs import write_outputs
 
 EXAMPLES = f"""examples:
   dyret evolve                                   # surface A, {defaults.POPULATION} x {defaults.GENERATIONS}, seed {defaults.SEED}, one agent per core
@@ -26,10 +37,6 @@ EXAMPLES = f"""examples:
 
 
 def configure(parser):
-    from common.bus import add_bus_arguments
-
-    from dyret.run_options import add_run_arguments
-
     add_run_arguments(parser)
     g = parser.add_argument_group("embedded agents and recording")
     g.add_argument("--agents", type=int, default=None,
@@ -47,17 +54,6 @@ def configure(parser):
 
 
 def run(args) -> int:
-    import os
-    import sys
-    from pathlib import Path
-
-    from common.bus import free_tcp_port, open_session, options_from_args
-    from common.lifetime import interrupt_on_sigterm
-    from common.status import RUN_FINISHED
-
-    from dyret.run_options import open_store, run_with_progress, settings_for
-    from optimizer_agent.local_agents import start_sim_agents, stop_agents
-    from optimizer_agent.outputs import write_outputs
     from sim_agent.sim_config import SimConfigError, checked_path
 
     if args.kind != "sim":
@@ -112,8 +108,6 @@ def run(args) -> int:
         stop_agents(procs)
         session.close()
     if run.optimizer_ms:
-        import statistics
-
         print(f"optimizer time per generation (ask + tell + store): median "
               f"{statistics.median(run.optimizer_ms):.1f} ms wall, "
               f"{statistics.median(run.optimizer_cpu_ms):.1f} ms CPU", file=sys.stderr)
@@ -125,7 +119,6 @@ def run(args) -> int:
 
 def _start_recording(session, path, run_id: str, decimate: int = 1):
     """Record the run's bus traffic into a rerun file through the viewer's bridge, in-process."""
-    import sys
 
     try:
         from viewer_agent.bridge import ViewerBridge

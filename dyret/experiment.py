@@ -17,7 +17,20 @@ and the verdict on H1 or H2 (also `dyret report OUT...`).
 
 from __future__ import annotations
 
+import os
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
 from common import run_defaults as defaults
+from common.bus import add_bus_arguments, options_from_args
+from common.lifetime import interrupt_on_sigterm
+from optimizer_agent.experiments import exp1, exp2
+from optimizer_agent.experiments.agents import agents_per_surface, open_bus
+from optimizer_agent.experiments.layout import ExperimentError, read_experiment
+from optimizer_agent.experiments.summary import experiment_report
 
 EXAMPLES = f"""examples:
   dyret experiment exp1                                  # 5 + 5 runs of {defaults.POPULATION} x {defaults.GENERATIONS} -> experiments/exp1
@@ -33,8 +46,6 @@ EXAMPLES = f"""examples:
 
 
 def configure(parser) -> None:
-    from common.bus import add_bus_arguments
-
     sub = parser.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
     fmt = dict(formatter_class=parser.formatter_class, epilog=EXAMPLES)
     e1 = sub.add_parser("exp1", **fmt, help="evolutionary runs on A and B, and their analysis (H1)",
@@ -87,13 +98,6 @@ def _common(p) -> None:
 
 
 def run(args) -> int:
-    import os
-    import sys
-
-    from common.lifetime import interrupt_on_sigterm
-
-    from optimizer_agent.experiments.layout import ExperimentError
-
     interrupt_on_sigterm()
     if args.sim_config is not None:
         from sim_agent.sim_config import SimConfigError, checked_path
@@ -143,7 +147,6 @@ def _bus_options(args, total: int):
     """The session's options, checked before the experiment directory is touched (BusError): with
     embedded agents a loopback listener for them (refused next to a zenoh config); on the robot, no
     listener of its own unless --listen names one."""
-    from common.bus import options_from_args
 
     options = options_from_args(args)
     if total > 0:
@@ -154,22 +157,12 @@ def _bus_options(args, total: int):
 
 
 def _progress(console):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TextColumn("{task.fields[note]}"), TimeElapsedColumn(), TimeRemainingColumn(),
                     console=console, transient=False)
 
 
 def _exp1(args, total: int, timeout) -> int:
-    import sys
-    from pathlib import Path
-
-    from rich.console import Console
-
-    from optimizer_agent.experiments import exp1
-    from optimizer_agent.experiments.agents import agents_per_surface, open_bus
-
     for name in ("runs_per_surface", "population", "generations"):
         if getattr(args, name) < 1:
             print(f"--{name.replace('_', '-')} must be >= 1", file=sys.stderr)
@@ -221,15 +214,6 @@ def _exp1(args, total: int, timeout) -> int:
 
 
 def _exp2(args, total: int, timeout) -> int:
-    import sys
-    from pathlib import Path
-
-    from rich.console import Console
-
-    from optimizer_agent.experiments import exp2
-    from optimizer_agent.experiments.agents import agents_per_surface, open_bus
-    from optimizer_agent.experiments.layout import read_experiment
-
     surfaces = tuple(s.strip() for s in args.surfaces.split(",") if s.strip())
     if args.individuals < 1 or args.repeats < 1 or not surfaces:
         print("--individuals and --repeats must be >= 1 and --surfaces not empty", file=sys.stderr)
@@ -281,8 +265,6 @@ def _exp2(args, total: int, timeout) -> int:
 
 
 def _report(dirs, out_dir, console) -> None:
-    from optimizer_agent.experiments.summary import experiment_report
-
     try:
         rep = experiment_report(dirs, out_dir)
         console.print(f"report: {rep.markdown}, {rep.html}")

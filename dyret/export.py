@@ -10,6 +10,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from optimizer_agent.export import ExportError, _write_csv_stream, export_rows, export_run
+from optimizer_agent.store import RunStoreError
+
 EXAMPLES = """examples:
   dyret export runs/a1                          # writes runs/a1/evaluations.csv
   dyret export runs/a1 --out a1.csv
@@ -25,9 +28,6 @@ def configure(parser) -> None:
 
 
 def run(args) -> int:
-    from optimizer_agent.export import ExportError, export_rows, export_run, _write_csv_stream
-    from optimizer_agent.store import RunStoreError
-
     try:
         if args.out == "-":
             from optimizer_agent.store import RunStore

@@ -11,7 +11,19 @@ from __future__ import annotations
 
 import sys
 
+import msgspec
+
 from common import keys
+from common import messages as m
+from common.bus import (
+    NotAnsweredError,
+    RemoteError,
+    add_bus_arguments,
+    open_session,
+    options_from_args,
+    put_estop,
+    request,
+)
 from common.errors import UserError
 
 EXAMPLES = """examples:
@@ -36,8 +48,6 @@ def _checked(value: str, what: str, hint: str) -> str:
 
 
 def configure(parser):
-    from common.bus import add_bus_arguments
-
     parser.add_argument("action", choices=RUN_ACTIONS + ("estop",), help="what to do")
     parser.add_argument("--run", default=None, metavar="RUN_ID", help="the run (for run actions)")
     parser.add_argument("--agent", default=None, metavar="AGENT_ID", help="the agent (for estop)")
@@ -48,11 +58,6 @@ def configure(parser):
 
 
 def run(args) -> int:
-    import msgspec
-
-    from common import messages as m
-    from common.bus import NotAnsweredError, RemoteError, open_session, options_from_args, put_estop, request
-
     if args.action == "estop":
         if not args.agent:
             print("dyret operator estop needs --agent AGENT_ID (see `dyret status`)", file=sys.stderr)

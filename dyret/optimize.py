@@ -8,6 +8,14 @@ pauses, resumes, retries, discards, aborts or signals `ready`.
 
 from __future__ import annotations
 
+import sys
+
+from common.bus import add_bus_arguments, open_session, options_from_args
+from common.lifetime import interrupt_on_sigterm
+from common.status import RUN_FINISHED
+from dyret.run_options import add_run_arguments, open_store, run_with_progress, settings_for
+from optimizer_agent.outputs import write_outputs
+
 EXAMPLES = """examples:
   dyret optimize --kind sim --surface A --connect tcp/127.0.0.1:7447 --out runs/a1
   dyret optimize --kind robot --surface A --connect tls/192.0.2.10:7447 --zenoh-config optimizer.json5
@@ -16,24 +24,11 @@ EXAMPLES = """examples:
 
 
 def configure(parser):
-    from common.bus import add_bus_arguments
-
-    from dyret.run_options import add_run_arguments
-
     add_run_arguments(parser)
     add_bus_arguments(parser)
 
 
 def run(args) -> int:
-    import sys
-
-    from common.bus import open_session, options_from_args
-    from common.lifetime import interrupt_on_sigterm
-    from common.status import RUN_FINISHED
-
-    from dyret.run_options import open_store, run_with_progress, settings_for
-    from optimizer_agent.outputs import write_outputs
-
     options = options_from_args(args).check()  # refused options change nothing on disk (BusError)
     store = open_store(args)
     if store.finished:

@@ -7,6 +7,19 @@ result is printed as one JSON object. With --embedded a simulation agent is star
 
 from __future__ import annotations
 
+import secrets
+import sys
+import threading
+
+import msgspec
+
+from common import messages as m
+from common.bus import BusOptions, add_bus_arguments, free_tcp_port, open_session, options_from_args
+from common.status import MEASURED_STATUSES
+from optimizer_agent.dispatcher import DispatchControl, Dispatcher, Job
+from optimizer_agent.local_agents import start_sim_agents, stop_agents
+from optimizer_agent.store import RunStore, RunStoreError
+
 EXAMPLES = """examples:
   dyret replay runs/a1 g031-i03 --embedded --surface B       # how does it do on sand?
   dyret replay runs/a1 g031-i03 --kind robot --connect tcp/192.0.2.10:7447
@@ -15,8 +28,6 @@ EXAMPLES = """examples:
 
 
 def configure(parser):
-    from common.bus import add_bus_arguments
-
     parser.add_argument("run_dir", metavar="RUN_DIR", help="the run directory")
     parser.add_argument("individual", metavar="INDIVIDUAL",
                         help="individual id (e.g. g031-i03), or 'best' for the fastest front member")
@@ -30,20 +41,6 @@ def configure(parser):
 
 
 def run(args) -> int:
-    import secrets
-    import sys
-    import threading
-
-    import msgspec
-
-    from common import messages as m
-    from common.status import MEASURED_STATUSES
-    from common.bus import BusOptions, free_tcp_port, open_session, options_from_args
-
-    from optimizer_agent.local_agents import start_sim_agents, stop_agents
-    from optimizer_agent.dispatcher import DispatchControl, Dispatcher, Job
-    from optimizer_agent.store import RunStore, RunStoreError
-
     try:
         with RunStore.open(args.run_dir, readonly=True) as store:
             if args.individual == "best":

@@ -14,6 +14,10 @@ from __future__ import annotations
 
 import sys
 
+from optimizer_agent.experiments.summary import make_any_report
+from optimizer_agent.report import Report
+from optimizer_agent.store import RunStoreError
+
 EXAMPLES = """examples:
   dyret report runs/a1                          # runs/a1/report/{pareto,hypervolume,foot_paths}.png, summary.md
   dyret report runs/a1 runs/b1 --out figures/   # two runs in one figure, each its colour
@@ -30,10 +34,6 @@ def configure(parser) -> None:
 
 
 def run(args) -> int:
-    from optimizer_agent.experiments.summary import make_any_report
-    from optimizer_agent.report import Report
-    from optimizer_agent.store import RunStoreError
-
     try:
         rep = make_any_report(args.run_dirs, args.out, reanalyse=not args.no_reanalyse)
     except (RunStoreError, OSError, ValueError) as e:

@@ -17,7 +17,14 @@ without multicast scouting, and refuses any non-loopback endpoint unless `--inse
 from __future__ import annotations
 
 import json
+import logging
 import os
+from dataclasses import replace
+
+from common.bus import add_bus_arguments, open_session, options_from_args
+from common.lifetime import StopSignals
+from robot_agent.agent_config import ConfigError, load_agent_config, load_device_config
+from testbed.launcher import EmulatorProcess
 
 EXAMPLES = """examples:
   dyret robot --config deploy/robot.toml --connect tls/192.0.2.10:7447 --zenoh-config robot.json5
@@ -30,8 +37,6 @@ ACTIONS = ("probe", "run")
 
 
 def configure(parser) -> None:
-    from common.bus import add_bus_arguments
-
     parser.add_argument("action", nargs="?", default="run", choices=ACTIONS, help="what to do")
     parser.add_argument("--config", default=None,
                         help="robot configuration (TOML; default robot.toml, or built-in defaults with --emulate)")
@@ -58,7 +63,6 @@ def run(args) -> int:
 
 
 def _probe(args) -> int:
-    from robot_agent.agent_config import ConfigError, load_device_config
     from robot_agent.probe import probe_devices, render
 
     try:
@@ -73,13 +77,7 @@ def _probe(args) -> int:
 
 
 def _run_agent(args) -> int:
-    import logging
-
-    from common.bus import open_session, options_from_args
-    from common.lifetime import StopSignals
     from robot_agent.agent import RobotAgent
-    from robot_agent.agent_config import ConfigError, load_agent_config
-    from testbed.launcher import EmulatorProcess
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -102,12 +100,9 @@ def _run_agent(args) -> int:
         return 2
     if args.emulate and cfg.devices.servos.latency_timer_ms < 50:
         # an emulated bus shares the CPU with the emulators (and MuJoCo): allow late replies
-        from dataclasses import replace
 
         cfg = replace(cfg, devices=replace(cfg.devices, servos=replace(cfg.devices.servos, latency_timer_ms=50.0)))
     if args.physics and not cfg.agent.surface:
-        from dataclasses import replace
-
         cfg = replace(cfg, agent=replace(cfg.agent, surface=args.surface))  # the simulated surface
     stop = StopSignals()
     speed = args.actuator_speed if args.actuator_speed is not None else (20.0 if args.physics else 1.0)

@@ -9,6 +9,9 @@ from __future__ import annotations
 import json
 import sys
 
+from common.bus import add_bus_arguments, open_session, options_from_args
+from common.lifetime import StopSignals
+
 EXAMPLES = """examples:
   dyret router --listen tcp/127.0.0.1:7447 --no-multicast-scouting
   cd deploy/zenoh/dev && ./make-credentials.sh && dyret router --zenoh-config router.json5
@@ -17,8 +20,6 @@ EXAMPLES = """examples:
 
 
 def configure(parser):
-    from common.bus import add_bus_arguments
-
     add_bus_arguments(parser)
 
 
@@ -30,9 +31,6 @@ def _endpoints(session_config) -> str:
 
 
 def run(args) -> int:
-    from common.bus import open_session, options_from_args
-    from common.lifetime import StopSignals
-
     options = options_from_args(args)
     options.mode = "router"  # whatever the file says: this command is a router (listening on
     # loopback without a config and without --listen: common.bus.LOOPBACK_LISTEN)

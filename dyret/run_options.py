@@ -5,10 +5,18 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
-from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from common import run_defaults as defaults
+from optimizer_agent.algorithm_config import AlgorithmConfig
+from optimizer_agent.bus_run import zenoh_run
+from optimizer_agent.out_dir import make_out_dir
+from optimizer_agent.run import RunSettings
+from optimizer_agent.store import DB_NAME, RunExistsError, RunStore, RunStoreError, new_run_id, synchronous_for
+from optimizer_agent.traces import MODE_OF_OLD_RUNS
+from optimizer_agent.traces import default_mode as default_traces
 
 RUN_OPTIONS_HELP = "run options (frozen in the run directory; --resume takes them from there)"
 
@@ -44,10 +52,6 @@ def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim"
 def open_store(args):
     """The run store for these arguments: resumed, or created (never overwriting a run, nor writing
     into a directory of other files: out_dir.OutDirError)."""
-    from optimizer_agent.algorithm_config import AlgorithmConfig
-    from optimizer_agent.out_dir import make_out_dir
-    from optimizer_agent.traces import default_mode as default_traces
-    from optimizer_agent.store import DB_NAME, RunExistsError, RunStore, RunStoreError, new_run_id, synchronous_for
 
     if args.resume:
         try:
@@ -79,9 +83,6 @@ def open_store(args):
 
 
 def settings_for(store, args):
-    from optimizer_agent.run import RunSettings
-    from optimizer_agent.traces import MODE_OF_OLD_RUNS
-
     c = store.config
     kind = c.get("kind", "sim")
     timeout = args.eval_timeout or defaults.eval_timeout_s(kind)
@@ -92,10 +93,6 @@ def settings_for(store, args):
 
 def run_with_progress(session, store, settings, verbose: bool = False) -> tuple[str, object]:
     """Execute the run with a progress bar (generation, evaluations, hypervolume)."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    from optimizer_agent.bus_run import zenoh_run
 
     console = Console(stderr=True)
     progress = Progress(

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+from common.messages import json_schemas
+
 EXAMPLES = """examples:
   dyret schema > dyret-messages.schema.json
   dyret schema --message EvaluationRequest
@@ -16,8 +18,6 @@ def configure(parser):
 
 
 def run(args) -> int:
-    from common.messages import json_schemas
-
     schemas = json_schemas()
     if args.message:
         if args.message not in schemas:

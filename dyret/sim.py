@@ -11,9 +11,16 @@ import subprocess
 import sys
 import time
 
-from common.bus import add_bus_arguments, options_from_args, open_session
+import msgspec
+
+from common import keys
+from common.bus import add_bus_arguments, open_session, options_from_args
+from common.evaluator_edge import EvaluatorEdge
 from common.lifetime import StopSignals, child_environment
+from common.messages import EvaluationLimits
 from common.run_defaults import DISTANCE_M, DURATION_S
+from dyret.command import BadInput, load_parameters
+from sim_agent.surfaces import SurfaceError, get_surface, load_surfaces
 
 EXAMPLES = """examples:
   dyret sim --surface A --id sim-1 -e tcp/127.0.0.1:7447  # an agent on that bus (peer; loopback, no scouting by default)
@@ -88,14 +95,8 @@ def _fail(message: str, code: int = 2) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    import msgspec
-
-    from common.messages import EvaluationLimits
-
-    from sim_agent import model, randomize, runner
-    from sim_agent import sensors
+    from sim_agent import model, randomize, runner, sensors
     from sim_agent.sim_config import SimConfig, SimConfigError, load_sim_config
-    from sim_agent.surfaces import SurfaceError, get_surface, load_surfaces
 
     try:
         table = load_surfaces(args.surfaces_config)
@@ -129,8 +130,6 @@ def run(args: argparse.Namespace) -> int:
                               diagnostics=args.diagnostics, backlash_deg=args.backlash_deg)
 
     if args.evaluate is not None or args.view:
-        from dyret.command import BadInput, load_parameters
-
         try:
             parameters = load_parameters(args.evaluate or "mid")
         except BadInput as e:  # names the file, or the parameter and its range
@@ -142,8 +141,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _evaluate(surface, parameters, limits, args, config) -> int:
-    from sim_agent import model
-    from sim_agent import runner
+    from sim_agent import model, runner
 
     sim = model.build(surface, config.backlash_deg)
     on_tick = None
@@ -181,8 +179,6 @@ def _evaluate(surface, parameters, limits, args, config) -> int:
     if args.diagnostics:
         out.update(outcome.diagnostics)
     if args.traces and outcome.traces is not None:
-        import msgspec
-
         out["traces"] = msgspec.to_builtins(outcome.traces)  # as the optimizer stores them: with the foot paths
         if outcome.foot_paths is not None:
             out["traces"]["foot_paths"] = msgspec.to_builtins(outcome.foot_paths)
@@ -191,8 +187,6 @@ def _evaluate(surface, parameters, limits, args, config) -> int:
 
 
 def _agent(table, args, config) -> int:
-    from common.evaluator_edge import EvaluatorEdge
-
     from sim_agent.core import SimCore
 
     try:
@@ -243,7 +237,6 @@ def _child_argv(args, agent_id: str) -> list[str]:
 def _fleet(args) -> int:
     """--count N: N agents, one `dyret sim` process each (ids PREFIX-1..PREFIX-N), stopped together
     on Ctrl-C/SIGTERM; each dies with this process even if it is SIGKILLed (common.lifetime)."""
-    from common import keys
 
     if not 1 <= args.count <= 256:
         return _fail(f"--count must be 1..256, got {args.count}")

@@ -4,6 +4,12 @@ from __future__ import annotations
 
 import json
 
+from rich.console import Console
+from rich.table import Table
+
+from common import keys, messages
+from common.bus import RemoteError, add_bus_arguments, open_session, options_from_args, request
+
 EXAMPLES = """examples:
   dyret status --connect tcp/127.0.0.1:7447 --no-multicast-scouting
   dyret status --json
@@ -11,8 +17,6 @@ EXAMPLES = """examples:
 
 
 def configure(parser):
-    from common.bus import add_bus_arguments
-
     add_bus_arguments(parser)
     parser.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -20,9 +24,6 @@ def configure(parser):
 
 def discover_agents(session, timeout_s: float = 2.0) -> list[dict]:
     """Agents with a liveliness token, each with its info and last known state."""
-    from common import keys
-    from common import messages
-    from common.bus import RemoteError, request
 
     ids = set()
     for r in session.liveliness().get(keys.AGENTS_ALL, timeout=timeout_s):
@@ -43,10 +44,6 @@ def discover_agents(session, timeout_s: float = 2.0) -> list[dict]:
 
 
 def info_state(session, agent_id: str, timeout_s: float) -> str:
-    from common import keys
-    from common import messages
-    from common.bus import request
-
     try:
         return request(session, keys.state(agent_id), None, messages.AgentState, timeout_s).state
     except Exception:  # noqa: BLE001 - state is best effort here
@@ -54,11 +51,6 @@ def info_state(session, agent_id: str, timeout_s: float) -> str:
 
 
 def run(args) -> int:
-    from rich.console import Console
-    from rich.table import Table
-
-    from common.bus import open_session, options_from_args
-
     session = open_session(options_from_args(args))
     try:
         agents = discover_agents(session, args.timeout)

@@ -16,6 +16,8 @@ import time
 
 from common.bus import add_bus_arguments, open_session, options_from_args
 from common.lifetime import StopSignals
+from viewer_agent.bridge import ViewerBridge
+from viewer_agent.sinks import SinkSpec, open_recording
 
 SWITCH_INTERVAL_S = 0.001
 
@@ -55,9 +57,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from viewer_agent.bridge import ViewerBridge
-    from viewer_agent.sinks import SinkSpec, open_recording
-
     # three threads share the GIL here (zenoh callbacks, the logging thread, the rerun sender):
     # hand it over every 1 ms instead of 5 ms so a sample never waits long for the logging thread
     sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))

@@ -27,6 +27,7 @@ status is never overwritten. A finished run is read-only: it is never overwritte
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import secrets
@@ -37,14 +38,22 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-import math
-
+import msgspec
 import numpy as np
 
 from common.fitness import OBJECTIVE_UPPER, SPEED_MAX_M_PER_MIN, STABILITY_CEILING, hypervolume_2d, non_dominated
 from common.parameters import N_PARAMETERS, to_parameters
-from common.status import (ABORTED, DISCARDED, EVAL_STATUSES, RECORD_STATUSES, RETRIED, RUN_ABORTED, RUN_FINISHED,
-                           RUN_RUNNING, SCORED_STATUSES)
+from common.status import (
+    ABORTED,
+    DISCARDED,
+    EVAL_STATUSES,
+    RECORD_STATUSES,
+    RETRIED,
+    RUN_ABORTED,
+    RUN_FINISHED,
+    RUN_RUNNING,
+    SCORED_STATUSES,
+)
 
 from .algorithm_config import AlgorithmConfig
 from .evolution_state import MAX_STATE_BYTES, PickledStateError, StateError, decode_state
@@ -161,7 +170,6 @@ def encode_traces(traces: Any, foot_paths: Any = None) -> bytes | None:
     "foot_paths" when given; traces may be a msgspec Struct (common.messages.Traces), a dict of
     lists or numpy arrays, or None. Not compressed: float samples shrink by under 20% with zlib,
     which cost about 3 ms per evaluation on the optimizer's critical path."""
-    import msgspec
 
     if foot_paths is not None:
         # bytes stay bytes (reduced traces hold float32 blocks), not base64 text
@@ -177,7 +185,6 @@ def decode_traces(blob: bytes | None) -> Any:
     (optimizer_agent.traces)."""
     if blob is None:
         return None
-    import msgspec
 
     if blob[0] == ZLIB_HEADER:
         blob = zlib.decompress(blob)

@@ -24,7 +24,7 @@ import numpy as np
 
 from common import geometry as geo
 from common.kinematics import legs_fk, legs_ik
-
+from sim_agent.surfaces import get_surface
 from testbed.physical_state import BodyPose, ImuSample, JointSample
 
 STEPS_PER_CHUNK = 5  # 10 ms of simulated time per chunk at 2 ms steps
@@ -35,7 +35,6 @@ class MujocoState:
         import mujoco
 
         from sim_agent import model as sim_model
-        from sim_agent.surfaces import get_surface
 
         self._mj = mujoco
         self._sm = sim_model

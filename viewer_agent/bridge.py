@@ -21,6 +21,7 @@ from collections import deque
 from common import keys
 from common import messages as m
 
+from .blueprint import default_blueprint
 from .core import ViewerCore
 from .sinks import SinkSpec, open_recording
 
@@ -43,8 +44,6 @@ class ViewerBridge:
                  flush_interval_s: float = 0.1, stats_interval_s: float = 1.0, blueprint: bool = True,
                  query_info: bool = True, application_id: str = "dyret", recording_id: str | None = None,
                  on_message=None):
-        from .blueprint import default_blueprint
-
         self.session = session
         self._blueprint = default_blueprint if blueprint else None
         if isinstance(recording, (str, SinkSpec)):

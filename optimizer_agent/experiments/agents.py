@@ -9,6 +9,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from common.bus import free_tcp_port, open_session
+
+from ..local_agents import start_sim_agents, stop_agents
+
 
 @dataclass
 class ExperimentBus:
@@ -17,8 +21,6 @@ class ExperimentBus:
     procs: list = field(default_factory=list)
 
     def close(self) -> None:
-        from ..local_agents import stop_agents
-
         stop_agents(self.procs)
         self.procs = []
         try:
@@ -41,9 +43,6 @@ def open_bus(surfaces: Sequence[str], per_surface: int, prefix: str, log_dir, op
     sim_config, if given), connected to it on
     tcp/127.0.0.1:<free port>. The embedded agents' listener is opened only when there are embedded
     agents, and never next to a zenoh config (BusError)."""
-    from common.bus import free_tcp_port, open_session
-
-    from ..local_agents import start_sim_agents
 
     endpoint = ""
     if per_surface > 0 and surfaces:

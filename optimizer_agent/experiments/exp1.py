@@ -31,9 +31,15 @@ from typing import Callable, Sequence
 import numpy as np
 
 from common import run_defaults
+from common.fitness import non_dominated
+from common.gait import gait_for
 from common.parameters import PARAMETER_BY_NAME, PARAMETER_NAMES
 
-from . import stats
+from ..bus_run import zenoh_run
+from ..run import RunSettings
+from ..store import RunStore, synchronous_for
+from ..traces import MODE_OF_OLD_RUNS, default_mode
+from . import figures, stats
 from .layout import ADDED_LATER, check_kind, open_experiment, read_experiment
 
 FIGURE_LOCK = threading.Lock()  # pyplot is not thread-safe: one figure at a time in this process
@@ -92,8 +98,6 @@ def _open_run(plan: RunPlan, options: Exp1Options, traces: str | None = None):
     """The run's store: continued (its frozen config wins, traces mode included), or created with
     `traces` (default: the kind's, optimizer_agent.traces)."""
     from ..algorithm import AlgorithmConfig
-    from ..store import RunStore, synchronous_for
-    from ..traces import default_mode
 
     sync = synchronous_for(options.kind)  # a robot's evaluations are too dear to lose to a power cut
     if (plan.run_dir / "run.sqlite").exists():
@@ -109,7 +113,6 @@ def _open_run(plan: RunPlan, options: Exp1Options, traces: str | None = None):
 
 def run_finished(plan: RunPlan) -> bool:
     """Whether the planned run exists and is finished (or aborted: never continued)."""
-    from ..store import RunStore
 
     if not (plan.run_dir / "run.sqlite").exists():
         return False
@@ -190,10 +193,6 @@ class Exp1Runner:
             self._progress(plan, self.per_run, f"{plan.name} {outcome.state}")
 
     def _one(self, plan: RunPlan) -> str:
-        from ..bus_run import zenoh_run
-        from ..run import RunSettings
-        from ..traces import MODE_OF_OLD_RUNS
-
         surface = plan.surface
         store = _open_run(plan, self.options, self.traces)
         try:
@@ -245,7 +244,6 @@ class RunFront:
 
 def load_runs(out) -> tuple[dict, list[RunFront]]:
     """The experiment's meta and each run's front and hypervolume history (runs in plan order)."""
-    from ..store import RunStore
 
     out = Path(out)
     meta = read_experiment(out)
@@ -284,7 +282,6 @@ def control_points(p: dict) -> np.ndarray:
 
 def mean_trajectory(parameter_sets: Sequence[dict], n: int = 200) -> np.ndarray:
     """The mean (cranial, dorsal) foot path over individuals, averaging each time step of the period."""
-    from common.gait import gait_for
 
     paths = [gait_for(p).trajectory(n)[:, 1:3] for p in parameter_sets]
     return np.mean(paths, axis=0)
@@ -304,9 +301,6 @@ class Exp1Analysis:
 
 def analyse(out, finished_only: bool = True) -> Exp1Analysis:
     """Write Experiment 1's analysis into OUT/analysis/ and return it."""
-    from common.fitness import non_dominated
-
-    from . import figures
 
     out = Path(out)
     meta, fronts = load_runs(out)

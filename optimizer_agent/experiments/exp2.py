@@ -22,17 +22,21 @@ import json
 import sqlite3
 import threading
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
+from common import messages as m
 from common import run_defaults
 from common.parameters import PARAMETER_NAMES
 from common.status import MEASURED_STATUSES
 
-from . import stats
+from ..dispatcher import Dispatcher, Job
+from . import exp1, figures, stats
+from .exp1 import FIGURE_LOCK
 from .layout import ADDED_LATER, check_kind, open_experiment, read_experiment
 
 USED_STATUSES = MEASURED_STATUSES  # invalid walks measured nothing
@@ -60,7 +64,6 @@ def select_individuals(exp1_dir, per_surface: int, seed: int) -> list[dict]:
     """`per_surface` random Pareto-optimal individuals of each training surface of an Experiment 1
     (without replacement; fewer if a surface has fewer). Each: name (a1, a2, ..., b1, ...), origin
     surface, run, individual_id, speed, stability, parameters."""
-    from . import exp1
 
     meta, fronts = exp1.load_runs(exp1_dir)
     surfaces = meta["options"]["surfaces"]
@@ -188,9 +191,6 @@ def evaluate(session, store: Exp2Store, jobs: Sequence[Exp2Job], *, kind: str = 
     """Run the jobs on the agents (of `kind`) of their surfaces (one Dispatcher and thread per
     surface, so a robot moved from floor to floor serves each in turn), storing each result.
     Returns {surface: why it failed} for surfaces that could not be done."""
-    from common import messages as m
-
-    from ..dispatcher import Dispatcher, Job
 
     on_result = on_result or (lambda row: None)
     by_surface: dict[str, list[Exp2Job]] = {}
@@ -254,9 +254,6 @@ def write_matrix_csv(path, matrix: np.ndarray, surfaces: Sequence[str]) -> Path:
 
 
 def analyse(out) -> Exp2Analysis:
-    from . import figures
-    from .exp1 import FIGURE_LOCK
-
     out = Path(out)
     meta = read_experiment(out)
     if meta is None or meta.get("experiment") != "exp2":
@@ -289,8 +286,6 @@ def analyse(out) -> Exp2Analysis:
         mats = [v for k, v in per.items() if k in names]
         if mats:
             with np.errstate(all="ignore"):
-                import warnings
-
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
                     by_origin[o] = np.nanmean(np.array(mats), axis=0)

@@ -12,11 +12,14 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from itertools import combinations
 from typing import Mapping, Sequence
 
 import numpy as np
+
+from common.parameters import MORPHOLOGY_NAMES
 
 ALPHA = 0.01  # the paper's significance level (after Holm-Bonferroni)
 # What the paper found (Nygaard et al. 2020, Experiment 1, n1 = 65, n2 = 52).
@@ -218,8 +221,6 @@ def distance_matrix(rows: Sequence[Mapping], surfaces: Sequence[str]) -> tuple[n
             for ind, by in per.items()}
     stack = np.array(list(mats.values()))
     with np.errstate(all="ignore"):
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(stack, axis=0)
@@ -241,7 +242,6 @@ class Verdict:
 
 def h1_verdict(table: Sequence[MannWhitneyRow], alpha: float = ALPHA) -> Verdict:
     """H1: evolving on A and on B gives significantly different control and morphology."""
-    from common.parameters import MORPHOLOGY_NAMES
 
     sig = [r for r in table if r.significant]
     if not table or all(r.n_a == 0 or r.n_b == 0 for r in table):

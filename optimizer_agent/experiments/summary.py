@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from ..report import is_run_dir, load_run, make_report
-from . import stats
+from . import exp1, exp2, stats
 from .layout import experiment_kind
 
 PAPER_H1 = ("The paper (Nygaard et al. 2020, on the physical robot) found significant differences between A and B "
@@ -61,8 +61,6 @@ def _analysis_summary(d: Path, analyse, reanalyse: bool) -> dict:
 
 
 def _exp1_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
-    from . import exp1
-
     s = _analysis_summary(d, exp1.analyse, reanalyse)
     o = s["options"]
     surfaces = o["surfaces"]
@@ -138,8 +136,6 @@ def _exp1_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
 
 
 def _exp2_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
-    from . import exp2
-
     s = _analysis_summary(d, exp2.analyse, reanalyse)
     o = s["options"]
     surfaces = s["surfaces"]
@@ -181,7 +177,6 @@ def _exp2_blocks(d: Path, reanalyse: bool) -> tuple[list, dict]:
 
 
 def _run_blocks(run_dirs: Sequence[Path]) -> list:
-
     runs = [load_run(d) for d in run_dirs]
     return [("h2", "Runs"),
             ("table", ["run", "surface", "state", "evaluations", "best speed (m/min)", "best stability",
