@@ -165,23 +165,29 @@ class Surface:
         return out
 
 
-# The one table of built-in surfaces (method.md "Surfaces", sim.md). Hand-set values, to be
-# replaced by calibrated ones: a soft base sinks a few mm standing (sim.md: direct solref -400 -40
-# about 10 mm, -800 -60 about 5 mm), in proportion to the load; knots at centimetre scale.
-_SOFT = dict(hardness="soft", contact_stiffness=1500.0, contact_damping=75.0, contact_impedance=0.9,
-             pile_drag=3.0, pile_depth=0.01)
+# The one table of built-in surfaces (method.md "Surfaces", sim.md). The starting values were hand-set
+# (a soft base sinks a few mm standing, in proportion to the load; knots at centimetre scale); the
+# fields marked "calibrated" are the fit of docs/calibration/surfaces-calibrated.toml (report beside
+# it), made against the paper's Experiment 2 distance matrix and speed observations only (never
+# Experiment 1's H1 outcome) and reproduced, from the hand-set table, by
+#   dyret calibrate --budget 40 --individuals 8 --repeats 2 --seed 0 --out docs/calibration/surfaces-calibrated.toml
+# (CMA-ES, 41 candidates x 8 Latin-hypercube individuals x 4 surfaces x 2 repeats; values to 6 digits).
+_SOFT = dict(hardness="soft", contact_impedance=0.9, pile_depth=0.01)
 _COARSE = dict(texture="coarse", knot_spacing=0.07, knot_radius_min=0.015, knot_radius_max=0.03,
-               knot_height_min=0.004, knot_height_max=0.015)
+               knot_height_min=0.004)
 BUILTIN: dict[str, Surface] = {
-    "A": Surface("A", "hard, fine, high friction carpet (concrete)"),
-    "B": Surface("B", "soft, fine pile carpet (sand): feet sink in, in proportion to the load", friction=1.1,
-                 **_SOFT),
+    "A": Surface("A", "hard, fine, high friction carpet (concrete)",
+                 friction=1.33978),  # calibrated
+    "B": Surface("B", "soft, fine pile carpet (sand): feet sink in, in proportion to the load",
+                 contact_stiffness=1709.35, contact_damping=203.453, friction=0.874832,  # calibrated
+                 pile_drag=0.00635033, **_SOFT),  # calibrated (the fit all but removed the pile drag)
     "C": Surface("C", "hard carpet with large knots (hard-packed soil): seeded height field", texture_seed=3,
-                 **_COARSE),
+                 knot_height_max=0.0112729, **_COARSE),  # calibrated
     "D": Surface("D", "soft carpet with harder strands in many directions (grass): soft base, seeded knots "
                       "harder than the base with direction-dependent friction", texture_seed=4, friction=1.0,
-                 friction_cross=0.7, texture_depth=0.015,
-                 texture_friction=1.3, texture_friction_cross=0.6, **_SOFT, **_COARSE),
+                 friction_cross=0.7, texture_depth=0.015, texture_friction=1.3, texture_friction_cross=0.6,
+                 contact_stiffness=2767.90, contact_damping=68.0757, knot_height_max=0.00659518,  # calibrated
+                 pile_drag=3.0, **_SOFT, **_COARSE),
 }
 
 
