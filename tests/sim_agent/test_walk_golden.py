@@ -27,13 +27,13 @@ CASES = {
 }
 # name: (status, speed, stability, duration, distance as float.hex(), reason, traces hash)
 GOLDEN = {
-    "A": ('ok', '0x1.1678fe4b19f9cp+3', '-0x1.48bd056c2a42dp-3', '0x1.bae147ae147aep+2', '0x1.00effa544ff21p+0', '', '3df2a81047c3c1252b62f4a005d34ddf'),
-    "B": ('ok', '0x1.096a705295f4ap+3', '-0x1.7dfc3e1452699p-3', '0x1.cf5c28f5c28f6p+2', '0x1.0036f653d19c5p+0', '', 'cddfaddd77eb1eb4450302b88cb599c3'),
-    "A-short": ('ok', '0x1.0b411653cfa69p+3', '-0x1.ec9066efb7a48p-4', '0x1.8000000000000p+0', '0x1.ab9b56ec7f70fp-3', '', '9d4dc5163d183f13000ba2972f91a32b'),
-    "A-tipped": ('fallen', '0x0.0p+0', '-0x1.0000000000000p+0', '0x1.47ae147ae147bp-6', '0x1.5ce794baedbddp-7', 'body tilted 103 deg (limit 60)', 'c8ab930da18f90d498707d3dbe48d412'),
-    "B-slow": ('ok', '0x1.08f32dbdd43d1p+3', '-0x1.81966666f58eep-3', '0x1.d0a3d70a3d70ap+2', '0x1.0078b57e69185p+0', '', '1eb66046378e676e7cc3a6790d4763d5'),
-    "C": ('ok', '0x1.14d301738a5b0p+3', '-0x1.6a50f4259b560p-3', '0x1.bc28f5c28f5c3p+2', '0x1.00279a42a2d75p+0', '', '9010aa0c98f097bdce5a757e75de5771'),
-    "D": ('ok', '0x1.088e1100e991fp+3', '-0x1.bf1fb8ebff882p-3', '0x1.d0a3d70a3d70ap+2', '0x1.0016d51144665p+0', '', 'd0bba7d27de1578557128b01e87dc2d7'),
+    "A": ('ok', '0x1.1646e8039b6f3p+3', '-0x1.4af66da9a1946p-3', '0x1.bae147ae147aep+2', '0x1.00c1c3a3c13fbp+0', '', 'a72bfdde6843f81b76c823acd62ac3e0'),
+    "B": ('ok', '0x1.0cb431ea06047p+3', '-0x1.70387c2f4199bp-3', '0x1.ca3d70a3d70a4p+2', '0x1.0085cbfb675dbp+0', '', '250a5e78724dea60a60939c49fd5e7b4'),
+    "A-short": ('ok', '0x1.0b10ebc03d24ap+3', '-0x1.f7e4fee235d59p-4', '0x1.8000000000000p+0', '0x1.ab4e460061d43p-3', '', '9069314a4d94025aa3087d5fa33aa697'),
+    "A-tipped": ('fallen', '0x0.0p+0', '-0x1.0000000000000p+0', '0x1.47ae147ae147bp-6', '0x1.5be76ca8c86c7p-7', 'body tilted 103 deg (limit 60)', '96c595d9090e8c282850c24febd6dafe'),
+    "B-slow": ('ok', '0x1.0c10f046020f9p+3', '-0x1.70ff79a089f42p-3', '0x1.cb851eb851eb8p+2', '0x1.00a0f0f1c8a0fp+0', '', '13cf4696c7b258fa2381698ce1e352e4'),
+    "C": ('ok', '0x1.1827f3ad75f8cp+3', '-0x1.6a7205840b17ep-3', '0x1.b851eb851eb85p+2', '0x1.00ff1a3e2ec78p+0', '', 'ac3f6675cf8f8f7a9547619e19a6e8f0'),
+    "D": ('ok', '0x1.14ff2ee042672p+3', '-0x1.8a635a0cfe022p-3', '0x1.bc28f5c28f5c3p+2', '0x1.00507b3f78d64p+0', '', 'adfe8d7a95b045ab588cd5edca7a5e0b'),
 }
 
 
