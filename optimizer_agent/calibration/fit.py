@@ -57,7 +57,8 @@ def cmaes(objective: Callable[[Sequence[np.ndarray]], Sequence[float]], x0: Sequ
             break
         pts = [np.asarray(x[:n], dtype=float) for x in xs]
         fs = [float(f) for f in objective(pts)]
-        es.tell(xs, fs)
+        if len(xs) >= es.sp.weights.mu:  # cma refuses a last batch cut below its parent number
+            es.tell(xs, fs)
         done += len(xs)
         it += 1
         for p, f in zip(pts, fs):

@@ -151,3 +151,16 @@ def test_a_bad_spec_file_and_run_settings_by_name(tmp_path):
     assert config.start_jitter_m == 0.03 and table["B"].friction == 0.7 and table["A"] is BUILTIN["A"]
     with pytest.raises(ValueError, match="knot_height_max"):  # an invalid surface is refused, not simulated
         overrides.apply({"C.knot_height_max": 0.001}, BUILTIN, runner.RunConfig())  # below knot_height_min
+
+
+def test_a_budget_that_is_not_a_multiple_of_the_population_finishes_and_keeps_every_candidate():
+    """The last batch is cut to the budget; cma refuses a batch smaller than its parent number, so
+    that batch is evaluated and recorded but not told (a budget of 14 with a population of 10)."""
+    from optimizer_agent.calibration.fit import cmaes
+
+    def sphere(points):
+        return [float(np.sum((np.asarray(p) - 0.3) ** 2)) for p in points]
+
+    fit = cmaes(sphere, [0.5] * 9, 14, seed=0, popsize=10)
+    assert len(fit.candidates) == 14 and fit.stop == "budget"
+    assert fit.best == min(f for _, f in fit.candidates)
