@@ -30,9 +30,11 @@ def test_every_surface_gives_a_plausible_result_and_hardness_dominates(sims, mid
     res = {s: runner.evaluate(sims[s], mid, seed=2) for s in "ABCD"}
     for s, r in res.items():
         assert r.status == "ok" and r.speed_m_per_min > 0.3, (s, r.summary())
-    assert res["A"].speed_m_per_min > res["B"].speed_m_per_min
-    assert res["C"].speed_m_per_min > res["D"].speed_m_per_min
     assert res["C"].surface_parameters["textured"] is True
+    # hardness: on the calibrated surfaces the mid genome's C and D differ by less than the spread of
+    # its repeats (docs/results.md), so compare the means over a few seeds rather than one walk
+    mean = {s: np.mean([runner.evaluate(sims[s], mid, seed=k).speed_m_per_min for k in range(1, 7)]) for s in "ABCD"}
+    assert mean["A"] > mean["B"] and mean["C"] > mean["D"], mean
 
 
 def test_same_seed_same_result_other_seed_differs(sims, mid):
