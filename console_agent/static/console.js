@@ -176,9 +176,15 @@ function render() {
   runsDiv.replaceChildren(...(runs.length ? runs.map(renderRun) : [el("p", {class: "muted"}, "no run seen yet")]));
   const agentsDiv = document.getElementById("agents");
   agentsDiv.replaceChildren(...(agents.length ? agents.map(renderAgent) : [el("p", {class: "muted"}, "no agent seen yet")]));
+  // the always-visible E-STOP buttons are rebuilt only when the agents change: a button replaced on
+  // every update could vanish between press and release and lose the click
   const bar = document.getElementById("estop-buttons");
-  bar.replaceChildren(...agents.map((a) => el("button", {class: "estop", "data-estop-bar": a.agent_id,
-    onclick: () => estop(a.agent_id)}, `E-STOP ${a.agent_id}`)));
+  const ids = agents.map((a) => a.agent_id).join("\n");
+  if (bar.dataset.ids !== ids) {
+    bar.dataset.ids = ids;
+    bar.replaceChildren(...agents.map((a) => el("button", {class: "estop", "data-estop-bar": a.agent_id,
+      onclick: () => estop(a.agent_id)}, `E-STOP ${a.agent_id}`)));
+  }
 }
 
 function connect() {
