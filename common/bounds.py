@@ -37,6 +37,10 @@ CURRENT_MAX_A = 120.0  # the servos' signed current register spans +-110 A (the 
 VOLTAGE_MAX_V = 100.0  # the servos run at 12 V
 TEMPERATURE_MIN_C, TEMPERATURE_MAX_C = -60.0, 300.0  # the servos' temperature register is 0..255 C
 LEG_LENGTH_MAX_MM = 2 * max(FEMUR_EXTENSION_MM[1], TIBIA_EXTENSION_MM[1])  # measured, with overshoot
+SINKAGE_MAX_MM = 500.0  # terrain descriptor: body height below (or above) the kinematic one, and its spread
+SPEED_RATIO_MAX = 10.0  # achieved over commanded speed: faster than 10 x its gait is a measurement fault
+TILT_MAX_DEG = 180.0
+TERRAIN_BANDS_HZ = ((0.5, 4.0), (4.0, 12.0), (12.0, 50.0))  # vibration bands: gait, steps, impacts
 NUMBER_MAX = 1e12  # a descriptive number with no physical unit (surface parameters, table entries)
 
 
@@ -64,6 +68,12 @@ Celsius = _range(TEMPERATURE_MIN_C, TEMPERATURE_MAX_C, "temperature, C")
 LegLengthMm = _range(-LEG_LENGTH_MAX_MM, LEG_LENGTH_MAX_MM, "measured leg extension, mm")
 FemurLengthMm = _range(*FEMUR_EXTENSION_MM, "femur extension, mm")
 TibiaLengthMm = _range(*TIBIA_EXTENSION_MM, "tibia extension, mm")
+SinkageMm = _range(-SINKAGE_MAX_MM, SINKAGE_MAX_MM, "body height below the kinematic one on a hard floor, mm")
+SpreadMm = _range(0.0, SINKAGE_MAX_MM, "standard deviation of the body height, mm")
+SpeedRatio = _range(0.0, SPEED_RATIO_MAX, "achieved over commanded planar speed")
+TiltDeg = _range(0.0, TILT_MAX_DEG, "RMS roll and pitch about their means, deg")
+AccelerationRms = _range(0.0, ACCELERATION_MAX_M_S2, "RMS acceleration in a frequency band, m/s^2")
+AngularRateRms = _range(0.0, ANGULAR_RATE_MAX_RAD_S, "RMS rate of turn in a frequency band, rad/s")
 EvalDistanceM = Annotated[float, Meta(gt=0, le=EVAL_DISTANCE_MAX_M, description="walk until this distance, m")]
 EvalDurationS = Annotated[float, Meta(gt=0, le=EVAL_DURATION_MAX_S, description="walk at most this long, s")]
 WatchdogS = Annotated[float, Meta(gt=0, le=WATCHDOG_MAX_S, description="renew within this time, s")]

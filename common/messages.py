@@ -129,6 +129,20 @@ class EvaluationProgress(Message, kw_only=True):
         self.parameters = _validate_parameters_if_any(self.parameters)
 
 
+_BANDS = len(b.TERRAIN_BANDS_HZ)
+
+
+class TerrainDescriptor(Struct, kw_only=True, forbid_unknown_fields=True):
+    """The surface as the walk sensed it (common.terrain); bands as common.bounds.TERRAIN_BANDS_HZ."""
+
+    sinkage_mm: b.SinkageMm
+    bounce_mm: b.SpreadMm
+    speed_ratio: b.SpeedRatio
+    tilt_deg: b.TiltDeg
+    acc_bands: Annotated[list[b.AccelerationRms], Meta(min_length=_BANDS, max_length=_BANDS)]
+    gyro_bands: Annotated[list[b.AngularRateRms], Meta(min_length=_BANDS, max_length=_BANDS)]
+
+
 class EvaluationResult(Message, kw_only=True):
     eval_id: Slug
     run_id: Slug
@@ -147,6 +161,7 @@ class EvaluationResult(Message, kw_only=True):
     parameters: ParameterDict = {}
     surface_parameters: dict[str, Scalar] = {}
     traces: Traces | None = None
+    terrain: TerrainDescriptor | None = None  # common.terrain, from the agent's own sensors
 
     def validate(self) -> None:
         self.parameters = _validate_parameters_if_any(self.parameters)

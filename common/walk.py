@@ -26,6 +26,7 @@ from . import geometry as geo
 from . import hardware as hw
 from . import messages as m
 from . import status
+from . import terrain
 from .fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness, planar_distance
 from .gait import Gait, gait_for
 from .kinematics import UnreachableError, legs_ik
@@ -242,6 +243,7 @@ class Outcome:
     sim_steps: int = 0  # physics steps simulated (0 on the robot)
     wall_s: float = 0.0
     diagnostics: dict = field(default_factory=dict)  # the simulation's contact/actuator diagnostics, if asked
+    terrain: m.TerrainDescriptor | None = None  # common.terrain, of a walk that was scored
 
     def summary(self) -> dict:
         return {
@@ -270,9 +272,10 @@ def score(stop: str, early: Stop | None, recorded: Recorded, traces: m.Traces | 
 # --- the procedure ---------------------------------------------------------------------------
 def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, *, rate_hz: float = CONTROL_HZ,
          progress: ProgressFn | None = None, on_tick: Callable[[int, float], None] | None = None,
-         tick_every: int = 1) -> Outcome:
+         tick_every: int = 1, command: terrain.Commanded | None = None) -> Outcome:
     """Play goals (n, 12) on a body standing in the start pose, one row per tick at rate_hz, until
-    the stop rule ends it, and score it. on_tick(k, t) every tick_every ticks (telemetry);
+    the stop rule ends it, and score it (and describe the terrain, given the gait's command).
+    on_tick(k, t) every tick_every ticks (telemetry);
     progress("walking", t, distance) about every PROGRESS_PERIOD_S of wall time."""
     early = body.start_walk(len(goals))
     if early is not None:
@@ -312,7 +315,10 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
     recorded, traces = body.end_walk(early)
     # math.hypot, not planar_distance (np.hypot): the two differ in the last bit for about 0.6% of
     # inputs, and this is the distance of aborted and invalid results, which stay bit-identical.
-    return score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
+    out = score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
+    if command is not None and stop not in (status.ABORTED, status.INVALID):
+        out.terrain = terrain.describe(recorded, command)
+    return out
 
 
 def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: m.EvaluationLimits,
@@ -349,7 +355,8 @@ def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: 
         if progress:
             progress(status.WALKING, 0.0, 0.0)
         out = walk(body, p.goals, StopRule(limits.distance_m, fitness.fall_tilt_deg, stop_on_fall), fitness,
-                   rate_hz=p.rate_hz, progress=progress, on_tick=on_tick, tick_every=tick_every)
+                   rate_hz=p.rate_hz, progress=progress, on_tick=on_tick, tick_every=tick_every,
+                   command=terrain.commanded(gait))
     out.wall_s = time.perf_counter() - wall0
     return out
 
@@ -363,4 +370,4 @@ def result_for(request: m.EvaluationRequest, outcome: Outcome, *, agent_id: str,
         speed_m_per_min=outcome.speed_m_per_min, stability=outcome.stability, duration_s=outcome.duration_s,
         distance_m=outcome.distance_m, reason=outcome.reason, started_at=started_at,
         compute_s=time.time() - started_at, parameters=dict(request.parameters),
-        surface_parameters=outcome.surface_parameters, traces=outcome.traces)
+        surface_parameters=outcome.surface_parameters, traces=outcome.traces, terrain=outcome.terrain)
