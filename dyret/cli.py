@@ -34,6 +34,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "report": ("dyret.report", "figures and a summary for one or more runs", "optimizer"),
     "experiment": ("dyret.experiment", "the paper's experiments (exp1, exp2) end to end", "all"),
     "calibrate": ("dyret.calibrate", "fit the simulated surfaces to real-world observations (Experiment-2-style walks)", "all"),
+    "archive": ("dyret.archive", "the terrain archive: gather runs' evaluations by surface, and summarise them", "optimizer"),
     "replay": ("dyret.replay", "evaluate a stored individual again on an agent", "optimizer"),
     "schema": ("dyret.schema", "print the JSON Schema of every bus message", ""),
 }

@@ -304,7 +304,7 @@ class EvolutionRun:
                     reason=result.reason, agent_id=result.agent_id, agent_kind=result.agent_kind,
                     surface=result.surface, started_at=result.started_at, compute_s=result.compute_s,
                     surface_parameters=result.surface_parameters,
-                    traces=traces_for_store(result.traces, self.settings.traces))
+                    traces=traces_for_store(result.traces, self.settings.traces), terrain=result.terrain)
             except RunStoreError as e:  # superseded by the operator meanwhile: keep nothing
                 self.on_message(f"result of {job.eval_id} not used: {e}")
                 return

@@ -39,6 +39,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import math
 
+import msgspec
 import numpy as np
 
 from common.fitness import OBJECTIVE_UPPER, SPEED_MAX_M_PER_MIN, STABILITY_CEILING, hypervolume_2d, non_dominated
@@ -87,6 +88,7 @@ CREATE TABLE IF NOT EXISTS evaluations (
     started_at REAL,
     compute_s REAL,
     surface_parameters TEXT,
+    terrain TEXT,
     traces BLOB,
     planned_at REAL NOT NULL,
     result_seq INTEGER UNIQUE,
@@ -197,6 +199,9 @@ class RunStore:
         self.config: dict = json.loads(meta["config"])
         self.created_at = float(meta["created_at"])
         self.asked_mismatch = False  # set by restore_evolution
+        cols = {r[1] for r in conn.execute("PRAGMA table_info(evaluations)")}
+        if "terrain" not in cols and not readonly:  # a store from before the terrain descriptor
+            conn.execute("ALTER TABLE evaluations ADD COLUMN terrain TEXT")
 
     # -- opening --
     @staticmethod
@@ -433,6 +438,7 @@ class RunStore:
         compute_s: float = 0.0,
         surface_parameters: Mapping[str, Any] | None = None,
         traces: Any = None,
+        terrain: Any = None,
     ) -> int:
         """Commit the result of a pending evaluation (durable when this returns).
 
@@ -440,7 +446,7 @@ class RunStore:
         in s, distance in m, started_at in Unix seconds. Returns the result's sequence number
         (1, 2, ... in the order results were committed). Raises RunStoreError if the evaluation
         is unknown or already final (a result is never recorded twice), or if its individual
-        already has a counting result.
+        already has a counting result. terrain: the result's common.terrain descriptor, or None.
         """
         if status not in EVAL_STATUSES:
             raise ValueError(f"result status must be {', '.join(EVAL_STATUSES[:-1])} or {EVAL_STATUSES[-1]}, "
@@ -448,6 +454,7 @@ class RunStore:
         _check_fitness(eval_id, speed_m_per_min, stability, duration_s, distance_m, compute_s)
         blob = encode_traces(traces)  # outside the transaction
         sp = json.dumps(dict(surface_parameters)) if surface_parameters else None
+        tj = msgspec.json.encode(terrain).decode() if terrain is not None else None
         with self._tx() as c:
             row = c.execute("SELECT status FROM evaluations WHERE eval_id=?", (eval_id,)).fetchone()
             if row is None:
@@ -460,10 +467,10 @@ class RunStore:
                     "UPDATE evaluations SET status=?, speed_m_per_min=?, stability=?, duration_s=?, "
                     "distance_m=?, reason=?, agent_id=COALESCE(NULLIF(?, ''), agent_id), "
                     "agent_kind=COALESCE(NULLIF(?, ''), agent_kind), surface=COALESCE(?, surface), "
-                    "started_at=COALESCE(?, started_at), compute_s=?, surface_parameters=?, traces=?, "
+                    "started_at=COALESCE(?, started_at), compute_s=?, surface_parameters=?, terrain=?, traces=?, "
                     "result_seq=? WHERE eval_id=?",
                     (status, float(speed_m_per_min), float(stability), float(duration_s), float(distance_m),
-                     reason, agent_id, agent_kind, surface, started_at, float(compute_s), sp, blob, seq, eval_id),
+                     reason, agent_id, agent_kind, surface, started_at, float(compute_s), sp, tj, blob, seq, eval_id),
                 )
             except sqlite3.IntegrityError:
                 raise RunStoreError(f"the individual of {eval_id} already has a result") from None
@@ -700,6 +707,7 @@ def _individual_row(r: sqlite3.Row) -> dict:
 def _evaluation_row(r: sqlite3.Row, with_traces: bool) -> dict:
     d = {k: r[k] for k in r.keys() if k not in ("traces", "has_traces")}
     d["surface_parameters"] = json.loads(d["surface_parameters"]) if d["surface_parameters"] else {}
+    d["terrain"] = json.loads(d["terrain"]) if d.get("terrain") else None  # plain dict, common.terrain fields
     if with_traces:
         d["has_traces"] = r["traces"] is not None
         d["traces"] = decode_traces(r["traces"])

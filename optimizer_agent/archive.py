@@ -1,0 +1,253 @@
+"""The terrain archive: every scored evaluation of many runs (robot or simulation), by surface.
+
+One SQLite file of plain data (numbers, text, JSON; never a pickle): the individual's parameters,
+its objectives, the surface, the agent kind and the terrain descriptor (common.terrain) of each
+evaluation. `build` adds the runs found under the given directories and grows: an evaluation
+already in the archive (same run id and evaluation id) is never added twice. Everything read back
+is checked (the parameters against their ranges, the descriptor against its bounds, the
+objectives against the fitness' range): a damaged or tampered archive is an ArchiveError that
+names the row, and no code runs.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import msgspec
+import numpy as np
+
+from common import messages as m
+from common import terrain
+from common.errors import UserError
+from common.fitness import OBJECTIVE_UPPER, SPEED_MAX_M_PER_MIN, STABILITY_CEILING, STABILITY_FLOOR, hypervolume_2d, \
+    non_dominated
+from common.parameters import ParameterError, validate_parameters
+from common.status import SCORED_STATUSES
+
+from .store import DB_NAME, RunStore, RunStoreError
+
+FORMAT = "dyret-archive"
+FORMAT_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS runs (run_id TEXT PRIMARY KEY, path TEXT NOT NULL, added_at REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS evaluations (
+    run_id TEXT NOT NULL,
+    eval_id TEXT NOT NULL,
+    surface TEXT NOT NULL,
+    agent_kind TEXT NOT NULL,
+    status TEXT NOT NULL,
+    speed_m_per_min REAL NOT NULL,
+    stability REAL NOT NULL,
+    parameters TEXT NOT NULL,
+    terrain TEXT,
+    PRIMARY KEY (run_id, eval_id)
+);
+CREATE INDEX IF NOT EXISTS evaluations_surface ON evaluations (surface);
+"""
+
+
+class ArchiveError(UserError):
+    """The archive cannot be read or written: the message names the file, the row and what to do."""
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One archived evaluation."""
+
+    run_id: str
+    eval_id: str
+    surface: str
+    agent_kind: str
+    status: str
+    speed_m_per_min: float
+    stability: float
+    parameters: dict
+    terrain: m.TerrainDescriptor | None
+
+
+@dataclass(frozen=True)
+class SurfaceSummary:
+    surface: str
+    count: int
+    kinds: dict
+    front: list  # Entry, non-dominated, speed descending
+    hypervolume: float
+    descriptor: m.TerrainDescriptor | None  # the median of the surface's descriptors
+
+
+def find_runs(paths: Iterable[str | Path]) -> list[Path]:
+    """The run directories at or under each path (a run, or an experiment of runs). ArchiveError
+    for a path that does not exist or holds no run."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise ArchiveError(f"{p} does not exist; give run or experiment directories", 2)
+        found = [p] if (p / DB_NAME).is_file() else sorted(q.parent for q in p.rglob(DB_NAME))
+        if not found:
+            raise ArchiveError(f"{p} holds no run ({DB_NAME} found neither there nor below)", 2)
+        out += [q for q in found if q not in out]
+    return out
+
+
+class Archive:
+    """An open archive. `Archive.open(path)` to read, `Archive.open(path, create=True)` to build."""
+
+    def __init__(self, path: Path, conn: sqlite3.Connection):
+        self.path, self._conn = path, conn
+
+    @classmethod
+    def open(cls, path: str | Path, create: bool = False) -> "Archive":
+        path = Path(path)
+        if not create and not path.is_file():
+            raise ArchiveError(f"{path}: no archive there; build one with `dyret archive build RUN_DIR... --out {path}`", 2)
+        try:
+            conn = sqlite3.connect(path if create else f"file:{path}?mode=ro", uri=not create, isolation_level=None)
+            if create:
+                conn.executescript(_SCHEMA)
+                conn.execute("INSERT OR IGNORE INTO meta VALUES ('format', ?)", (FORMAT,))
+                conn.execute("INSERT OR IGNORE INTO meta VALUES ('format_version', ?)", (str(FORMAT_VERSION),))
+            meta = dict(conn.execute("SELECT key, value FROM meta").fetchall())
+        except sqlite3.DatabaseError as e:
+            raise ArchiveError(f"{path}: not a dyret archive ({e}); rebuild it with `dyret archive build`") from None
+        if meta.get("format") != FORMAT or meta.get("format_version") != str(FORMAT_VERSION):
+            conn.close()
+            raise ArchiveError(f"{path}: not a dyret archive (format {meta.get('format')!r} version "
+                               f"{meta.get('format_version')!r}, expected {FORMAT!r} {FORMAT_VERSION}); "
+                               "rebuild it with `dyret archive build`")
+        return cls(path, conn)
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- building --
+    def add_run(self, run_dir: Path) -> int:
+        """Add the scored evaluations of one run not yet in the archive; how many were added."""
+        try:
+            with RunStore.open(run_dir, readonly=True) as store:
+                run_surface = store.config.get("surface")
+                rows = store.evaluations(statuses=SCORED_STATUSES)
+                params = {i["individual_id"]: i["parameters"] for i in store.individuals()}
+                run_id = store.run_id
+        except RunStoreError as e:
+            raise ArchiveError(f"{run_dir}: {e}") from None
+        values = []
+        for e in rows:
+            surface = e.get("surface") or run_surface
+            if not surface:
+                continue  # no surface known: nothing to file it under
+            values.append((run_id, e["eval_id"], str(surface), e["agent_kind"] or "", e["status"],
+                           float(e["speed_m_per_min"]), float(e["stability"]),
+                           json.dumps(params[e["individual_id"]], sort_keys=True),
+                           json.dumps(e["terrain"]) if e.get("terrain") else None))
+        c = self._conn
+        c.execute("BEGIN")
+        try:
+            before = c.total_changes
+            c.executemany("INSERT OR IGNORE INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", values)
+            added = c.total_changes - before
+            c.execute("INSERT OR IGNORE INTO runs VALUES (?, ?, ?)", (run_id, str(run_dir), time.time()))
+            c.execute("COMMIT")
+        except BaseException:
+            c.execute("ROLLBACK")
+            raise
+        return added
+
+    # -- reading --
+    def entries(self, surface: str | None = None) -> list[Entry]:
+        q, a = "SELECT * FROM evaluations", ()
+        if surface is not None:
+            q, a = q + " WHERE surface=?", (surface,)
+        try:
+            rows = self._conn.execute(q + " ORDER BY run_id, eval_id", a).fetchall()
+        except sqlite3.DatabaseError as e:
+            raise ArchiveError(f"{self.path}: damaged archive ({e}); rebuild it with `dyret archive build`") from None
+        return [self._entry(r) for r in rows]
+
+    def _entry(self, r: Sequence) -> Entry:
+        run_id, eval_id, surface, kind, st, speed, stab, params, ter = r
+        where = f"{self.path}: evaluation {eval_id!r} of run {run_id!r}"
+        try:
+            if not all(isinstance(v, str) for v in (run_id, eval_id, surface, kind, st, params)):
+                raise ValueError("a text column holds something else (binary data?)")
+            if st not in SCORED_STATUSES or kind not in ("robot", "sim", ""):
+                raise ValueError(f"status {st!r} / agent kind {kind!r} unknown")
+            speed, stab = float(speed), float(stab)
+            if not (0.0 <= speed <= SPEED_MAX_M_PER_MIN and STABILITY_FLOOR <= stab <= STABILITY_CEILING):
+                raise ValueError(f"objectives ({speed}, {stab}) outside their range")
+            p = validate_parameters(json.loads(params))
+            d = None
+            if ter is not None:
+                if not isinstance(ter, str):
+                    raise ValueError("the terrain column holds something else (binary data?)")
+                d = msgspec.json.decode(ter, type=m.TerrainDescriptor)
+        except (ValueError, TypeError, ParameterError, msgspec.ValidationError, msgspec.DecodeError) as e:
+            raise ArchiveError(f"{where} is damaged or tampered with ({e}); rebuild the archive with "
+                               "`dyret archive build`") from None
+        return Entry(run_id, eval_id, surface, kind, st, speed, stab, p, d)
+
+    def surfaces(self) -> list[str]:
+        return [r[0] for r in self._conn.execute("SELECT DISTINCT surface FROM evaluations ORDER BY surface")]
+
+    def runs(self) -> int:
+        return int(self._conn.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
+
+    def summary(self, surface: str) -> SurfaceSummary:
+        es = self.entries(surface)
+        pts = np.array([[e.speed_m_per_min, e.stability] for e in es]).reshape(-1, 2)
+        front = [e for e, keep in zip(es, non_dominated(pts)) if keep] if len(es) else []
+        front.sort(key=lambda e: -e.speed_m_per_min)
+        kinds: dict = {}
+        for e in es:
+            kinds[e.agent_kind or "?"] = kinds.get(e.agent_kind or "?", 0) + 1
+        hv = hypervolume_2d(pts, upper=OBJECTIVE_UPPER) if len(es) else 0.0
+        return SurfaceSummary(surface, len(es), kinds, front, hv,
+                              terrain.mean([e.terrain for e in es if e.terrain is not None]))
+
+    def nearest(self, descriptor: m.TerrainDescriptor) -> list[tuple[str, float]]:
+        """The archive's surfaces with a descriptor, nearest first: [(surface, distance)]."""
+        out = []
+        for s in self.surfaces():
+            d = self.summary(s).descriptor
+            if d is not None:
+                out.append((s, terrain.distance(descriptor, d)))
+        return sorted(out, key=lambda t: (t[1], t[0]))
+
+
+def build(paths: Iterable[str | Path], out: str | Path) -> tuple[int, int]:
+    """Add every run under paths to the archive out (created if new): (runs seen, evaluations added)."""
+    runs = find_runs(paths)
+    with Archive.open(out, create=True) as a:
+        added = sum(a.add_run(r) for r in runs)
+    return len(runs), added
+
+
+def describe_summary(s: SurfaceSummary, front_rows: int = 5) -> str:
+    kinds = ", ".join(f"{k} {n}" for k, n in sorted(s.kinds.items()))
+    lines = [f"surface {s.surface}: {s.count} evaluations ({kinds}), front of {len(s.front)}, "
+             f"hypervolume {s.hypervolume:.3f}"]
+    d = s.descriptor
+    if d is not None:
+        lines.append(f"  descriptor: sinkage {d.sinkage_mm:.1f} mm, bounce {d.bounce_mm:.2f} mm, speed ratio "
+                     f"{d.speed_ratio:.2f}, tilt {d.tilt_deg:.2f} deg, acc bands "
+                     + "/".join(f"{v:.2f}" for v in d.acc_bands) + " m/s^2, gyro bands "
+                     + "/".join(f"{v:.3f}" for v in d.gyro_bands) + " rad/s")
+    else:
+        lines.append("  descriptor: none (runs from before the terrain descriptor)")
+    for e in s.front[:front_rows]:
+        lines.append(f"  front: {e.speed_m_per_min:7.2f} m/min  stability {e.stability:.3f}  ({e.run_id}/{e.eval_id})")
+    if len(s.front) > front_rows:
+        lines.append(f"  ... {len(s.front) - front_rows} more on the front")
+    return "\n".join(lines)
