@@ -29,8 +29,10 @@ import numpy as np
 from . import bounds
 from . import messages as m
 from .gait import Gait
+from .parameters import mid_parameters
 
 BANDS_HZ = bounds.TERRAIN_BANDS_HZ
+PROBE = mid_parameters()  # the fixed probe gait of `dyret probe-terrain` and `dyret adapt`: every gene 0.5
 MIN_IMU_SAMPLES = 32  # a shorter walk says nothing about the surface
 MIN_POSE_SAMPLES = 2
 # Feature scales: a difference of one scale is one unit of distance.

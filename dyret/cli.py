@@ -35,6 +35,8 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "experiment": ("dyret.experiment", "the paper's experiments (exp1, exp2) end to end", "all"),
     "calibrate": ("dyret.calibrate", "fit the simulated surfaces to real-world observations (Experiment-2-style walks)", "all"),
     "archive": ("dyret.archive", "the terrain archive: gather runs' evaluations by surface, and summarise them", "optimizer"),
+    "adapt": ("dyret.adapt", "adapt to a surface in few real evaluations: the archive's nearest individuals, then a surrogate", "optimizer"),
+    "probe-terrain": ("dyret.probe_terrain", "walk the probe gait on an agent and print its terrain descriptor", ""),
     "replay": ("dyret.replay", "evaluate a stored individual again on an agent", "optimizer"),
     "schema": ("dyret.schema", "print the JSON Schema of every bus message", ""),
 }

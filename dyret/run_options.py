@@ -90,7 +90,7 @@ def settings_for(store, args):
                        agents_timeout_s=args.agents_timeout, traces=c.get("traces", MODE_OF_OLD_RUNS))
 
 
-def run_with_progress(session, store, settings, verbose: bool = False) -> tuple[str, object]:
+def run_with_progress(session, store, settings, verbose: bool = False, restore=None) -> tuple[str, object]:
     """Execute the run with a progress bar (generation, evaluations, hypervolume)."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -118,7 +118,8 @@ def run_with_progress(session, store, settings, verbose: bool = False) -> tuple[
         if interesting:
             progress.console.print(f"[dim]{text}")
 
-    run = zenoh_run(session, store, settings, on_update=on_update, on_message=on_message)
+    run = zenoh_run(session, store, settings, on_update=on_update, on_message=on_message,
+                    restore=None if restore is None else (lambda: restore(run.on_message)))
     console.print(f"run [bold]{store.run_id}[/] in {store.run_dir}  ({settings.kind}, surface {settings.surface}); "
                   f"operator: dyret operator status --run {store.run_id}")
     with progress:

@@ -40,10 +40,11 @@ class BusRunPublisher:
 
 def zenoh_run(session: zenoh.Session, store: RunStore, settings: RunSettings,
               on_update: Callable[[EvolutionRun], None] | None = None,
-              on_message: Callable[[str], None] | None = None) -> EvolutionRun:
+              on_message: Callable[[str], None] | None = None,
+              restore: Callable[[], object] | None = None) -> EvolutionRun:
     """An EvolutionRun over `session`: agents of settings.kind/surface found and fed by a
     `Dispatcher`, status/evaluations/front put on the run's keys, and the run's `operator`
-    queryable served while it executes."""
+    queryable served while it executes. restore: the algorithm (default: the run's NSGA-II)."""
     run: EvolutionRun | None = None
 
     def on_status(text: str) -> None:  # the dispatcher's news go where the run's messages go
@@ -52,6 +53,6 @@ def zenoh_run(session: zenoh.Session, store: RunStore, settings: RunSettings,
     dispatcher = Dispatcher(session, kind=settings.kind, surface=settings.surface,
                             eval_timeout_s=settings.eval_timeout_s, on_status=on_status)
     run = EvolutionRun(store, settings, dispatcher, BusRunPublisher(session, store.run_id),
-                       on_update=on_update, on_message=on_message)
+                       on_update=on_update, on_message=on_message, restore=restore)
     run.services.append(OperatorService(session, store.run_id, run))
     return run

@@ -115,8 +115,12 @@ class EvolutionRun:
     def __init__(self, store: RunStore, settings: RunSettings, dispatcher: EvaluationDispatcher,
                  publisher: RunPublisher, services: Sequence[RunService] = (),
                  on_update: Callable[["EvolutionRun"], None] | None = None,
-                 on_message: Callable[[str], None] | None = None):
+                 on_message: Callable[[str], None] | None = None,
+                 restore: Callable[[], object] | None = None):
+        """restore(): the algorithm to run (the ask/tell protocol of algorithm.Evolution), new or
+        resumed from the store; default store.restore_evolution (the run's AlgorithmConfig)."""
         self.store = store
+        self._restore = restore or store.restore_evolution
         self.settings = settings
         self.run_id = store.run_id
         self.on_update = on_update or (lambda run: None)
@@ -221,7 +225,7 @@ class EvolutionRun:
             self.control.waiting_for = ""
             self.state = RUN_RUNNING
             with self._lock:
-                self.evolution = self.store.restore_evolution()
+                self.evolution = self._restore()
             while not self.evolution.done:
                 if not self._run_generation():
                     self.state = RUN_ABORTED

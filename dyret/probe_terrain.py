@@ -1,0 +1,85 @@
+"""Walk the fixed probe gait (common.terrain.PROBE, every gene 0.5) on an agent for a few seconds and
+print the terrain descriptor of the surface it stands on: sinkage, bounce, achieved over commanded
+speed, tilt and vibration by band, from the agent's own sensors (common.terrain). On the robot the
+walk waits for the operator's `ready` as any evaluation does.
+"""
+
+from __future__ import annotations
+
+EXAMPLES = """examples:
+  dyret probe-terrain --agent sim-1 --connect tcp/127.0.0.1:7447
+  dyret probe-terrain --agent robot-1 --duration 8 --json --connect tls/192.0.2.10:7447 --zenoh-config operator.json5
+"""
+
+PROBE_DURATION_S = 5.0
+
+
+def configure(parser):
+    from common.bus import add_bus_arguments
+
+    parser.add_argument("--agent", required=True, metavar="ID", help="the agent to walk the probe gait")
+    parser.add_argument("--duration", type=float, default=PROBE_DURATION_S, help="walk for this long (s)")
+    parser.add_argument("--distance", type=float, default=3.0, help="... or until this planar distance (m)")
+    parser.add_argument("--timeout", type=float, default=120.0, help="give up after this long (s)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of a simulated walk")
+    parser.add_argument("--json", action="store_true", help="print the descriptor as one JSON object")
+    add_bus_arguments(parser)
+
+
+def run(args) -> int:
+    import secrets
+    import sys
+    import threading
+
+    import msgspec
+
+    from common import messages as m
+    from common import terrain
+    from common.bus import open_session, options_from_args
+    from common.errors import UserError
+    from dyret.adapt_store import agent_identity
+    from optimizer_agent.dispatcher import DispatchControl, Dispatcher, Job
+
+    try:
+        limits = m.EvaluationLimits(distance_m=args.distance, duration_s=args.duration)
+        msgspec.convert(msgspec.to_builtins(limits), m.EvaluationLimits)
+    except msgspec.ValidationError as e:
+        raise UserError(f"bad --duration or --distance: {e}", 2) from None
+    session = open_session(options_from_args(args).check())
+    results: list = []
+    try:
+        kind, surface = agent_identity(session, args.agent)
+        dispatcher = Dispatcher(session, kind=kind, surface=surface, eval_timeout_s=args.timeout,
+                                on_status=lambda t: print(t, file=sys.stderr)).start()
+        try:
+            if dispatcher.wait_for_agents(1, args.timeout) == 0:
+                raise UserError(f"agent {args.agent} ({kind}, surface {surface}) is not usable: "
+                                f"{dispatcher.ignored or 'not found'}")
+            run_id = f"probe-{secrets.token_hex(4)}"
+            req = m.EvaluationRequest(sender="probe", eval_id=f"{run_id}-e0", run_id=run_id, individual_id="probe",
+                                      parameters=dict(terrain.PROBE), surface=surface, limits=limits, seed=args.seed)
+            control = DispatchControl()
+            timer = threading.Timer(args.timeout, control.aborted.set)
+            timer.start()
+            dispatcher.run([Job(request=req)], lambda job, result: results.append(result), control)
+            timer.cancel()
+        finally:
+            dispatcher.close()
+    finally:
+        session.close()
+    if not results:
+        raise UserError(f"no result from {args.agent} within {args.timeout:g} s")
+    r = results[0]
+    if r.terrain is None:
+        raise UserError(f"the probe walk on {r.agent_id} gave no descriptor ({r.status}: {r.reason or 'too short'}); "
+                        "try a longer --duration")
+    d = r.terrain
+    if args.json:
+        print(msgspec.json.encode({"agent_id": r.agent_id, "surface": r.surface, "status": r.status,
+                                   "terrain": d}).decode())
+    else:
+        print(f"{r.agent_id} on {r.surface}: sinkage {d.sinkage_mm:.1f} mm, bounce {d.bounce_mm:.2f} mm, "
+              f"speed ratio {d.speed_ratio:.2f} (slip {terrain.slip(d):.2f}), tilt {d.tilt_deg:.2f} deg, "
+              "acc bands " + "/".join(f"{v:.2f}" for v in d.acc_bands) + " m/s^2, gyro bands "
+              + "/".join(f"{v:.3f}" for v in d.gyro_bands) + " rad/s")
+    return 0
