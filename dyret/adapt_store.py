@@ -42,22 +42,21 @@ def open_adapt_store(args):
 
     if args.resume:
         try:
-            store = RunStore.open(args.resume, readonly=True)
-            kind = store.config.get("kind", "sim")
-            store.close()
-            store = RunStore.open(args.resume, synchronous=synchronous_for(kind))
-            if "adapt" not in store.config:
-                raise UserError(f"{args.resume} is not an adaptation run; resume it with dyret evolve/optimize", 2)
-            AdaptConfig.from_dict(store.config["adapt"])
-            latest = store.latest_state()
-            if latest is not None:
-                state = msgspec.msgpack.decode(latest[1], type=AdaptState)
-                if state.format != STATE_FORMAT or state.generation != latest[0] + 1:
-                    raise AdaptError(f"state of batch {latest[0]} is {state.format!r} generation {state.generation}")
+            with RunStore.open(args.resume, readonly=True) as store:  # checked before anything is written
+                kind = store.config.get("kind", "sim")
+                if "adapt" not in store.config:
+                    raise UserError(f"{args.resume} is not an adaptation run; resume it with dyret evolve/optimize", 2)
+                AdaptConfig.from_dict(store.config["adapt"])
+                latest = store.latest_state()
+                if latest is not None:
+                    state = msgspec.msgpack.decode(latest[1], type=AdaptState)
+                    if state.format != STATE_FORMAT or state.generation != latest[0] + 1:
+                        raise AdaptError(f"state of batch {latest[0]} is {state.format!r} "
+                                         f"generation {state.generation}")
+            return RunStore.open(args.resume, synchronous=synchronous_for(kind))
         except (RunStoreError, AdaptError, TypeError, msgspec.DecodeError, msgspec.ValidationError) as e:
             raise UserError(f"cannot resume {args.resume}: damaged or tampered adaptation run ({e}); nothing "
                             "was changed. Start a new one with --out", 1) from None
-        return store
     try:
         config = AdaptConfig(budget=args.budget, batch=args.batch,
                              seeds=args.budget // 4 if args.seeds is None else args.seeds, seed=args.seed)
