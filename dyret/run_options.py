@@ -34,6 +34,11 @@ def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim"
                    help="what the run store keeps of each evaluation's raw traces: full, reduced (10 Hz, "
                         "float32: what reports, the viewer and a replay need) or none (default: reduced "
                         "in simulation, full on the robot)")
+    g.add_argument("--seed-from", default=None, metavar="RUN_DIR|ARCHIVE",
+                   help="start the first generation from the front found there (an archive: of --surface, "
+                   "or of --seed-surface)")
+    g.add_argument("--seed-surface", default=None, metavar="SURFACE",
+                   help="with an archive for --seed-from: the archived surface whose front to start from")
     g.add_argument("--run-id", default=None, help="the run's id (a slug; default: generated)")
     g.add_argument("--out", default=None, metavar="RUN_DIR", help="run directory (default runs/<run_id>)")
     g.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR")
@@ -60,6 +65,11 @@ def open_store(args):
         except RunStoreError as e:
             raise SystemExit(f"cannot resume: {e}")
         return store
+    seed_from = None
+    if getattr(args, "seed_from", None):  # checked before a run directory exists
+        from optimizer_agent.seeding import seeds_from
+
+        seed_from = seeds_from(args.seed_from, args.surface, args.population, args.seed_surface)
     run_id = args.run_id or new_run_id()
     run_dir = make_out_dir(args.out or os.path.join("runs", run_id), DB_NAME, "run")
     try:
@@ -70,6 +80,8 @@ def open_store(args):
     config = {"algorithm": algorithm.to_dict(), "kind": args.kind, "surface": args.surface,
               "distance_m": args.distance, "duration_s": args.duration,
               "traces": args.traces or default_traces(args.kind)}
+    if seed_from is not None:
+        config["seed_from"] = seed_from
     try:
         return RunStore.create(run_dir, config, run_id=run_id, synchronous=synchronous_for(args.kind))
     except RunExistsError as e:

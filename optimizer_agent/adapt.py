@@ -28,7 +28,7 @@ from common import messages as m
 from common import terrain
 from common.parameters import N_PARAMETERS, to_genome
 
-from .archive import Archive
+from .archive import Archive, spread
 from .store import individual_id_for
 from .surrogate import Surrogate
 
@@ -80,14 +80,6 @@ class AdaptConfig:
 class AdaptState(msgspec.Struct, forbid_unknown_fields=True):
     format: str
     generation: int
-
-
-def spread(front: Sequence, n: int) -> list:
-    """n members of a front (speed descending) evenly spread along it, the ends first."""
-    if n >= len(front):
-        return list(front)
-    idx = np.unique(np.round(np.linspace(0, len(front) - 1, n)).astype(int))
-    return [front[i] for i in idx]
 
 
 class ArchiveSeeds:

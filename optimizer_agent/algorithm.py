@@ -317,3 +317,17 @@ def run_synthetic(config: AlgorithmConfig, objective) -> Evolution:
         genomes = ev.ask()
         ev.tell(genomes, [objective(g) for g in genomes])
     return ev
+
+
+def seeded_population(fresh: Sequence[np.ndarray], seeds: Sequence[Sequence[float]]) -> list[np.ndarray]:
+    """A first generation started from seeds (a sim-seeded run, optimizer_agent.seeding): the seeds
+    first, then the freshly sampled genomes. EvolutionError for a seed that is not n_var genes in
+    [0, 1] (a damaged run configuration)."""
+    out = []
+    for s in list(seeds)[: len(fresh)]:
+        x = np.asarray(s, dtype=np.float64)
+        if x.shape != np.shape(fresh[0]) or not np.all((x >= 0.0) & (x <= 1.0)):
+            raise EvolutionError(f"a seed genome is not {np.shape(fresh[0])[0]} genes in [0, 1]")
+        out.append(x)
+    return out + [np.asarray(x, dtype=np.float64) for x in fresh[len(out):]]
+

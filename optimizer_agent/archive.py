@@ -82,6 +82,14 @@ class SurfaceSummary:
     descriptor: m.TerrainDescriptor | None  # the median of the surface's descriptors
 
 
+def spread(front: Sequence, n: int) -> list:
+    """n members of a front (in its order) evenly spread along it, both ends included."""
+    if n >= len(front):
+        return list(front)
+    idx = np.unique(np.round(np.linspace(0, len(front) - 1, n)).astype(int))
+    return [front[i] for i in idx]
+
+
 def find_runs(paths: Iterable[str | Path]) -> list[Path]:
     """The run directories at or under each path (a run, or an experiment of runs). ArchiveError
     for a path that does not exist or holds no run."""

@@ -634,11 +634,17 @@ class RunStore:
         because evaluations of them may already be recorded. A state that cannot be used raises
         RunStoreError (and runs no code: it is plain data).
         """
-        from .algorithm import Evolution  # pymoo loads only when the algorithm is needed
+        from .algorithm import Evolution, EvolutionError, seeded_population  # pymoo loads only when needed
 
         latest = self.latest_state()
         if latest is None:
             ev = Evolution(AlgorithmConfig.from_dict(self.config.get("algorithm", {})))
+            if self.config.get("seed_from"):  # a sim-seeded run: its first generation starts from a front
+                try:
+                    ev.adopt_asked(seeded_population(ev.ask(), self.config["seed_from"]["genomes"]))
+                except (EvolutionError, KeyError, TypeError, ValueError) as e:
+                    raise RunStoreError(f"{self.path}: the run's seed_from is damaged ({e}); start the run "
+                                        "again in a new directory") from None
         else:
             try:
                 ev = Evolution.from_state(latest[1])

@@ -112,3 +112,30 @@ def test_s7_out_of_range_values_are_refused(experiment, tmp_path):
         with pytest.raises(ArchiveError, match="damaged or tampered"):
             with Archive.open(bad) as a:
                 a.entries()
+
+
+def test_evolve_seed_from_an_archive_or_a_run_starts_from_its_front(experiment, tmp_path):
+    from common.parameters import to_genome
+    from optimizer_agent.store import RunStore
+
+    out = tmp_path / "archive.sqlite"
+    assert dyret("archive", "build", experiment, "--out", out).returncode == 0
+    with Archive.open(out) as a:
+        front_b = [to_genome(e.parameters).tobytes() for e in a.summary("B").front]
+    run = tmp_path / "seeded"
+    p = dyret("evolve", *TINY, "--surface", "C", "--seed-from", out, "--seed-surface", "B", "--out", run)
+    assert p.returncode == 0, p.stdout + p.stderr
+    with RunStore.open(run, readonly=True) as s:
+        first = [x.tobytes() for _, x in s.asked(0)]
+        assert s.config["seed_from"]["surface"] == "B"
+    assert first[: len(front_b)] == front_b[:4]
+    with RunStore.open(experiment / "A", readonly=True) as s:
+        front_a = {to_genome(e["parameters"]).tobytes() for e in s.best_front()}
+    run2 = tmp_path / "seeded-run"
+    p = dyret("evolve", *TINY, "--surface", "C", "--seed-from", experiment / "A", "--out", run2)
+    assert p.returncode == 0, p.stdout + p.stderr
+    with RunStore.open(run2, readonly=True) as s:
+        assert front_a <= {x.tobytes() for _, x in s.asked(0)}
+    p = dyret("evolve", *TINY, "--surface", "D", "--seed-from", out, "--out", tmp_path / "refused")
+    assert p.returncode == 2 and "no evaluations on surface 'D'" in p.stderr and "dyret adapt" in p.stderr
+    assert not (tmp_path / "refused").exists()
