@@ -74,13 +74,13 @@ def main() -> int:
     budgets = [int(b) for b in a.adapt_budgets.split(",")]
     nsga_total = a.population * a.generations
     work = Path(a.work or tempfile.mkdtemp(prefix="bench-adapt-"))
-    common = ["--agents", a.agents, "--duration", a.duration, "--no-rrd", "--no-report"]
+    common = ["--agents", a.agents, "--duration", a.duration, "--no-report"]
     t0 = time.time()
     archive = work / "archive.sqlite"
     if not archive.exists():
         for s in "ABCD":
             dyret("evolve", "--surface", s, "--population", a.archive_population, "--generations",
-                  a.archive_generations, "--seed", 100, "--out", work / "archive-runs" / s, *common)
+                  a.archive_generations, "--seed", 100, "--out", work / "archive-runs" / s, "--no-rrd", *common)
         dyret("archive", "build", work / "archive-runs", "--out", archive)
     print(f"archive: {4 * a.archive_population * a.archive_generations} evaluations on A-D "
           f"({time.time() - t0:.0f} s)", flush=True)
@@ -94,7 +94,7 @@ def main() -> int:
                       "--budget", max(budgets), "--seed", seed, "--out", ad, *common)
             if not (ev / "run.sqlite").exists():
                 dyret("evolve", "--surface", surface, "--surfaces-config", SURFACES, "--population", a.population,
-                      "--generations", a.generations, "--seed", seed, "--out", ev, *common)
+                      "--generations", a.generations, "--seed", seed, "--out", ev, "--no-rrd", *common)
             rows["adapt"].append(hv_curve(ad))
             rows["nsga2"].append(hv_curve(ev))
         adapt = {b: float(np.mean([at(c, b) for c in rows["adapt"]])) for b in budgets}

@@ -10,7 +10,9 @@ hypervolume improvement: zero where the model is sure nothing better lies, large
 prediction or its uncertainty reaches past the front.
 
 Candidates come from pymoo: NSGA-II run on the surrogate (objectives: the two UCBs) gives a
-spread of optimistic genomes; from them a batch is picked greedily by acquisition, each pick's
+spread of optimistic genomes, and beside them Gaussian perturbations of the front's genomes (the
+local search around what walks well: LOCAL_SIGMA, reflected at the box); from them a batch is
+picked greedily by acquisition, each pick's
 predicted mean added to the front before the next ("kriging believer"), so that a batch spreads
 along the front instead of piling onto one point.
 """
@@ -32,13 +34,17 @@ from common.fitness import HYPERVOLUME_REFERENCE, OBJECTIVE_UPPER, hypervolume_2
 KAPPA = 1.0  # UCB = mean + KAPPA * std
 CANDIDATE_POPULATION = 48  # NSGA-II on the surrogate
 CANDIDATE_GENERATIONS = 25
+LOCAL_CANDIDATES = 400  # perturbations of the front's genomes
+LOCAL_SIGMA = 0.08  # genome units
 MIN_DISTANCE = 1e-3  # genome units: a candidate this close to an evaluated genome is not proposed
 
 
 def fit(X: np.ndarray, y: np.ndarray, seed: int) -> GaussianProcessRegressor:
-    """A GP of y over genomes X (n, d) in [0, 1]^d."""
+    """A GP of y over genomes X (n, d) in [0, 1]^d: one length scale per gene once there are 3
+    points per gene, one for all before (fewer points cannot tell 18 length scales apart)."""
     d = X.shape[1]
-    kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(np.full(d, 0.5), (1e-2, 1e2), nu=2.5) \
+    scales = np.full(d, 0.5) if len(X) >= 3 * d else 0.5
+    kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(scales, (1e-2, 1e2), nu=2.5) \
         + WhiteKernel(1e-2, (1e-6, 1e0))
     gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=1, random_state=seed)
     with warnings.catch_warnings():
@@ -91,7 +97,11 @@ class Surrogate:
         res = minimize(_P(), NSGA2(pop_size=CANDIDATE_POPULATION, sampling=start, eliminate_duplicates=True),
                        ("n_gen", CANDIDATE_GENERATIONS), seed=int(seed % (2**31)), verbose=False)
         pop = res.pop.get("X") if res.pop is not None else start
-        return np.clip(np.vstack([pop, rng.random((CANDIDATE_POPULATION, d))]), 0.0, 1.0)
+        front = self.X[non_dominated(self.Y)]
+        local = front[rng.integers(0, len(front), LOCAL_CANDIDATES)] + rng.normal(0, LOCAL_SIGMA, (LOCAL_CANDIDATES, d))
+        local = np.abs(local) % 2.0
+        local = np.where(local > 1.0, 2.0 - local, local)  # reflected into [0, 1]
+        return np.clip(np.vstack([pop, local]), 0.0, 1.0)
 
     def propose(self, n: int, seed: int) -> np.ndarray:
         """A batch of n genomes: greedy by acquisition over the candidates, kriging believer."""
