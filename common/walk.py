@@ -28,6 +28,7 @@ from . import geometry as geo
 from . import hardware as hw
 from . import messages as m
 from . import status
+from . import terrain
 from .fitness import STABILITY_FLOOR, FitnessConfig, evaluate_fitness, planar_distance
 from .foot_paths import FootPathRecorder
 from .gait import Gait, gait_for
@@ -249,6 +250,7 @@ class Outcome:
     wall_s: float = 0.0
     diagnostics: dict = field(default_factory=dict)  # the simulation's contact/actuator diagnostics, if asked
     foot_paths: m.FootPaths | None = None  # commanded and measured (common.foot_paths), if it walked
+    terrain: m.TerrainDescriptor | None = None  # common.terrain, of a walk that was scored
 
     def summary(self) -> dict:
         return {
@@ -277,11 +279,13 @@ def score(stop: str, early: Stop | None, recorded: Recorded, traces: m.Traces | 
 # --- the procedure ---------------------------------------------------------------------------
 def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, *, rate_hz: float = CONTROL_HZ,
          progress: ProgressFn | None = None, on_tick: Callable[[int, float], None] | None = None,
-         tick_every: int = 1, lengths_mm: tuple[float, float] | None = None) -> Outcome:
+         tick_every: int = 1, lengths_mm: tuple[float, float] | None = None,
+         command: terrain.Commanded | None = None) -> Outcome:
     """Play goals (n, 12) on a body standing in the start pose, one row per tick at rate_hz, until
-    the stop rule ends it, and score it. on_tick(k, t) every tick_every ticks (telemetry);
-    progress("walking", t, distance) about every PROGRESS_PERIOD_S of wall time. With lengths_mm
-    (femur, tibia extensions) the outcome carries the foot paths (common.foot_paths)."""
+    the stop rule ends it, and score it (and describe the terrain, given the gait's command).
+    on_tick(k, t) every tick_every ticks (telemetry); progress("walking", t, distance) about every
+    PROGRESS_PERIOD_S of wall time. With lengths_mm (femur, tibia extensions) the outcome carries
+    the foot paths (common.foot_paths)."""
     paths = FootPathRecorder(len(goals)) if lengths_mm is not None else None
     early = body.start_walk(len(goals))
     if early is not None:
@@ -326,6 +330,8 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
     out = score(stop, early, recorded, traces, math.hypot(px, py), t, fitness)
     if paths is not None:
         out.foot_paths = paths.paths(*lengths_mm)
+    if command is not None and stop not in (status.ABORTED, status.INVALID):
+        out.terrain = terrain.describe(recorded, command)
     return out
 
 
@@ -364,7 +370,7 @@ def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: 
             progress(status.WALKING, 0.0, 0.0)
         out = walk(body, p.goals, StopRule(limits.distance_m, fitness.fall_tilt_deg, stop_on_fall), fitness,
                    rate_hz=p.rate_hz, progress=progress, on_tick=on_tick, tick_every=tick_every,
-                   lengths_mm=(gait.femur_length, gait.tibia_length))
+                   lengths_mm=(gait.femur_length, gait.tibia_length), command=terrain.commanded(gait))
     out.wall_s = time.perf_counter() - wall0
     return out
 
@@ -378,4 +384,5 @@ def result_for(request: m.EvaluationRequest, outcome: Outcome, *, agent_id: str,
         speed_m_per_min=outcome.speed_m_per_min, stability=outcome.stability, duration_s=outcome.duration_s,
         distance_m=outcome.distance_m, reason=outcome.reason, started_at=started_at,
         compute_s=time.time() - started_at, parameters=dict(request.parameters),
-        surface_parameters=outcome.surface_parameters, traces=outcome.traces, foot_paths=outcome.foot_paths)
+        surface_parameters=outcome.surface_parameters, traces=outcome.traces, foot_paths=outcome.foot_paths,
+        terrain=outcome.terrain)

@@ -42,6 +42,11 @@ def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim"
                    help="what the run store keeps of each evaluation's raw traces: full, reduced (10 Hz, "
                         "float32: what reports, the viewer and a replay need) or none (default: reduced "
                         "in simulation, full on the robot)")
+    g.add_argument("--seed-from", default=None, metavar="RUN_DIR|ARCHIVE",
+                   help="start the first generation from the front found there (an archive: of --surface, "
+                   "or of --seed-surface)")
+    g.add_argument("--seed-surface", default=None, metavar="SURFACE",
+                   help="with an archive for --seed-from: the archived surface whose front to start from")
     g.add_argument("--run-id", default=None, help="the run's id (a slug; default: generated)")
     g.add_argument("--out", default=None, metavar="RUN_DIR", help="run directory (default runs/<run_id>)")
     g.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR")
@@ -64,6 +69,11 @@ def open_store(args):
         except RunStoreError as e:
             raise SystemExit(f"cannot resume: {e}")
         return store
+    seed_from = None
+    if getattr(args, "seed_from", None):  # checked before a run directory exists
+        from optimizer_agent.seeding import seeds_from
+
+        seed_from = seeds_from(args.seed_from, args.surface, args.population, args.seed_surface)
     run_id = args.run_id or new_run_id()
     run_dir = make_out_dir(args.out or os.path.join("runs", run_id), DB_NAME, "run")
     try:
@@ -74,6 +84,8 @@ def open_store(args):
     config = {"algorithm": algorithm.to_dict(), "kind": args.kind, "surface": args.surface,
               "distance_m": args.distance, "duration_s": args.duration,
               "traces": args.traces or default_traces(args.kind)}
+    if seed_from is not None:
+        config["seed_from"] = seed_from
     try:
         return RunStore.create(run_dir, config, run_id=run_id, synchronous=synchronous_for(args.kind))
     except RunExistsError as e:
@@ -91,7 +103,7 @@ def settings_for(store, args):
                        agents_timeout_s=args.agents_timeout, traces=c.get("traces", MODE_OF_OLD_RUNS))
 
 
-def run_with_progress(session, store, settings, verbose: bool = False) -> tuple[str, object]:
+def run_with_progress(session, store, settings, verbose: bool = False, restore=None) -> tuple[str, object]:
     """Execute the run with a progress bar (generation, evaluations, hypervolume)."""
 
     console = Console(stderr=True)
@@ -115,7 +127,8 @@ def run_with_progress(session, store, settings, verbose: bool = False) -> tuple[
         if interesting:
             progress.console.print(f"[dim]{text}")
 
-    run = zenoh_run(session, store, settings, on_update=on_update, on_message=on_message)
+    run = zenoh_run(session, store, settings, on_update=on_update, on_message=on_message,
+                    restore=None if restore is None else (lambda: restore(run.on_message)))
     console.print(f"run [bold]{store.run_id}[/] in {store.run_dir}  ({settings.kind}, surface {settings.surface}); "
                   f"operator: dyret operator status --run {store.run_id}")
     with progress:

@@ -116,8 +116,12 @@ class EvolutionRun:
     def __init__(self, store: RunStore, settings: RunSettings, dispatcher: EvaluationDispatcher,
                  publisher: RunPublisher, services: Sequence[RunService] = (),
                  on_update: Callable[["EvolutionRun"], None] | None = None,
-                 on_message: Callable[[str], None] | None = None):
+                 on_message: Callable[[str], None] | None = None,
+                 restore: Callable[[], object] | None = None):
+        """restore(): the algorithm to run (the ask/tell protocol of algorithm.Evolution), new or
+        resumed from the store; default store.restore_evolution (the run's AlgorithmConfig)."""
         self.store = store
+        self._restore = restore or store.restore_evolution
         self.settings = settings
         self.run_id = store.run_id
         self.on_update = on_update or (lambda run: None)
@@ -222,7 +226,7 @@ class EvolutionRun:
             self.control.waiting_for = ""
             self.state = RUN_RUNNING
             with self._lock:
-                self.evolution = self.store.restore_evolution()
+                self.evolution = self._restore()
             while not self.evolution.done:
                 if not self._run_generation():
                     self.state = RUN_ABORTED
@@ -306,7 +310,7 @@ class EvolutionRun:
                     surface=result.surface, started_at=result.started_at, compute_s=result.compute_s,
                     surface_parameters=result.surface_parameters,
                     traces=traces_for_store(result.traces, self.settings.traces),
-                    foot_paths=foot_paths_for_store(result.foot_paths, self.settings.traces))
+                    foot_paths=foot_paths_for_store(result.foot_paths, self.settings.traces), terrain=result.terrain)
             except RunStoreError as e:  # superseded by the operator meanwhile: keep nothing
                 self.on_message(f"result of {job.eval_id} not used: {e}")
                 return

@@ -96,6 +96,7 @@ CREATE TABLE IF NOT EXISTS evaluations (
     started_at REAL,
     compute_s REAL,
     surface_parameters TEXT,
+    terrain TEXT,
     traces BLOB,
     planned_at REAL NOT NULL,
     result_seq INTEGER UNIQUE,
@@ -209,6 +210,9 @@ class RunStore:
         self.config: dict = json.loads(meta["config"])
         self.created_at = float(meta["created_at"])
         self.asked_mismatch = False  # set by restore_evolution
+        cols = {r[1] for r in conn.execute("PRAGMA table_info(evaluations)")}
+        if "terrain" not in cols and not readonly:  # a store from before the terrain descriptor
+            conn.execute("ALTER TABLE evaluations ADD COLUMN terrain TEXT")
 
     # -- opening --
     @staticmethod
@@ -446,6 +450,7 @@ class RunStore:
         surface_parameters: Mapping[str, Any] | None = None,
         traces: Any = None,
         foot_paths: Any = None,
+        terrain: Any = None,
     ) -> int:
         """Commit the result of a pending evaluation (durable when this returns); foot_paths are
         kept with the traces (traces(eval_id)["foot_paths"]).
@@ -454,7 +459,7 @@ class RunStore:
         in s, distance in m, started_at in Unix seconds. Returns the result's sequence number
         (1, 2, ... in the order results were committed). Raises RunStoreError if the evaluation
         is unknown or already final (a result is never recorded twice), or if its individual
-        already has a counting result.
+        already has a counting result. terrain: the result's common.terrain descriptor, or None.
         """
         if status not in EVAL_STATUSES:
             raise ValueError(f"result status must be {', '.join(EVAL_STATUSES[:-1])} or {EVAL_STATUSES[-1]}, "
@@ -462,6 +467,7 @@ class RunStore:
         _check_fitness(eval_id, speed_m_per_min, stability, duration_s, distance_m, compute_s)
         blob = encode_traces(traces, foot_paths)  # outside the transaction
         sp = json.dumps(dict(surface_parameters)) if surface_parameters else None
+        tj = msgspec.json.encode(terrain).decode() if terrain is not None else None
         with self._tx() as c:
             row = c.execute("SELECT status FROM evaluations WHERE eval_id=?", (eval_id,)).fetchone()
             if row is None:
@@ -474,10 +480,10 @@ class RunStore:
                     "UPDATE evaluations SET status=?, speed_m_per_min=?, stability=?, duration_s=?, "
                     "distance_m=?, reason=?, agent_id=COALESCE(NULLIF(?, ''), agent_id), "
                     "agent_kind=COALESCE(NULLIF(?, ''), agent_kind), surface=COALESCE(?, surface), "
-                    "started_at=COALESCE(?, started_at), compute_s=?, surface_parameters=?, traces=?, "
+                    "started_at=COALESCE(?, started_at), compute_s=?, surface_parameters=?, terrain=?, traces=?, "
                     "result_seq=? WHERE eval_id=?",
                     (status, float(speed_m_per_min), float(stability), float(duration_s), float(distance_m),
-                     reason, agent_id, agent_kind, surface, started_at, float(compute_s), sp, blob, seq, eval_id),
+                     reason, agent_id, agent_kind, surface, started_at, float(compute_s), sp, tj, blob, seq, eval_id),
                 )
             except sqlite3.IntegrityError:
                 raise RunStoreError(f"the individual of {eval_id} already has a result") from None
@@ -641,11 +647,17 @@ class RunStore:
         because evaluations of them may already be recorded. A state that cannot be used raises
         RunStoreError (and runs no code: it is plain data).
         """
-        from .algorithm import Evolution  # pymoo loads only when the algorithm is needed
+        from .algorithm import Evolution, EvolutionError, seeded_population  # pymoo loads only when needed
 
         latest = self.latest_state()
         if latest is None:
             ev = Evolution(AlgorithmConfig.from_dict(self.config.get("algorithm", {})))
+            if self.config.get("seed_from"):  # a sim-seeded run: its first generation starts from a front
+                try:
+                    ev.adopt_asked(seeded_population(ev.ask(), self.config["seed_from"]["genomes"]))
+                except (EvolutionError, KeyError, TypeError, ValueError) as e:
+                    raise RunStoreError(f"{self.path}: the run's seed_from is damaged ({e}); start the run "
+                                        "again in a new directory") from None
         else:
             try:
                 ev = Evolution.from_state(latest[1])
@@ -714,6 +726,7 @@ def _individual_row(r: sqlite3.Row) -> dict:
 def _evaluation_row(r: sqlite3.Row, with_traces: bool) -> dict:
     d = {k: r[k] for k in r.keys() if k not in ("traces", "has_traces")}
     d["surface_parameters"] = json.loads(d["surface_parameters"]) if d["surface_parameters"] else {}
+    d["terrain"] = json.loads(d["terrain"]) if d.get("terrain") else None  # plain dict, common.terrain fields
     if with_traces:
         d["has_traces"] = r["traces"] is not None
         d["traces"] = decode_traces(r["traces"])
