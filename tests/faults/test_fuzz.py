@@ -144,10 +144,16 @@ def test_result_queryable_refuses_bad_queries_and_odd_ids(agent):
     payloads = invalid_payloads(templates()["result"], seed=5, n_random=40)
     for _, p in payloads:
         error_of(ask(agent.client, keys.eval_result(AGENT, "e-none"), p))
-    # Ids no agent ever issued (valid key chunks, not slugs): an answer saying "unknown", no crash.
+    # Ids no agent ever issued: a slug gets an answer saying "unknown"; a key chunk that is no slug
+    # (keys.parse refuses it) a clear error naming the key; never a crash.
     for eid in ("E1", "a" * 200, "x.y", "%2e%2e", "-", "_", "é", "0" * 63, "e-fuzz"):
         r = ask(agent.client, f"{keys.agent(AGENT)}/eval/{eid}/result", m.encode(m.ResultQuery(ack=True)))
-        assert len(r) == 1 and m.decode(m.ResultReply, r[0].ok.payload).state == "unknown"
+        try:
+            keys.check_slug(eid)
+        except ValueError:
+            assert "eval" in error_of(r), eid
+        else:
+            assert len(r) == 1 and m.decode(m.ResultReply, r[0].ok.payload).state == "unknown", eid
     r = ask(agent.client, keys.eval_result(AGENT, "e1") + "?ack=true;x=%00", b"")
     assert m.decode(m.ResultReply, r[0].ok.payload).state == "unknown"
     assert_nothing_moved(agent)
