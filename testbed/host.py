@@ -22,7 +22,7 @@ import threading
 from dataclasses import dataclass
 from typing import Callable
 
-from common.lifetime import StopSignals
+from common.lifetime import StopSignals, die_with_parent
 
 from testbed.actuator_emulator import ActuatorBoardEmulator
 from testbed.ahrs_emulator import AhrsEmulator
@@ -195,7 +195,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m testbed.host", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
-    return serve(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    die_with_parent()  # started by an EmulatorProcess: end with it, even when it is SIGKILLed
+    return serve(args)
 
 
 if __name__ == "__main__":

@@ -13,13 +13,13 @@ emulators (nor MuJoCo, with physics), and drive it over its stdin.
 from __future__ import annotations
 
 import json
-import os
 import select
 import subprocess
 import sys
 import tempfile
 import threading
 
+from common.lifetime import child_environment
 from testbed.host import DEVICES, MocapOptions, device_tables
 
 
@@ -43,7 +43,7 @@ class EmulatorProcess:
                "--mocap-protocol", mocap_protocol, "--rigid-body-id", str(rigid_body_id), "--qtm-body", qtm_body,
                "--surface", surface] + (["--body"] if body else []) + (["--physics"] if physics else [])
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                     env={**child_environment(), "PYTHONUNBUFFERED": "1"})
         self._lock = threading.Lock()
         ready, _, _ = select.select([self.proc.stdout], [], [], start_timeout_s)
         line = self.proc.stdout.readline() if ready else ""

@@ -4,6 +4,11 @@ robot_agent.agent_config.with_endpoints -> the mocap registry), in a real subpro
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+
 import pytest
 
 from robot_agent.agent_config import config_from_dict, with_endpoints
@@ -55,3 +60,27 @@ def test_the_body_device_is_an_option_of_the_one_host():
         assert emu.inject("body", "tilt", roll_deg=80)["fault"] == "tilt"
         with pytest.raises(EmulatorError, match="unknown body fault"):
             emu.inject("body", "levitate")
+
+
+def test_the_emulator_host_ends_with_its_parent_even_when_that_is_sigkilled():
+    """An EmulatorProcess's host never outlives the process that started it (no orphaned emulators
+    holding pseudo-terminals after a killed test or agent)."""
+    code = ("from testbed.launcher import EmulatorProcess; import time; "
+            "e = EmulatorProcess(); print(e.proc.pid, flush=True); time.sleep(60)")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    host = int(parent.stdout.readline())
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait(10)
+
+    def gone():
+        try:
+            os.kill(host, 0)
+        except ProcessLookupError:
+            return True
+        return False
+
+    try:
+        wait_until(gone, 10, what="the emulator host to end with its parent")
+    finally:
+        if not gone():
+            os.kill(host, signal.SIGKILL)
