@@ -138,22 +138,20 @@ class ConsoleCore:
                 log.exception("console: change listener failed")
 
     def _agent(self, agent_id: str) -> AgentView | None:
-        a = self._agents.get(agent_id)
-        if a is None:
-            if len(self._agents) >= MAX_AGENTS:
-                self.counters["dropped_full"] += 1
-                return None
-            a = self._agents[agent_id] = AgentView(agent_id)
-        return a
+        return self._entry(self._agents, agent_id, AgentView, MAX_AGENTS)
 
     def _run(self, run_id: str) -> RunView | None:
-        r = self._runs.get(run_id)
-        if r is None:
-            if len(self._runs) >= MAX_RUNS:
+        return self._entry(self._runs, run_id, RunView, MAX_RUNS)
+
+    def _entry(self, table: dict, key: str, make, limit: int):
+        """table[key], created when there is room (memory is bounded: a full table counts the drop)."""
+        entry = table.get(key)
+        if entry is None:
+            if len(table) >= limit:
                 self.counters["dropped_full"] += 1
                 return None
-            r = self._runs[run_id] = RunView(run_id)
-        return r
+            entry = table[key] = make(key)
+        return entry
 
     def _agent_sample(self, parts: list[str], payload, encoding, now: float) -> bool:
         agent_id = keys.check_slug(parts[0], "agent id")
