@@ -9,11 +9,27 @@ from __future__ import annotations
 
 import sys
 
+import msgspec
 import numpy as np
 
 from optimizer_agent.algorithm import AlgorithmConfig
 from optimizer_agent.ordering import order_genomes
 from optimizer_agent.store import RunStore
+
+
+def changed_state(state: dict, **change) -> bytes:
+    """An algorithm state (plain data) with fields replaced (a__0__b is state["a"][0]["b"]), or removed
+    when the value is None, encoded as the store keeps it: for the tampered-state tests."""
+    for path, value in change.items():
+        *parents, leaf = path.split("__")
+        d = state
+        for k in parents:
+            d = d[int(k)] if isinstance(d, list) else d[k]
+        if value is None:
+            del d[leaf]
+        else:
+            d[leaf] = value
+    return msgspec.msgpack.encode(state)
 
 
 def objective(genome) -> tuple[float, float]:

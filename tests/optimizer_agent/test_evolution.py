@@ -9,7 +9,7 @@ import pytest
 from optimizer_agent.algorithm import ALGORITHMS, AlgorithmConfig, Evolution, EvolutionError, run_synthetic
 from optimizer_agent.evolution_state import PickledStateError, StateError
 
-from .synthetic import objective
+from .synthetic import changed_state, objective
 
 
 def _snapshot(ev):
@@ -153,17 +153,7 @@ def _state(**change):
     for _ in range(2):
         g = ev.ask()
         ev.tell(g, [objective(x) for x in g])
-    state = msgspec.msgpack.decode(ev.state_bytes())
-    for path, value in change.items():
-        *parents, leaf = path.split("__")
-        d = state
-        for k in parents:
-            d = d[int(k)] if isinstance(d, list) else d[k]
-        if value is None:
-            del d[leaf]
-        else:
-            d[leaf] = value
-    return msgspec.msgpack.encode(state)
+    return changed_state(msgspec.msgpack.decode(ev.state_bytes()), **change)
 
 
 class _CreatesFile:

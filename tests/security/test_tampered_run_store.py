@@ -23,6 +23,7 @@ pytestmark = pytest.mark.security
 
 pytest.importorskip("mujoco")
 pytest.importorskip("pymoo")
+from tests.optimizer_agent.synthetic import changed_state  # noqa: E402 - after the extras check
 
 SHORT_RUN = ["--population", "2", "--generations", "2", "--seed", "1", "--agents", "1", "--no-rrd", "--no-report"]
 
@@ -97,27 +98,15 @@ def _latest_state(run: Path) -> dict:
     return msgspec.msgpack.decode(blob)
 
 
-def _with(state: dict, **change) -> bytes:
-    """`state` with fields replaced (a__0__b is state["a"][0]["b"]), or removed when the value is None."""
-    for path, value in change.items():
-        *parents, leaf = path.split("__")
-        d = state
-        for k in parents:
-            d = d[int(k)] if isinstance(d, list) else d[k]
-        if value is None:
-            del d[leaf]
-        else:
-            d[leaf] = value
-    return msgspec.msgpack.encode(state)
 
 
 TAMPERED = {
     "garbage": lambda s: b"\x00\x01 not a state at all",
-    "wrong-format": lambda s: _with(s, format="dyret.evolution/v999"),
-    "wrong-type": lambda s: _with(s, generation="two"),
-    "missing-field": lambda s: _with(s, rng=None),
-    "genome-out-of-range": lambda s: _with(s, pop__0__X=[7.0] * 18),
-    "absurd-population": lambda s: _with(s, pop=s["pop"] * 40_000),
+    "wrong-format": lambda s: changed_state(s, format="dyret.evolution/v999"),
+    "wrong-type": lambda s: changed_state(s, generation="two"),
+    "missing-field": lambda s: changed_state(s, rng=None),
+    "genome-out-of-range": lambda s: changed_state(s, pop__0__X=[7.0] * 18),
+    "absurd-population": lambda s: changed_state(s, pop=s["pop"] * 40_000),
     "absurd-size": lambda s: b"\x91" + b"\x00" * (80 * 1024 * 1024),
 }
 
