@@ -61,7 +61,8 @@ def test_malformed_payloads_on_the_bus_are_counted_not_fatal(two_peers, tmp_path
     agents_s, viewer_s = two_peers
     path = tmp_path / "bad.rrd"
     bridge = ViewerBridge(viewer_s, str(path), flush_interval_s=0.05, query_info=False).start()
-    wait_subscribed(agents_s, keys.telemetry("sim-0", "imu"))
+    for key in (keys.telemetry("sim-0", "imu"), keys.state("sim-0"), keys.run_status("run-1")):
+        wait_subscribed(agents_s, key)  # every key the junk goes to: a put before its route is lost
     a = FakeAgent(agents_s, "sim-0")
     junk = [b"", b"\x00\x01\x02", b"{not json", b'{"schema": "dyret.ImuTelemetry/v1"}', b"\xff" * 5000]
     for k, payload in enumerate(junk):
