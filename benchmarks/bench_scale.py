@@ -3,20 +3,25 @@ linked to the first, as across machines), 1, 2, 4, 8, 16 and 32 of them (`dyret 
 fed by the bus Dispatcher with short evaluations (the request's duration limit) so that dispatch
 costs show. All on loopback.
 
+An evaluation's own time T1 is a lone agent's evaluation time on the bus (`compute_s`, wall),
+measured before the counts and again after them (the mean of the two: the machine's speed drifts).
 For each count, over the steady window (from the moment every agent has started its first timed
 evaluation to the moment the first agent runs out of work):
-  idle ms       = (agents x window - the agents' busy time in it) / evaluations in it: the wall time
-                  an agent waits for the dispatcher, per evaluation (the overhead)
-  evals/s       = throughput in the window; wall ratio = that / (min(agents, cores) / one lone agent's
-                  evaluation time): on an idle machine, the throughput against the cores' ideal
-  cpu ratio     = one evaluation's own CPU time (measured here, no bus) / the CPU time of all our
-                  processes (agents, routers, this optimizer) per evaluation: the throughput against
-                  the ideal for the CPU we got (less sensitive to other load on a shared machine than the wall
-                  ratio, though contention still inflates CPU time per evaluation)
-Last line: overhead_ms_at_32=X throughput_ratio_at_32=Y (targets <= 2 ms and >= 0.9; Y is the cpu
-ratio), then the extra CPU per evaluation and the wall ratio.
+  evals/s       = throughput in the window; ideal/s = min(agents, cores) / T1: every core evaluating
+                  all the time; ratio = evals/s / ideal/s (the throughput against the cores' ideal)
+  overhead ms   = min(agents, cores) / (evals/s) - T1: the wall time per evaluation, per core,
+                  beyond the evaluation's own (the agents' busy time): what dispatch, the bus and the
+                  agents' edges cost. With no more agents than cores it is the time an agent waits
+                  between two evaluations; with more, agents waiting for a core cost nothing while
+                  the others use it, and only time the cores spend on anything else counts
+  agent idle ms = (agents x window - the agents' busy time in it) / evaluations in it: the wall time
+                  an agent spends between evaluations (beyond the cores, mostly waiting for a core)
+  cpu ms/eval   = the CPU time of all our processes (agents, routers, this optimizer) per
+                  evaluation; extra = that minus one evaluation's own CPU time (in-process, no bus)
+Last line: overhead_ms_at_32=X throughput_ratio_at_32=Y (targets <= 2 ms and >= 0.9), then the
+extra CPU per evaluation and T1.
 Usage: python benchmarks/bench_scale.py [--counts 1,2,4,8,16,32] [--duration 1.0] [--per-agent 8]
-       [--no-linked] [--profile]
+       [--no-linked] [--profile] [-v]
 """
 
 from __future__ import annotations
@@ -201,48 +206,52 @@ def main() -> int:
                 routers.append(_dyret(logs / "router2.log", "router", "--listen", e2, "--connect", e1,
                                       "--no-multicast-scouting"))
                 _wait_port(p2)
+            router_pids = [p.pid for p in routers]
             cpu1 = evaluation_cpu_s(a.duration)
-            single = measure(1, e1, e1, a.duration, a.per_agent, logs, "solo", [p.pid for p in routers])
-            c1 = single["compute_s"]
-            print(f"cores: {cores}; one evaluation ({a.duration:g} s simulated): {cpu1 * 1e3:.1f} ms CPU alone "
-                  f"(no bus), {c1 * 1e3:.1f} ms wall on a lone agent; load average {os.getloadavg()[0]:.1f}")
-            print(f"{'topology':<19}{'agents':>6}{'evals':>6}{'window s':>9}{'idle ms':>9}{'evals/s':>8}"
-                  f"{'ideal/s':>8}{'wall ratio':>11}{'cpu ms/eval':>12}{'extra cpu ms':>13}{'cpu ratio':>10}"
-                  f"{'loop cpu ms':>12}")
             plan = [("one router", n, e1, e1) for n in counts]
             if not a.no_linked:
                 plan.append(("two linked routers", counts[-1], e2, e1))
+            solo = [measure(1, e1, e1, a.duration, a.per_agent, logs, "solo", router_pids)]
             for k, (topology, n, agent_ep, opt_ep) in enumerate(plan):
-                r = single if (n == 1 and topology == "one router") else measure(
-                    n, agent_ep, opt_ep, a.duration, a.per_agent, logs, f"{k}", [p.pid for p in routers],
+                print(f"measuring {n} agent(s) behind {topology}...", file=sys.stderr, flush=True)
+                r = solo[0] if (n == 1 and topology == "one router") else measure(
+                    n, agent_ep, opt_ep, a.duration, a.per_agent, logs, f"{k}", router_pids,
                     profile=a.profile and n == counts[-1] and topology == "one router")
-                idle_ms = (n * r["window_s"] - r["busy_s"]) / max(1, r["ended"]) * 1e3
-                rate = r["ended"] / r["window_s"] if r["window_s"] > 0 else float("nan")
-                ideal = min(n, cores) / c1
-                cpu_per_eval = r["cpu_s"] / r["evaluations"]  # agents + routers + optimizer, per evaluation
-                extra_ms = (cpu_per_eval - cpu1) * 1e3  # what dispatch, bus and edges add to an evaluation
-                cpu_ratio = cpu1 / cpu_per_eval  # throughput / ideal for the CPU our processes got
-                r.update(topology=topology, idle_ms=idle_ms, rate=rate, ratio=rate / ideal, extra_ms=extra_ms,
-                         cpu_ratio=cpu_ratio)
+                r["topology"] = topology
                 rows.append(r)
-                print(f"{topology:<19}{n:>6}{r['evaluations']:>6}{r['window_s']:>9.2f}{idle_ms:>9.2f}{rate:>8.1f}"
-                      f"{ideal:>8.1f}{rate / ideal:>11.3f}{cpu_per_eval * 1e3:>12.1f}{extra_ms:>13.2f}"
-                      f"{cpu_ratio:>10.3f}{r['loop_cpu_ms']:>12.2f}", flush=True)
-                if a.verbose:
-                    print("   cpu ms per evaluation:", {k: round(v, 1) for k, v in r["cpu_parts_ms"].items()},
-                          r["counters"])
-                if "profile" in r:
-                    print(r["profile"])
+            solo.append(measure(1, e1, e1, a.duration, a.per_agent, logs, "solo-after", router_pids))
         finally:
             for p in reversed(routers):
                 _stop(p)
-    print("idle ms: an agent's wall time waiting for work, per evaluation; extra cpu ms: CPU of agents, routers "
-          "and optimizer per evaluation beyond the evaluation's own; cpu ratio: throughput against the ideal "
-          "for the CPU our processes got (less sensitive to other load; on an idle machine the two ratios agree)")
-    print("targets (P9): overhead <= 2 ms per evaluation at 32 agents, throughput >= 0.9 of ideal")
+    t1 = sum(r["compute_s"] for r in solo) / len(solo)
+    print(f"cores: {cores}; one evaluation ({a.duration:g} s simulated): {cpu1 * 1e3:.1f} ms CPU in-process "
+          f"(no bus); T1 = {t1 * 1e3:.1f} ms on a lone agent (before {solo[0]['compute_s'] * 1e3:.1f}, after "
+          f"{solo[1]['compute_s'] * 1e3:.1f}); load average {os.getloadavg()[0]:.1f}")
+    print(f"{'topology':<19}{'agents':>6}{'evals':>6}{'window s':>9}{'evals/s':>8}{'ideal/s':>8}{'ratio':>7}"
+          f"{'overhead ms':>12}{'agent idle ms':>14}{'cpu ms/eval':>12}{'extra cpu ms':>13}{'loop cpu ms':>12}")
+    for r in rows:
+        n = r["agents"]
+        rate = r["ended"] / r["window_s"] if r["window_s"] > 0 else float("nan")
+        ideal = min(n, cores) / t1
+        cpu_per_eval = r["cpu_s"] / r["evaluations"]  # agents + routers + optimizer, per evaluation
+        r.update(rate=rate, ratio=rate / ideal, overhead_ms=(min(n, cores) / rate - t1) * 1e3,
+                 idle_ms=(n * r["window_s"] - r["busy_s"]) / max(1, r["ended"]) * 1e3,
+                 extra_ms=(cpu_per_eval - cpu1) * 1e3)
+        print(f"{r['topology']:<19}{n:>6}{r['evaluations']:>6}{r['window_s']:>9.2f}{rate:>8.1f}{ideal:>8.1f}"
+              f"{r['ratio']:>7.3f}{r['overhead_ms']:>12.2f}{r['idle_ms']:>14.2f}{cpu_per_eval * 1e3:>12.1f}"
+              f"{r['extra_ms']:>13.2f}{r['loop_cpu_ms']:>12.2f}", flush=True)
+        if a.verbose:
+            print("   cpu ms per evaluation:", {k: round(v, 1) for k, v in r["cpu_parts_ms"].items()},
+                  r["counters"])
+        if "profile" in r:
+            print(r["profile"])
+    print("overhead ms: wall time per evaluation per core beyond a lone agent's evaluation time; agent idle ms: "
+          "an agent's wall time between evaluations; extra cpu ms: CPU of agents, routers and optimizer per "
+          "evaluation beyond the evaluation's own in-process CPU")
+    print("targets (P9): overhead <= 2 ms per evaluation at 32 agents, throughput >= 0.9 of the cores' ideal")
     top = next((r for r in rows if r["topology"] == "one router" and r["agents"] == 32), rows[-1])
-    print(f"overhead_ms_at_32={top['idle_ms']:.2f} throughput_ratio_at_32={top['cpu_ratio']:.3f} "
-          f"extra_cpu_ms_at_32={top['extra_ms']:.2f} wall_ratio_at_32={top['ratio']:.3f}")
+    print(f"overhead_ms_at_32={top['overhead_ms']:.2f} throughput_ratio_at_32={top['ratio']:.3f} "
+          f"extra_cpu_ms_at_32={top['extra_ms']:.2f} t1_ms={t1 * 1e3:.2f}")
     return 0
 
 

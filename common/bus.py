@@ -249,29 +249,75 @@ def request(session: zenoh.Session, key: str, message: messages.Message | None,
     that has just opened (or a link that has just come back) may not know the routes yet, and a
     query nobody received cannot have had any effect.
     """
-    kw = {}
-    if message is not None:
-        kw = dict(payload=messages.encode(message), encoding=messages.encoding_for(type(message)))
+    kw = _query_payload(message)
     deadline = time.monotonic() + timeout_s
     while True:
         remaining = deadline - time.monotonic()
         for r in session.get(key, timeout=max(0.05, remaining), **kw):
-            if r.ok is not None:
-                return messages.decode(reply_type, r.ok.payload, r.ok.encoding)
-            try:
-                err = messages.decode(messages.ErrorReply, r.err.payload)
-                raise RemoteError(err.error, err.code)
-            except messages.MessageError:
-                text = r.err.payload.to_bytes().decode(errors="replace")
-                if text == "Timeout" and not str(r.err.encoding).startswith(messages.ENCODING_JSON):
-                    # zenoh's own error reply (zenoh/string or zenoh/bytes) when a queryable did not
-                    # answer within the timeout; agents' errors are JSON ErrorReply messages
-                    raise NotAnsweredError(
-                        f"no reply on {key} within {timeout_s:.1f} s (it is there but did not answer)") from None
-                raise RemoteError(text, "unknown") from None
+            return _answer(r, reply_type, key, timeout_s)
         if deadline - time.monotonic() <= 0.1:
             raise TimeoutError(f"no reply on {key} within {timeout_s:.1f} s (is the agent running and reachable?)")
         time.sleep(0.1)
+
+
+def query(session: zenoh.Session, key: str, message: messages.Message | None, reply_type: type[messages.M],
+          on_answer, timeout_s: float = 5.0) -> None:
+    """`request` without waiting: on_answer(answer) is called once, with the first reply decoded as
+    reply_type, or the exception `request` would raise (RemoteError, NotAnsweredError,
+    messages.MessageError), or Unreached if no queryable received the query (nothing happened:
+    sending it again is safe). on_answer runs on zenoh's own thread, so it must only hand the
+    answer on (e.g. put it in a queue). Raises at once if the session cannot send the query.
+
+    The callback is a direct one: zenoh-python would otherwise start a Python thread for each
+    query's handler, which costs more than the query itself when an optimizer keeps dozens of
+    agents busy."""
+    answered = []
+
+    def on_reply(r: zenoh.Reply) -> None:
+        if answered:
+            return
+        answered.append(True)
+        try:
+            answer = _answer(r, reply_type, key, timeout_s)
+        except (RemoteError, messages.MessageError, TimeoutError) as e:
+            answer = e
+        on_answer(answer)
+
+    def on_end() -> None:
+        if not answered:
+            answered.append(True)
+            on_answer(Unreached(f"no queryable received the query on {key} (is the agent running and reachable?)"))
+
+    session.get(key, direct_callback(on_reply, on_end), timeout=timeout_s, **_query_payload(message))
+
+
+def direct_callback(fn, drop=None) -> zenoh.handlers.Callback:
+    """A zenoh handler that calls fn on zenoh's receiving thread (no Python thread of its own):
+    for callbacks that only enqueue."""
+    return zenoh.handlers.Callback(fn, drop, indirect=False)
+
+
+def _query_payload(message: messages.Message | None) -> dict:
+    if message is None:
+        return {}
+    return dict(payload=messages.encode(message), encoding=messages.encoding_for(type(message)))
+
+
+def _answer(r: zenoh.Reply, reply_type: type[messages.M], key: str, timeout_s: float) -> messages.M:
+    """One reply decoded as reply_type, or the error it carries raised (see `request`)."""
+    if r.ok is not None:
+        return messages.decode(reply_type, r.ok.payload, r.ok.encoding)
+    try:
+        err = messages.decode(messages.ErrorReply, r.err.payload)
+    except messages.MessageError:
+        text = r.err.payload.to_bytes().decode(errors="replace")
+        if text == "Timeout" and not str(r.err.encoding).startswith(messages.ENCODING_JSON):
+            # zenoh's own error reply (zenoh/string or zenoh/bytes) when a queryable did not
+            # answer within the timeout; agents' errors are JSON ErrorReply messages
+            raise NotAnsweredError(
+                f"no reply on {key} within {timeout_s:.1f} s (it is there but did not answer)") from None
+        raise RemoteError(text, "unknown") from None
+    raise RemoteError(err.error, err.code)
 
 
 class SessionError(UserError, RuntimeError):
@@ -280,6 +326,10 @@ class SessionError(UserError, RuntimeError):
 
 class NotAnsweredError(TimeoutError):
     """A queryable received the query but did not answer within the timeout."""
+
+
+class Unreached(TimeoutError):
+    """No queryable received a query sent by `query` (its routes may not be known yet)."""
 
 
 class RemoteError(RuntimeError):

@@ -61,8 +61,11 @@ class EvaluatorCore(Protocol):
     def cmd_reboot(self, message: m.SimpleCommand) -> m.CommandReply: ...
     def cmd_ready(self, message: m.SimpleCommand) -> m.CommandReply: ...
 
-    def attach(self, telemetry: TelemetryFn, state_changed: StateFn) -> None:
-        """Called once by the edge: where to send telemetry and state changes from now on."""
+    def attach(self, telemetry: TelemetryFn, state_changed: StateFn,
+               watched: Callable[[str], bool] | None = None) -> None:
+        """Called once by the edge: where to send telemetry and state changes from now on.
+        watched(stream) says whether anyone subscribes to that telemetry stream now (None: assume
+        everyone does); a core may skip building what nobody watches (the edge drops it anyway)."""
 
     def close(self) -> None:
         """Stop everything safely (torque off / stop stepping)."""
@@ -79,7 +82,7 @@ from collections import OrderedDict  # noqa: E402
 import zenoh  # noqa: E402
 
 from . import bounds, keys  # noqa: E402
-from .bus import put, query_payload, reply, reply_error  # noqa: E402
+from .bus import direct_callback, put, query_payload, reply, reply_error  # noqa: E402
 from .fitness import STABILITY_FLOOR  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -101,7 +104,8 @@ class EvaluatorEdge:
     `info` tells the optimizer N. A `cmd/stop` naming an `eval_id` stops only that evaluation (a
     queued one is dropped and forgotten); one without stops the running evaluation and drops the
     queue. Telemetry from the core is queued (bounded, oldest dropped and counted) and published by
-    its own thread, so the core never waits for the network.
+    its own thread, so the core never waits for the network; a stream nobody subscribes to (zenoh's
+    matching status of its publisher) is neither queued nor sent, and `watched` tells the core so.
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
@@ -129,13 +133,17 @@ class EvaluatorEdge:
         self._entities: list = []
         self._threads: list[threading.Thread] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._watched: dict[str, bool] = {}  # telemetry stream -> a subscriber matches its key now
 
     # --- lifecycle ----------------------------------------------------------------------------
     def start(self) -> "EvaluatorEdge":
         s, aid = self.session, self.agent_id
         for stream in keys.TELEMETRY_STREAMS:
-            self._publishers[stream] = s.declare_publisher(
-                keys.telemetry(aid, stream), congestion_control=zenoh.CongestionControl.DROP)
+            pub = s.declare_publisher(keys.telemetry(aid, stream), congestion_control=zenoh.CongestionControl.DROP)
+            self._publishers[stream] = pub
+            self._entities.append(pub.declare_matching_listener(direct_callback(
+                lambda status, stream=stream: self._watched.__setitem__(stream, status.matching))))
+            self._watched[stream] = pub.matching_status.matching  # after the listener: no change missed
         self._publishers["state"] = s.declare_publisher(keys.state(aid))
         self._entities += [
             s.declare_queryable(keys.info(aid), self._on_info),
@@ -147,7 +155,7 @@ class EvaluatorEdge:
             self._entities.append(s.declare_queryable(keys.command(aid, name), self._command_handler(name)))
         # estop also as a plain put, so a bare `z_put` from any tool stops the robot.
         self._entities.append(s.declare_subscriber(keys.command(aid, "estop"), self._on_estop_put))
-        self.core.attach(self._enqueue_telemetry, self._on_state_changed)
+        self.core.attach(self._enqueue_telemetry, self._on_state_changed, self.watched)
         for target, name in ((self._work, "eval"), (self._publish_results, "results"),
                              (self._publish_telemetry, "telemetry"),
                              (self._publish_state, "state")):
@@ -422,7 +430,13 @@ class EvaluatorEdge:
                 log.warning("result publish failed for %s; it stays queryable", result.eval_id, exc_info=True)
 
     # --- telemetry and state ------------------------------------------------------------------
+    def watched(self, stream: str) -> bool:
+        """Whether a subscriber matches this telemetry stream's key now."""
+        return self._watched.get(stream, False)
+
     def _enqueue_telemetry(self, stream: str, message: m.Message) -> None:
+        if not self._watched.get(stream, False):
+            return  # nobody listens: not worth a queue slot, a thread switch and a put
         try:
             self._telemetry.put_nowait((stream, message))
         except queue.Full:

@@ -32,7 +32,7 @@ import zenoh
 from common import keys
 from common import messages as m
 from common import run_defaults
-from common.bus import RemoteError, request
+from common.bus import RemoteError, Unreached, direct_callback, query, request
 from common.status import IDLE, INVALID, READY_WAIT, UNAVAILABLE_STATES
 
 log = logging.getLogger(__name__)
@@ -53,6 +53,7 @@ class Job:
     phase: str = ""
     last_progress: float = 0.0  # monotonic time of the last news from the agent about this job
     last_poll: float = 0.0
+    submitting: bool = False  # sent to agent_id, its answer not in yet
 
     @property
     def eval_id(self) -> str:
@@ -230,9 +231,12 @@ class Dispatcher:
 
         while pending or inflight:
             if control.aborted.is_set():
+                self._settle_submits(inflight, finish, pending)  # a submit answered later would run
                 for job in inflight.values():
                     self._stop(job)
                 return pending + list(inflight.values())
+            if control.cancel:
+                self._settle_submits(inflight, finish, pending, control.cancel)
             for eid in list(control.cancel):
                 control.cancel.discard(eid)
                 job = inflight.pop(eid, None)
@@ -248,6 +252,14 @@ class Dispatcher:
             self._drain(0.05, inflight, finish, pending=pending)
             self._check_timeouts(pending, inflight)
         return returned
+
+    def _settle_submits(self, inflight: dict[str, Job], finish, pending, eval_ids=None) -> None:
+        """Process events until every submit in flight (of eval_ids, if given) has its answer (or
+        query_timeout_s passed), so that a stop sent next reaches an evaluation the agent knows of."""
+        deadline = time.monotonic() + self.query_timeout_s + 1.0
+        while time.monotonic() < deadline and any(
+                j.submitting and (eval_ids is None or j.eval_id in eval_ids) for j in inflight.values()):
+            self._drain(0.05, inflight, finish, pending=pending)
 
     def _drain(self, timeout_s: float, inflight: dict[str, Job], finish, pending=None) -> None:
         try:
@@ -276,6 +288,8 @@ class Dispatcher:
                     self.on_status(f"evaluation {payload} re-queued: agent {aid} no longer knows it")
             elif kind == "rejected":
                 self._reject(payload[0], aid, payload[1])
+            elif kind == "submitted":
+                self._submitted(aid, payload[0], payload[1], inflight, pending)
             elif kind == "update":
                 job = inflight.get(payload.eval_id)
                 if job is None:
@@ -373,11 +387,12 @@ class Dispatcher:
         if rep.state == "done" and rep.result is not None:
             self._events.put(("update", entry.agent_id, rep.result))
         elif rep.state == "unknown":  # the agent restarted and forgot it: submit again
-            job.submitted_at = 0.0
             self._submit(entry, job)
 
     # --- submitting ---------------------------------------------------------------------------
     def _assign(self, pending: list[Job], inflight: dict[str, Job], control: DispatchControl) -> None:
+        if control.aborted.is_set():
+            return
         if control.paused.is_set():
             control.waiting_for = "paused by the operator"
             return
@@ -405,9 +420,11 @@ class Dispatcher:
                     continue
                 control.ready.clear()
             control.waiting_for = ""
+            pending.pop(0)
             if self._submit(agent, job):
-                pending.pop(0)
                 inflight[job.eval_id] = job
+            else:
+                pending.insert(0, job)
         # ...then agents that queue get the next ones behind their running one, but only while
         # more jobs wait than there are agents: the last of a batch go to whichever agent frees
         # first, so no agent idles at the end while another still has a queue.
@@ -415,10 +432,10 @@ class Dispatcher:
             while (len(pending) > len(agents) and agent.jobs and agent.rejected_until <= now
                    and len(agent.jobs) <= agent.info.queue_depth and not pending[0].needs_ready
                    and len(inflight) < share):
-                job = pending[0]
+                job = pending.pop(0)
                 if not self._submit(agent, job):
+                    pending.insert(0, job)
                     break
-                pending.pop(0)
                 inflight[job.eval_id] = job
                 self.counters["queued_on_agents"] += 1
         if pending and not self.usable_agents():
@@ -426,42 +443,68 @@ class Dispatcher:
                 f" on surface {self.surface}" if self.surface else "")
 
     def _submit(self, agent: AgentEntry, job: Job) -> bool:
+        """Send the job to the agent without waiting for its answer (an event, see _submitted):
+        the job holds its slot on the agent meanwhile, so many submits can be on their way at once.
+        False if the query could not even be sent."""
         job.attempts += 1
-        try:
-            rep = request(self.session, keys.eval_submit(agent.agent_id), job.request, m.SubmitReply,
-                          self.query_timeout_s)
-        except (TimeoutError, RemoteError, m.MessageError) as e:
-            agent.rejected_until = time.monotonic() + 1.0
-            agent.last_reason = str(e)
-            self.counters["rejections"] += 1
-            log.warning("submit of %s to %s failed: %s", job.eval_id, agent.agent_id, e)
-            return False
-        if not rep.accepted and rep.permanent:
-            # The individual can never run there (e.g. a gait the legs cannot follow): it scores
-            # invalid instead of being offered again and again.
-            self.on_status(f"{agent.agent_id} refused {job.eval_id} for good: {rep.reason}")
-            job.agent_id, job.submitted_at = agent.agent_id, time.monotonic()
+        aid, eid = agent.agent_id, job.eval_id
+        job.agent_id, job.submitting = aid, True
+        job.submitted_at = job.last_progress = time.monotonic()
+        if job not in agent.jobs:
             agent.jobs.append(job)
-            self._events.put(("update", agent.agent_id, m.EvaluationResult(
-                sender=agent.agent_id, eval_id=job.eval_id, run_id=job.request.run_id,
-                individual_id=job.request.individual_id, agent_id=agent.agent_id,
-                agent_kind=agent.info.kind, surface=agent.info.surface, status=INVALID,
-                speed_m_per_min=0.0, stability=-1.0, duration_s=0.0, distance_m=0.0,
-                reason=f"refused by {agent.agent_id}: {rep.reason}"[:2000], started_at=time.time(),
-                parameters=job.request.parameters)))
-            return True
-        if not rep.accepted:
-            agent.rejected_at = time.monotonic()
-            agent.rejected_until = agent.rejected_at + 1.0
-            agent.last_reason = rep.reason
-            self.counters["rejections"] += 1
-            self.on_status(f"{agent.agent_id} rejected {job.eval_id}: {rep.reason}")
+        try:
+            query(self.session, keys.eval_submit(aid), job.request, m.SubmitReply,
+                  lambda answer: self._events.put(("submitted", aid, (eid, answer))), self.query_timeout_s)
+        except Exception as e:  # noqa: BLE001 - e.g. the session is closing
+            self._submit_failed(agent, job, str(e))
             return False
-        job.agent_id, job.submitted_at, job.last_progress = agent.agent_id, time.monotonic(), time.monotonic()
-        agent.jobs.append(job)
-        if rep.state == "done" and rep.result is not None:  # it already ran (idempotent resubmit)
-            self._events.put(("update", agent.agent_id, rep.result))
         return True
+
+    def _submit_failed(self, agent: AgentEntry, job: Job, why: str, backoff_s: float = 1.0) -> None:
+        self._release(job)
+        job.agent_id, job.submitting = None, False
+        agent.rejected_until = time.monotonic() + backoff_s
+        agent.last_reason = why
+
+    def _submitted(self, aid: str, eid: str, answer, inflight: dict[str, Job], pending: list[Job] | None) -> None:
+        """The agent's answer to a submit (or the error in its place)."""
+        job = inflight.get(eid)
+        agent = self.agents.get(aid)
+        if job is None or job.agent_id != aid or not job.submitting or agent is None:
+            return  # finished (its result came first), or given back meanwhile
+        job.submitting = False
+        rep = answer if isinstance(answer, m.SubmitReply) else None
+        if rep is not None and (rep.accepted or rep.permanent):
+            job.last_progress = time.monotonic()
+            if not rep.accepted:
+                # The individual can never run there (e.g. a gait the legs cannot follow): it scores
+                # invalid instead of being offered again and again.
+                self.on_status(f"{aid} refused {eid} for good: {rep.reason}")
+                self._events.put(("update", aid, m.EvaluationResult(
+                    sender=aid, eval_id=eid, run_id=job.request.run_id,
+                    individual_id=job.request.individual_id, agent_id=aid,
+                    agent_kind=agent.info.kind, surface=agent.info.surface, status=INVALID,
+                    speed_m_per_min=0.0, stability=-1.0, duration_s=0.0, distance_m=0.0,
+                    reason=f"refused by {aid}: {rep.reason}"[:2000], started_at=time.time(),
+                    parameters=job.request.parameters)))
+            elif rep.state == "done" and rep.result is not None:  # it already ran (idempotent resubmit)
+                self._events.put(("update", aid, rep.result))
+            return
+        # not taken: the job goes back to the front of the queue
+        inflight.pop(eid, None)
+        if pending is not None:
+            pending.insert(0, job)
+        if isinstance(answer, Unreached):  # nobody got it (routes not known yet): soon again
+            self._submit_failed(agent, job, str(answer), backoff_s=0.1)
+            return
+        self.counters["rejections"] += 1
+        if rep is not None:
+            self._submit_failed(agent, job, rep.reason)
+            agent.rejected_at = time.monotonic()
+            self.on_status(f"{aid} rejected {eid}: {rep.reason}")
+        else:
+            self._submit_failed(agent, job, str(answer))
+            log.warning("submit of %s to %s failed: %s", eid, aid, answer)
 
     def _stop(self, job: Job) -> None:
         """Stop this job on its agent (running: aborted; queued: dropped), nothing else there."""
@@ -487,7 +530,7 @@ class Dispatcher:
         if aid is None:
             return
         try:
-            self.session.get(keys.eval_result(aid, eval_id), lambda reply: None,
+            self.session.get(keys.eval_result(aid, eval_id), direct_callback(lambda reply: None),
                              payload=m.encode(m.ResultQuery(ack=True)), encoding=m.ENCODING_JSON,
                              timeout=self.query_timeout_s)
         except Exception:  # noqa: BLE001
@@ -516,7 +559,7 @@ class Dispatcher:
 
         self.counters["polls"] = self.counters.get("polls", 0) + 1
         try:
-            self.session.get(keys.eval_result(aid, eid), on_reply, timeout=self.query_timeout_s)
+            self.session.get(keys.eval_result(aid, eid), direct_callback(on_reply), timeout=self.query_timeout_s)
         except Exception:  # noqa: BLE001 - the next poll tries again
             log.debug("poll of %s failed", eid, exc_info=True)
 
@@ -526,6 +569,8 @@ class Dispatcher:
             agent = self.agents.get(job.agent_id) if job.agent_id else None
             if agent is not None and not agent.alive:
                 continue  # robot away: waiting for it is the policy
+            if job.submitting:  # its submit's own timeout answers for it
+                continue
             if job.agent_id and now - job.last_progress > POLL_AFTER_S and now - job.last_poll > POLL_AFTER_S:
                 job.last_poll = now
                 self._poll(job)

@@ -168,7 +168,8 @@ class RobotCore:
                 return False
         return False
 
-    def attach(self, telemetry, state_changed) -> None:
+    def attach(self, telemetry, state_changed, watched=None) -> None:
+        # the edge drops streams nobody watches; the loop's samples cost little to build at 50 Hz
         self.loop.telemetry = telemetry
         self._state_changed = state_changed
 

@@ -86,6 +86,7 @@ class SimCore:
         self._morphology = (0.0, 0.0)  # femur, tibia extension (mm) of the last pose
         self._telemetry: Callable[[str, m.Message], None] | None = None
         self._state_changed: Callable[[str, str], None] | None = None
+        self._watched: Callable[[str], bool] = lambda stream: True  # the edge's: anyone subscribed?
         self._manual: _ManualWalk | None = None  # the manual gait being walked
         self._manual_thread: threading.Thread | None = None  # the last one started
 
@@ -148,9 +149,10 @@ class SimCore:
         return walk_procedure.result_for(request, outcome, agent_id=self.agent_id, agent_kind="sim",
                                          surface=self.surface.name, started_at=started)
 
-    def attach(self, telemetry, state_changed) -> None:
+    def attach(self, telemetry, state_changed, watched=None) -> None:
         self._telemetry = telemetry
         self._state_changed = state_changed
+        self._watched = watched or (lambda stream: True)
         self._emit_health()
 
     def close(self) -> None:
@@ -318,35 +320,39 @@ class SimCore:
 
     def _emit_health(self) -> None:
         """Health on every state change, as the robot reports it (no hardware to fail here)."""
-        if self._telemetry:
+        if self._telemetry and self._watched("health"):
             self._telemetry("health", m.HealthTelemetry(
                 sender=self.agent_id, state=self._state, max_temperature_c=SIM_TEMPERATURE_C,
                 voltage_v=SIM_VOLTAGE_V, faults=[status.ESTOPPED] if self._estopped else [],
                 counters={}))
 
     def _emit_legs(self, t: float) -> None:
-        if self._telemetry:
+        if self._telemetry and self._watched("legs"):
             f, tb = self._morphology
             self._telemetry("legs", m.LegTelemetry(t=t, lengths=[f, tb] * 4, status=[0] * 8))
 
     def _on_tick(self, d: mujoco.MjData, tick: int, t: float) -> None:
         """Telemetry from the simulation state (t = simulated walk time, s)."""
-        emit = self._telemetry
+        emit, watched = self._telemetry, self._watched
         if emit is None:
             return
         sim = self.sim
         s = d.sensordata
-        q = d.qpos[sim.servo_qpos].tolist()
-        emit("joints", m.JointTelemetry(
-            t=t, position=q, velocity=d.qvel[sim.servo_dof].tolist(),
-            current=(np.abs(d.actuator_force[: model.N_SERVOS]) * SERVO_AMPS_PER_NM).tolist(),
-            temperature=[SIM_TEMPERATURE_C] * model.N_SERVOS, voltage=[SIM_VOLTAGE_V] * model.N_SERVOS,
-            goal=d.ctrl[: model.N_SERVOS].tolist()))
-        quat = s[model.SENSOR_QUAT].tolist()
-        emit("imu", m.ImuTelemetry(t=t, sample_time=t, quaternion=quat, rate_of_turn=s[model.SENSOR_GYRO].tolist(),
-                                   acceleration=s[model.SENSOR_ACC].tolist()))
-        emit("pose", m.PoseTelemetry(t=t, position=s[model.SENSOR_POS].tolist(), quaternion=quat))
-        emit("legs", m.LegTelemetry(t=t, lengths=(d.qpos[sim.ext_qpos] / model.MM).tolist(), status=[0] * 8))
+        if watched("joints"):
+            emit("joints", m.JointTelemetry(
+                t=t, position=d.qpos[sim.servo_qpos].tolist(), velocity=d.qvel[sim.servo_dof].tolist(),
+                current=(np.abs(d.actuator_force[: model.N_SERVOS]) * SERVO_AMPS_PER_NM).tolist(),
+                temperature=[SIM_TEMPERATURE_C] * model.N_SERVOS, voltage=[SIM_VOLTAGE_V] * model.N_SERVOS,
+                goal=d.ctrl[: model.N_SERVOS].tolist()))
+        if watched("imu"):
+            emit("imu", m.ImuTelemetry(t=t, sample_time=t, quaternion=s[model.SENSOR_QUAT].tolist(),
+                                       rate_of_turn=s[model.SENSOR_GYRO].tolist(),
+                                       acceleration=s[model.SENSOR_ACC].tolist()))
+        if watched("pose"):
+            emit("pose", m.PoseTelemetry(t=t, position=s[model.SENSOR_POS].tolist(),
+                                         quaternion=s[model.SENSOR_QUAT].tolist()))
+        if watched("legs"):
+            emit("legs", m.LegTelemetry(t=t, lengths=(d.qpos[sim.ext_qpos] / model.MM).tolist(), status=[0] * 8))
 
 
 def make_core(agent_id: str, surface: str, surfaces=None, **config) -> SimCore:
