@@ -69,9 +69,12 @@ def _factor(rng: np.random.Generator, spread: float, n: int | None = None):
 
 
 def instantiate(sim: SimModel, seed: int, randomization: Randomization = Randomization(),
-                noise: sensors.SensorNoise = sensors.SensorNoise(), payload_kg: float = 0.0) -> Instance:
+                noise: sensors.SensorNoise = sensors.SensorNoise(), payload_kg: float = 0.0,
+                scratch: mujoco.MjData | None = None) -> Instance:
     """The physics of the evaluation with this seed (the draws are in a fixed order: changing one
-    spread to 0 leaves the others' draws as they were)."""
+    spread to 0 leaves the others' draws as they were). scratch: an MjData of sim's model to use as
+    mj_setConst's workspace (its state is overwritten; the evaluation resets it anyway), saving the
+    allocation of a new one per evaluation."""
     if not (math.isfinite(payload_kg) and 0 <= payload_kg <= 20):
         raise ValueError(f"payload must be 0..20 kg, got {payload_kg!r}")
     r = randomization
@@ -103,7 +106,8 @@ def instantiate(sim: SimModel, seed: int, randomization: Randomization = Randomi
     f_noise = float(_factor(rng, r.sensor_noise))
     scaled = replace(noise, **{f.name: getattr(noise, f.name) * f_noise for f in fields(noise)
                                if f.name.endswith("_std")})
-    mujoco.mj_setConst(m, mujoco.MjData(m)) if r.mass or payload_kg else None
+    if r.mass or payload_kg:
+        mujoco.mj_setConst(m, scratch if scratch is not None else mujoco.MjData(m))
     drawn = {
         "randomized_friction": float(f_friction[0]), "randomized_texture_friction": float(f_friction[1]),
         "randomized_stiffness": float(f_stiff[0]), "randomized_damping": float(f_damp[0]),

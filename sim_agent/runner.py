@@ -361,7 +361,7 @@ def evaluate(
                          f"{config.backlash_deg:g} deg of backlash has {sim.model.nq}): make it with "
                          f"mujoco.MjData(model.build(surface, backlash_deg).model)")
     d = data if data is not None else mujoco.MjData(sim.model)
-    inst = instantiate(sim, seed, config.randomization, config.noise, config.payload_kg)
+    inst = instantiate(sim, seed, config.randomization, config.noise, config.payload_kg, scratch=d)
     body = SimBody(sim, d, np.random.default_rng(seed), config, from_lengths_mm, should_abort, with_traces, inst)
     tick = None if on_tick is None else (lambda k, t: on_tick(d, k, t))
     out = walk.evaluate(body, parameters, limits or EvaluationLimits(), config.fitness,
