@@ -445,7 +445,7 @@ class EvaluatorEdge:
     def _publish_telemetry(self) -> None:
         while not self._closing.is_set():
             try:
-                item = self._telemetry.get(timeout=0.2)
+                item = self._telemetry.get(timeout=1.0)  # close() wakes it sooner
             except queue.Empty:
                 continue
             if item is None:

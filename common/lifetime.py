@@ -6,6 +6,7 @@ at start, not in a preexec_fn, which is unsafe in a parent that runs threads (ze
 from __future__ import annotations
 
 import os
+import select
 import signal
 import threading
 import time
@@ -50,8 +51,11 @@ class StopSignals:
     A handler that calls `threading.Event.set()` can deadlock: the handler runs in the main thread,
     between two bytecodes, possibly while that thread holds the Event's own lock inside
     `Event.wait()`, and the lock is not reentrant (an agent hung this way, orphaned, when its
-    parent died). So the handler here only records the signal number; `wait()` polls it from
-    normal code, and `is_set()` is true once a signal arrived or `set()` was called (by any thread).
+    parent died). So the handler here only records the signal number and writes a byte to a pipe
+    (a system call, no lock); `wait()` sleeps in select() on that pipe, so it wakes at once on a
+    signal or a `set()` (from any thread) and costs nothing in between (an agent's main thread
+    used to wake 20 times a second to poll, which 32 agents on two cores felt). `is_set()` is true
+    once a signal arrived or `set()` was called.
 
         stop = StopSignals()
         while not stop.wait(0.5):
@@ -59,19 +63,28 @@ class StopSignals:
         stop.restore()  # optional: put back the previous handlers
     """
 
-    POLL_S = 0.05
-
     def __init__(self, signals=(signal.SIGINT, signal.SIGTERM)) -> None:
         self.signum: int | None = None
         self._event = threading.Event()
+        self._wake_r, self._wake_w = os.pipe()
+        for fd in (self._wake_r, self._wake_w):
+            os.set_blocking(fd, False)
         self._previous = {s: signal.signal(s, self._on_signal) for s in signals}
 
     def _on_signal(self, signum, _frame) -> None:
         self.signum = signum  # no lock taken here, by design (see the class docstring)
+        self._wake()
+
+    def _wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"\0")
+        except (BlockingIOError, OSError):  # full (a wake is pending anyway) or closed
+            pass
 
     def set(self) -> None:
         """Request a stop from code (any thread)."""
         self._event.set()
+        self._wake()
 
     def is_set(self) -> bool:
         if self.signum is not None and not self._event.is_set():
@@ -80,13 +93,18 @@ class StopSignals:
 
     def wait(self, timeout: float | None = None) -> bool:
         """Sleep until a stop is requested or timeout seconds pass; True if a stop was requested."""
-
         deadline = None if timeout is None else time.monotonic() + timeout
         while not self.is_set():
-            remaining = self.POLL_S if deadline is None else deadline - time.monotonic()
-            if remaining <= 0:
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0:
                 return False
-            time.sleep(min(self.POLL_S, remaining))
+            # a signal interrupts select (the handler runs, writes the pipe, select is retried
+            # and returns); a long cap keeps a lost wake from ever hanging the loop
+            select.select([self._wake_r], [], [], 1.0 if remaining is None else min(1.0, remaining))
+            try:
+                os.read(self._wake_r, 512)
+            except (BlockingIOError, OSError):
+                pass
         return True
 
     def restore(self) -> None:
