@@ -197,3 +197,32 @@ def test_put_sets_encoding_and_round_trips(sessions):
         assert M.decode(M.ImuTelemetry, sample.payload, sample.encoding) == msg
     finally:
         sub.undeclare()
+
+
+def _query(client, key, message, reply_type, timeout_s=5.0):
+    """bus.query's one answer (it arrives on zenoh's thread)."""
+    got, done = [], threading.Event()
+
+    def on_answer(answer):
+        got.append(answer)
+        done.set()
+
+    bus.query(client, key, message, reply_type, on_answer, timeout_s)
+    assert done.wait(timeout_s + 5.0), f"no answer to the query on {key}"
+    time.sleep(0.05)  # a second answer would be a bug: give it the chance to show
+    assert len(got) == 1, got
+    return got[0]
+
+
+def test_query_answers_once_without_waiting_as_request_would(sessions):
+    _, client = sessions
+    req = M.EvaluationRequest(sender="opt", eval_id="e-44", run_id="r-1", individual_id="i-1",
+                              parameters=mid_parameters())
+    rep = _query(client, keys.eval_submit("agent-1"), req, M.SubmitReply)
+    assert isinstance(rep, M.SubmitReply) and (rep.eval_id, rep.accepted) == ("e-44", True)
+    busy = _query(client, keys.command("agent-1", "stop"), M.SimpleCommand(sender="op"), M.CommandReply)
+    assert isinstance(busy, bus.RemoteError) and busy.code == "busy"
+    wrong = _query(client, keys.info("agent-1"), None, M.AgentState)
+    assert isinstance(wrong, M.MessageError)
+    nobody = _query(client, keys.info("nobody-here"), None, M.AgentInfo, timeout_s=0.5)
+    assert isinstance(nobody, bus.Unreached) and "nobody-here" in str(nobody)

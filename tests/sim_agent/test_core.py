@@ -52,6 +52,21 @@ def test_evaluate_matches_the_local_runner_and_publishes_telemetry(core, mid, si
     assert states[-1] == "idle" and "walking" in states
 
 
+def test_only_watched_telemetry_streams_are_built(core, mid):
+    """The edge says which streams someone subscribes to; the core builds no other (and the same
+    evaluation gives the same result whatever is watched)."""
+    seen = []
+    core.attach(lambda stream, msg: seen.append(stream), lambda s, d: None, watched=lambda stream: stream == "imu")
+    watched_one = core.evaluate(_request(mid, seed=5, eval_id="e-imu"), lambda *a: None, lambda: False)
+    assert seen and set(seen) == {"imu"}
+    seen.clear()
+    core.attach(lambda stream, msg: seen.append(stream), lambda s, d: None, watched=lambda stream: False)
+    watched_none = core.evaluate(_request(mid, seed=5, eval_id="e-none"), lambda *a: None, lambda: False)
+    assert seen == []
+    assert (watched_none.speed_m_per_min, watched_none.stability, watched_none.traces) == \
+           (watched_one.speed_m_per_min, watched_one.stability, watched_one.traces)
+
+
 def test_check_request_rejects_another_surface_and_an_estop(core, mid):
     why = core.check_request(_request(mid, surface="B"))
     assert "surface" in why and "'A'" in why and "'B'" in why
