@@ -289,7 +289,7 @@ class Dispatcher:
             elif kind == "rejected":
                 self._reject(payload[0], aid, payload[1])
             elif kind == "submitted":
-                self._submitted(aid, payload[0], payload[1], inflight, pending)
+                self._submitted(aid, *payload, inflight, pending)
             elif kind == "update":
                 job = inflight.get(payload.eval_id)
                 if job is None:
@@ -447,14 +447,14 @@ class Dispatcher:
         the job holds its slot on the agent meanwhile, so many submits can be on their way at once.
         False if the query could not even be sent."""
         job.attempts += 1
-        aid, eid = agent.agent_id, job.eval_id
+        aid, eid, attempt = agent.agent_id, job.eval_id, job.attempts
         job.agent_id, job.submitting = aid, True
         job.submitted_at = job.last_progress = time.monotonic()
         if job not in agent.jobs:
             agent.jobs.append(job)
         try:
             query(self.session, keys.eval_submit(aid), job.request, m.SubmitReply,
-                  lambda answer: self._events.put(("submitted", aid, (eid, answer))), self.query_timeout_s)
+                  lambda answer: self._events.put(("submitted", aid, (eid, attempt, answer))), self.query_timeout_s)
         except Exception as e:  # noqa: BLE001 - e.g. the session is closing
             self._submit_failed(agent, job, str(e))
             return False
@@ -466,12 +466,13 @@ class Dispatcher:
         agent.rejected_until = time.monotonic() + backoff_s
         agent.last_reason = why
 
-    def _submitted(self, aid: str, eid: str, answer, inflight: dict[str, Job], pending: list[Job] | None) -> None:
+    def _submitted(self, aid: str, eid: str, attempt: int, answer, inflight: dict[str, Job],
+                   pending: list[Job] | None) -> None:
         """The agent's answer to a submit (or the error in its place)."""
         job = inflight.get(eid)
         agent = self.agents.get(aid)
-        if job is None or job.agent_id != aid or not job.submitting or agent is None:
-            return  # finished (its result came first), or given back meanwhile
+        if job is None or job.agent_id != aid or not job.submitting or job.attempts != attempt or agent is None:
+            return  # finished (its result came first), given back meanwhile, or sent again since
         job.submitting = False
         rep = answer if isinstance(answer, m.SubmitReply) else None
         if rep is not None and (rep.accepted or rep.permanent):
