@@ -435,7 +435,7 @@ class EvaluatorEdge:
         return self._watched.get(stream, False)
 
     def _enqueue_telemetry(self, stream: str, message: m.Message) -> None:
-        if not self._watched.get(stream, False):
+        if not self.watched(stream):
             return  # nobody listens: not worth a queue slot, a thread switch and a put
         try:
             self._telemetry.put_nowait((stream, message))

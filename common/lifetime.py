@@ -78,7 +78,7 @@ class StopSignals:
     def _wake(self) -> None:
         try:
             os.write(self._wake_w, b"\0")
-        except (BlockingIOError, OSError):  # full (a wake is pending anyway) or closed
+        except OSError:  # full (a wake is pending anyway) or closed
             pass
 
     def set(self) -> None:
@@ -103,7 +103,7 @@ class StopSignals:
             select.select([self._wake_r], [], [], 1.0 if remaining is None else min(1.0, remaining))
             try:
                 os.read(self._wake_r, 512)
-            except (BlockingIOError, OSError):
+            except OSError:  # nothing to read (woken by the timeout)
                 pass
         return True
 

@@ -48,7 +48,6 @@ class Job:
     request: m.EvaluationRequest
     needs_ready: bool = False  # robot without self-reset: wait for the operator's ready
     agent_id: str | None = None
-    submitted_at: float = 0.0
     attempts: int = 0
     phase: str = ""
     last_progress: float = 0.0  # monotonic time of the last news from the agent about this job
@@ -449,7 +448,7 @@ class Dispatcher:
         job.attempts += 1
         aid, eid, attempt = agent.agent_id, job.eval_id, job.attempts
         job.agent_id, job.submitting = aid, True
-        job.submitted_at = job.last_progress = time.monotonic()
+        job.last_progress = time.monotonic()
         if job not in agent.jobs:
             agent.jobs.append(job)
         try:
