@@ -10,6 +10,7 @@ Secure by default (bus.md, targets.md S4):
   act with this session's identity without a certificate;
 - without a config, a peer listens on loopback only (a random port; a router on 127.0.0.1:7447)
   and multicast scouting is off: the network is reached only through endpoints the user names.
+Zenoh's shared-memory transport is off in every session (see BusOptions.config).
 """
 
 from __future__ import annotations
@@ -91,6 +92,12 @@ class BusOptions:
             None if self.config_file else False)
         if scouting is not None:
             conf.insert_json5("scouting/multicast/enabled", json.dumps(scouting))
+        # zenoh's shared memory is off in every session, with or without a config: between our
+        # processes on one machine it copied each message over 3 KB (results) into a 16 MB pool
+        # per session and woke watchdog threads, and at 32 agents on 2 cores it cost about 5 ms
+        # of CPU per evaluation (throughput 0.65-0.72 of the cores' ideal with it, 0.88-0.90
+        # without; benchmarks/bench_scale.py). Across machines it is never used.
+        conf.insert_json5("transport/shared_memory/enabled", "false")
         if self.config_file:
             self._refuse_plain_listeners(conf)
         return conf

@@ -8,6 +8,7 @@ import threading
 import time
 
 import pytest
+import zenoh
 
 from common import bus, keys
 from common import messages as M
@@ -105,6 +106,13 @@ def test_without_a_config_a_session_listens_on_loopback_without_scouting():
     assert _effective(explicit.config(), "listen/endpoints") == ["tcp/0.0.0.0:7447"]
     assert explicit.network_exposure() == ["--listen tcp/0.0.0.0:7447", "--multicast-scouting"]
     assert bus.BusOptions(listen=["tcp/[::1]:1", "unixsock-stream/x"]).network_exposure() == []
+
+
+def test_shared_memory_is_off_with_or_without_a_config(tmp_path):
+    assert zenoh.Config().get_json("transport/shared_memory/enabled") == "true"  # zenoh's default
+    client = _config_file(tmp_path, mode="client", connect={"endpoints": ["tls/127.0.0.1:7447"]})
+    for options in (bus.BusOptions(), bus.BusOptions(mode="router"), bus.BusOptions(mode="", config_file=client)):
+        assert _effective(options.config(), "transport/shared_memory/enabled") is False
 
 
 def _config_file(tmp_path, **fields) -> str:
