@@ -92,6 +92,10 @@ TELEMETRY_QUEUE = 2048
 # optimizer submits and then does not acknowledge (it died in between: one or two each time); at
 # about 0.8 MB of traces each, 64 keep a simulation agent well inside its 300 MB (P8).
 KEEP_RESULTS = 64
+# A change of state is published this long after it, as the state is then: the changes in
+# between go out as one message (a simulation agent with a queued evaluation is idle for a moment
+# between two evaluations; that moment is not worth a message to every subscriber).
+STATE_SETTLE_S = 0.01
 
 
 class EvaluatorEdge:
@@ -148,8 +152,10 @@ class EvaluatorEdge:
         self._entities += [
             s.declare_queryable(keys.info(aid), self._on_info),
             s.declare_queryable(keys.state(aid), self._on_state_query),
-            s.declare_queryable(keys.eval_submit(aid), self._on_submit),
-            s.declare_queryable(f"{keys.agent(aid)}/eval/*/result", self._on_result_query),
+            # the evaluation's hot path answers on zenoh's receiving thread (no Python thread hop
+            # per query): both only decode, take the lock briefly and reply
+            s.declare_queryable(keys.eval_submit(aid), direct_callback(self._on_submit)),
+            s.declare_queryable(f"{keys.agent(aid)}/eval/*/result", direct_callback(self._on_result_query)),
         ]
         for name in keys.COMMANDS:
             self._entities.append(s.declare_queryable(keys.command(aid, name), self._command_handler(name)))
@@ -274,17 +280,17 @@ class EvaluatorEdge:
                         "malformed", self.agent_id)
             return
         payload = query_payload(query)
-        ack = False
+        ask = m.ResultQuery()
         if payload:
             try:
-                ack = m.decode(m.ResultQuery, payload, max_bytes=m.MAX_CONTROL_BYTES).ack
+                ask = m.decode(m.ResultQuery, payload, max_bytes=m.MAX_CONTROL_BYTES)
             except m.MessageError as e:
                 reply_error(query, str(e), "malformed", self.agent_id)
                 return
         with self._lock:
             state = self._known.get(eid, "unknown")
-            result = self._results.get(eid)
-            if ack and state == "done":
+            result = self._results.get(eid) if ask.reply_result else None
+            if ask.ack and state == "done":
                 self._results.pop(eid, None)
                 self._known[eid] = "acknowledged"
         reply(query, m.ResultReply(sender=self.agent_id, eval_id=eid, state=state, result=result))
@@ -472,7 +478,8 @@ class EvaluatorEdge:
         last = None
         next_periodic = 0.0
         while True:
-            self._state_event.wait(self.state_period_s)
+            if self._state_event.wait(self.state_period_s):
+                self._closing.wait(STATE_SETTLE_S)
             self._state_event.clear()
             if self._closing.is_set():
                 return

@@ -193,9 +193,12 @@ class SubmitReply(Message, kw_only=True):
 
 
 class ResultQuery(Message, kw_only=True):
-    """Payload of a query on eval/<id>/result: ask for the result, optionally acknowledge it."""
+    """Payload of a query on eval/<id>/result: ask for the result, optionally acknowledge it.
+    reply_result False: the reply carries the state only (an acknowledgement that needs no copy
+    of the result back)."""
 
     ack: bool = False
+    reply_result: bool = True
 
 
 class ResultReply(Message, kw_only=True):

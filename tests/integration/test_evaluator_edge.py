@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import msgspec
 import pytest
 
@@ -114,6 +116,36 @@ def test_results_are_kept_until_acknowledged(agent):
     assert acked.state == "done" and acked.result is not None
     after = request(client, key, None, m.ResultReply)
     assert after.state == "acknowledged" and after.result is None
+
+
+def test_an_acknowledgement_may_leave_the_result_out_of_its_reply(agent):
+    _, client = agent
+    request(client, keys.eval_submit("edge-sim"), _request("e-ack-bare"), m.SubmitReply)
+    _collect(client, "e-ack-bare")
+    key = keys.eval_result("edge-sim", "e-ack-bare")
+    acked = request(client, key, m.ResultQuery(ack=True, reply_result=False), m.ResultReply)
+    assert (acked.state, acked.result) == ("done", None)  # the state only: nothing copied back
+    assert request(client, key, None, m.ResultReply).state == "acknowledged"  # and it was dropped
+
+
+def test_a_burst_of_state_changes_goes_out_as_its_last_state(agent, monkeypatch):
+    import common.evaluator_edge as edge_module
+
+    monkeypatch.setattr(edge_module, "STATE_SETTLE_S", 0.5)  # wide, so that a loaded machine cannot split the burst
+    edge, client = agent
+    seen: list[m.AgentState] = []
+    sub = client.declare_subscriber(keys.state("edge-sim"), lambda s: seen.append(m.decode(m.AgentState, s.payload)))
+    try:
+        wait_until(lambda: seen, 5.0)  # subscribed: the 1 Hz state arrives
+        edge.core._set_state("posing", "burst")  # noqa: SLF001 - a state that holds 0.1 s ...
+        time.sleep(0.1)
+        edge.core._set_state("walking", "burst")  # noqa: SLF001 - ... within the settle time
+        wait_until(lambda: any(st.detail == "burst" for st in seen), 5.0)
+        burst = [st.state for st in seen if st.detail == "burst"]
+        assert burst and set(burst) == {"walking"}  # the momentary posing was never published
+    finally:
+        sub.undeclare()
+        edge.core._set_state("idle", "")  # noqa: SLF001
 
 
 @pytest.mark.parametrize("key", [f"{keys.agent('edge-sim')}/eval/*/result", f"{keys.agent('edge-sim')}/eval/E-1/result"])
