@@ -121,8 +121,8 @@ class Dispatcher:
         self._entities.append(self.session.liveliness().declare_subscriber(
             keys.AGENTS_ALL, self._on_liveliness, history=True))
         self._entities.append(self.session.declare_subscriber(
-            f"{keys.PREFIX}/agents/*/eval/*", self._on_eval_update))
-        self._entities.append(self.session.declare_subscriber(keys.ALL_STATES, self._on_state))
+            f"{keys.PREFIX}/agents/*/eval/*", direct_callback(self._on_eval_update)))
+        self._entities.append(self.session.declare_subscriber(keys.ALL_STATES, direct_callback(self._on_state)))
         return self
 
     def close(self) -> None:
@@ -531,7 +531,7 @@ class Dispatcher:
             return
         try:
             self.session.get(keys.eval_result(aid, eval_id), direct_callback(lambda reply: None),
-                             payload=m.encode(m.ResultQuery(ack=True)), encoding=m.ENCODING_JSON,
+                             payload=m.encode(m.ResultQuery(ack=True, reply_result=False)), encoding=m.ENCODING_JSON,
                              timeout=self.query_timeout_s)
         except Exception:  # noqa: BLE001
             log.info("could not acknowledge %s on %s (it keeps the result; harmless)", eval_id, aid)
