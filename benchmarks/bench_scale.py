@@ -4,7 +4,8 @@ fed by the bus Dispatcher with short evaluations (the request's duration limit) 
 costs show. All on loopback.
 
 An evaluation's own time T1 is a lone agent's evaluation time on the bus (`compute_s`, wall),
-measured before the counts and again after them (the mean of the two: the machine's speed drifts).
+measured right before each count and again right after it: each count's ideal uses the mean of
+its two neighbours, because this machine's speed drifts (by up to 40% within a minute here).
 For each count, over the steady window (from the moment every agent has started its first timed
 evaluation to the moment the first agent runs out of work):
   evals/s       = throughput in the window; ideal/s = min(agents, cores) / T1: every core evaluating
@@ -20,7 +21,7 @@ evaluation to the moment the first agent runs out of work):
                   evaluation; extra = that minus one evaluation's own CPU time (in-process, no bus)
 Last line: overhead_ms_at_32=X throughput_ratio_at_32=Y (targets <= 2 ms and >= 0.9), then the
 extra CPU per evaluation and T1.
-Usage: python benchmarks/bench_scale.py [--counts 1,2,4,8,16,32] [--duration 1.0] [--per-agent 8]
+Usage: python benchmarks/bench_scale.py [--counts 1,2,4,8,16,32] [--duration 1.0] [--per-agent 16]
        [--no-linked] [--profile] [-v]
 """
 
@@ -149,7 +150,7 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
             raise RuntimeError(f"{got} of {count} agents appeared (see {logs})")
         dispatcher.run(_jobs(f"{tag}-warm", count, duration_s), lambda job, r: None)  # every agent warm
         results: list[m.EvaluationResult] = []
-        jobs = _jobs(tag, max(48, per_agent * count), duration_s)
+        jobs = _jobs(tag, max(96, per_agent * count), duration_s)
         prof = cProfile.Profile() if profile else None
         ours = [os.getpid(), fleet.pid, *routers, *_children(fleet.pid)]
         cpu0 = _cpu_s(ours)
@@ -185,7 +186,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--counts", default="1,2,4,8,16,32")
     ap.add_argument("--duration", type=float, default=1.0, help="simulated seconds per evaluation")
-    ap.add_argument("--per-agent", type=int, default=8, help="timed evaluations per agent (at least 48 in all)")
+    ap.add_argument("--per-agent", type=int, default=16, help="timed evaluations per agent (at least 96 in all)")
     ap.add_argument("--no-linked", action="store_true", help="skip the two linked routers")
     ap.add_argument("-v", "--verbose", action="store_true", help="print where the CPU goes, per process kind")
     ap.add_argument("--profile", action="store_true", help="print a profile of the dispatcher at the largest count")
@@ -211,33 +212,35 @@ def main() -> int:
             plan = [("one router", n, e1, e1) for n in counts]
             if not a.no_linked:
                 plan.append(("two linked routers", counts[-1], e2, e1))
-            solo = [measure(1, e1, e1, a.duration, a.per_agent, logs, "solo", router_pids)]
+            solo = [measure(1, e1, e1, a.duration, a.per_agent, logs, "solo-0", router_pids)]
             for k, (topology, n, agent_ep, opt_ep) in enumerate(plan):
                 print(f"measuring {n} agent(s) behind {topology}...", file=sys.stderr, flush=True)
-                r = solo[0] if (n == 1 and topology == "one router") else measure(
+                r = dict(solo[-1]) if (n == 1 and topology == "one router") else measure(
                     n, agent_ep, opt_ep, a.duration, a.per_agent, logs, f"{k}", router_pids,
                     profile=a.profile and n == counts[-1] and topology == "one router")
+                solo.append(measure(1, e1, e1, a.duration, a.per_agent, logs, f"solo-{k + 1}", router_pids))
                 r["topology"] = topology
+                r["t1"] = (solo[-2]["compute_s"] + solo[-1]["compute_s"]) / 2  # before and after this count
                 rows.append(r)
-            solo.append(measure(1, e1, e1, a.duration, a.per_agent, logs, "solo-after", router_pids))
         finally:
             for p in reversed(routers):
                 _stop(p)
-    t1 = sum(r["compute_s"] for r in solo) / len(solo)
+    t1s = [r["compute_s"] * 1e3 for r in solo]
     print(f"cores: {cores}; one evaluation ({a.duration:g} s simulated): {cpu1 * 1e3:.1f} ms CPU in-process "
-          f"(no bus); T1 = {t1 * 1e3:.1f} ms on a lone agent (before {solo[0]['compute_s'] * 1e3:.1f}, after "
-          f"{solo[1]['compute_s'] * 1e3:.1f}); load average {os.getloadavg()[0]:.1f}")
-    print(f"{'topology':<19}{'agents':>6}{'evals':>6}{'window s':>9}{'evals/s':>8}{'ideal/s':>8}{'ratio':>7}"
+          f"(no bus); T1 on a lone agent between the counts: {', '.join(f'{t:.1f}' for t in t1s)} ms; "
+          f"load average {os.getloadavg()[0]:.1f}")
+    print(f"{'topology':<19}{'agents':>6}{'evals':>6}{'window s':>9}{'T1 ms':>6}{'evals/s':>8}{'ideal/s':>8}{'ratio':>7}"
           f"{'overhead ms':>12}{'agent idle ms':>14}{'cpu ms/eval':>12}{'extra cpu ms':>13}{'loop cpu ms':>12}")
     for r in rows:
         n = r["agents"]
         rate = r["ended"] / r["window_s"] if r["window_s"] > 0 else float("nan")
+        t1 = r["t1"]
         ideal = min(n, cores) / t1
         cpu_per_eval = r["cpu_s"] / r["evaluations"]  # agents + routers + optimizer, per evaluation
         r.update(rate=rate, ratio=rate / ideal, overhead_ms=(min(n, cores) / rate - t1) * 1e3,
                  idle_ms=(n * r["window_s"] - r["busy_s"]) / max(1, r["ended"]) * 1e3,
                  extra_ms=(cpu_per_eval - cpu1) * 1e3)
-        print(f"{r['topology']:<19}{n:>6}{r['evaluations']:>6}{r['window_s']:>9.2f}{rate:>8.1f}{ideal:>8.1f}"
+        print(f"{r['topology']:<19}{n:>6}{r['evaluations']:>6}{r['window_s']:>9.2f}{t1 * 1e3:>6.1f}{rate:>8.1f}{ideal:>8.1f}"
               f"{r['ratio']:>7.3f}{r['overhead_ms']:>12.2f}{r['idle_ms']:>14.2f}{cpu_per_eval * 1e3:>12.1f}"
               f"{r['extra_ms']:>13.2f}{r['loop_cpu_ms']:>12.2f}", flush=True)
         if a.verbose:
@@ -251,7 +254,7 @@ def main() -> int:
     print("targets (P9): overhead <= 2 ms per evaluation at 32 agents, throughput >= 0.9 of the cores' ideal")
     top = next((r for r in rows if r["topology"] == "one router" and r["agents"] == 32), rows[-1])
     print(f"overhead_ms_at_32={top['overhead_ms']:.2f} throughput_ratio_at_32={top['ratio']:.3f} "
-          f"extra_cpu_ms_at_32={top['extra_ms']:.2f} t1_ms={t1 * 1e3:.2f}")
+          f"extra_cpu_ms_at_32={top['extra_ms']:.2f} t1_ms={top['t1'] * 1e3:.2f}")
     return 0
 
 
