@@ -26,6 +26,7 @@ EXAMPLES = """examples:
   dyret sim --surface A --id sim-1 -e tcp/127.0.0.1:7447  # an agent on that bus (peer; loopback, no scouting by default)
   dyret sim --surface B --id sim-b1 -e tcp/127.0.0.1:7447 --mode client
   dyret sim --count 8 --id-prefix lab2 -e tcp/127.0.0.1:7447   # agents lab2-1..lab2-8, one process each
+  dyret sim --count 4 --nice 0 -e tcp/127.0.0.1:7447     # at the normal CPU priority (default: niceness 10)
   dyret sim --count 2 --id-prefix sim -c 'deploy/zenoh/dev/{id}.json5'   # one identity per agent
   dyret sim --evaluate mid --surface A --seed 1          # the mid-range genome, one JSON line
   dyret sim --evaluate params.json --surface D --seed 3 --traces
@@ -84,9 +85,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--queue-depth", type=int, default=1, metavar="N",
                         help="agent mode: accept up to N evaluations behind the running one, so the next "
                              "starts without waiting for the optimizer (0 = one at a time, like the robot)")
+    parser.add_argument("--nice", type=int, default=AGENT_NICE, metavar="N",
+                        help=f"agent mode: run at CPU niceness at least N (0..19; default {AGENT_NICE}), so that the "
+                             "router, the optimizer and the operator's tools on the same machine get a core as "
+                             "soon as they need one and the evaluations use the rest (0 = normal priority)")
     parser.add_argument("--view", action="store_true",
                         help="open the MuJoCo viewer and show the evaluation in real time (needs a display)")
     add_bus_arguments(parser)
+
+
+# Simulation agents yield the CPU: with more agents than cores, at the normal priority the router and
+# the optimizer got 1/(agents + 2) of the cores each and answered 0.5-1 s late (an agent then ran
+# out of queued work); niced, they answer in milliseconds (benchmarks/bench_scale.py, agent idle ms).
+AGENT_NICE = 10
 
 
 def _fail(message: str, code: int = 2) -> int:
@@ -109,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"invalid limits (--distance, --duration): {e}")
     if args.seed < 0:
         return _fail(f"--seed must be >= 0, got {args.seed}")
+    if not 0 <= args.nice <= 19:
+        return _fail(f"--nice must be 0..19, got {args.nice}")
     if args.telemetry_every < 1:
         return _fail(f"--telemetry-every must be >= 1, got {args.telemetry_every}")
     if not (math.isfinite(args.payload_kg) and 0 <= args.payload_kg <= 20):
@@ -189,6 +202,8 @@ def _evaluate(surface, parameters, limits, args, config) -> int:
 def _agent(table, args, config) -> int:
     from sim_agent.core import SimCore
 
+    _yield_cpu(args.nice)
+
     try:
         core = SimCore(args.agent_id, args.surface, surfaces=table, config=config)
     except ValueError as e:
@@ -214,15 +229,27 @@ def _agent(table, args, config) -> int:
     return 0
 
 
+def _yield_cpu(nice: int) -> None:
+    """Run this process at niceness at least `nice` (raising it needs no privilege; never lowered)."""
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice > current:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+
+
 def _child_argv(args, agent_id: str) -> list[str]:
     """The `dyret sim` command line of one agent of a --count fleet: these options, its own id."""
     argv = [sys.executable, "-m", "dyret.cli", "sim", "--surface", args.surface, "--id", agent_id,
             "--telemetry-every", str(args.telemetry_every), "--reconfigure", args.reconfigure,
-            "--queue-depth", str(args.queue_depth)]
+            "--queue-depth", str(args.queue_depth), "--nice", str(args.nice),
+            "--payload-kg", repr(args.payload_kg), "--backlash-deg", repr(args.backlash_deg)]
     if args.surfaces_config:
         argv += ["--surfaces-config", args.surfaces_config]
+    if args.sim_config:
+        argv += ["--sim-config", args.sim_config]
     if args.no_noise:
         argv.append("--no-noise")
+    if args.no_randomize:
+        argv.append("--no-randomize")
     if args.mode:
         argv += ["--mode", args.mode]
     for endpoint in args.connect:

@@ -4,6 +4,7 @@ reaches its own run. Real processes on a loopback router."""
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 from pathlib import Path
@@ -50,18 +51,40 @@ def test_sim_count_runs_n_agents_and_stops_them_together(procs):
     port = free_tcp_port()
     session = open_session(loopback_options(listen_port=port))
     try:
-        fleet = procs.dyret("fleet", "sim", "--count", "3", "--id-prefix", "fleet",
+        fleet = procs.dyret("fleet", "sim", "--count", "3", "--id-prefix", "fleet", "--nice", "7",
                             "-e", f"tcp/127.0.0.1:{port}")
         wait_for(lambda: _agents(session, "fleet-") == {"fleet-1", "fleet-2", "fleet-3"}, 60,
                  "three agents fleet-1..3 on the bus")
         children = _children(fleet.pid)
         assert len(children) == 3, children  # one process per agent
+        ours = os.getpriority(os.PRIO_PROCESS, 0)
+        assert [os.getpriority(os.PRIO_PROCESS, c) for c in children] == [max(7, ours)] * 3  # they yield the CPU
+        assert os.getpriority(os.PRIO_PROCESS, fleet.pid) == ours  # the parent only supervises
         fleet.send_signal(signal.SIGTERM)
         assert fleet.wait(30) == 0, procs.log("fleet")
         wait_for(lambda: not any(_alive(c) for c in children), 10, "every agent process ended")
         wait_for(lambda: not _agents(session, "fleet-"), 10, "the agents' tokens gone")
     finally:
         session.close()
+
+
+def test_sim_count_gives_every_agent_the_fleet_s_options():
+    import argparse
+
+    from dyret import sim
+
+    parser = argparse.ArgumentParser()
+    sim.configure(parser)
+    args = parser.parse_args(["--count", "2", "--sim-config", "sim.toml", "--payload-kg", "5", "--backlash-deg", "1.5",
+                              "--no-randomize", "--no-noise", "--queue-depth", "0", "--surface", "B", "-e",
+                              "tcp/127.0.0.1:7447"])
+    argv = sim._child_argv(args, "sim-2")
+    pairs = {argv[i]: argv[i + 1] for i in range(len(argv) - 1) if argv[i].startswith("--")}
+    assert pairs["--id"] == "sim-2" and pairs["--surface"] == "B" and pairs["--sim-config"] == "sim.toml"
+    assert float(pairs["--payload-kg"]) == 5.0 and float(pairs["--backlash-deg"]) == 1.5
+    assert pairs["--queue-depth"] == "0" and pairs["--nice"] == str(sim.AGENT_NICE)
+    assert "--no-randomize" in argv and "--no-noise" in argv
+    assert sim.run(parser.parse_args(["--nice", "20"])) == 2  # refused before anything starts
 
 
 def test_sim_count_agents_die_with_their_parent(procs):
