@@ -13,7 +13,7 @@ from typing import Callable, Protocol
 
 from . import commands
 from . import messages as m
-from .status import INVALID
+from .status import IDLE, INVALID
 
 ProgressFn = Callable[[str, float, float], None]  # phase, elapsed_s, distance_m
 
@@ -93,8 +93,7 @@ TELEMETRY_QUEUE = 2048
 # about 0.8 MB of traces each, 64 keep a simulation agent well inside its 300 MB (P8).
 KEEP_RESULTS = 64
 # A change of state is published this long after it, as the state is then: the changes in
-# between go out as one message (a simulation agent with a queued evaluation is idle for a moment
-# between two evaluations; that moment is not worth a message to every subscriber).
+# between go out as one message (e.g. a simulated evaluation's short posing phase).
 STATE_SETTLE_S = 0.01
 
 
@@ -487,7 +486,11 @@ class EvaluatorEdge:
                 msg = self._state_message()
                 now = time.monotonic()
                 changed = (msg.state, msg.detail, msg.eval_id) != last
-                if changed or now >= next_periodic:
+                # idle while an accepted evaluation is current: the moment between two queued
+                # evaluations, which the next one's first phase ends at once (the 1 Hz state still
+                # says it, should the next one not start)
+                between = msg.state == IDLE and msg.eval_id is not None
+                if (changed and not between) or now >= next_periodic:
                     put(self._publishers["state"], msg)
                     last = (msg.state, msg.detail, msg.eval_id)
                     next_periodic = now + self.state_period_s

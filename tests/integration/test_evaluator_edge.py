@@ -330,6 +330,25 @@ def test_a_queued_evaluation_starts_when_the_running_one_ends(queuing):
     assert edge.counters["evaluations"] == 2
 
 
+def test_no_idle_state_is_published_between_two_queued_evaluations(queuing, monkeypatch):
+    import common.evaluator_edge as edge_module
+
+    monkeypatch.setattr(edge_module, "STATE_SETTLE_S", 0.0)  # every change read at once: the idle moment too
+    _, client = queuing
+    seen: list[m.AgentState] = []
+    sub = client.declare_subscriber(keys.state("edge-q"), lambda s: seen.append(m.decode(m.AgentState, s.payload)))
+    try:
+        wait_until(lambda: seen, 5.0)
+        assert _submit(client, "q-a").accepted and _submit(client, "q-b").accepted  # q-b waits behind q-a
+        wait_until(lambda: _state_of(client, "q-b").state == "done", 60.0, 0.1)
+        wait_until(lambda: seen[-1].state == "idle" and seen[-1].eval_id is None, 5.0)  # idle once both ended
+        states = [(st.state, st.eval_id) for st in seen]
+        assert ("walking", "q-b") in states
+        assert not [st for st in states if st[0] == "idle" and st[1] is not None]  # never idle with work in hand
+    finally:
+        sub.undeclare()
+
+
 def test_stopping_a_queued_evaluation_drops_only_that_one(queuing):
     edge, client = queuing
     assert _submit(client, "q-run", limits=SLOW).accepted
