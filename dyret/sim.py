@@ -48,6 +48,12 @@ A simulation config (.toml or .json) sets the randomization spreads (sim_agent/R
 """
 
 
+# Simulation agents yield the CPU: with more agents than cores, at the normal priority the router and
+# the optimizer got 1/(agents + 2) of the cores each and answered 0.5-1 s late (an agent then ran
+# out of queued work); niced, they answer in milliseconds (benchmarks/bench_scale.py, agent idle ms).
+AGENT_NICE = 10
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--surface", default="A", help="surface to simulate: A, B, C, D or one from --surfaces-config")
     parser.add_argument("--id", default="sim-1", dest="agent_id", help="agent id on the bus (a slug)")
@@ -92,12 +98,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--view", action="store_true",
                         help="open the MuJoCo viewer and show the evaluation in real time (needs a display)")
     add_bus_arguments(parser)
-
-
-# Simulation agents yield the CPU: with more agents than cores, at the normal priority the router and
-# the optimizer got 1/(agents + 2) of the cores each and answered 0.5-1 s late (an agent then ran
-# out of queued work); niced, they answer in milliseconds (benchmarks/bench_scale.py, agent idle ms).
-AGENT_NICE = 10
 
 
 def _fail(message: str, code: int = 2) -> int:
