@@ -334,7 +334,8 @@ def test_no_idle_state_is_published_between_two_queued_evaluations(queuing, monk
     import common.evaluator_edge as edge_module
 
     monkeypatch.setattr(edge_module, "STATE_SETTLE_S", 0.0)  # every change read at once: the idle moment too
-    _, client = queuing
+    edge, client = queuing
+    edge.state_period_s = 60.0  # after the next 1 Hz state, none during the test: only changes are published
     seen: list[m.AgentState] = []
     sub = client.declare_subscriber(keys.state("edge-q"), lambda s: seen.append(m.decode(m.AgentState, s.payload)))
     try:
