@@ -373,7 +373,25 @@ class EvaluatorEdge:
             with self._lock:
                 runnable = request is self._current and not self._closing.is_set()
             if runnable:  # else stopped while queued, or the agent is closing
-                self._run_one(request)
+                try:
+                    self._run_one(request)
+                except Exception:  # noqa: BLE001 - a bug here must not stop the agent's evaluations
+                    self._lost(request)
+
+    def _lost(self, request: m.EvaluationRequest) -> None:
+        """The edge itself failed on this evaluation (not the core: its errors are results): the
+        agent forgets it, so the optimizer's next poll hears "unknown" and runs it again, and the
+        worker goes on with the next one, instead of answering "running" for ever."""
+        log.exception("the evaluation worker failed on %s; forgotten, the optimizer will run it again",
+                      request.eval_id)
+        self.counters["evaluation_errors"] += 1
+        with self._lock:
+            self._known.pop(request.eval_id, None)
+            if self._current is request:
+                self._current = self._queued.pop(0) if self._queued else None
+                if self._current is not None:
+                    self._abort.clear()
+        self._state_event.set()
 
     def _run_one(self, request: m.EvaluationRequest) -> None:
         eid = request.eval_id
@@ -392,6 +410,8 @@ class EvaluatorEdge:
         started = time.time()
         try:
             result = self.core.evaluate(request, progress, self._abort.is_set)
+            if not isinstance(result, m.EvaluationResult):
+                raise TypeError(f"the core returned {type(result).__name__}, not an EvaluationResult")
         except Exception as e:  # noqa: BLE001 - an evaluation error is a result, not a crash
             log.exception("evaluation %s failed", eid)
             self.counters["evaluation_errors"] += 1

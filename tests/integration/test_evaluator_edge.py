@@ -224,6 +224,39 @@ def test_a_result_with_non_finite_values_still_reaches_the_optimizer(bus):
         edge.close()
 
 
+def test_a_core_that_returns_no_result_gives_an_invalid_one(bus):
+    class BrokenCore(SimCore):  # a core with a bug: it returns nothing
+        def evaluate(self, request, progress, should_abort):
+            super().evaluate(request, progress, should_abort)
+
+    edge = EvaluatorEdge(bus.session, BrokenCore("broken-sim", "A")).start()
+    try:
+        client = bus.connect()
+        assert request(client, keys.eval_submit("broken-sim"), _request("e-none"), m.SubmitReply).accepted
+        rep = wait_until(lambda: (r := request(client, keys.eval_result("broken-sim", "e-none"), None,
+                                               m.ResultReply)).state == "done" and r, 60.0, 0.1)
+        assert rep.result.status == "invalid" and "not an EvaluationResult" in rep.result.reason
+    finally:
+        edge.close()
+
+
+def test_the_worker_survives_its_own_failure_and_forgets_that_evaluation(agent, monkeypatch):
+    edge, client = agent
+    run_one = edge._run_one  # noqa: SLF001
+
+    def fails_once(req):
+        monkeypatch.setattr(edge, "_run_one", run_one)
+        raise RuntimeError("a bug in the edge")
+
+    monkeypatch.setattr(edge, "_run_one", fails_once)
+    assert request(client, keys.eval_submit("edge-sim"), _request("e-lost"), m.SubmitReply).accepted
+    key = keys.eval_result("edge-sim", "e-lost")
+    wait_until(lambda: request(client, key, None, m.ResultReply).state == "unknown", 10.0, 0.05)  # not "running"
+    assert edge.counters["evaluation_errors"] == 1
+    assert request(client, keys.eval_submit("edge-sim"), _request("e-lost"), m.SubmitReply).accepted  # again
+    assert _collect(client, "e-lost").status == "ok"  # the worker went on
+
+
 def test_a_result_out_of_its_physical_range_is_sent_as_invalid(bus):
     class BlownUpCore(SimCore):  # a real agent whose simulation blew up: finite but absurd numbers
         def evaluate(self, request, progress, should_abort):
