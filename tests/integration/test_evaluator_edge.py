@@ -36,10 +36,21 @@ def _request(eval_id: str, seed: int = 7, **kw) -> m.EvaluationRequest:
                                parameters=mid_parameters(), surface="A", seed=seed, **kw)
 
 
-def _collect(client, eval_id: str, timeout_s: float = 60.0) -> m.EvaluationResult:
-    rep = wait_until(lambda: (r := request(client, keys.eval_result("edge-sim", eval_id), None,
+def _collect(client, eval_id: str, timeout_s: float = 60.0, agent_id: str = "edge-sim") -> m.EvaluationResult:
+    rep = wait_until(lambda: (r := request(client, keys.eval_result(agent_id, eval_id), None,
                                            m.ResultReply)).state == "done" and r, timeout_s, 0.1)
     return rep.result
+
+
+def _result_on(bus, core, eval_id: str) -> m.EvaluationResult:
+    """The result, as a client on the bus receives it, of one evaluation on an edge around core."""
+    edge = EvaluatorEdge(bus.session, core).start()
+    try:
+        client = bus.connect()
+        assert request(client, keys.eval_submit(core.agent_id), _request(eval_id), m.SubmitReply).accepted
+        return _collect(client, eval_id, agent_id=core.agent_id)
+    finally:
+        edge.close()
 
 
 def _nothing_current(client, agent_id="edge-q"):
@@ -211,17 +222,9 @@ def test_a_result_with_non_finite_values_still_reaches_the_optimizer(bus):
             result.traces.imu_acc[3][0] = float("inf")
             return result
 
-    edge = EvaluatorEdge(bus.session, NanCore("nan-sim", "A")).start()
-    try:
-        client = bus.connect()
-        assert request(client, keys.eval_submit("nan-sim"), _request("e-nan"), m.SubmitReply).accepted
-        rep = wait_until(lambda: (r := request(client, keys.eval_result("nan-sim", "e-nan"), None,
-                                               m.ResultReply)).state == "done" and r, 60.0, 0.1)
-        res = rep.result
-        assert res.status == "invalid" and res.stability == -1.0 and "non-finite" in res.reason
-        assert res.traces is None and "imu_acc" in res.reason
-    finally:
-        edge.close()
+    res = _result_on(bus, NanCore("nan-sim", "A"), "e-nan")
+    assert res.status == "invalid" and res.stability == -1.0 and "non-finite" in res.reason
+    assert res.traces is None and "imu_acc" in res.reason
 
 
 def test_a_core_that_returns_no_result_gives_an_invalid_one(bus):
@@ -229,15 +232,8 @@ def test_a_core_that_returns_no_result_gives_an_invalid_one(bus):
         def evaluate(self, request, progress, should_abort):
             super().evaluate(request, progress, should_abort)
 
-    edge = EvaluatorEdge(bus.session, BrokenCore("broken-sim", "A")).start()
-    try:
-        client = bus.connect()
-        assert request(client, keys.eval_submit("broken-sim"), _request("e-none"), m.SubmitReply).accepted
-        rep = wait_until(lambda: (r := request(client, keys.eval_result("broken-sim", "e-none"), None,
-                                               m.ResultReply)).state == "done" and r, 60.0, 0.1)
-        assert rep.result.status == "invalid" and "not an EvaluationResult" in rep.result.reason
-    finally:
-        edge.close()
+    res = _result_on(bus, BrokenCore("broken-sim", "A"), "e-none")
+    assert res.status == "invalid" and "not an EvaluationResult" in res.reason
 
 
 def test_the_worker_survives_its_own_failure_and_forgets_that_evaluation(agent, monkeypatch):
@@ -265,18 +261,10 @@ def test_a_result_out_of_its_physical_range_is_sent_as_invalid(bus):
             result.traces.pose_pos[-1][0] = 1e9
             return result
 
-    edge = EvaluatorEdge(bus.session, BlownUpCore("blown-sim", "A")).start()
-    try:
-        client = bus.connect()
-        assert request(client, keys.eval_submit("blown-sim"), _request("e-big"), m.SubmitReply).accepted
-        rep = wait_until(lambda: (r := request(client, keys.eval_result("blown-sim", "e-big"), None,
-                                               m.ResultReply)).state == "done" and r, 60.0, 0.1)
-        res = rep.result  # decoded: every receiver accepts it
-        assert (res.status, res.speed_m_per_min, res.stability) == ("invalid", 0.0, -1.0)
-        assert res.traces is None and "$.pose_pos" in res.reason and "$.speed_m_per_min" in res.reason
-        assert res.distance_m == 1000.0 and m.out_of_range(res) is None
-    finally:
-        edge.close()
+    res = _result_on(bus, BlownUpCore("blown-sim", "A"), "e-big")  # decoded: every receiver accepts it
+    assert (res.status, res.speed_m_per_min, res.stability) == ("invalid", 0.0, -1.0)
+    assert res.traces is None and "$.pose_pos" in res.reason and "$.speed_m_per_min" in res.reason
+    assert res.distance_m == 1000.0 and m.out_of_range(res) is None
 
 
 def test_absurd_foot_paths_are_dropped_and_the_result_kept(bus):
@@ -286,17 +274,9 @@ def test_absurd_foot_paths_are_dropped_and_the_result_kept(bus):
             result.foot_paths.measured[2][5] = 1e9
             return result
 
-    edge = EvaluatorEdge(bus.session, BadPathsCore("paths-sim", "A")).start()
-    try:
-        client = bus.connect()
-        assert request(client, keys.eval_submit("paths-sim"), _request("e-paths"), m.SubmitReply).accepted
-        rep = wait_until(lambda: (r := request(client, keys.eval_result("paths-sim", "e-paths"), None,
-                                               m.ResultReply)).state == "done" and r, 60.0, 0.1)
-        res = rep.result
-        assert res.status == "ok" and res.foot_paths is None and "foot paths dropped" in res.reason
-        assert res.traces is not None and m.out_of_range(res) is None
-    finally:
-        edge.close()
+    res = _result_on(bus, BadPathsCore("paths-sim", "A"), "e-paths")
+    assert res.status == "ok" and res.foot_paths is None and "foot paths dropped" in res.reason
+    assert res.traces is not None and m.out_of_range(res) is None
 
 
 def test_telemetry_out_of_its_physical_range_is_not_sent(bus):
