@@ -221,8 +221,7 @@ def _agent(table, args, config) -> int:
     edge.start()
     print(f"dyret sim: agent {args.agent_id!r} (surface {args.surface}) is up; Ctrl-C to stop", file=sys.stderr)
     try:
-        while not stop.wait(0.5):
-            pass
+        stop.wait()  # until Ctrl-C or SIGTERM
     finally:
         edge.close()
         session.close()
