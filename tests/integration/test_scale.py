@@ -7,6 +7,8 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -15,6 +17,8 @@ from common import keys
 from common.bus import free_tcp_port, loopback_options, open_session
 from optimizer_agent.store import RunStore
 from tests.procs import Procs, wait_for
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture()
@@ -59,6 +63,7 @@ def test_sim_count_runs_n_agents_and_stops_them_together(procs):
         assert len(children) == 3, children  # one process per agent
         ours = os.getpriority(os.PRIO_PROCESS, 0)
         assert [os.getpriority(os.PRIO_PROCESS, c) for c in children] == [max(7, ours)] * 3  # they yield the CPU
+        assert [os.sched_getscheduler(c) for c in children] == [os.SCHED_BATCH] * 3  # and are batch tasks
         assert os.getpriority(os.PRIO_PROCESS, fleet.pid) == ours  # the parent only supervises
         fleet.send_signal(signal.SIGTERM)
         assert fleet.wait(30) == 0, procs.log("fleet")
@@ -85,6 +90,33 @@ def test_sim_count_gives_every_agent_the_fleet_s_options():
     assert pairs["--queue-depth"] == "0" and pairs["--nice"] == str(sim.AGENT_NICE)
     assert "--no-randomize" in argv and "--no-noise" in argv
     assert sim.run(parser.parse_args(["--nice", "20"])) == 2  # refused before anything starts
+
+
+_YIELD = """
+import os, sys, threading
+from dyret.sim import _yield_cpu
+started = threading.Event()
+early = threading.Thread(target=lambda: (started.set(), threading.Event().wait(30)), daemon=True)
+early.start(); started.wait()
+_yield_cpu(int(sys.argv[1]))
+late = threading.Thread(target=lambda: print(os.getpriority(os.PRIO_PROCESS, 0), os.sched_getscheduler(0)))
+late.start(); late.join()
+for tid in (os.getpid(), early.native_id):
+    print(os.getpriority(os.PRIO_PROCESS, tid), os.sched_getscheduler(tid))
+"""
+
+
+@pytest.mark.parametrize("nice", [0, 5])
+def test_yield_cpu_sets_every_thread_of_the_agent(nice):
+    """Niceness and policy are per thread on Linux: the threads started before (the early one here,
+    like a library's pool) and after (zenoh's, the edge's) all yield; --nice 0 changes nothing."""
+    ours = os.getpriority(os.PRIO_PROCESS, 0)
+    out = subprocess.run([sys.executable, "-c", _YIELD, str(nice)], capture_output=True, text=True, timeout=60,
+                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0, out.stderr
+    rows = [tuple(int(v) for v in line.split()) for line in out.stdout.split("\n") if line]
+    expected = (max(nice, ours), os.SCHED_BATCH if nice else os.sched_getscheduler(0))
+    assert rows == [expected] * 3  # the late thread, the main one, the early one
 
 
 def test_sim_count_agents_die_with_their_parent(procs):
