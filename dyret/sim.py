@@ -13,7 +13,7 @@ import time
 
 import msgspec
 
-from common import keys
+from common import cpu, keys
 from common.bus import add_bus_arguments, open_session, options_from_args
 from common.evaluator_edge import EvaluatorEdge
 from common.lifetime import StopSignals, child_environment
@@ -26,7 +26,7 @@ EXAMPLES = """examples:
   dyret sim --surface A --id sim-1 -e tcp/127.0.0.1:7447  # an agent on that bus (peer; loopback, no scouting by default)
   dyret sim --surface B --id sim-b1 -e tcp/127.0.0.1:7447 --mode client
   dyret sim --count 8 --id-prefix lab2 -e tcp/127.0.0.1:7447   # agents lab2-1..lab2-8, one process each
-  dyret sim --count 4 --nice 0 -e tcp/127.0.0.1:7447     # at the normal CPU priority (default: niceness 10)
+  dyret sim --count 4 --nice 0 -e tcp/127.0.0.1:7447     # normal CPU priority (default: niceness 10, batch, 20 ms slices)
   dyret sim --count 2 --id-prefix sim -c 'deploy/zenoh/dev/{id}.json5'   # one identity per agent
   dyret sim --evaluate mid --surface A --seed 1          # the mid-range genome, one JSON line
   dyret sim --evaluate params.json --surface D --seed 3 --traces
@@ -51,10 +51,11 @@ A simulation config (.toml or .json) sets the randomization spreads (sim_agent/R
 # Simulation agents yield the CPU: with more agents than cores, at the normal priority the router and
 # the optimizer got 1/(agents + 2) of the cores each and answered 0.5-1 s late (an agent then ran
 # out of queued work); niced, they answer in milliseconds (benchmarks/bench_scale.py, agent idle ms).
-# A niced agent is also a batch task (SCHED_BATCH): the scheduler stops letting one agent's wake-up
-# interrupt another's evaluation, which with more agents than cores saved about 0.5 ms of CPU per
-# evaluation (fewer context switches, warmer caches).
+# A niced agent is also a batch task with a time slice about one short evaluation long (common.cpu):
+# with more agents than cores, an evaluation then runs without being switched out every 1.4 ms (the
+# default slice here) for another agent's, whose state must then be brought back into the caches.
 AGENT_NICE = 10
+AGENT_SLICE_S = 0.02
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -98,7 +99,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=f"agent mode: run at CPU niceness at least N (0..19; default {AGENT_NICE}), so that the "
                              "router, the optimizer and the operator's tools on the same machine get a core as "
                              "soon as they need one and the evaluations use the rest; a niced agent is also a "
-                             "batch task (SCHED_BATCH) (0 = normal priority and scheduling)")
+                             f"batch task with a {AGENT_SLICE_S * 1e3:g} ms time slice (Linux 6.12+) "
+                             "(0 = normal priority and scheduling)")
     parser.add_argument("--view", action="store_true",
                         help="open the MuJoCo viewer and show the evaluation in real time (needs a display)")
     add_bus_arguments(parser)
@@ -206,7 +208,7 @@ def _evaluate(surface, parameters, limits, args, config) -> int:
 def _agent(table, args, config) -> int:
     from sim_agent.core import SimCore
 
-    _yield_cpu(args.nice)
+    cpu.yield_cpu(args.nice, AGENT_SLICE_S)
 
     try:
         core = SimCore(args.agent_id, args.surface, surfaces=table, config=config)
@@ -230,25 +232,6 @@ def _agent(table, args, config) -> int:
         edge.close()
         session.close()
     return 0
-
-
-def _yield_cpu(nice: int) -> None:
-    """Run this process at niceness at least `nice` (raising it needs no privilege; never lowered)
-    and, with nice > 0, as a batch task where the OS has the policy (Linux). Both are per thread on
-    Linux: every thread started so far is set, and the threads started later inherit it."""
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:  # not Linux: the process
-        tids = [0]
-    batch = getattr(os, "SCHED_BATCH", None) if nice > 0 else None
-    for tid in tids:
-        try:
-            if nice > os.getpriority(os.PRIO_PROCESS, tid):
-                os.setpriority(os.PRIO_PROCESS, tid, nice)
-            if batch is not None and os.sched_getscheduler(tid) == os.SCHED_OTHER:
-                os.sched_setscheduler(tid, batch, os.sched_param(0))
-        except OSError:  # a thread that just ended; or the policy refused: the niceness is what matters
-            continue
 
 
 def _child_argv(args, agent_id: str) -> list[str]:

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from common import keys
+from common import cpu, keys
 from common.bus import free_tcp_port, loopback_options, open_session
 from optimizer_agent.store import RunStore
+from dyret import sim
 from tests.procs import Procs, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -64,6 +65,8 @@ def test_sim_count_runs_n_agents_and_stops_them_together(procs):
         ours = os.getpriority(os.PRIO_PROCESS, 0)
         assert [os.getpriority(os.PRIO_PROCESS, c) for c in children] == [max(7, ours)] * 3  # they yield the CPU
         assert [os.sched_getscheduler(c) for c in children] == [os.SCHED_BATCH] * 3  # and are batch tasks
+        if cpu.has_custom_slice():  # with an evaluation's time slice
+            assert [cpu.thread_slice_s(c) for c in children] == [sim.AGENT_SLICE_S] * 3
         assert os.getpriority(os.PRIO_PROCESS, fleet.pid) == ours  # the parent only supervises
         fleet.send_signal(signal.SIGTERM)
         assert fleet.wait(30) == 0, procs.log("fleet")
@@ -75,8 +78,6 @@ def test_sim_count_runs_n_agents_and_stops_them_together(procs):
 
 def test_sim_count_gives_every_agent_the_fleet_s_options():
     import argparse
-
-    from dyret import sim
 
     parser = argparse.ArgumentParser()
     sim.configure(parser)
@@ -94,29 +95,40 @@ def test_sim_count_gives_every_agent_the_fleet_s_options():
 
 _YIELD = """
 import os, sys, threading
-from dyret.sim import _yield_cpu
+from common import cpu
+def show(tid):
+    print(os.getpriority(os.PRIO_PROCESS, tid), os.sched_getscheduler(tid), cpu.thread_slice_s(tid))
 started = threading.Event()
 early = threading.Thread(target=lambda: (started.set(), threading.Event().wait(30)), daemon=True)
 early.start(); started.wait()
-_yield_cpu(int(sys.argv[1]))
-late = threading.Thread(target=lambda: print(os.getpriority(os.PRIO_PROCESS, 0), os.sched_getscheduler(0)))
+cpu.yield_cpu(int(sys.argv[1]), 0.025)
+late = threading.Thread(target=show, args=(0,))
 late.start(); late.join()
 for tid in (os.getpid(), early.native_id):
-    print(os.getpriority(os.PRIO_PROCESS, tid), os.sched_getscheduler(tid))
+    show(tid)
 """
 
 
 @pytest.mark.parametrize("nice", [0, 5])
 def test_yield_cpu_sets_every_thread_of_the_agent(nice):
-    """Niceness and policy are per thread on Linux: the threads started before (the early one here,
-    like a library's pool) and after (zenoh's, the edge's) all yield; --nice 0 changes nothing."""
+    """Niceness, policy and time slice are per thread on Linux: the threads started before (the
+    early one here, like a library's pool) and after (zenoh's, the edge's) all yield; --nice 0
+    changes nothing."""
     ours = os.getpriority(os.PRIO_PROCESS, 0)
     out = subprocess.run([sys.executable, "-c", _YIELD, str(nice)], capture_output=True, text=True, timeout=60,
                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert out.returncode == 0, out.stderr
-    rows = [tuple(int(v) for v in line.split()) for line in out.stdout.split("\n") if line]
-    expected = (max(nice, ours), os.SCHED_BATCH if nice else os.sched_getscheduler(0))
+    rows = [tuple(line.split()) for line in out.stdout.split("\n") if line]
+    if nice:
+        expected = (str(max(nice, ours)), str(os.SCHED_BATCH), "0.025" if cpu.has_custom_slice() else "None")
+    else:
+        expected = (str(ours), str(os.sched_getscheduler(0)), str(cpu.thread_slice_s(0)))
     assert rows == [expected] * 3  # the late thread, the main one, the early one
+
+
+def test_yield_cpu_refuses_a_slice_the_kernel_would_clamp():
+    with pytest.raises(ValueError, match="0.1-100 ms"):
+        cpu.yield_cpu(0, 0.5)
 
 
 def test_sim_count_agents_die_with_their_parent(procs):
