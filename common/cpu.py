@@ -1,10 +1,11 @@
-"""A background process's share of the CPU (the simulation agents): a niceness, the batch policy
-(SCHED_BATCH: its wake-ups do not interrupt other tasks) and, on Linux 6.12 or later, a longer time
-slice (sched_setattr's sched_runtime for a fair task: how long it runs before the scheduler may
-switch to another task of its kind; tasks with shorter slices, such as a router or an optimizer at
-the default, still preempt it when they wake). All three are per thread on Linux: yield_cpu sets
-every thread started so far, and the threads started later inherit them. Raising the niceness,
-choosing the batch policy and setting the slice need no privilege; nothing is ever lowered."""
+"""A background process's share of the CPU (the simulation agents): a niceness for every thread,
+and for the thread that computes, the batch policy (SCHED_BATCH: its wake-ups do not interrupt
+other tasks) and, on Linux 6.12 or later, a longer time slice (sched_setattr's sched_runtime for a
+fair task: how long it runs before the scheduler may switch to another task of its kind; a waking
+task with a shorter slice, such as the agent's own bus threads, a router or an optimizer at the
+default, still preempts it). All three are per thread on Linux; threads inherit them from the
+thread that starts them. Raising the niceness, choosing the batch policy and setting the slice
+need no privilege; nothing is ever lowered."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import functools
 import logging
 import os
 import platform
+import threading
 
 log = logging.getLogger(__name__)
 
@@ -70,21 +72,30 @@ def _set_slice(tid: int, slice_s: float) -> None:
         raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
 
 
-def yield_cpu(nice: int, slice_s: float | None = None) -> None:
-    """Run every thread of this process at niceness at least `nice`; with nice > 0 also as batch
-    tasks (where the OS has the policy) and, given slice_s and a kernel that takes it, with that
-    time slice. A setting the OS refuses is logged and skipped: the niceness is what matters."""
-    if slice_s is not None and not SLICE_MIN_S <= slice_s <= SLICE_MAX_S:
-        raise ValueError(f"a time slice must be {SLICE_MIN_S * 1e3:g}-{SLICE_MAX_S * 1e3:g} ms, got {slice_s * 1e3:g} ms")
-    batch = getattr(os, "SCHED_BATCH", None) if nice > 0 else None
-    slice_s = slice_s if nice > 0 and has_custom_slice() else None
+def yield_cpu(nice: int) -> None:
+    """Run every thread of this process at niceness at least `nice` (a thread that ends meanwhile,
+    or a refusal, is logged and skipped)."""
     for tid in _threads():
         try:
             if nice > os.getpriority(os.PRIO_PROCESS, tid):
                 os.setpriority(os.PRIO_PROCESS, tid, nice)
-            if batch is not None and os.sched_getscheduler(tid) == os.SCHED_OTHER:
-                os.sched_setscheduler(tid, batch, os.sched_param(0))
-            if slice_s is not None:
-                _set_slice(tid, slice_s)
-        except OSError as e:  # a thread that just ended, or a setting refused
-            log.debug("thread %d keeps part of its scheduling: %s", tid, e)
+        except OSError as e:
+            log.debug("thread %d keeps its niceness: %s", tid, e)
+
+
+def batch_thread(slice_s: float) -> None:
+    """Make the calling thread a batch task (where the OS has the policy) with this time slice
+    (where the kernel takes one): for a thread that computes for long stretches, such as a
+    simulation agent's evaluations, while its process's other threads (the bus) keep the default
+    slice and the normal policy, so that they still preempt it when a message arrives. A setting
+    the OS refuses is logged and skipped."""
+    if not SLICE_MIN_S <= slice_s <= SLICE_MAX_S:
+        raise ValueError(f"a time slice must be {SLICE_MIN_S * 1e3:g}-{SLICE_MAX_S * 1e3:g} ms, got {slice_s * 1e3:g} ms")
+    tid = threading.get_native_id()
+    try:
+        if hasattr(os, "SCHED_BATCH") and os.sched_getscheduler(tid) == os.SCHED_OTHER:
+            os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
+        if has_custom_slice():
+            _set_slice(tid, slice_s)
+    except OSError as e:
+        log.debug("the thread keeps part of its scheduling: %s", e)

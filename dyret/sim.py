@@ -51,9 +51,10 @@ A simulation config (.toml or .json) sets the randomization spreads (sim_agent/R
 # Simulation agents yield the CPU: with more agents than cores, at the normal priority the router and
 # the optimizer got 1/(agents + 2) of the cores each and answered 0.5-1 s late (an agent then ran
 # out of queued work); niced, they answer in milliseconds (benchmarks/bench_scale.py, agent idle ms).
-# A niced agent is also a batch task with a time slice about one short evaluation long (common.cpu):
-# with more agents than cores, an evaluation then runs without being switched out every 1.4 ms (the
-# default slice here) for another agent's, whose state must then be brought back into the caches.
+# A niced agent's evaluation thread is also a batch task with a time slice about one short evaluation
+# long (common.cpu): with more agents than cores, an evaluation then runs without being switched out
+# every 1.4 ms (the default slice here) for another agent's, whose state must then be brought back
+# into the caches. Its bus threads keep the default slice, so a message still preempts an evaluation.
 AGENT_NICE = 10
 AGENT_SLICE_S = 0.02
 
@@ -98,8 +99,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nice", type=int, default=AGENT_NICE, metavar="N",
                         help=f"agent mode: run at CPU niceness at least N (0..19; default {AGENT_NICE}), so that the "
                              "router, the optimizer and the operator's tools on the same machine get a core as "
-                             "soon as they need one and the evaluations use the rest; a niced agent is also a "
-                             f"batch task with a {AGENT_SLICE_S * 1e3:g} ms time slice (Linux 6.12+) "
+                             "soon as they need one and the evaluations use the rest; a niced agent evaluates "
+                             f"as a batch task with a {AGENT_SLICE_S * 1e3:g} ms time slice (Linux 6.12+) "
                              "(0 = normal priority and scheduling)")
     parser.add_argument("--view", action="store_true",
                         help="open the MuJoCo viewer and show the evaluation in real time (needs a display)")
@@ -208,7 +209,7 @@ def _evaluate(surface, parameters, limits, args, config) -> int:
 def _agent(table, args, config) -> int:
     from sim_agent.core import SimCore
 
-    cpu.yield_cpu(args.nice, AGENT_SLICE_S)
+    cpu.yield_cpu(args.nice)
 
     try:
         core = SimCore(args.agent_id, args.surface, surfaces=table, config=config)
@@ -220,7 +221,8 @@ def _agent(table, args, config) -> int:
         return _fail(str(e), 1)
     stop = StopSignals()
     try:
-        edge = EvaluatorEdge(session, core, queue_depth=args.queue_depth)
+        edge = EvaluatorEdge(session, core, queue_depth=args.queue_depth,
+                             worker_init=(lambda: cpu.batch_thread(AGENT_SLICE_S)) if args.nice > 0 else None)
     except ValueError as e:
         session.close()
         return _fail(str(e))

@@ -34,6 +34,18 @@ def _children(pid: int) -> list[int]:
     return [int(c) for c in path.read_text().split()] if path.exists() else []
 
 
+def _threads(pid: int) -> list[int]:
+    return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+
+
+def _nice(pid: int, tid: int) -> int:
+    return int(Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+
+
+def _batch_threads(pid: int) -> list[int]:
+    return [t for t in _threads(pid) if os.sched_getscheduler(t) == os.SCHED_BATCH]
+
+
 def _alive(pid: int) -> bool:
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -64,9 +76,15 @@ def test_sim_count_runs_n_agents_and_stops_them_together(procs):
         assert len(children) == 3, children  # one process per agent
         ours = os.getpriority(os.PRIO_PROCESS, 0)
         assert [os.getpriority(os.PRIO_PROCESS, c) for c in children] == [max(7, ours)] * 3  # they yield the CPU
-        assert [os.sched_getscheduler(c) for c in children] == [os.SCHED_BATCH] * 3  # and are batch tasks
-        if cpu.has_custom_slice():  # with an evaluation's time slice
-            assert [cpu.thread_slice_s(c) for c in children] == [sim.AGENT_SLICE_S] * 3
+        # every thread yields; only the evaluation's is a batch task with a long slice (its bus
+        # threads keep the default slice, so that a message preempts an evaluation)
+        wait_for(lambda: all(len(_batch_threads(c)) == 1 for c in children), 10, "each agent's evaluation thread set")
+        for c in children:
+            assert {_nice(c, t) for t in _threads(c)} == {max(7, ours)}
+            (worker,) = _batch_threads(c)
+            if cpu.has_custom_slice():
+                assert cpu.thread_slice_s(worker) == sim.AGENT_SLICE_S
+                assert cpu.thread_slice_s(c) != sim.AGENT_SLICE_S  # the main thread keeps the default
         assert os.getpriority(os.PRIO_PROCESS, fleet.pid) == ours  # the parent only supervises
         fleet.send_signal(signal.SIGTERM)
         assert fleet.wait(30) == 0, procs.log("fleet")
@@ -101,34 +119,34 @@ def show(tid):
 started = threading.Event()
 early = threading.Thread(target=lambda: (started.set(), threading.Event().wait(30)), daemon=True)
 early.start(); started.wait()
-cpu.yield_cpu(int(sys.argv[1]), 0.025)
-late = threading.Thread(target=show, args=(0,))
-late.start(); late.join()
+cpu.yield_cpu(int(sys.argv[1]))
+for target in (lambda: show(0), lambda: (cpu.batch_thread(0.025), show(0))):
+    t = threading.Thread(target=target); t.start(); t.join()
 for tid in (os.getpid(), early.native_id):
     show(tid)
 """
 
 
 @pytest.mark.parametrize("nice", [0, 5])
-def test_yield_cpu_sets_every_thread_of_the_agent(nice):
-    """Niceness, policy and time slice are per thread on Linux: the threads started before (the
-    early one here, like a library's pool) and after (zenoh's, the edge's) all yield; --nice 0
-    changes nothing."""
+def test_yield_cpu_nices_every_thread_and_batch_thread_only_its_own(nice):
+    """Niceness is per thread on Linux: the threads started before (the early one here, like a
+    library's pool) and after (zenoh's, the edge's) all yield. batch_thread changes only the thread
+    that calls it (an agent's evaluation thread)."""
     ours = os.getpriority(os.PRIO_PROCESS, 0)
     out = subprocess.run([sys.executable, "-c", _YIELD, str(nice)], capture_output=True, text=True, timeout=60,
                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert out.returncode == 0, out.stderr
     rows = [tuple(line.split()) for line in out.stdout.split("\n") if line]
-    if nice:
-        expected = (str(max(nice, ours)), str(os.SCHED_BATCH), "0.025" if cpu.has_custom_slice() else "None")
-    else:
-        expected = (str(ours), str(os.sched_getscheduler(0)), str(cpu.thread_slice_s(0)))
-    assert rows == [expected] * 3  # the late thread, the main one, the early one
+    n, default = str(max(nice, ours)), (str(os.sched_getscheduler(0)), str(cpu.thread_slice_s(0)))
+    batch = (n, str(os.SCHED_BATCH), "0.025" if cpu.has_custom_slice() else "None")
+    assert rows == [(n, *default), batch, (n, *default), (n, *default)]  # late, batch, main, early
 
 
-def test_yield_cpu_refuses_a_slice_the_kernel_would_clamp():
+def test_batch_thread_refuses_a_slice_the_kernel_would_clamp():
+    before = os.sched_getscheduler(0), cpu.thread_slice_s(0)
     with pytest.raises(ValueError, match="0.1-100 ms"):
-        cpu.yield_cpu(0, 0.5)
+        cpu.batch_thread(0.5)
+    assert (os.sched_getscheduler(0), cpu.thread_slice_s(0)) == before  # refused before anything changed
 
 
 def test_sim_count_agents_die_with_their_parent(procs):
