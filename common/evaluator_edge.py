@@ -112,10 +112,8 @@ class EvaluatorEdge:
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
-                 telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0,
-                 worker_init: Callable[[], None] | None = None):
+                 telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0):
         self.session = session
-        self.worker_init = worker_init  # run first on the evaluation thread (e.g. its CPU scheduling)
         self.core = core
         self.agent_id = keys.check_slug(core.agent_id, "agent id")
         self.state_period_s = state_period_s
@@ -368,11 +366,6 @@ class EvaluatorEdge:
 
     # --- evaluation worker --------------------------------------------------------------------
     def _work(self) -> None:
-        if self.worker_init is not None:
-            try:
-                self.worker_init()
-            except Exception:  # noqa: BLE001 - a setting, not a reason to evaluate nothing
-                log.warning("the evaluation thread's set-up failed; evaluating without it", exc_info=True)
         while True:
             request = self._jobs.get()
             if request is None:

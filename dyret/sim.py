@@ -13,7 +13,7 @@ import time
 
 import msgspec
 
-from common import cpu, keys
+from common import keys
 from common.bus import add_bus_arguments, open_session, options_from_args
 from common.evaluator_edge import EvaluatorEdge
 from common.lifetime import StopSignals, child_environment
@@ -26,7 +26,7 @@ EXAMPLES = """examples:
   dyret sim --surface A --id sim-1 -e tcp/127.0.0.1:7447  # an agent on that bus (peer; loopback, no scouting by default)
   dyret sim --surface B --id sim-b1 -e tcp/127.0.0.1:7447 --mode client
   dyret sim --count 8 --id-prefix lab2 -e tcp/127.0.0.1:7447   # agents lab2-1..lab2-8, one process each
-  dyret sim --count 4 --nice 0 -e tcp/127.0.0.1:7447     # normal CPU priority (default: niceness 10, batch, 20 ms slices)
+  dyret sim --count 4 --nice 0 -e tcp/127.0.0.1:7447     # at the normal CPU priority (default: niceness 10)
   dyret sim --count 2 --id-prefix sim -c 'deploy/zenoh/dev/{id}.json5'   # one identity per agent
   dyret sim --evaluate mid --surface A --seed 1          # the mid-range genome, one JSON line
   dyret sim --evaluate params.json --surface D --seed 3 --traces
@@ -51,12 +51,7 @@ A simulation config (.toml or .json) sets the randomization spreads (sim_agent/R
 # Simulation agents yield the CPU: with more agents than cores, at the normal priority the router and
 # the optimizer got 1/(agents + 2) of the cores each and answered 0.5-1 s late (an agent then ran
 # out of queued work); niced, they answer in milliseconds (benchmarks/bench_scale.py, agent idle ms).
-# A niced agent's evaluation thread is also a batch task with a time slice about one short evaluation
-# long (common.cpu): with more agents than cores, an evaluation then runs without being switched out
-# every 1.4 ms (the default slice here) for another agent's, whose state must then be brought back
-# into the caches. Its bus threads keep the default slice, so a message still preempts an evaluation.
 AGENT_NICE = 10
-AGENT_SLICE_S = 0.02
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -99,9 +94,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--nice", type=int, default=AGENT_NICE, metavar="N",
                         help=f"agent mode: run at CPU niceness at least N (0..19; default {AGENT_NICE}), so that the "
                              "router, the optimizer and the operator's tools on the same machine get a core as "
-                             "soon as they need one and the evaluations use the rest; a niced agent evaluates "
-                             f"as a batch task with a {AGENT_SLICE_S * 1e3:g} ms time slice (Linux 6.12+) "
-                             "(0 = normal priority and scheduling)")
+                             "soon as they need one and the evaluations use the rest (0 = normal priority)")
     parser.add_argument("--view", action="store_true",
                         help="open the MuJoCo viewer and show the evaluation in real time (needs a display)")
     add_bus_arguments(parser)
@@ -209,7 +202,7 @@ def _evaluate(surface, parameters, limits, args, config) -> int:
 def _agent(table, args, config) -> int:
     from sim_agent.core import SimCore
 
-    cpu.yield_cpu(args.nice)
+    _yield_cpu(args.nice)
 
     try:
         core = SimCore(args.agent_id, args.surface, surfaces=table, config=config)
@@ -221,8 +214,7 @@ def _agent(table, args, config) -> int:
         return _fail(str(e), 1)
     stop = StopSignals()
     try:
-        edge = EvaluatorEdge(session, core, queue_depth=args.queue_depth,
-                             worker_init=(lambda: cpu.batch_thread(AGENT_SLICE_S)) if args.nice > 0 else None)
+        edge = EvaluatorEdge(session, core, queue_depth=args.queue_depth)
     except ValueError as e:
         session.close()
         return _fail(str(e))
@@ -234,6 +226,13 @@ def _agent(table, args, config) -> int:
         edge.close()
         session.close()
     return 0
+
+
+def _yield_cpu(nice: int) -> None:
+    """Run this process at niceness at least `nice` (raising it needs no privilege; never lowered)."""
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice > current:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
 
 
 def _child_argv(args, agent_id: str) -> list[str]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 import time
 
 import msgspec
@@ -43,9 +42,9 @@ def _collect(client, eval_id: str, timeout_s: float = 60.0, agent_id: str = "edg
     return rep.result
 
 
-def _result_on(bus, core, eval_id: str, **edge_options) -> m.EvaluationResult:
+def _result_on(bus, core, eval_id: str) -> m.EvaluationResult:
     """The result, as a client on the bus receives it, of one evaluation on an edge around core."""
-    edge = EvaluatorEdge(bus.session, core, **edge_options).start()
+    edge = EvaluatorEdge(bus.session, core).start()
     try:
         client = bus.connect()
         assert request(client, keys.eval_submit(core.agent_id), _request(eval_id), m.SubmitReply).accepted
@@ -235,27 +234,6 @@ def test_a_core_that_returns_no_result_gives_an_invalid_one(bus):
 
     res = _result_on(bus, BrokenCore("broken-sim", "A"), "e-none")
     assert res.status == "invalid" and "not an EvaluationResult" in res.reason
-
-
-def test_worker_init_runs_first_on_the_evaluation_thread(bus):
-    seen = []
-
-    class WatchedCore(SimCore):
-        def evaluate(self, request, progress, should_abort):
-            seen.append(("evaluate", threading.get_ident()))
-            return super().evaluate(request, progress, should_abort)
-
-    res = _result_on(bus, WatchedCore("init-sim", "A"), "e-init",
-                     worker_init=lambda: seen.append(("init", threading.get_ident())))
-    assert res.status == "ok"
-    assert [what for what, _ in seen] == ["init", "evaluate"] and seen[0][1] == seen[1][1]
-
-
-def test_a_failing_worker_init_still_evaluates(bus):
-    def broken():
-        raise OSError("scheduling refused")
-
-    assert _result_on(bus, SimCore("init-bad", "A"), "e-init-bad", worker_init=broken).status == "ok"
 
 
 def test_the_worker_survives_its_own_failure_and_forgets_that_evaluation(agent, monkeypatch):

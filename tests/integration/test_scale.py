@@ -7,19 +7,14 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from common import cpu, keys
+from common import keys
 from common.bus import free_tcp_port, loopback_options, open_session
 from optimizer_agent.store import RunStore
-from dyret import sim
 from tests.procs import Procs, wait_for
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture()
@@ -32,18 +27,6 @@ def procs(tmp_path):
 def _children(pid: int) -> list[int]:
     path = Path(f"/proc/{pid}/task/{pid}/children")
     return [int(c) for c in path.read_text().split()] if path.exists() else []
-
-
-def _threads(pid: int) -> list[int]:
-    return [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-
-
-def _nice(pid: int, tid: int) -> int:
-    return int(Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()[16])
-
-
-def _batch_threads(pid: int) -> list[int]:
-    return [t for t in _threads(pid) if os.sched_getscheduler(t) == os.SCHED_BATCH]
 
 
 def _alive(pid: int) -> bool:
@@ -76,15 +59,6 @@ def test_sim_count_runs_n_agents_and_stops_them_together(procs):
         assert len(children) == 3, children  # one process per agent
         ours = os.getpriority(os.PRIO_PROCESS, 0)
         assert [os.getpriority(os.PRIO_PROCESS, c) for c in children] == [max(7, ours)] * 3  # they yield the CPU
-        # every thread yields; only the evaluation's is a batch task with a long slice (its bus
-        # threads keep the default slice, so that a message preempts an evaluation)
-        wait_for(lambda: all(len(_batch_threads(c)) == 1 for c in children), 10, "each agent's evaluation thread set")
-        for c in children:
-            assert {_nice(c, t) for t in _threads(c)} == {max(7, ours)}
-            (worker,) = _batch_threads(c)
-            if cpu.has_custom_slice():
-                assert cpu.thread_slice_s(worker) == sim.AGENT_SLICE_S
-                assert cpu.thread_slice_s(c) != sim.AGENT_SLICE_S  # the main thread keeps the default
         assert os.getpriority(os.PRIO_PROCESS, fleet.pid) == ours  # the parent only supervises
         fleet.send_signal(signal.SIGTERM)
         assert fleet.wait(30) == 0, procs.log("fleet")
@@ -96,6 +70,8 @@ def test_sim_count_runs_n_agents_and_stops_them_together(procs):
 
 def test_sim_count_gives_every_agent_the_fleet_s_options():
     import argparse
+
+    from dyret import sim
 
     parser = argparse.ArgumentParser()
     sim.configure(parser)
@@ -109,44 +85,6 @@ def test_sim_count_gives_every_agent_the_fleet_s_options():
     assert pairs["--queue-depth"] == "0" and pairs["--nice"] == str(sim.AGENT_NICE)
     assert "--no-randomize" in argv and "--no-noise" in argv
     assert sim.run(parser.parse_args(["--nice", "20"])) == 2  # refused before anything starts
-
-
-_YIELD = """
-import os, sys, threading
-from common import cpu
-def show(tid):
-    print(os.getpriority(os.PRIO_PROCESS, tid), os.sched_getscheduler(tid), cpu.thread_slice_s(tid))
-started = threading.Event()
-early = threading.Thread(target=lambda: (started.set(), threading.Event().wait(30)), daemon=True)
-early.start(); started.wait()
-cpu.yield_cpu(int(sys.argv[1]))
-for target in (lambda: show(0), lambda: (cpu.batch_thread(0.025), show(0))):
-    t = threading.Thread(target=target); t.start(); t.join()
-for tid in (os.getpid(), early.native_id):
-    show(tid)
-"""
-
-
-@pytest.mark.parametrize("nice", [0, 5])
-def test_yield_cpu_nices_every_thread_and_batch_thread_only_its_own(nice):
-    """Niceness is per thread on Linux: the threads started before (the early one here, like a
-    library's pool) and after (zenoh's, the edge's) all yield. batch_thread changes only the thread
-    that calls it (an agent's evaluation thread)."""
-    ours = os.getpriority(os.PRIO_PROCESS, 0)
-    out = subprocess.run([sys.executable, "-c", _YIELD, str(nice)], capture_output=True, text=True, timeout=60,
-                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert out.returncode == 0, out.stderr
-    rows = [tuple(line.split()) for line in out.stdout.split("\n") if line]
-    n, default = str(max(nice, ours)), (str(os.sched_getscheduler(0)), str(cpu.thread_slice_s(0)))
-    batch = (n, str(os.SCHED_BATCH), "0.025" if cpu.has_custom_slice() else "None")
-    assert rows == [(n, *default), batch, (n, *default), (n, *default)]  # late, batch, main, early
-
-
-def test_batch_thread_refuses_a_slice_the_kernel_would_clamp():
-    before = os.sched_getscheduler(0), cpu.thread_slice_s(0)
-    with pytest.raises(ValueError, match="0.1-100 ms"):
-        cpu.batch_thread(0.5)
-    assert (os.sched_getscheduler(0), cpu.thread_slice_s(0)) == before  # refused before anything changed
 
 
 def test_sim_count_agents_die_with_their_parent(procs):
