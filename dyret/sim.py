@@ -229,10 +229,19 @@ def _agent(table, args, config) -> int:
 
 
 def _yield_cpu(nice: int) -> None:
-    """Run this process at niceness at least `nice` (raising it needs no privilege; never lowered)."""
-    current = os.getpriority(os.PRIO_PROCESS, 0)
-    if nice > current:
-        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    """Run this process at niceness at least `nice` (raising it needs no privilege; never lowered).
+    On Linux the niceness is per thread and new threads inherit their creator's: every thread
+    started so far is set (numpy's BLAS pool starts at import), the later ones follow."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:  # not Linux: the process
+        tids = [0]
+    for tid in tids:
+        try:
+            if nice > os.getpriority(os.PRIO_PROCESS, tid):
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except OSError:  # a thread that ended meanwhile
+            continue
 
 
 def _child_argv(args, agent_id: str) -> list[str]:

@@ -29,6 +29,17 @@ def _children(pid: int) -> list[int]:
     return [int(c) for c in path.read_text().split()] if path.exists() else []
 
 
+def _thread_nices(pid: int) -> set[int]:
+    """The niceness of every thread of a process (one that ends meanwhile is left out)."""
+    out = set()
+    for t in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out.add(int(Path(f"/proc/{pid}/task/{t}/stat").read_text().rsplit(")", 1)[1].split()[16]))
+        except FileNotFoundError:
+            continue
+    return out
+
+
 def _alive(pid: int) -> bool:
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -59,6 +70,8 @@ def test_sim_count_runs_n_agents_and_stops_them_together(procs):
         assert len(children) == 3, children  # one process per agent
         ours = os.getpriority(os.PRIO_PROCESS, 0)
         assert [os.getpriority(os.PRIO_PROCESS, c) for c in children] == [max(7, ours)] * 3  # they yield the CPU
+        # with every thread, also those started before the niceness was set (numpy's BLAS pool)
+        assert [_thread_nices(c) for c in children] == [{max(7, ours)}] * 3
         assert os.getpriority(os.PRIO_PROCESS, fleet.pid) == ours  # the parent only supervises
         fleet.send_signal(signal.SIGTERM)
         assert fleet.wait(30) == 0, procs.log("fleet")
