@@ -35,7 +35,7 @@ def _thread_nices(pid: int) -> set[int]:
     for t in os.listdir(f"/proc/{pid}/task"):
         try:
             out.add(int(Path(f"/proc/{pid}/task/{t}/stat").read_text().rsplit(")", 1)[1].split()[16]))
-        except FileNotFoundError:
+        except (FileNotFoundError, ProcessLookupError):
             continue
     return out
 
