@@ -351,6 +351,12 @@ class EvaluatorEdge:
                               error="" if queued is not None else f"{eid} is neither running nor queued here; "
                                                                   "nothing stopped")
 
+    def _next_current(self) -> None:
+        """The first queued request becomes current, with a clear abort flag (lock held)."""
+        self._current = self._queued.pop(0) if self._queued else None
+        if self._current is not None:
+            self._abort.clear()
+
     def _drop_queued(self) -> None:
         """Forget every queued request (lock held)."""
         for r in self._queued:
@@ -388,9 +394,7 @@ class EvaluatorEdge:
         with self._lock:
             self._known.pop(request.eval_id, None)
             if self._current is request:
-                self._current = self._queued.pop(0) if self._queued else None
-                if self._current is not None:
-                    self._abort.clear()
+                self._next_current()
         self._state_event.set()
 
     def _run_one(self, request: m.EvaluationRequest) -> None:
@@ -426,9 +430,7 @@ class EvaluatorEdge:
         with self._lock:
             # the next queued request becomes current at once, so a submit arriving now queues
             # behind it instead of jumping ahead
-            self._current = self._queued.pop(0) if self._queued else None
-            if self._current is not None:
-                self._abort.clear()
+            self._next_current()
             self.counters["evaluations"] += 1
         # checked, kept and published by the results thread: the next queued evaluation starts now,
         # not after the range check and the put (until then a query finds this one "running")
