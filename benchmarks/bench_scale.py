@@ -1,7 +1,7 @@
 """P9: dispatch at scale. Simulation agents behind one `dyret router` (and behind a second router
 linked to the first, as across machines), 1, 2, 4, 8, 16 and 32 of them (`dyret sim --count N`),
 fed by the bus Dispatcher with short evaluations (the request's duration limit) so that dispatch
-costs show. All on loopback.
+costs show, asking for the raw traces a simulation run keeps by default (reduced). All on loopback.
 
 An evaluation's own time T1 is a lone agent's evaluation time on the bus (`compute_s`, wall),
 measured right before each count and again right after it: each count's ideal uses the mean of
@@ -47,6 +47,7 @@ from common import messages as m  # noqa: E402
 from common.bus import BusOptions, free_tcp_port, open_session  # noqa: E402
 from common.parameters import mid_parameters  # noqa: E402
 from optimizer_agent.dispatcher import Dispatcher, Job  # noqa: E402
+from optimizer_agent.traces import default_mode  # noqa: E402
 
 
 AGENT_ARGS: list[str] = []  # extra `dyret sim` options (--agent-args)
@@ -117,9 +118,10 @@ def evaluation_cpu_s(duration_s: float, n: int = 5) -> float:
 def _jobs(tag: str, n: int, duration_s: float) -> list[Job]:
     params = mid_parameters()
     limits = m.EvaluationLimits(distance_m=50.0, duration_s=duration_s)  # the duration ends every walk
+    traces = default_mode("sim")  # what a simulation run asks for by default (`--traces`)
     return [Job(m.EvaluationRequest(sender="bench", eval_id=f"bench-{tag}-e{k:05d}", run_id=f"bench-{tag}",
                                     individual_id=f"g000-i{k:05d}", parameters=params, surface="A",
-                                    limits=limits, seed=k)) for k in range(n)]
+                                    limits=limits, seed=k, traces=traces)) for k in range(n)]
 
 
 def _window(results: list[m.EvaluationResult], agents: int) -> tuple[float, float, int]:

@@ -29,11 +29,12 @@ sys.path.insert(0, str(ROOT))
 
 from common import run_defaults  # noqa: E402
 from common.messages import EvaluationLimits  # noqa: E402
+from common.traces import MODES  # noqa: E402
 from optimizer_agent.algorithm import AlgorithmConfig  # noqa: E402
 from optimizer_agent.export import export_run  # noqa: E402
 from optimizer_agent.ordering import order_genomes  # noqa: E402
 from optimizer_agent.store import RunStore  # noqa: E402
-from optimizer_agent.traces import MODES, for_store  # noqa: E402
+from optimizer_agent.traces import for_store  # noqa: E402
 from tests.optimizer_agent.synthetic import objective  # noqa: E402
 
 

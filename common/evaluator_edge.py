@@ -2,9 +2,10 @@
 
 An agent is an `EvaluatorCore` (its logic, testable without a bus) plus this edge, which owns the
 bus side of bus.md: the liveliness token, `info`, `state`, telemetry publishers, `eval/submit` with
-an immediate accept/reject, progress and result publication, the `eval/<id>/result` queryable
-(results kept until acknowledged), idempotent `eval_id`s and the `cmd/*` queryables, whose
-payloads it decodes and hands to the core as typed messages through common.commands.
+an immediate accept/reject, progress and result publication (with no more raw traces than the
+request asks for, common.traces), the `eval/<id>/result` queryable (results kept until
+acknowledged), idempotent `eval_id`s and the `cmd/*` queryables, whose payloads it decodes and
+hands to the core as typed messages through common.commands.
 """
 
 from __future__ import annotations
@@ -84,6 +85,7 @@ import zenoh  # noqa: E402
 from . import bounds, keys  # noqa: E402
 from .bus import direct_callback, put, query_payload, reply, reply_error  # noqa: E402
 from .fitness import STABILITY_FLOOR  # noqa: E402
+from .traces import for_request as traces_for_request  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +130,8 @@ class EvaluatorEdge:
         self._abort = threading.Event()
         self._closing = threading.Event()
         self._jobs: queue.Queue[m.EvaluationRequest | None] = queue.Queue()
-        self._outbox: queue.Queue[tuple[str, m.EvaluationResult] | None] = queue.Queue()  # results to put
+        # results to put: (key, result, the request's traces mode)
+        self._outbox: queue.Queue[tuple[str, m.EvaluationResult, str] | None] = queue.Queue()
         self._telemetry: queue.Queue[tuple[str, m.Message] | None] = queue.Queue(maxsize=telemetry_queue)
         self._state_event = threading.Event()
         self.counters = {"telemetry_dropped": 0, "telemetry_out_of_range": 0, "bad_requests": 0,
@@ -432,13 +435,15 @@ class EvaluatorEdge:
             # behind it instead of jumping ahead
             self._next_current()
             self.counters["evaluations"] += 1
-        # checked, kept and published by the results thread: the next queued evaluation starts now,
-        # not after the range check and the put (until then a query finds this one "running")
-        self._outbox.put((key, result))
+        # reduced, checked, kept and published by the results thread: the next queued evaluation
+        # starts now, not after the range check and the put (until then a query finds this one "running")
+        self._outbox.put((key, result, request.traces))
         self._state_event.set()
 
-    def _keep(self, result: m.EvaluationResult) -> None:
-        """Make the result one every receiver accepts and keep it until acknowledged."""
+    def _keep(self, result: m.EvaluationResult, traces_mode: str) -> None:
+        """Make the result one every receiver accepts, with no more raw traces than its run keeps
+        (common.traces), and keep it until acknowledged."""
+        result.traces = traces_for_request(result.traces, traces_mode)
         _make_in_range(result)
         with self._lock:
             self._results[result.eval_id] = result
@@ -449,8 +454,8 @@ class EvaluatorEdge:
 
     def _publish_results(self) -> None:
         while (item := self._outbox.get()) is not None:
-            key, result = item
-            self._keep(result)
+            key, result, traces_mode = item
+            self._keep(result, traces_mode)
             try:
                 put(self.session, key, result)
             except Exception:  # noqa: BLE001 - the result stays queryable

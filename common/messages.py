@@ -42,6 +42,8 @@ Scalar = str | b.Number | bool
 
 AgentKind = Literal["robot", "sim"]
 OperatorAction = Literal["pause", "resume", "retry", "discard", "abort", "ready", "status"]
+# What a run keeps of each evaluation's raw traces, and so what the agent sends it (common.traces)
+TracesMode = Literal["full", "reduced", "none"]
 
 
 class MessageError(ValueError):
@@ -101,6 +103,9 @@ class EvaluationRequest(Message, kw_only=True):
     surface: str | None = None
     limits: EvaluationLimits = field(default_factory=EvaluationLimits)
     seed: Annotated[int, Meta(ge=0, le=2**63 - 1)] | None = None
+    # the raw traces the run keeps: the agent sends no more (full: every sample; reduced: the
+    # first of each 1/common.traces.REDUCED_RATE_HZ slot; none: no traces; foot paths are kept whole)
+    traces: TracesMode = "full"
 
     def validate(self) -> None:
         self.parameters = validate_parameters(self.parameters)

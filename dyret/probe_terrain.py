@@ -57,7 +57,8 @@ def run(args) -> int:
                                 f"{dispatcher.ignored or 'not found'}")
             run_id = f"probe-{secrets.token_hex(4)}"
             req = m.EvaluationRequest(sender="probe", eval_id=f"{run_id}-e0", run_id=run_id, individual_id="probe",
-                                      parameters=dict(terrain.PROBE), surface=surface, limits=limits, seed=args.seed)
+                                      parameters=dict(terrain.PROBE), surface=surface, limits=limits, seed=args.seed,
+                                      traces="none")  # the descriptor is the agent's own
             control = DispatchControl()
             timer = threading.Timer(args.timeout, control.aborted.set)
             timer.start()

@@ -75,7 +75,8 @@ def run(args) -> int:
             return 1
         request = m.EvaluationRequest(
             sender="replay", eval_id=f"{run_id}-replay-{secrets.token_hex(4)}"[:63], run_id=run_id,
-            individual_id=individual_id, parameters=parameters, surface=surface, seed=args.seed)
+            individual_id=individual_id, parameters=parameters, surface=surface, seed=args.seed,
+            traces="full" if args.traces else "none")
         control = DispatchControl()
         timer = threading.Timer(args.timeout, control.aborted.set)  # give up after --timeout
         timer.start()

@@ -296,7 +296,7 @@ class EvolutionRun:
             sender="optimizer", eval_id=e["eval_id"], run_id=self.run_id, individual_id=e["individual_id"],
             parameters=ind["parameters"], surface=self.settings.surface,
             limits=m.EvaluationLimits(distance_m=self.settings.distance_m, duration_s=self.settings.duration_s),
-            seed=evaluation_seed(self.seed, e["individual_id"]),
+            seed=evaluation_seed(self.seed, e["individual_id"]), traces=self.settings.traces,
         )
         return Job(request=req)
 

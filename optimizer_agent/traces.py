@@ -1,10 +1,11 @@
 """What a run keeps of each evaluation's raw traces (`--traces full|reduced|none`, P10).
 
-The agents always send full traces on the bus (the contract is unchanged); the optimizer reduces
-them before storing. `full` keeps them as received (about 130 KB per simulated evaluation),
-`reduced` keeps every signal at REDUCED_RATE_HZ as float32 (what the reports, the viewer and a
-replay of a walk need; a few KB), `none` keeps no traces. The mode is frozen in the run's config
-(a resume keeps it); a run without one (made before the option existed) kept full traces.
+Each request names the run's mode, and the agents send no more than it keeps (common.traces); the
+optimizer reduces what it receives before storing all the same (an agent may send more). `full`
+keeps them as received (about 130 KB per simulated evaluation), `reduced` keeps every signal at
+REDUCED_RATE_HZ as float32 (what the reports, the viewer and a replay of a walk need; a few KB),
+`none` keeps no traces. The mode is frozen in the run's config (a resume keeps it); a run without
+one (made before the option existed) kept full traces.
 
 A reduced record is stored as {"reduced": {...}, field: {"shape", "f4"}} and read back (`expand`)
 as the same plain structure as a full one (lists of floats per field), only with fewer samples.
@@ -17,22 +18,14 @@ from typing import Any
 import msgspec
 import numpy as np
 
-MODES = ("full", "reduced", "none")
-REDUCED_RATE_HZ = 10.0
+from common.traces import REDUCED_RATE_HZ, TIME_FIELDS, check_mode, reduced_rows, slot_indices
+
 MODE_OF_OLD_RUNS = "full"  # runs stored before the option existed
-# the time base of each group of fields (common.messages.Traces): fields named <group>_*
-TIME_FIELDS = {"imu": "imu_t", "pose": "pose_t", "foot": "foot_t"}
 
 
 def default_mode(kind: str) -> str:
     """Simulated evaluations are cheap to repeat: reduced; the robot's are dear: full."""
     return "full" if kind == "robot" else "reduced"
-
-
-def check_mode(mode: str) -> str:
-    if mode not in MODES:
-        raise ValueError(f"traces mode must be one of {', '.join(MODES)}, got {mode!r}")
-    return mode
 
 
 def for_store(traces: Any, mode: str) -> Any:
@@ -62,15 +55,15 @@ def reduce(traces: Any, rate_hz: float = REDUCED_RATE_HZ) -> dict:
     """Every signal at `rate_hz` (the first sample of each 1/rate_hz slot of its group's time base)
     as float32 bytes; fields without a time base are kept whole, as float32."""
     plain = traces if isinstance(traces, dict) else msgspec.to_builtins(traces)
-    keep: dict[str, np.ndarray | None] = {}
+    keep: dict[str, tuple[np.ndarray, int]] = {}  # group -> (the indices kept, samples of its time base)
     for group, tname in TIME_FIELDS.items():
-        t = np.asarray(plain.get(tname) or [], dtype=np.float64)
-        keep[group] = np.unique(np.floor(t * rate_hz), return_index=True)[1] if len(t) else None
+        t = plain.get(tname) or []
+        keep[group] = (slot_indices(t, rate_hz), len(t))
     out: dict[str, Any] = {"reduced": {"rate_hz": rate_hz, "dtype": "float32"}}
     for name, values in plain.items():
         a = np.asarray(values, dtype=np.float32)
-        idx = keep.get(name.split("_", 1)[0])
-        if idx is not None and len(a) and a.shape[0] >= len(idx):
+        idx, n_times = keep.get(name.split("_", 1)[0], (None, 0))
+        if idx is not None and reduced_rows(a.shape[0] if a.ndim else 0, n_times):
             a = a[idx]
         out[name] = {"shape": list(a.shape), "f4": np.ascontiguousarray(a).tobytes()}
     return out

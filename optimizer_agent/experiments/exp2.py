@@ -210,7 +210,8 @@ def evaluate(session, store: Exp2Store, jobs: Sequence[Exp2Job], *, kind: str = 
             reqs = [Job(request=m.EvaluationRequest(
                 sender="experiment", eval_id=j.eval_id, run_id=j.eval_id.rsplit("-", 3)[0],
                 individual_id=j.individual, parameters=j.parameters, surface=surface,
-                limits=m.EvaluationLimits(distance_m=distance_m, duration_s=duration_s), seed=j.seed))
+                limits=m.EvaluationLimits(distance_m=distance_m, duration_s=duration_s), seed=j.seed,
+                traces="none"))  # the experiment keeps the fitness only
                 for j in todo]
 
             def done(job, result):

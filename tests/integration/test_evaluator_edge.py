@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import msgspec
+import numpy as np
 import pytest
 
 from common import keys
@@ -12,6 +13,8 @@ from common import messages as m
 from common.bus import request
 from common.evaluator_edge import EvaluatorEdge
 from common.parameters import mid_parameters
+from common.traces import REDUCED_RATE_HZ
+from optimizer_agent.traces import for_store
 
 from .conftest import wait_until
 
@@ -91,6 +94,34 @@ def test_bus_result_equals_local_runner(agent):
     assert any(isinstance(x, m.EvaluationProgress) and x.phase == "walking" for x in seen)
     assert all(x.parameters == mid_parameters() for x in seen if isinstance(x, m.EvaluationProgress))
     sub.undeclare()
+
+
+def test_the_agent_sends_no_more_raw_traces_than_the_request_asks_for(agent):
+    _, client = agent
+    results, sizes = {}, {}
+
+    def on_update(sample):
+        msg = m.decode_one_of((m.EvaluationProgress, m.EvaluationResult), sample.payload)
+        if isinstance(msg, m.EvaluationResult):  # its size on the wire
+            sizes[msg.eval_id.removeprefix("e-tr-")] = len(sample.payload.to_bytes())
+
+    sub = client.declare_subscriber(f"{keys.agent('edge-sim')}/eval/*", on_update)
+    for mode in ("full", "reduced", "none"):  # one walk, the same seed: only the traces differ
+        assert request(client, keys.eval_submit("edge-sim"), _request(f"e-tr-{mode}", traces=mode),
+                       m.SubmitReply).accepted
+        results[mode] = _collect(client, f"e-tr-{mode}")
+    wait_until(lambda: len(sizes) == 3, 5.0)
+    sub.undeclare()
+    full, reduced, none = results["full"], results["reduced"], results["none"]
+    assert full.speed_m_per_min == reduced.speed_m_per_min == none.speed_m_per_min
+    assert full.foot_paths == reduced.foot_paths == none.foot_paths and len(none.foot_paths.t) > 100
+    assert none.traces is None and len(full.traces.imu_t) > 100
+    t = np.array(reduced.traces.imu_t)
+    assert 0 < len(t) < len(full.traces.imu_t) / 5 and len(np.unique(np.floor(t * REDUCED_RATE_HZ))) == len(t)
+    idx = np.searchsorted(full.traces.imu_t, t)  # each kept sample is a full one, unchanged
+    assert reduced.traces.imu_acc == [full.traces.imu_acc[i] for i in idx]
+    assert for_store(reduced.traces, "reduced") == for_store(full.traces, "reduced")  # the store keeps the same
+    assert sizes["none"] < sizes["reduced"] < sizes["full"] / 3, sizes
 
 
 def test_same_eval_id_never_runs_twice(agent):

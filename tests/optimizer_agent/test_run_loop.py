@@ -213,6 +213,14 @@ def test_a_whole_run_stores_each_planned_evaluation_once_and_publishes_status_an
     assert _run(store, again).execute() == "finished" and not again.submitted
 
 
+@pytest.mark.parametrize("mode", ["full", "reduced", "none"])
+def test_every_request_asks_for_the_traces_the_run_keeps(tmp_path, mode):
+    dispatcher = BusStandInDispatcher()
+    assert _run(_store(tmp_path, f"t-{mode}"), dispatcher, settings=RunSettings(traces=mode)).execute() == "finished"
+    assert len(dispatcher.submitted) == PLANNED
+    assert {job.request.traces for job in dispatcher.submitted} == {mode}
+
+
 def test_pause_holds_new_evaluations_until_resume(tmp_path):
     store = _store(tmp_path, "pause")
     run = None
