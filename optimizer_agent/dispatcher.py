@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 
 POLL_AFTER_S = 2.0  # no news about an evaluation for this long: ask the agent for it
 OTHER_RUN_WINDOW_S = 5.0  # a run whose results we saw this recently competes for the agents
+SWEEP_S = 0.05  # without news that frees or adds a slot, assign and check timeouts this often
 
 
 @dataclass
@@ -228,6 +229,7 @@ class Dispatcher:
             on_result(job, result)
             self._ack(job.agent_id, job.eval_id)
 
+        changed, sweep_at = True, 0.0  # news that may free or add a slot; the next sweep
         while pending or inflight:
             if control.aborted.is_set():
                 self._settle_submits(inflight, finish, pending)  # a submit answered later would run
@@ -237,6 +239,7 @@ class Dispatcher:
             if control.cancel:
                 self._settle_submits(inflight, finish, pending, control.cancel)
             for eid in list(control.cancel):
+                changed = True
                 control.cancel.discard(eid)
                 job = inflight.pop(eid, None)
                 if job is not None:
@@ -247,9 +250,16 @@ class Dispatcher:
                     if job is not None:
                         pending.remove(job)
                         returned.append(job)
-            self._assign(pending, inflight, control)
-            self._drain(0.05, inflight, finish, pending=pending)
-            self._check_timeouts(pending, inflight)
+            # Most news is progress, which frees no slot: assigning (every agent) and checking
+            # timeouts (every job) after each piece of it took a fifth of this loop's CPU at 32 agents.
+            now = time.monotonic()
+            sweep = now >= sweep_at
+            if changed or sweep:
+                self._assign(pending, inflight, control)
+            changed = self._drain(SWEEP_S, inflight, finish, pending=pending)
+            if sweep:
+                self._check_timeouts(pending, inflight)
+                sweep_at = now + SWEEP_S
         return returned
 
     def _settle_submits(self, inflight: dict[str, Job], finish, pending, eval_ids=None) -> None:
@@ -260,19 +270,25 @@ class Dispatcher:
                 j.submitting and (eval_ids is None or j.eval_id in eval_ids) for j in inflight.values()):
             self._drain(0.05, inflight, finish, pending=pending)
 
-    def _drain(self, timeout_s: float, inflight: dict[str, Job], finish, pending=None) -> None:
+    def _drain(self, timeout_s: float, inflight: dict[str, Job], finish, pending=None) -> bool:
+        """Process the events waiting (or the first within timeout_s); True if one of them may
+        have freed or added a slot (anything but progress and a state the agent already had)."""
         try:
             event = self._events.get(timeout=timeout_s)
         except queue.Empty:
-            return
+            return False
+        changed = False
         while True:
             kind, aid, payload = event
+            changed = changed or kind not in ("update", "alive", "state") or isinstance(payload, m.EvaluationResult)
             if kind == "up":
                 self._agent_up(aid)
             elif kind == "down":
                 self._agent_down(aid, pending, inflight)
             elif kind == "state" and aid in self.agents:
-                self.agents[aid].state, self.agents[aid].state_detail = payload.state, payload.detail
+                agent = self.agents[aid]
+                changed = changed or agent.state != payload.state
+                agent.state, agent.state_detail = payload.state, payload.detail
             elif kind == "alive":  # a poll found the job still running
                 job = inflight.get(payload)
                 if job is not None:
@@ -305,7 +321,7 @@ class Dispatcher:
             try:
                 event = self._events.get_nowait()
             except queue.Empty:
-                return
+                return changed
 
     def _foreign_result(self, aid: str | None, result: m.EvaluationResult) -> None:
         """Another run's result (or a late duplicate of ours): that run competes for the agents, and
