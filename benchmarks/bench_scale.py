@@ -3,24 +3,32 @@ linked to the first, as across machines), 1, 2, 4, 8, 16 and 32 of them (`dyret 
 fed by the bus Dispatcher with short evaluations (the request's duration limit) so that dispatch
 costs show, asking for the raw traces a simulation run keeps by default (reduced). All on loopback.
 
-An evaluation's own time T1 is a lone agent's evaluation time on the bus (`compute_s`, wall),
-measured right before each count and again right after it: each count's ideal uses the mean of
-its two neighbours, because this machine's speed drifts (by up to 40% within a minute here).
-For each count, over the steady window (from the moment every agent has started its first timed
-evaluation to the moment the first agent runs out of work):
-  evals/s       = throughput in the window; ideal/s = min(agents, cores) / T1: every core evaluating
-                  all the time; ratio = evals/s / ideal/s (the throughput against the cores' ideal)
-  overhead ms   = min(agents, cores) / (evals/s) - T1: the wall time per evaluation, per core,
-                  beyond the evaluation's own (the agents' busy time): what dispatch, the bus and the
-                  agents' edges cost. With no more agents than cores it is the time an agent waits
-                  between two evaluations; with more, agents waiting for a core cost nothing while
-                  the others use it, and only time the cores spend on anything else counts
-  agent idle ms = (agents x window - the agents' busy time in it) / evaluations in it: the wall time
-                  an agent spends between evaluations (beyond the cores, mostly waiting for a core)
+The agents' busy time is what the issue's overhead is measured against: the CPU time of their
+evaluation threads (the kernel knows them as "<agent id>-eval"), per evaluation, over the same
+run. It is measured in the same seconds as the throughput, so this machine's speed, which drifts
+by up to 40% within a minute here, drifts out of the ratio. For each count, over the steady window
+(from the moment every agent has started its first timed evaluation to the moment the first agent
+runs out of work):
+  evals/s       = throughput in the window; ideal/s = min(agents, cores) / busy: every core
+                  evaluating all the time at this run's speed; ratio = evals/s / ideal/s
+  overhead ms   = min(agents, cores) / (evals/s) - busy: the wall time per evaluation, per core,
+                  beyond the agents' busy time: what dispatch, the bus, the routers and the agents'
+                  edges cost. With no more agents than cores it is the time an agent waits between
+                  two evaluations; with more, agents waiting for a core cost nothing while the others
+                  use it, and only time the cores spend on anything else counts
+  T1 ratio, T1 overhead = the same against T1, a lone agent's evaluation time on the bus
+                  (`compute_s`, wall) measured right before and right after each count (the mean of
+                  the two): stricter, since it also counts what running 16 evaluations per core costs
+                  the evaluations themselves (caches, switches), and noisier, since the machine's
+                  speed in those seconds is not the run's
+  agent idle ms = (agents x window - the agents' wall time evaluating in it) / evaluations in it: the
+                  wall time an agent spends between evaluations (beyond the cores, mostly waiting)
   cpu ms/eval   = the CPU time of all our processes (agents, routers, this optimizer) per
                   evaluation; extra = that minus one evaluation's own CPU time (in-process, no bus)
-Last line: overhead_ms_at_32=X throughput_ratio_at_32=Y (targets <= 2 ms and >= 0.9), then the
-extra CPU per evaluation and T1.
+  idle %, steal % = of the machine's CPU time during the run: idle, and stolen by the hypervisor
+                  (a virtual machine's cores not running at all: it counts as overhead here)
+Last line: overhead_ms_at_32=X throughput_ratio_at_32=Y (targets <= 2 ms and >= 0.9), then the same
+against T1, the extra CPU per evaluation, the busy time and T1.
 Usage: python benchmarks/bench_scale.py [--counts 1,2,4,8,16,32] [--duration 1.0] [--per-agent 16]
        [--no-linked] [--profile] [-v]
 """
@@ -93,6 +101,33 @@ def _cpu_s(pids) -> float:
     return total / tick
 
 
+def _evaluating_cpu_s(pids) -> float:
+    """CPU seconds so far of the agents' evaluation threads (the kernel knows them by name:
+    "<agent id>-eval", common.evaluator_edge): the agents' busy time, whatever the machine's speed."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for pid in pids:
+        try:
+            tasks = list(Path(f"/proc/{pid}/task").iterdir())
+        except FileNotFoundError:
+            continue
+        for task in tasks:
+            try:
+                if not (task / "comm").read_text().strip().endswith("-eval"):
+                    continue
+                fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            except FileNotFoundError:
+                continue
+            total += int(fields[11]) + int(fields[12])
+    return total / tick
+
+
+def _cpu_times() -> list[int]:
+    """The machine's CPU time so far by kind (/proc/stat: user, nice, system, idle, iowait, irq,
+    softirq, steal), in ticks."""
+    return [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+
+
 def _children(pid: int) -> list[int]:
     path = Path(f"/proc/{pid}/task/{pid}/children")
     return [int(c) for c in path.read_text().split()] if path.exists() else []
@@ -155,7 +190,7 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
         jobs = _jobs(tag, max(96, per_agent * count), duration_s)
         prof = cProfile.Profile() if profile else None
         ours = [os.getpid(), fleet.pid, *routers, *_children(fleet.pid)]
-        cpu0 = _cpu_s(ours)
+        cpu0, eval0, machine0 = _cpu_s(ours), _evaluating_cpu_s(_children(fleet.pid)), _cpu_times()
         parts0 = {"optimizer": _cpu_s([os.getpid()]), "routers": _cpu_s(routers),
                   "agents": _cpu_s([fleet.pid, *_children(fleet.pid)])}
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -166,6 +201,8 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
             prof.disable()
         wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
         used = _cpu_s(ours) - cpu0
+        evaluating = _evaluating_cpu_s(_children(fleet.pid)) - eval0
+        machine = [b - a for a, b in zip(machine0, _cpu_times())]
         parts = {"optimizer": _cpu_s([os.getpid()]), "routers": _cpu_s(routers),
                  "agents": _cpu_s([fleet.pid, *_children(fleet.pid)])}
     finally:
@@ -175,6 +212,8 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
     window, busy, ended = _window(results, count)
     out = {"agents": count, "evaluations": len(results), "wall_s": wall, "window_s": window, "busy_s": busy,
            "ended": ended, "compute_s": sum(r.compute_s for r in results) / len(results),
+           "busy_cpu_s": evaluating / len(results),
+           "idle_share": machine[3] / max(1, sum(machine)), "steal_share": machine[7] / max(1, sum(machine)),
            "loop_cpu_ms": cpu * 1e3 / len(results), "cpu_s": used, "cpu_parts_ms": {k: (parts[k] - parts0[k]) * 1e3 / len(results) for k in parts},
            "counters": dict(dispatcher.counters)}
     if prof:
@@ -231,32 +270,39 @@ def main() -> int:
     print(f"cores: {cores}; one evaluation ({a.duration:g} s simulated): {cpu1 * 1e3:.1f} ms CPU in-process "
           f"(no bus); T1 on a lone agent between the counts: {', '.join(f'{t:.1f}' for t in t1s)} ms; "
           f"load average {os.getloadavg()[0]:.1f}")
-    print(f"{'topology':<19}{'agents':>6}{'evals':>6}{'window s':>9}{'T1 ms':>6}{'evals/s':>8}{'ideal/s':>8}{'ratio':>7}"
-          f"{'overhead ms':>12}{'agent idle ms':>14}{'cpu ms/eval':>12}{'extra cpu ms':>13}{'loop cpu ms':>12}")
+    print(f"{'topology':<19}{'agents':>6}{'evals':>6}{'window s':>9}{'busy ms':>8}{'evals/s':>8}{'ideal/s':>8}"
+          f"{'ratio':>7}{'overhead ms':>12}{'T1 ms':>6}{'T1 ratio':>9}{'T1 overhead':>12}{'agent idle ms':>14}"
+          f"{'cpu ms/eval':>12}{'extra cpu ms':>13}{'loop cpu ms':>12}{'idle %':>7}{'steal %':>8}")
     for r in rows:
         n = r["agents"]
         rate = r["ended"] / r["window_s"] if r["window_s"] > 0 else float("nan")
-        t1 = r["t1"]
-        ideal = min(n, cores) / t1
+        t1, busy = r["t1"], r["busy_cpu_s"]
+        ideal = min(n, cores) / busy  # every core evaluating all the time, at this run's speed
         cpu_per_eval = r["cpu_s"] / r["evaluations"]  # agents + routers + optimizer, per evaluation
-        r.update(rate=rate, ratio=rate / ideal, overhead_ms=(min(n, cores) / rate - t1) * 1e3,
+        r.update(rate=rate, ratio=rate / ideal, overhead_ms=(min(n, cores) / rate - busy) * 1e3,
+                 t1_ratio=rate * t1 / min(n, cores), t1_overhead_ms=(min(n, cores) / rate - t1) * 1e3,
                  idle_ms=(n * r["window_s"] - r["busy_s"]) / max(1, r["ended"]) * 1e3,
                  extra_ms=(cpu_per_eval - cpu1) * 1e3)
-        print(f"{r['topology']:<19}{n:>6}{r['evaluations']:>6}{r['window_s']:>9.2f}{t1 * 1e3:>6.1f}{rate:>8.1f}{ideal:>8.1f}"
-              f"{r['ratio']:>7.3f}{r['overhead_ms']:>12.2f}{r['idle_ms']:>14.2f}{cpu_per_eval * 1e3:>12.1f}"
-              f"{r['extra_ms']:>13.2f}{r['loop_cpu_ms']:>12.2f}", flush=True)
+        print(f"{r['topology']:<19}{n:>6}{r['evaluations']:>6}{r['window_s']:>9.2f}{busy * 1e3:>8.1f}{rate:>8.1f}"
+              f"{ideal:>8.1f}{r['ratio']:>7.3f}{r['overhead_ms']:>12.2f}{t1 * 1e3:>6.1f}{r['t1_ratio']:>9.3f}"
+              f"{r['t1_overhead_ms']:>12.2f}{r['idle_ms']:>14.2f}{cpu_per_eval * 1e3:>12.1f}"
+              f"{r['extra_ms']:>13.2f}{r['loop_cpu_ms']:>12.2f}{r['idle_share'] * 100:>7.1f}"
+              f"{r['steal_share'] * 100:>8.1f}", flush=True)
         if a.verbose:
             print("   cpu ms per evaluation:", {k: round(v, 1) for k, v in r["cpu_parts_ms"].items()},
                   r["counters"])
         if "profile" in r:
             print(r["profile"])
-    print("overhead ms: wall time per evaluation per core beyond a lone agent's evaluation time; agent idle ms: "
-          "an agent's wall time between evaluations; extra cpu ms: CPU of agents, routers and optimizer per "
-          "evaluation beyond the evaluation's own in-process CPU")
+    print("busy ms: the agents' evaluating CPU per evaluation in this run; ratio, overhead ms: against it; "
+          "T1 ratio, T1 overhead: against a lone agent's evaluation time, measured before and after; agent idle "
+          "ms: an agent's wall time between evaluations; extra cpu ms: CPU of agents, routers and optimizer per "
+          "evaluation beyond the evaluation's own in-process CPU; idle %, steal %: of the machine's CPU time during "
+          "the run, idle, and taken by the hypervisor (wall time in which no process here ran)")
     print("targets (P9): overhead <= 2 ms per evaluation at 32 agents, throughput >= 0.9 of the cores' ideal")
     top = next((r for r in rows if r["topology"] == "one router" and r["agents"] == 32), rows[-1])
     print(f"overhead_ms_at_32={top['overhead_ms']:.2f} throughput_ratio_at_32={top['ratio']:.3f} "
-          f"extra_cpu_ms_at_32={top['extra_ms']:.2f} t1_ms={top['t1'] * 1e3:.2f}")
+          f"t1_overhead_ms_at_32={top['t1_overhead_ms']:.2f} t1_ratio_at_32={top['t1_ratio']:.3f} "
+          f"extra_cpu_ms_at_32={top['extra_ms']:.2f} busy_ms={top['busy_cpu_s'] * 1e3:.2f} t1_ms={top['t1'] * 1e3:.2f}")
     return 0
 
 

@@ -85,6 +85,7 @@ import zenoh  # noqa: E402
 from . import bounds, keys  # noqa: E402
 from .bus import direct_callback, put, query_payload, reply, reply_error  # noqa: E402
 from .fitness import STABILITY_FLOOR  # noqa: E402
+from .lifetime import name_os_thread  # noqa: E402
 from .traces import for_request as traces_for_request  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -167,7 +168,7 @@ class EvaluatorEdge:
         for target, name in ((self._work, "eval"), (self._publish_results, "results"),
                              (self._publish_telemetry, "telemetry"),
                              (self._publish_state, "state")):
-            t = threading.Thread(target=target, name=f"{aid}-{name}", daemon=True)
+            t = threading.Thread(target=_named(target, f"{aid}-{name}"), name=f"{aid}-{name}", daemon=True)
             t.start()
             self._threads.append(t)
         # The token last: an agent is announced only once it answers.
@@ -523,6 +524,14 @@ class EvaluatorEdge:
                     next_periodic = now + self.state_period_s
             except Exception:  # noqa: BLE001
                 log.debug("state publish failed", exc_info=True)
+
+
+def _named(target: Callable[[], None], name: str) -> Callable[[], None]:
+    """target, run in a thread that the OS knows by `name` too (common.lifetime.name_os_thread)."""
+    def run() -> None:
+        name_os_thread(name)
+        target()
+    return run
 
 
 def _make_in_range(result: m.EvaluationResult) -> None:

@@ -13,6 +13,8 @@ import time
 
 PARENT_ENV = "DYRET_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
+_PR_SET_NAME = 15
+OS_THREAD_NAME_MAX = 15  # characters the kernel keeps of a thread's name
 
 
 def child_environment() -> dict[str, str]:
@@ -33,6 +35,18 @@ def die_with_parent() -> None:
         return
     if str(os.getppid()) != wanted:  # the parent died before prctl took effect
         os.kill(os.getpid(), signal.SIGTERM)
+
+
+def name_os_thread(name: str) -> None:
+    """Give the calling thread `name` in the kernel too (its first OS_THREAD_NAME_MAX characters), so
+    `top -H`, `ps -L`, py-spy and /proc/<pid>/task/<tid>/comm tell an agent's threads apart
+    (Python's own thread names stay inside Python). Nothing happens where it is not Linux."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_NAME, name.encode()[:OS_THREAD_NAME_MAX])
+    except Exception:  # noqa: BLE001 - not Linux: the name is cosmetic
+        return
 
 
 def interrupt_on_sigterm() -> None:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -11,6 +14,7 @@ import pytest
 from common import keys
 from common import messages as m
 from common.bus import request
+from common.lifetime import OS_THREAD_NAME_MAX
 from common.evaluator_edge import EvaluatorEdge
 from common.parameters import mid_parameters
 from common.traces import REDUCED_RATE_HZ
@@ -122,6 +126,15 @@ def test_the_agent_sends_no_more_raw_traces_than_the_request_asks_for(agent):
     assert reduced.traces.imu_acc == [full.traces.imu_acc[i] for i in idx]
     assert for_store(reduced.traces, "reduced") == for_store(full.traces, "reduced")  # the store keeps the same
     assert sizes["none"] < sizes["reduced"] < sizes["full"] / 3, sizes
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="thread names in the kernel: Linux")
+def test_the_agents_threads_carry_their_names_in_the_kernel(agent):
+    comm = {t.name: Path(f"/proc/self/task/{t.native_id}/comm").read_text().strip()
+            for t in threading.enumerate() if t.name.startswith("edge-sim-")}
+    assert comm == {f"edge-sim-{n}": f"edge-sim-{n}"[:OS_THREAD_NAME_MAX]
+                    for n in ("eval", "results", "telemetry", "state")}
+    assert comm["edge-sim-eval"] == "edge-sim-eval"
 
 
 def test_same_eval_id_never_runs_twice(agent):
