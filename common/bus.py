@@ -16,10 +16,12 @@ Zenoh's shared-memory transport is off in every session (see BusOptions.config).
 from __future__ import annotations
 
 import argparse
+import ctypes
 import ipaddress
 import json
 import re
 import socket
+import threading
 import time
 from dataclasses import dataclass
 
@@ -298,10 +300,33 @@ def query(session: zenoh.Session, key: str, message: messages.Message | None, re
     session.get(key, direct_callback(on_reply, on_end), timeout=timeout_s, **_query_payload(message))
 
 
+_PINNED_THREADS: set[int] = set()  # zenoh's threads whose Python thread state is kept
+
+
+def _keep_thread_state() -> None:
+    """Keep the calling (zenoh) thread's Python thread state for good. A callback from one of
+    zenoh's own threads creates a thread state and deletes it again after every call (with a new
+    frame stack: page faults and zeroed pages, a tenth of an optimizer's CPU at 32 agents); one
+    outer PyGILState_Ensure that is never released keeps it, so later calls reuse it (the way the
+    C API documentation gives for foreign threads that call into Python again and again)."""
+    tid = threading.get_native_id()
+    if tid not in _PINNED_THREADS:
+        ctypes.pythonapi.PyGILState_Ensure()  # never released: the thread state outlives the call
+        _PINNED_THREADS.add(tid)
+
+
 def direct_callback(fn, drop=None) -> zenoh.handlers.Callback:
     """A zenoh handler that calls fn on zenoh's receiving thread (no Python thread of its own):
     for callbacks that only enqueue."""
-    return zenoh.handlers.Callback(fn, drop, indirect=False)
+    def call(*args):
+        _keep_thread_state()
+        return fn(*args)
+
+    def dropped():
+        _keep_thread_state()
+        drop()
+
+    return zenoh.handlers.Callback(call, dropped if drop is not None else None, indirect=False)
 
 
 def _query_payload(message: messages.Message | None) -> dict:

@@ -234,3 +234,32 @@ def test_query_answers_once_without_waiting_as_request_would(sessions):
     assert isinstance(wrong, M.MessageError)
     nobody = _query(client, keys.info("nobody-here"), None, M.AgentInfo, timeout_s=0.5)
     assert isinstance(nobody, bus.Unreached) and "nobody-here" in str(nobody)
+
+
+def test_a_direct_callback_keeps_its_thread_state_from_one_call_to_the_next(sessions):
+    """zenoh calls a direct callback on its own thread; without bus' hold on that thread's Python
+    state, the state (and with it any threading.local) is new at every call."""
+    server, client = sessions
+    local = threading.local()
+    calls: list[tuple[int, int]] = []  # (thread, calls this thread state has seen)
+
+    def on_sample(sample):
+        local.n = getattr(local, "n", 0) + 1
+        calls.append((threading.get_native_id(), local.n))
+
+    key = keys.telemetry("agent-1", "legs")
+    sub = client.declare_subscriber(key, bus.direct_callback(on_sample))
+    try:
+        deadline = time.monotonic() + 10.0
+        while len(calls) < 20 and time.monotonic() < deadline:
+            server.put(key, b"x")
+            time.sleep(0.01)
+    finally:
+        sub.undeclare()
+    assert len(calls) >= 20
+    per_thread: dict[int, list[int]] = {}
+    for tid, n in calls:
+        per_thread.setdefault(tid, []).append(n)
+    for counts in per_thread.values():  # every call on a thread sees the calls before it
+        assert counts == list(range(1, len(counts) + 1)), counts
+    assert max(len(c) for c in per_thread.values()) > 1
