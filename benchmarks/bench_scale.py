@@ -3,7 +3,7 @@ linked to the first, as across machines), 1, 2, 4, 8, 16 and 32 of them (`dyret 
 fed by the bus Dispatcher with short evaluations (the request's duration limit) so that dispatch
 costs show, asking for the raw traces a simulation run keeps by default (reduced). All on loopback.
 
-The agents' busy time is what the issue's overhead is measured against: the CPU time of their
+The agents' busy time is what P9's overhead is measured against: the CPU time of their
 evaluation threads (the kernel knows them as "<agent id>-eval"), per evaluation, over the same
 run. It is measured in the same seconds as the throughput, so this machine's speed, which drifts
 by up to 40% within a minute here, drifts out of the ratio. For each count, over the steady window
@@ -18,9 +18,10 @@ runs out of work):
                   use it, and only time the cores spend on anything else counts
   T1 ratio, T1 overhead = the same against T1, a lone agent's evaluation time on the bus
                   (`compute_s`, wall) measured right before and right after each count (the mean of
-                  the two): stricter, since it also counts what running 16 evaluations per core costs
-                  the evaluations themselves (caches, switches), and noisier, since the machine's
-                  speed in those seconds is not the run's
+                  the two). It also counts what 16 evaluations per core cost the evaluations
+                  themselves (caches, switches), and, as evaluation time, whatever held a lone
+                  agent's evaluation back (its own threads, stolen time); and it is noisier, since
+                  the machine's speed in those seconds is not the run's
   agent idle ms = (agents x window - the agents' wall time evaluating in it) / evaluations in it: the
                   wall time an agent spends between evaluations (beyond the cores, mostly waiting)
   cpu ms/eval   = the CPU time of all our processes (agents, routers, this optimizer) per
