@@ -89,24 +89,28 @@ def _stop(p: subprocess.Popen) -> None:
         p.wait()
 
 
-def _cpu_s(pids) -> float:
-    """User + system CPU seconds of these processes so far (Linux /proc)."""
-    tick = os.sysconf("SC_CLK_TCK")
-    total = 0
-    for pid in pids:
+def _cpu_s_of(stat_files) -> float:
+    """User + system CPU seconds so far of the processes or threads of these /proc stat files
+    (one that is gone counts nothing)."""
+    ticks = 0
+    for stat in stat_files:
         try:
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            fields = Path(stat).read_text().rsplit(")", 1)[1].split()
         except FileNotFoundError:
             continue
-        total += int(fields[11]) + int(fields[12])
-    return total / tick
+        ticks += int(fields[11]) + int(fields[12])
+    return ticks / os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_s(pids) -> float:
+    """User + system CPU seconds of these processes so far (Linux /proc)."""
+    return _cpu_s_of(f"/proc/{pid}/stat" for pid in pids)
 
 
 def _evaluating_cpu_s(pids) -> float:
     """CPU seconds so far of the agents' evaluation threads (the kernel knows them by name:
     "<agent id>-eval", common.evaluator_edge): the agents' busy time, whatever the machine's speed."""
-    tick = os.sysconf("SC_CLK_TCK")
-    total = 0
+    stats = []
     for pid in pids:
         try:
             tasks = list(Path(f"/proc/{pid}/task").iterdir())
@@ -114,13 +118,11 @@ def _evaluating_cpu_s(pids) -> float:
             continue
         for task in tasks:
             try:
-                if not (task / "comm").read_text().strip().endswith("-eval"):
-                    continue
-                fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+                if (task / "comm").read_text().strip().endswith("-eval"):
+                    stats.append(task / "stat")
             except FileNotFoundError:
                 continue
-            total += int(fields[11]) + int(fields[12])
-    return total / tick
+    return _cpu_s_of(stats)
 
 
 def _cpu_times() -> list[int]:

@@ -14,6 +14,7 @@ the agent reduced the traces or the store did; an agent that ignores the mode co
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, get_args
 
 import numpy as np
@@ -40,10 +41,18 @@ def slot_indices(t: Any, rate_hz: float = REDUCED_RATE_HZ) -> np.ndarray:
     return np.unique(np.floor(t * rate_hz), return_index=True)[1] if len(t) else np.zeros(0, dtype=np.intp)
 
 
-def reduced_rows(n_rows: int, n_times: int) -> bool:
-    """Whether a signal of n_rows is reduced with a time base of n_times samples: only one with a
-    row per time sample (anything else is kept whole)."""
-    return n_rows == n_times > 0
+def kept_samples(signals: Mapping[str, Any], rate_hz: float = REDUCED_RATE_HZ) -> dict[str, np.ndarray | None]:
+    """For each signal (name -> samples, a row per sample): the indices a reduced record keeps, or
+    None to keep it whole. Only a signal of a group with a time base here (TIME_FIELDS), and with
+    one row per time sample, is reduced."""
+    times = {group: signals[tname] or [] for group, tname in TIME_FIELDS.items() if tname in signals}
+    slots = {group: slot_indices(t, rate_hz) for group, t in times.items()}
+    out: dict[str, np.ndarray | None] = {}
+    for name, values in signals.items():
+        group = name.split("_", 1)[0]
+        rows = len(values) if hasattr(values, "__len__") else 0
+        out[name] = slots[group] if group in times and rows == len(times[group]) > 0 else None
+    return out
 
 
 def for_request(traces: m.Traces | None, mode: str) -> m.Traces | None:
@@ -53,15 +62,7 @@ def for_request(traces: m.Traces | None, mode: str) -> m.Traces | None:
         return None
     if mode == "full":
         return traces
-    fields = m.Traces.__struct_fields__
-    kept: dict[str, list[int]] = {}  # group -> the indices its signals keep
-    for group, tname in TIME_FIELDS.items():
-        if tname in fields:
-            kept[group] = slot_indices(getattr(traces, tname)).tolist()
-    out: dict[str, list] = {}
-    for name in fields:
-        values, group = getattr(traces, name), name.split("_", 1)[0]
-        idx = kept.get(group)
-        n_times = len(getattr(traces, TIME_FIELDS[group])) if idx is not None else 0
-        out[name] = [values[i] for i in idx] if idx is not None and reduced_rows(len(values), n_times) else list(values)
-    return m.Traces(**out)
+    signals = {name: getattr(traces, name) for name in m.Traces.__struct_fields__}
+    kept = kept_samples(signals)
+    return m.Traces(**{name: list(values) if kept[name] is None else [values[i] for i in kept[name].tolist()]
+                       for name, values in signals.items()})

@@ -18,7 +18,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from common.traces import REDUCED_RATE_HZ, TIME_FIELDS, check_mode, reduced_rows, slot_indices
+from common.traces import REDUCED_RATE_HZ, check_mode, kept_samples
 
 MODE_OF_OLD_RUNS = "full"  # runs stored before the option existed
 
@@ -55,16 +55,12 @@ def reduce(traces: Any, rate_hz: float = REDUCED_RATE_HZ) -> dict:
     """Every signal at `rate_hz` (the first sample of each 1/rate_hz slot of its group's time base)
     as float32 bytes; fields without a time base are kept whole, as float32."""
     plain = traces if isinstance(traces, dict) else msgspec.to_builtins(traces)
-    keep: dict[str, tuple[np.ndarray, int]] = {}  # group -> (the indices kept, samples of its time base)
-    for group, tname in TIME_FIELDS.items():
-        t = plain.get(tname) or []
-        keep[group] = (slot_indices(t, rate_hz), len(t))
+    kept = kept_samples(plain, rate_hz)
     out: dict[str, Any] = {"reduced": {"rate_hz": rate_hz, "dtype": "float32"}}
     for name, values in plain.items():
         a = np.asarray(values, dtype=np.float32)
-        idx, n_times = keep.get(name.split("_", 1)[0], (None, 0))
-        if idx is not None and reduced_rows(a.shape[0] if a.ndim else 0, n_times):
-            a = a[idx]
+        if kept[name] is not None:
+            a = a[kept[name]]
         out[name] = {"shape": list(a.shape), "f4": np.ascontiguousarray(a).tobytes()}
     return out
 
