@@ -5,7 +5,7 @@ costs show, asking for the raw traces a simulation run keeps by default (reduced
 
 The agents' busy time is what P9's overhead is measured against: the CPU time of their
 evaluation threads (the kernel knows them as "<agent id>-eval"), per evaluation, over the same
-run. It is measured in the same seconds as the throughput, so this machine's speed, which drifts
+run, from the scheduler's nanosecond count of each thread. It is measured in the same seconds as the throughput, so this machine's speed, which drifts
 by up to 40% within a minute here, drifts out of the ratio. For each count, over the steady window
 (from the moment every agent has started its first timed evaluation to the moment the first agent
 runs out of work):
@@ -28,8 +28,14 @@ runs out of work):
                   evaluation; extra = that minus one evaluation's own CPU time (in-process, no bus)
   idle %, steal % = of the machine's CPU time during the run: idle, and stolen by the hypervisor
                   (a virtual machine's cores not running at all: it counts as overhead here)
+A second table says where the CPU goes, in ms per evaluation and as a share of the agents'
+evaluating CPU: the agents' evaluation threads; their edge's own threads (results, telemetry,
+state); their other threads (zenoh's, and the queries and callbacks run on them); the routers; the
+dispatcher's loop (this thread); this process's other threads (zenoh's, and the subscribers run on
+them). A throughput of 0.9 of the ideal leaves at most 11% beside the evaluation.
 Last line: overhead_ms_at_32=X throughput_ratio_at_32=Y (targets <= 2 ms and >= 0.9), then the same
-against T1, the extra CPU per evaluation, the busy time and T1.
+against T1, the extra CPU per evaluation, the busy time, T1, and the CPU beside the evaluation as a
+share of it.
 Usage: python benchmarks/bench_scale.py [--counts 1,2,4,8,16,32] [--duration 1.0] [--per-agent 16]
        [--no-linked] [--profile] [-v]
 """
@@ -46,6 +52,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -89,40 +96,57 @@ def _stop(p: subprocess.Popen) -> None:
         p.wait()
 
 
-def _cpu_s_of(stat_files) -> float:
-    """User + system CPU seconds so far of the processes or threads of these /proc stat files
-    (one that is gone counts nothing)."""
-    ticks = 0
-    for stat in stat_files:
+# Where the CPU goes (the second table): each of our threads falls in one part, by process and by
+# the name the kernel knows it by (common.evaluator_edge names an agent's own threads).
+PARTS = ("agents evaluating", "agents' edge threads", "agents' other threads", "routers",
+         "optimizer loop", "optimizer's other threads")
+EDGE_THREADS = ("-results", "-telemetry", "-state")
+
+
+def _task_cpu_s(task: Path) -> float:
+    """CPU seconds so far of one thread: the scheduler's nanosecond count (/proc/.../schedstat),
+    else the user + system ticks of its stat file, which are truncated to 10 ms per thread and
+    so undercount threads that run often and briefly. 0 for a thread that is gone."""
+    try:
+        return int((task / "schedstat").read_text().split()[0]) / 1e9
+    except FileNotFoundError:
         try:
-            fields = Path(stat).read_text().rsplit(")", 1)[1].split()
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except FileNotFoundError:
+            return 0.0
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def _threads(pid: int):
+    """(thread id, kernel name, CPU seconds so far) of every live thread of a process. A thread
+    that ended in between counts nothing: our processes keep theirs for their lifetime."""
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except FileNotFoundError:
+        return
+    for task in tasks:
+        try:
+            name = (task / "comm").read_text().strip()
         except FileNotFoundError:
             continue
-        ticks += int(fields[11]) + int(fields[12])
-    return ticks / os.sysconf("SC_CLK_TCK")
+        yield int(task.name), name, _task_cpu_s(task)
 
 
-def _cpu_s(pids) -> float:
-    """User + system CPU seconds of these processes so far (Linux /proc)."""
-    return _cpu_s_of(f"/proc/{pid}/stat" for pid in pids)
-
-
-def _evaluating_cpu_s(pids) -> float:
-    """CPU seconds so far of the agents' evaluation threads (the kernel knows them by name:
-    "<agent id>-eval", common.evaluator_edge): the agents' busy time, whatever the machine's speed."""
-    stats = []
-    for pid in pids:
-        try:
-            tasks = list(Path(f"/proc/{pid}/task").iterdir())
-        except FileNotFoundError:
-            continue
-        for task in tasks:
-            try:
-                if (task / "comm").read_text().strip().endswith("-eval"):
-                    stats.append(task / "stat")
-            except FileNotFoundError:
-                continue
-    return _cpu_s_of(stats)
+def _cpu_parts(optimizer_pid: int, loop_tid: int, routers: list[int], agents: list[int]) -> dict[str, float]:
+    """CPU seconds so far of each of PARTS (the agents' pids include `dyret sim --count`'s own)."""
+    parts = dict.fromkeys(PARTS, 0.0)
+    for tid, _, cpu in _threads(optimizer_pid):
+        parts["optimizer loop" if tid == loop_tid else "optimizer's other threads"] += cpu
+    for pid in routers:
+        parts["routers"] += sum(cpu for _, _, cpu in _threads(pid))
+    for pid in agents:
+        for _, name, cpu in _threads(pid):
+            part = ("agents evaluating" if name.endswith("-eval") else
+                    "agents' edge threads" if name.endswith(EDGE_THREADS) else "agents' other threads")
+            parts[part] += cpu
+    return parts
 
 
 def _cpu_times() -> list[int]:
@@ -192,22 +216,18 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
         results: list[m.EvaluationResult] = []
         jobs = _jobs(tag, max(96, per_agent * count), duration_s)
         prof = cProfile.Profile() if profile else None
-        ours = [os.getpid(), fleet.pid, *routers, *_children(fleet.pid)]
-        cpu0, eval0, machine0 = _cpu_s(ours), _evaluating_cpu_s(_children(fleet.pid)), _cpu_times()
-        parts0 = {"optimizer": _cpu_s([os.getpid()]), "routers": _cpu_s(routers),
-                  "agents": _cpu_s([fleet.pid, *_children(fleet.pid)])}
-        t0, c0 = time.perf_counter(), time.thread_time()
+        agents = [fleet.pid, *_children(fleet.pid)]
+        loop = threading.get_native_id()  # the dispatcher's loop runs on this thread
+        parts0, machine0 = _cpu_parts(os.getpid(), loop, routers, agents), _cpu_times()
+        t0 = time.perf_counter()
         if prof:
             prof.enable()
         dispatcher.run(jobs, lambda job, r: results.append(r))
         if prof:
             prof.disable()
-        wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
-        used = _cpu_s(ours) - cpu0
-        evaluating = _evaluating_cpu_s(_children(fleet.pid)) - eval0
-        machine = [b - a for a, b in zip(machine0, _cpu_times())]
-        parts = {"optimizer": _cpu_s([os.getpid()]), "routers": _cpu_s(routers),
-                 "agents": _cpu_s([fleet.pid, *_children(fleet.pid)])}
+        wall = time.perf_counter() - t0
+        parts1, machine = _cpu_parts(os.getpid(), loop, routers, agents), _cpu_times()
+        machine = [b - a for a, b in zip(machine0, machine)]
     finally:
         dispatcher.close()
         session.close()
@@ -215,9 +235,10 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
     window, busy, ended = _window(results, count)
     out = {"agents": count, "evaluations": len(results), "wall_s": wall, "window_s": window, "busy_s": busy,
            "ended": ended, "compute_s": sum(r.compute_s for r in results) / len(results),
-           "busy_cpu_s": evaluating / len(results),
+           "busy_cpu_s": (parts1["agents evaluating"] - parts0["agents evaluating"]) / len(results),
            "idle_share": machine[3] / max(1, sum(machine)), "steal_share": machine[7] / max(1, sum(machine)),
-           "loop_cpu_ms": cpu * 1e3 / len(results), "cpu_s": used, "cpu_parts_ms": {k: (parts[k] - parts0[k]) * 1e3 / len(results) for k in parts},
+           "cpu_s": sum(parts1.values()) - sum(parts0.values()),
+           "cpu_parts_ms": {k: (parts1[k] - parts0[k]) * 1e3 / len(results) for k in PARTS},
            "counters": dict(dispatcher.counters)}
     if prof:
         s = io.StringIO()
@@ -232,7 +253,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=1.0, help="simulated seconds per evaluation")
     ap.add_argument("--per-agent", type=int, default=16, help="timed evaluations per agent (at least 96 in all)")
     ap.add_argument("--no-linked", action="store_true", help="skip the two linked routers")
-    ap.add_argument("-v", "--verbose", action="store_true", help="print where the CPU goes, per process kind")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print the dispatcher's counters for each count")
     ap.add_argument("--profile", action="store_true", help="print a profile of the dispatcher at the largest count")
     ap.add_argument("--agent-args", default="", help="extra `dyret sim` options, e.g. '--telemetry-every 25'")
     a = ap.parse_args()
@@ -275,7 +296,7 @@ def main() -> int:
           f"load average {os.getloadavg()[0]:.1f}")
     print(f"{'topology':<19}{'agents':>6}{'evals':>6}{'window s':>9}{'busy ms':>8}{'evals/s':>8}{'ideal/s':>8}"
           f"{'ratio':>7}{'overhead ms':>12}{'T1 ms':>6}{'T1 ratio':>9}{'T1 overhead':>12}{'agent idle ms':>14}"
-          f"{'cpu ms/eval':>12}{'extra cpu ms':>13}{'loop cpu ms':>12}{'idle %':>7}{'steal %':>8}")
+          f"{'cpu ms/eval':>12}{'extra cpu ms':>13}{'idle %':>7}{'steal %':>8}")
     for r in rows:
         n = r["agents"]
         rate = r["ended"] / r["window_s"] if r["window_s"] > 0 else float("nan")
@@ -289,13 +310,24 @@ def main() -> int:
         print(f"{r['topology']:<19}{n:>6}{r['evaluations']:>6}{r['window_s']:>9.2f}{busy * 1e3:>8.1f}{rate:>8.1f}"
               f"{ideal:>8.1f}{r['ratio']:>7.3f}{r['overhead_ms']:>12.2f}{t1 * 1e3:>6.1f}{r['t1_ratio']:>9.3f}"
               f"{r['t1_overhead_ms']:>12.2f}{r['idle_ms']:>14.2f}{cpu_per_eval * 1e3:>12.1f}"
-              f"{r['extra_ms']:>13.2f}{r['loop_cpu_ms']:>12.2f}{r['idle_share'] * 100:>7.1f}"
+              f"{r['extra_ms']:>13.2f}{r['idle_share'] * 100:>7.1f}"
               f"{r['steal_share'] * 100:>8.1f}", flush=True)
         if a.verbose:
-            print("   cpu ms per evaluation:", {k: round(v, 1) for k, v in r["cpu_parts_ms"].items()},
-                  r["counters"])
+            print("   dispatcher counters:", r["counters"])
         if "profile" in r:
             print(r["profile"])
+    # Where the CPU goes: what P9's overhead is made of, against what the target allows
+    print(f"where the CPU goes, ms per evaluation (and % of the agents' evaluating CPU); P9 allows "
+          f"{1 / 0.9 - 1:.0%} beside the evaluation:")
+    print(f"{'topology':<19}{'agents':>6}" + "".join(f"{p:>{max(len(p), 10) + 2}}" for p in PARTS)
+          + f"{'beside the evaluation':>23}")
+    for r in rows:
+        busy_ms = r["cpu_parts_ms"]["agents evaluating"]
+        cells = "".join(f"{f'{v:.2f} ({v / busy_ms:.0%})' if k != 'agents evaluating' else f'{v:.2f}':>{max(len(k), 10) + 2}}"
+                        for k, v in r["cpu_parts_ms"].items())
+        beside = sum(r["cpu_parts_ms"].values()) - busy_ms
+        r["beside_share"] = beside / busy_ms
+        print(f"{r['topology']:<19}{r['agents']:>6}{cells}{f'{beside:.2f} ({beside / busy_ms:.0%})':>23}")
     print("busy ms: the agents' evaluating CPU per evaluation in this run; ratio, overhead ms: against it; "
           "T1 ratio, T1 overhead: against a lone agent's evaluation time, measured before and after; agent idle "
           "ms: an agent's wall time between evaluations; extra cpu ms: CPU of agents, routers and optimizer per "
@@ -305,7 +337,8 @@ def main() -> int:
     top = next((r for r in rows if r["topology"] == "one router" and r["agents"] == 32), rows[-1])
     print(f"overhead_ms_at_32={top['overhead_ms']:.2f} throughput_ratio_at_32={top['ratio']:.3f} "
           f"t1_overhead_ms_at_32={top['t1_overhead_ms']:.2f} t1_ratio_at_32={top['t1_ratio']:.3f} "
-          f"extra_cpu_ms_at_32={top['extra_ms']:.2f} busy_ms={top['busy_cpu_s'] * 1e3:.2f} t1_ms={top['t1'] * 1e3:.2f}")
+          f"extra_cpu_ms_at_32={top['extra_ms']:.2f} busy_ms={top['busy_cpu_s'] * 1e3:.2f} t1_ms={top['t1'] * 1e3:.2f} "
+          f"beside_share_at_32={top['beside_share']:.3f}")
     return 0
 
 
