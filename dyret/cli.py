@@ -55,7 +55,13 @@ Run `dyret SUBCOMMAND --help` for the options and examples of each.
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    pass
+    """Examples kept as written, and each option's default after its help, unless the help says
+    it in words already, or there is none to say (None: decided at run time; False: a flag)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if "(default" in (action.help or "") or action.default is None or action.default is False:
+            return action.help
+        return super()._get_help_string(action)
 
 
 def _top_parser() -> argparse.ArgumentParser:

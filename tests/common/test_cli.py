@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 
@@ -23,6 +24,24 @@ def test_help_lists_every_subcommand():
     expected = {"evolve", "sim", "robot", "optimize", "operator", "view", "router", "status", "export",
                 "report", "experiment", "replay", "schema", "emulate"}
     assert expected <= set(cli.SUBCOMMANDS)
+
+
+@pytest.mark.parametrize("name", sorted(cli.SUBCOMMANDS))
+def test_each_option_states_its_default_once_and_never_as_none(name):
+    try:
+        _, parser = cli.subcommand_parser(name)
+    except SystemExit as e:  # an optional extra not installed here
+        pytest.skip(str(e))
+    formatter = parser._get_formatter()  # noqa: SLF001 - each option's help, as --help shows it
+    for action in parser._actions:  # noqa: SLF001
+        if not action.help or action.help is argparse.SUPPRESS:
+            continue
+        text = formatter._get_help_string(action) % {**vars(action), "prog": parser.prog}  # noqa: SLF001
+        assert text.count("(default") <= 1, (action.option_strings, text)
+        assert "(default: None)" not in text and "(default: False)" not in text, (action.option_strings, text)
+        if action.default is not None and action.default is not False and action.default is not argparse.SUPPRESS \
+                and "(default" not in action.help and action.option_strings:
+            assert f"(default: {action.default})" in text, (action.option_strings, text)  # a real one is said
 
 
 def test_unknown_subcommand_fails_with_clear_message():
