@@ -54,8 +54,6 @@ def configure(parser):
 
 
 def run(args) -> int:
-    from sim_agent.sim_config import SimConfigError, checked_path
-
     if args.kind != "sim":
         print("dyret evolve runs in simulation; for the robot use `dyret optimize --kind robot`", file=sys.stderr)
         return 2
@@ -63,11 +61,15 @@ def run(args) -> int:
     if count < 0:
         print("--agents must be >= 0", file=sys.stderr)
         return 2
-    try:
-        sim_config = checked_path(args.sim_config)  # refused before the run directory is touched
-    except SimConfigError as e:
-        print(f"dyret evolve: {e}", file=sys.stderr)
-        return 2
+    sim_config = None
+    if args.sim_config:  # imported only then: it loads MuJoCo, which this process needs for nothing else
+        from sim_agent.sim_config import SimConfigError, checked_path
+
+        try:
+            sim_config = checked_path(args.sim_config)  # refused before the run directory is touched
+        except SimConfigError as e:
+            print(f"dyret evolve: {e}", file=sys.stderr)
+            return 2
     # The session's options, checked before the run directory is touched (common.bus: BusError).
     options = options_from_args(args)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"

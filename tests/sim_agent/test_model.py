@@ -105,3 +105,21 @@ def test_actuators_read_the_hardware_description():
     np.testing.assert_array_equal(m.actuator_forcerange[:n, 1], hw.STALL_TORQUE_NM)
     travel = [hw.EXTENSION_MM[name.split("_")[1]] for name in geo.ACTUATOR_NAMES]
     np.testing.assert_allclose(m.actuator_ctrlrange[n:], np.array(travel) * model.MM)
+
+
+@pytest.mark.parametrize("user_value, glfw_loaded", [(None, False), ("glfw", True)])
+def test_mujoco_skips_its_gl_context_unless_the_user_asks_for_one(user_value, glfw_loaded):
+    """Nothing here renders through MuJoCo's GL context, so sim_agent turns it off before MuJoCo
+    loads (its GLFW probe starts a Python subprocess); a MUJOCO_GL the user set is kept."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    if user_value is not None:
+        env["MUJOCO_GL"] = user_value
+    out = subprocess.run([sys.executable, "-c", "import os, sys, sim_agent.model; "
+                          "print(os.environ['MUJOCO_GL'], 'glfw' in sys.modules)"],
+                         capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [user_value or "disable", str(glfw_loaded)]
