@@ -62,7 +62,7 @@ def run(args) -> int:
         print("--agents must be >= 0", file=sys.stderr)
         return 2
     sim_config = None
-    if args.sim_config:  # imported only then: it loads MuJoCo, which this process needs for nothing else
+    if args.sim_config is not None:  # imported only then: it loads MuJoCo, which this process needs for nothing else
         from sim_agent.sim_config import SimConfigError, checked_path
 
         try:
