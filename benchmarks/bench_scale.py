@@ -5,8 +5,9 @@ costs show, asking for the raw traces a simulation run keeps by default (reduced
 
 The agents' busy time is what P9's overhead is measured against: the CPU time of their
 evaluation threads (the kernel knows them as "<agent id>-eval"), per evaluation, over the same
-run, from the scheduler's nanosecond count of each thread. It is measured in the same seconds as the throughput, so this machine's speed, which drifts
-by up to 40% within a minute here, drifts out of the ratio. For each count, over the steady window
+run, from the scheduler's nanosecond count of each thread. It is measured in the same seconds as
+the throughput, so this machine's speed, which drifts by up to 40% within a minute here, drifts
+out of the ratio. For each count, over the steady window
 (from the moment every agent has started its first timed evaluation to the moment the first agent
 runs out of work):
   evals/s       = throughput in the window; ideal/s = min(agents, cores) / busy: every core
@@ -67,6 +68,7 @@ from optimizer_agent.traces import default_mode  # noqa: E402
 
 
 AGENT_ARGS: list[str] = []  # extra `dyret sim` options (--agent-args)
+TARGET_OVERHEAD_MS, TARGET_RATIO = 2.0, 0.9  # P9 (spec/targets.md)
 
 
 def _dyret(log: Path, *args: str) -> subprocess.Popen:
@@ -318,22 +320,24 @@ def main() -> int:
             print(r["profile"])
     # Where the CPU goes: what P9's overhead is made of, against what the target allows
     print(f"where the CPU goes, ms per evaluation (and % of the agents' evaluating CPU); P9 allows "
-          f"{1 / 0.9 - 1:.0%} beside the evaluation:")
-    print(f"{'topology':<19}{'agents':>6}" + "".join(f"{p:>{max(len(p), 10) + 2}}" for p in PARTS)
-          + f"{'beside the evaluation':>23}")
+          f"{1 / TARGET_RATIO - 1:.0%} beside the evaluation:")
+    widths = {p: max(len(p), 10) + 2 for p in (*PARTS, "beside the evaluation")}
+    print(f"{'topology':<19}{'agents':>6}" + "".join(f"{p:>{w}}" for p, w in widths.items()))
     for r in rows:
-        busy_ms = r["cpu_parts_ms"]["agents evaluating"]
-        cells = "".join(f"{f'{v:.2f} ({v / busy_ms:.0%})' if k != 'agents evaluating' else f'{v:.2f}':>{max(len(k), 10) + 2}}"
-                        for k, v in r["cpu_parts_ms"].items())
-        beside = sum(r["cpu_parts_ms"].values()) - busy_ms
+        parts = r["cpu_parts_ms"]
+        busy_ms = parts["agents evaluating"]
+        beside = sum(parts.values()) - busy_ms
         r["beside_share"] = beside / busy_ms
-        print(f"{r['topology']:<19}{r['agents']:>6}{cells}{f'{beside:.2f} ({beside / busy_ms:.0%})':>23}")
+        cells = {**{k: f"{v:.2f} ({v / busy_ms:.0%})" for k, v in parts.items()},
+                 "agents evaluating": f"{busy_ms:.2f}", "beside the evaluation": f"{beside:.2f} ({beside / busy_ms:.0%})"}
+        print(f"{r['topology']:<19}{r['agents']:>6}" + "".join(f"{cells[p]:>{w}}" for p, w in widths.items()))
     print("busy ms: the agents' evaluating CPU per evaluation in this run; ratio, overhead ms: against it; "
           "T1 ratio, T1 overhead: against a lone agent's evaluation time, measured before and after; agent idle "
           "ms: an agent's wall time between evaluations; extra cpu ms: CPU of agents, routers and optimizer per "
           "evaluation beyond the evaluation's own in-process CPU; idle %, steal %: of the machine's CPU time during "
           "the run, idle, and taken by the hypervisor (wall time in which no process here ran)")
-    print("targets (P9): overhead <= 2 ms per evaluation at 32 agents, throughput >= 0.9 of the cores' ideal")
+    print(f"targets (P9): overhead <= {TARGET_OVERHEAD_MS:g} ms per evaluation at 32 agents, throughput >= "
+          f"{TARGET_RATIO:g} of the cores' ideal")
     top = next((r for r in rows if r["topology"] == "one router" and r["agents"] == 32), rows[-1])
     print(f"overhead_ms_at_32={top['overhead_ms']:.2f} throughput_ratio_at_32={top['ratio']:.3f} "
           f"t1_overhead_ms_at_32={top['t1_overhead_ms']:.2f} t1_ratio_at_32={top['t1_ratio']:.3f} "
