@@ -140,6 +140,8 @@ class EvolutionRun:
         # time also counts waiting for cores the agents use)
         self.optimizer_ms: list[float] = []
         self.optimizer_cpu_ms: list[float] = []
+        self._results_version = 0  # bumped at each change of _results: the hypervolume's cache key
+        self._hv_cache: tuple[int, float] = (-1, 0.0)
         with self._lock:
             self._reload_results()
 
@@ -150,6 +152,7 @@ class EvolutionRun:
         self._results = [(e["individual_id"], e["speed_m_per_min"], e["stability"], params[e["individual_id"]])
                          for e in sorted(self.store.evaluations(statuses=SCORED_STATUSES),
                                          key=lambda e: e["result_seq"])]
+        self._results_version += 1
 
     @property
     def _hv_points(self) -> list[tuple[float, float]]:
@@ -174,7 +177,15 @@ class EvolutionRun:
 
     @property
     def hypervolume(self) -> float:
-        return hypervolume_2d(self._hv_points, upper=OBJECTIVE_UPPER) if self._hv_points else 0.0
+        """Of the counting results so far; computed once per change of them (it is asked for at
+        every result, by the status, the evaluation message and the front)."""
+        version, value = self._hv_cache
+        current = self._results_version  # read first: the results change before their version does
+        if version != current:
+            points = self._hv_points
+            value = hypervolume_2d(points, upper=OBJECTIVE_UPPER) if points else 0.0
+            self._hv_cache = (current, value)
+        return value
 
     def status(self) -> m.RunStatus:
         gen = self.evolution.generation if self.evolution is not None else 0
@@ -318,6 +329,7 @@ class EvolutionRun:
             if result.status in SCORED_STATUSES:
                 self._results.append((job.request.individual_id, result.speed_m_per_min, result.stability,
                                       job.request.parameters))
+                self._results_version += 1
             self._last_finished = job.eval_id
         self.on_message(f"{job.eval_id} on {result.agent_id}: {result.status}, "
                         f"{result.speed_m_per_min:.2f} m/min, stability {result.stability:.3f}"
@@ -336,6 +348,7 @@ class EvolutionRun:
     def _publish_front(self, generation: int) -> None:
         with self._lock:
             results = list(self._results)
+            hypervolume = self.hypervolume  # of these results
         if not results:
             return
         pts = np.array([[speed, stab] for _, speed, stab, _ in results])
@@ -344,7 +357,7 @@ class EvolutionRun:
         try:
             self.publisher.front(m.RunFront(
                 sender="optimizer", run_id=self.run_id, generation=generation,
-                hypervolume=hypervolume_2d(pts, upper=OBJECTIVE_UPPER), members=members))
+                hypervolume=hypervolume, members=members))
         except Exception:  # noqa: BLE001
             log.debug("front publish failed", exc_info=True)
 

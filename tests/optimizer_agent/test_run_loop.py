@@ -171,6 +171,11 @@ def _population(run: EvolutionRun) -> list[tuple[bytes, tuple[float, float]]]:
     return [(g.tobytes(), tuple(f)) for g, f in run.evolution.population()]
 
 
+def _counting_points(store: RunStore) -> np.ndarray:
+    """(speed, stability) of the counting results, in evaluation order."""
+    return np.array([[e["speed_m_per_min"], e["stability"]] for e in store.evaluations(statuses=COUNTING)])
+
+
 def _assert_every_individual_counted_once(store: RunStore) -> None:
     counting = store.evaluations(statuses=COUNTING)
     individuals = [i["individual_id"] for i in store.individuals()]
@@ -198,9 +203,12 @@ def test_a_whole_run_stores_each_planned_evaluation_once_and_publishes_status_an
     assert [e.eval_id for e in publisher.evaluations] == [e["eval_id"] for e in rows]
     assert [e.eval_index for e in publisher.evaluations] == list(range(PLANNED))
     assert [f.generation for f in publisher.fronts] == list(range(GENERATIONS))
-    pts = np.array([[e["speed_m_per_min"], e["stability"]] for e in store.evaluations(statuses=COUNTING)])
+    pts = _counting_points(store)
     last = publisher.fronts[-1]
     assert last.hypervolume == pytest.approx(hypervolume_2d(pts))
+    for k, e in enumerate(publisher.evaluations):  # each evaluation message: the results up to it
+        assert e.hypervolume == pytest.approx(hypervolume_2d(pts[:k + 1]))
+    assert run.hypervolume == pytest.approx(hypervolume_2d(pts))
     assert sorted(f.individual_id for f in last.members) == sorted(
         e["individual_id"] for e, keep in zip(store.evaluations(statuses=COUNTING), non_dominated(pts)) if keep)
     final = publisher.statuses[-1]
@@ -292,9 +300,19 @@ def test_retry_while_paused_retries_the_last_finished(tmp_path):
     assert dispatcher.holding.wait(30.0)
     last = dispatcher.submitted[-1].eval_id
     assert run.evaluations_done == 4
+    before = run.hypervolume  # computed and cached for the four results
+    assert before == pytest.approx(hypervolume_2d(_counting_points(store)))
     assert run.operator_action("retry", "slipped") is None
     with run._lock:
         assert store.evaluation(last)["status"] == "retried" and run.evaluations_done == 3
+        # the cache follows the results the retry took away
+        assert run.hypervolume == pytest.approx(hypervolume_2d(_counting_points(store)))
+        # and any other change of them: without the fastest walk so far it shrinks
+        fastest = max(store.evaluations(statuses=COUNTING), key=lambda e: e["speed_m_per_min"])
+        three = run.hypervolume
+        store.mark_discarded(fastest["eval_id"], "test")
+        run._reload_results()  # noqa: SLF001 - what the operator's actions call
+        assert run.hypervolume == pytest.approx(hypervolume_2d(_counting_points(store))) and run.hypervolume < three
     # nothing else to retry now: the retried one was the last finished
     assert "nothing to retry" in run.operator_action("retry", "again")
     assert run.operator_action("resume", "") is None
@@ -302,6 +320,7 @@ def test_retry_while_paused_retries_the_last_finished(tmp_path):
     assert out.get("state") == "finished"
     _assert_every_individual_counted_once(store)
     assert [e["status"] for e in store.evaluations()].count("retried") == 1
+    assert [e["status"] for e in store.evaluations()].count("discarded") == 1
 
 
 def test_abort_stops_the_run_and_a_resume_from_the_store_finishes_it(tmp_path):
