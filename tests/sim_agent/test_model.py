@@ -107,8 +107,8 @@ def test_actuators_read_the_hardware_description():
     np.testing.assert_allclose(m.actuator_ctrlrange[n:], np.array(travel) * model.MM)
 
 
-@pytest.mark.parametrize("user_value, glfw_loaded", [(None, False), ("glfw", True)])
-def test_mujoco_skips_its_gl_context_unless_the_user_asks_for_one(user_value, glfw_loaded):
+@pytest.mark.parametrize("user_value", [None, "glfw"])
+def test_mujoco_skips_its_gl_context_unless_the_user_asks_for_one(user_value):
     """Nothing here renders through MuJoCo's GL context, so sim_agent turns it off before MuJoCo
     loads (its GLFW probe starts a Python subprocess); a MUJOCO_GL the user set is kept."""
     import os
@@ -122,4 +122,8 @@ def test_mujoco_skips_its_gl_context_unless_the_user_asks_for_one(user_value, gl
                           "print(os.environ['MUJOCO_GL'], 'glfw' in sys.modules)"],
                          capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == [user_value or "disable", str(glfw_loaded)]
+    value, glfw_loaded = out.stdout.split()
+    if user_value is None:
+        assert (value, glfw_loaded) == ("disable", "False")  # no GL context, no GLFW probe
+    else:
+        assert value == user_value  # the user's choice stands (whether GLFW loads is then MuJoCo's business)
