@@ -36,7 +36,7 @@ def test_each_option_states_its_default_once_and_never_as_none(name):
     for action in parser._actions:  # noqa: SLF001
         if not action.help or action.help is argparse.SUPPRESS:
             continue
-        text = formatter._get_help_string(action) % {**vars(action), "prog": parser.prog}  # noqa: SLF001
+        text = formatter._expand_help(action)  # noqa: SLF001 - argparse's own expansion of %(default)s
         assert text.count("(default") <= 1, (action.option_strings, text)
         assert "(default: None)" not in text and "(default: False)" not in text, (action.option_strings, text)
         if action.default is not None and action.default is not False and action.default is not argparse.SUPPRESS \
