@@ -86,6 +86,9 @@ class AgentInfo(Message, kw_only=True):
     surface_parameters: dict[str, Scalar] = {}
     # accepted evaluations that may wait behind the running one (0: submit the next when one ends)
     queue_depth: Annotated[int, Meta(ge=0, le=MAX_QUEUE_DEPTH)] = 0
+    # its results carry energy_j and cost_of_transport (a run minimising cot takes only such agents);
+    # False for an agent that does not say (one from before the energy)
+    measures_energy: bool = False
 
 
 class AgentState(Message, kw_only=True):

@@ -26,7 +26,7 @@ from common.errors import UserError
 from common.status import RUN_FINISHED
 from dyret.adapt_store import agent_identity, open_adapt_store
 from dyret.local_agents import start_sim_agents, stop_agents
-from dyret.run_options import check_embedded_surface, run_to_the_end, settings_for
+from dyret.run_options import add_objectives_argument, check_embedded_surface, run_to_the_end, settings_for
 from dyret.waiting import agent_hint, joins_a_bus
 from optimizer_agent.archive import Archive
 from studies.outputs import write_outputs
@@ -51,6 +51,7 @@ def configure(parser):
     g.add_argument("--batch", type=int, default=4, help="evaluations per batch (the budget is a multiple of it)")
     g.add_argument("--seeds", type=int, default=None, help="archived individuals to evaluate (default budget/4)")
     g.add_argument("--seed", type=int, default=defaults.SEED, help="seed of the search and of simulated evaluations")
+    add_objectives_argument(g)
     g.add_argument("--distance", type=float, default=defaults.DISTANCE_M, help="an evaluation walks until this distance (m)")
     g.add_argument("--duration", type=float, default=defaults.DURATION_S, help="... or until this time (s)")
     g.add_argument("--eval-timeout", type=float, default=None, help="re-queue an evaluation with no progress this long (s)")

@@ -11,8 +11,10 @@ import msgspec
 
 from common import keys
 from common import messages as m
+from common import objectives as obj
 from common.edge.bus import RemoteError, request
 from common.errors import UserError
+from dyret.run_options import check_frozen_options, frozen_options, objectives_of
 from optimizer_agent.archive import Archive
 from optimizer_agent.out_dir import make_out_dir
 from optimizer_agent.store import DB_NAME, RunExistsError, RunStore, RunStoreError, new_run_id, synchronous_for
@@ -48,7 +50,7 @@ def open_adapt_store(args):
     a damaged one is refused before anything starts) or created (never overwriting a run)."""
     # pymoo, scipy and scikit-learn (the optimizer extra) load only here: `dyret probe-terrain`, which
     # shares agent_identity, runs without them
-    from optimizer_agent.adapt import STATE_FORMAT, AdaptConfig, AdaptError, AdaptState
+    from optimizer_agent.adapt import STATE_FORMAT, AdaptConfig, AdaptError, AdaptState, check_objectives
 
     if args.resume:
         try:
@@ -63,13 +65,21 @@ def open_adapt_store(args):
                     if state.format != STATE_FORMAT or state.generation != latest[0] + 1:
                         raise AdaptError(f"state of batch {latest[0]} is {state.format!r} "
                                          f"generation {state.generation}")
-            return RunStore.open(args.resume, synchronous=synchronous_for(kind))
+            store = RunStore.open(args.resume, synchronous=synchronous_for(kind))
         except (RunStoreError, AdaptError, TypeError, msgspec.DecodeError, msgspec.ValidationError) as e:
             raise UserError(f"cannot resume {args.resume}: damaged or tampered adaptation run ({e}); nothing "
                             "was changed. Start a new one with --out", 1) from None
+        try:
+            check_frozen_options(store, args)
+        except UserError:
+            store.close()
+            raise
+        return store
+    objectives = objectives_of(args)
     try:
         config = AdaptConfig(budget=args.budget, batch=args.batch,
                              seeds=args.budget // 4 if args.seeds is None else args.seeds, seed=args.seed)
+        check_objectives(objectives)
     except AdaptError as e:
         raise UserError(f"bad adaptation option: {e}", 2) from None
     archive = Path(args.archive).resolve()
@@ -78,9 +88,11 @@ def open_adapt_store(args):
     run_dir = make_out_dir(args.out or os.path.join("runs", run_id), DB_NAME, "run")
     algorithm = {"algorithm": "adapt", "population": config.batch, "generations": config.generations,
                  "seed": config.seed}
+    if objectives != obj.DEFAULT:  # as AlgorithmConfig.to_dict writes them
+        algorithm["objectives"] = obj.text(objectives)
     frozen = {"algorithm": algorithm, "adapt": config.to_dict(), "adapt_archive": str(archive), "kind": args.kind,
               "surface": args.surface, "distance_m": args.distance, "duration_s": args.duration,
-              "traces": args.traces or default_traces(args.kind)}
+              "traces": args.traces or default_traces(args.kind), **frozen_options(args)}
     try:
         return RunStore.create(run_dir, frozen, run_id=run_id, synchronous=synchronous_for(args.kind))
     except RunExistsError as e:

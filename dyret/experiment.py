@@ -24,11 +24,13 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from common import objectives as obj
 from common import run_defaults as defaults
 from common.edge.bus import add_bus_arguments, options_from_args
 from common.edge.lifetime import interrupt_on_sigterm
 from studies.experiments import exp1, exp2
 from dyret.experiment_bus import agents_per_surface, open_bus
+from dyret.run_options import add_objectives_argument, objectives_of
 from studies.experiments.layout import ExperimentError, read_experiment
 from studies.experiments.summary import experiment_report
 
@@ -58,6 +60,7 @@ def configure(parser) -> None:
     e1.add_argument("--out", default="experiments/exp1", metavar="DIR", help="experiment directory")
     e1.add_argument("--distance", type=float, default=defaults.DISTANCE_M, help="an evaluation walks until this distance (m)")
     e1.add_argument("--duration", type=float, default=defaults.DURATION_S, help="... or until this time (s)")
+    add_objectives_argument(e1)
     e1.add_argument("--traces", choices=["full", "reduced", "none"], default=None,
                     help="what each run's store keeps of the raw traces (default: reduced in simulation, full "
                     "on the robot; frozen in each run: a re-run keeps the runs' own)")
@@ -169,7 +172,8 @@ def _exp1(args, total: int, timeout) -> int:
             return 2
     options = exp1.Exp1Options(runs_per_surface=args.runs_per_surface, population=args.population,
                                generations=args.generations, seed=args.seed, distance_m=args.distance,
-                               duration_s=args.duration, kind=args.kind)
+                               duration_s=args.duration, kind=args.kind,
+                               objectives=obj.text(objectives_of(args)))
     meta = exp1.start(args.out, options)
     out = Path(args.out)
     console = Console(stderr=True)

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.progress import (BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn,
                            TimeRemainingColumn)
 
+from common import objectives as obj
 from common import run_defaults as defaults
 from dyret.waiting import waiting_line
 from common.errors import UserError
@@ -24,6 +25,7 @@ from optimizer_agent.traces import MODE_OF_OLD_RUNS
 from optimizer_agent.traces import default_mode as default_traces
 from sim_agent.surfaces import SurfaceError, get_surface, load_surfaces
 
+SURFACES_CONFIG = "surfaces_config"  # the frozen configuration's key for --surfaces-config
 RUN_OPTIONS_HELP = "run options (frozen in the run directory; --resume takes them from there)"
 
 
@@ -37,6 +39,7 @@ def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim"
     g.add_argument("--seed", type=int, default=defaults.SEED, help="seed of the algorithm and of every simulated evaluation")
     g.add_argument("--sigma", type=float, default=defaults.SIGMA, help="Gaussian mutation sigma, in genome units")
     g.add_argument("--algorithm", default=defaults.ALGORITHM, choices=["nsga2", "nsga3", "random"], help="pymoo algorithm")
+    add_objectives_argument(g)
     g.add_argument("--distance", type=float, default=defaults.DISTANCE_M, help="an evaluation walks until this planar distance (m)")
     g.add_argument("--duration", type=float, default=defaults.DURATION_S, help="... or until this time (s)")
     g.add_argument("--eval-timeout", type=float, default=None,
@@ -58,6 +61,45 @@ def add_run_arguments(parser: argparse.ArgumentParser, default_kind: str = "sim"
     g.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR")
     g.add_argument("--no-report", action="store_true", help="do not write the export and figures at the end")
     g.add_argument("-v", "--verbose", action="store_true", help="print every evaluation")
+
+
+def add_objectives_argument(group) -> None:
+    group.add_argument("--objectives", default=None, metavar="LIST",
+                       help=f"what the run optimises: {obj.DEFAULT_TEXT} (default, the paper's) or {obj.DEFAULT_TEXT},cot "
+                       "(the cost of transport too, minimised; needs agents that measure energy)")
+
+
+def objectives_of(args) -> tuple[str, ...]:
+    """The objectives --objectives names (the default without it); UserError in one line otherwise."""
+    try:
+        return obj.parse(args.objectives if args.objectives is not None else obj.DEFAULT)
+    except obj.ObjectivesError as e:
+        raise UserError(f"--objectives: {e}", exit_code=2) from None
+
+
+def frozen_options(args) -> dict:
+    """What a new run freezes of the options a resume must keep besides the algorithm's: the
+    --surfaces-config of a command that has it (its embedded agents simulate the same surfaces)."""
+    if not hasattr(args, "surfaces_config"):
+        return {}
+    return {SURFACES_CONFIG: None if args.surfaces_config is None else os.path.abspath(args.surfaces_config)}
+
+
+def check_frozen_options(store, args) -> None:
+    """A resume keeps what the run was started with: --objectives, and --surfaces-config where the
+    command has it (filled in from the run when not given). UserError in one line if a given one
+    differs (a run from before a setting was frozen takes what is given)."""
+    if args.objectives is not None and objectives_of(args) != store.objectives_names:
+        raise UserError(f"cannot resume: the run's objectives are {obj.text(store.objectives_names)}, --objectives "
+                        f"says {obj.text(objectives_of(args))} (a run's objectives are frozen: leave the option out, "
+                        "or start a new run)", exit_code=2)
+    if hasattr(args, "surfaces_config") and SURFACES_CONFIG in store.config:
+        frozen = store.config[SURFACES_CONFIG]
+        given = None if args.surfaces_config is None else os.path.abspath(args.surfaces_config)
+        if args.surfaces_config is not None and given != frozen:
+            raise UserError(f"cannot resume: the run was started with --surfaces-config {frozen or '(none)'}, not "
+                            f"{given} (leave the option out: the run keeps its own)", exit_code=2)
+        args.surfaces_config = frozen
 
 
 def check_embedded_surface(surface: str, surfaces_config: str | None) -> None:
@@ -84,15 +126,22 @@ def open_store(args):
                 store.check_state()  # a damaged or tampered state stops here, before anything starts
         except RunStoreError as e:
             raise SystemExit(f"cannot resume: {e}")
+        try:
+            check_frozen_options(store, args)
+        except UserError:
+            store.close()
+            raise
         return store
+    objectives = objectives_of(args)  # checked before a run directory exists
     seed_from = None
-    if getattr(args, "seed_from", None):  # checked before a run directory exists
+    if getattr(args, "seed_from", None):
         seed_from = seeds_from(args.seed_from, args.surface, args.population, args.seed_surface)
     run_id = args.run_id or new_run_id()
     run_dir = make_out_dir(args.out or os.path.join("runs", run_id), DB_NAME, "run")
     try:
         algorithm = AlgorithmConfig(population=args.population, generations=args.generations,
-                                    sigma=args.sigma, seed=args.seed, algorithm=args.algorithm)
+                                    sigma=args.sigma, seed=args.seed, algorithm=args.algorithm,
+                                    objectives=objectives)
     except ValueError as e:
         raise SystemExit(f"bad run option: {e}")
     config = {"algorithm": algorithm.to_dict(), "kind": args.kind, "surface": args.surface,
@@ -100,6 +149,7 @@ def open_store(args):
               "traces": args.traces or default_traces(args.kind)}
     if seed_from is not None:
         config["seed_from"] = seed_from
+    config.update(frozen_options(args))
     try:
         return RunStore.create(run_dir, config, run_id=run_id, synchronous=synchronous_for(args.kind))
     except RunExistsError as e:

@@ -25,6 +25,7 @@ import msgspec
 import numpy as np
 
 from common import messages as m
+from common import objectives as obj
 from common import terrain
 from common.parameters import N_PARAMETERS, to_genome
 
@@ -34,6 +35,9 @@ from .surrogate import Surrogate
 
 STATE_FORMAT = "dyret-adapt/1"
 MAX_BUDGET = 10_000
+# What optimizer_agent.surrogate models today: the paper's two objectives. An adaptation with the cost
+# of transport waits for a surrogate of any number of objectives (it is given the k-column matrix).
+SURROGATE_OBJECTIVES = (obj.DEFAULT,)
 
 
 class AdaptError(ValueError):
@@ -75,6 +79,16 @@ class AdaptConfig:
         if unknown:
             raise AdaptError(f"unknown adaptation setting {unknown[0]!r}")
         return cls(**d)
+
+
+def check_objectives(objectives: Sequence[str]) -> tuple[str, ...]:
+    """The objectives an adaptation can search (canonical order); AdaptError in one line otherwise."""
+    names = obj.parse(objectives)
+    if names not in SURROGATE_OBJECTIVES:
+        raise AdaptError(f"an adaptation optimises {' or '.join(obj.text(o) for o in SURROGATE_OBJECTIVES)} for now: "
+                         f"its surrogate does not model {', '.join(n for n in names if n not in obj.DEFAULT)} yet "
+                         "(evolve with --objectives speed,stability,cot instead)")
+    return names
 
 
 class AdaptState(msgspec.Struct, forbid_unknown_fields=True):
@@ -123,16 +137,19 @@ class Adaptation:
 
     def __init__(self, config: AdaptConfig, seeds: ArchiveSeeds,
                  descriptor_of: Callable[[int], m.TerrainDescriptor | None],
-                 on_message: Callable[[str], None] = lambda text: None):
+                 on_message: Callable[[str], None] = lambda text: None,
+                 objectives: Sequence[str] = obj.DEFAULT):
         """descriptor_of(generation): the terrain descriptor of that generation's first evaluation
-        (the probe's, for generation 0), or None."""
+        (the probe's, for generation 0), or None. objectives: the run's (common.objectives); AdaptError
+        for those the surrogate cannot model yet."""
         self.config = config
         self.seeds = seeds
         self.descriptor_of = descriptor_of
         self.on_message = on_message
         self.generation = 0
+        self.objectives = check_objectives(objectives)
         self.X = np.zeros((0, N_PARAMETERS))
-        self.Y = np.zeros((0, 2))
+        self.Y = np.zeros((0, len(self.objectives)))  # one column per objective, in its own units
         self._asked: list[np.ndarray] | None = None
         self.ranking: list[tuple[str, float]] | None = None
 
@@ -198,15 +215,17 @@ class Adaptation:
     def tell(self, genomes: Sequence[np.ndarray], objectives: Sequence[Sequence[float]]) -> None:
         if self._asked is None:
             raise AdaptError("tell before ask")
-        G, O = np.asarray(genomes, float).reshape(-1, N_PARAMETERS), np.asarray(objectives, float).reshape(-1, 2)
-        if len(G) != len(self._asked) or not np.isfinite(O).all():
-            raise AdaptError(f"tell: expected {len(self._asked)} finite (speed, stability) results, got {len(G)}")
+        k = len(self.objectives)
+        G, O = np.asarray(genomes, float).reshape(-1, N_PARAMETERS), np.asarray(objectives, float).reshape(-1, k)
+        if len(G) != len(self._asked) or len(O) != len(G) or not np.isfinite(O).all():
+            raise AdaptError(f"tell: expected {len(self._asked)} finite ({obj.text(self.objectives)}) results, "
+                             f"got {len(G)}")
         self.X, self.Y = np.vstack([self.X, G]), np.vstack([self.Y, O])
         self._asked = None
         self.generation += 1
 
-    def population(self) -> list[tuple[np.ndarray, tuple[float, float]]]:
-        return [(x.copy(), (float(y[0]), float(y[1]))) for x, y in zip(self.X, self.Y)]
+    def population(self) -> list[tuple[np.ndarray, tuple[float, ...]]]:
+        return [(x.copy(), tuple(float(v) for v in y)) for x, y in zip(self.X, self.Y)]
 
     def state_bytes(self) -> bytes:
         return msgspec.msgpack.encode(AdaptState(STATE_FORMAT, self.generation))
@@ -230,7 +249,7 @@ def restore(store, seeds: ArchiveSeeds, on_message: Callable[[str], None] = lamb
         except msgspec.ValidationError:
             return None  # a damaged descriptor ranks nothing; the archive is used in name order
 
-    ad = Adaptation(config, seeds, descriptor_of, on_message)
+    ad = Adaptation(config, seeds, descriptor_of, on_message, store.objectives_names)
     latest = store.latest_state()
     for g in range(0 if latest is None else latest[0] + 1):
         ad.adopt_asked([x for _, x in store.asked(g)])

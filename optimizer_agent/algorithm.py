@@ -7,6 +7,8 @@ The method, as the paper and the original Sferes2 setup define it:
 - binary tournament on non-domination rank, then crowding distance (then a coin flip);
 - parents and children merged and truncated by pymoo's rank-and-crowding survival;
 - both objectives (speed m/min, stability) MAXIMISED. pymoo minimises, so F = -objectives.
+  A run may add a third, the cost of transport (minimised: F = +cot; common.objectives):
+  `AlgorithmConfig.objectives` says which, and tell takes one column per objective.
 
 `Evolution` is the only object the optimizer needs. It is deterministic for a seed, and its whole
 state (survivors, pymoo's numpy Generator, NSGA-III's normalisation, the asked-but-not-told
@@ -38,9 +40,10 @@ from pymoo.operators.selection.tournament import TournamentSelection
 from pymoo.termination.max_gen import MaximumGenerationTermination
 from pymoo.util.ref_dirs import get_reference_directions
 
+from common import objectives as obj
 from common import run_defaults
 
-from .algorithm_config import ALGORITHMS, AlgorithmConfig  # noqa: F401 - part of this module's API
+from .algorithm_config import ALGORITHMS, AlgorithmConfig, nsga3_partitions  # noqa: F401 - part of this module's API
 from .evolution_state import (STATE_FORMAT, EvolutionState, IndividualState, NormalizationState, StateError,
                               decode_state, encode_state, rng_from_state, rng_to_state)
 
@@ -110,7 +113,7 @@ class RandomSearch(GeneticAlgorithm):
 def build_algorithm(config: AlgorithmConfig):
     """The configured pymoo algorithm, set up for the genome problem and seeded."""
     # Objectives come from the robot or the simulation through tell; pymoo never evaluates.
-    problem = Problem(n_var=config.n_var, n_obj=2, xl=0.0, xu=1.0)
+    problem = Problem(n_var=config.n_var, n_obj=config.n_obj, xl=0.0, xu=1.0)
     # output=None: no per-generation indicator computations (they cost milliseconds, P7).
     common = dict(
         pop_size=config.population,
@@ -130,7 +133,7 @@ def build_algorithm(config: AlgorithmConfig):
             else "comp_by_dom_and_crowding"
         )
     elif config.algorithm == "nsga3":
-        ref_dirs = get_reference_directions("das-dennis", 2, n_partitions=config.population - 1)
+        ref_dirs = get_reference_directions("das-dennis", config.n_obj, n_partitions=nsga3_partitions(config))
         algorithm = NSGA3(ref_dirs=ref_dirs, selection=TournamentSelection(func_comp=comp_by_cv_then_random), **common)
     else:  # random
         algorithm = RandomSearch(sampling=FloatRandomSampling(), survival=RankAndCrowding(), **common)
@@ -151,9 +154,10 @@ class Evolution:
         equals the number of generations told so far.
     done: every generation told.
     ask() -> list of genomes (np.ndarray (n_var,) in [0, 1]); idempotent until tell.
-    tell(genomes, objectives): objectives[i] = (speed m/min, stability) of genomes[i], in any
-        order, exactly the asked genomes (matched bit for bit).
-    population() -> current survivors with their objectives.
+    tell(genomes, objectives): objectives[i] = (speed m/min, stability[, cot]) of genomes[i], the
+        run's objectives (config.objectives) in their own units, in any order, exactly the asked
+        genomes (matched bit for bit).
+    population() -> current survivors with their objectives (the same units).
     state_bytes() / Evolution.from_state(bytes): the full state as plain data, including the asked
         population; from_state checks untrusted bytes and raises StateError.
     """
@@ -161,6 +165,7 @@ class Evolution:
     def __init__(self, config: AlgorithmConfig = AlgorithmConfig()):
         self.config = config
         self._algorithm = build_algorithm(config)
+        self._sign = np.asarray(obj.signs(config.objectives))  # pymoo minimises: F = -sign x value
         self.generation = 0
         self._asked = None  # pymoo Population asked but not yet told
 
@@ -198,39 +203,39 @@ class Evolution:
         self._asked.set("X", X.copy())
 
     def tell(self, genomes: Sequence[np.ndarray], objectives: Sequence[Sequence[float]]) -> None:
-        """Give the objectives (speed m/min, stability; both maximised) of the asked generation."""
+        """Give the objectives (config.objectives, in their own units) of the asked generation."""
         if self._asked is None:
             raise EvolutionError("tell before ask")
         X = self._asked.get("X")
         G = np.asarray(genomes, dtype=float)
         O = np.asarray(objectives, dtype=float)
-        n = len(X)
-        if G.shape != X.shape or O.shape != (n, 2):
+        n, k = len(X), self.config.n_obj
+        if G.shape != X.shape or O.shape != (n, k):
             raise EvolutionError(
-                f"tell: expected {n} genomes of {X.shape[1]} genes and {n} (speed, stability) pairs, "
+                f"tell: expected {n} genomes of {X.shape[1]} genes and {n} rows of ({obj.text(self.config.objectives)}), "
                 f"got genomes {G.shape} and objectives {O.shape}"
             )
         if not np.isfinite(O).all():
             raise EvolutionError("tell: objectives must be finite")
         # Match each told genome to its asked row by exact bytes: order-free, bit-exact.
         index = {X[i].tobytes(): i for i in range(n)}
-        F = np.full((n, 2), np.nan)
+        F = np.full((n, k), np.nan)
         for g, o in zip(G, O):
             i = index.get(g.tobytes())
             if i is None or not np.isnan(F[i, 0]):
                 raise EvolutionError("tell: a genome was not asked in this generation, or told twice")
-            F[i] = -o  # pymoo minimises
+            F[i] = -self._sign * o  # pymoo minimises
         self._asked.set("F", F)
         self._algorithm.tell(infills=self._asked)
         self._asked = None
         self.generation += 1
 
-    def population(self) -> list[tuple[np.ndarray, tuple[float, float]]]:
-        """Current survivors: (genome, (speed m/min, stability)), in pymoo's population order."""
+    def population(self) -> list[tuple[np.ndarray, tuple[float, ...]]]:
+        """Current survivors: (genome, (speed m/min, stability[, cot])), in pymoo's population order."""
         pop = self._algorithm.pop
         if pop is None or self.generation == 0:
             return []
-        return [(x.copy(), (float(-f[0]), float(-f[1]))) for x, f in zip(pop.get("X"), pop.get("F"))]
+        return [(x.copy(), tuple(float(v) for v in -self._sign * f)) for x, f in zip(pop.get("X"), pop.get("F"))]
 
     # -- durability --
     def state_bytes(self) -> bytes:
@@ -311,7 +316,7 @@ def _to_population(inds: list[IndividualState]) -> Population:
 
 
 def run_synthetic(config: AlgorithmConfig, objective) -> Evolution:
-    """Run a whole evolution against objective(genome) -> (speed, stability) (tests, benchmarks)."""
+    """Run a whole evolution against objective(genome) -> the run's objectives (tests, benchmarks)."""
     ev = Evolution(config)
     while not ev.done:
         genomes = ev.ask()

@@ -3,8 +3,10 @@ read or check a run's configuration quickly; `algorithm.py` builds the algorithm
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 
+from common import objectives as obj
 from common import run_defaults as defaults
 from common.parameters import N_PARAMETERS
 
@@ -29,6 +31,8 @@ class AlgorithmConfig:
         baseline).
     tournament: "rank_and_crowding" (docs/method.md) or "dominance_and_crowding" (Sferes2's rule).
     n_var: genes per genome (the 18 parameters).
+    objectives: what the run optimises (common.objectives; default the paper's speed, stability),
+        a tuple in canonical order; a text `speed,stability,cot` is accepted and parsed.
     """
 
     population: int = defaults.POPULATION
@@ -38,8 +42,13 @@ class AlgorithmConfig:
     algorithm: str = defaults.ALGORITHM
     tournament: str = "rank_and_crowding"
     n_var: int = N_PARAMETERS
+    objectives: tuple[str, ...] = obj.DEFAULT
 
     def __post_init__(self):
+        try:
+            object.__setattr__(self, "objectives", obj.parse(self.objectives))
+        except (obj.ObjectivesError, TypeError, AttributeError) as e:
+            raise ValueError(f"objectives: {e}") from None
         if not isinstance(self.population, int) or not 2 <= self.population <= MAX_POPULATION:
             raise ValueError(f"population must be an integer in [2, {MAX_POPULATION}], got {self.population!r}")
         if not isinstance(self.generations, int) or not 1 <= self.generations <= MAX_GENERATIONS:
@@ -62,8 +71,20 @@ class AlgorithmConfig:
         """Planned evaluations of a run (not counting retries)."""
         return self.population * self.generations
 
+    @property
+    def n_obj(self) -> int:
+        return len(self.objectives)
+
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Plain data (the run store's JSON, the algorithm state). The objectives as their text, and
+        left out when they are the paper's, so a two-objective run's configuration and state are
+        what they were before there was a choice."""
+        d = asdict(self)
+        if self.objectives == obj.DEFAULT:
+            del d["objectives"]
+        else:
+            d["objectives"] = obj.text(self.objectives)
+        return d
 
     @classmethod
     def from_dict(cls, data: dict) -> "AlgorithmConfig":
@@ -73,3 +94,17 @@ class AlgorithmConfig:
         if unknown:
             raise ValueError(f"unknown algorithm setting {unknown[0]!r}; settings: {', '.join(sorted(names))}")
         return cls(**data)
+
+
+def nsga3_partitions(config: AlgorithmConfig) -> int:
+    """Das-Dennis partitions for NSGA-III: the most whose reference directions are at most the
+    population (two objectives: population - 1, one direction per individual), at least 1."""
+    p = 1
+    while nsga3_directions(p + 1, config.n_obj) <= config.population:
+        p += 1
+    return p
+
+
+def nsga3_directions(partitions: int, n_obj: int) -> int:
+    """How many Das-Dennis reference directions `partitions` give in n_obj dimensions."""
+    return math.comb(partitions + n_obj - 1, n_obj - 1)

@@ -1,8 +1,10 @@
 """The terrain archive: every scored evaluation of many runs (robot or simulation), by surface.
 
 One SQLite file of plain data (numbers, text, JSON; never a pickle): the individual's parameters,
-its objectives, the surface, the agent kind and the terrain descriptor (common.terrain) of each
-evaluation. `build` adds the runs found under the given directories and grows: an evaluation
+its objectives, the surface, the agent kind, the terrain descriptor (common.terrain) and the energy
+and cost of transport (common.energy; NULL where not measured) of each evaluation. An archive from
+before the energy is read as it is (its entries' energy not measured) and gains the two columns
+when it is next built into. `build` adds the runs found under the given directories and grows: an evaluation
 already in the archive (same run id and evaluation id) is never added twice. Everything read back
 is checked (the parameters against their ranges, the descriptor against its bounds, the
 objectives against the fitness' range): a damaged or tampered archive is an ArchiveError that
@@ -51,10 +53,17 @@ CREATE TABLE IF NOT EXISTS evaluations (
     stability REAL NOT NULL,
     parameters TEXT NOT NULL,
     terrain TEXT,
+    energy_j REAL,
+    cost_of_transport REAL,
     PRIMARY KEY (run_id, eval_id)
 );
 CREATE INDEX IF NOT EXISTS evaluations_surface ON evaluations (surface);
 """
+ENERGY_COLUMNS = ("energy_j", "cost_of_transport")
+# the archive from before the energy, as written and after the ALTER TABLE that building into it adds
+_SCHEMA_BEFORE_ENERGY = _SCHEMA.replace("    energy_j REAL,\n    cost_of_transport REAL,\n", "")
+_ADD_ENERGY = ("ALTER TABLE evaluations ADD COLUMN energy_j REAL;"
+               "ALTER TABLE evaluations ADD COLUMN cost_of_transport REAL;")
 
 
 class ArchiveError(UserError):
@@ -74,6 +83,8 @@ class Entry:
     stability: float
     parameters: dict
     terrain: m.TerrainDescriptor | None
+    energy_j: float | None = None  # J; None: not measured (or archived before the energy)
+    cost_of_transport: float | None = None
 
 
 @dataclass(frozen=True)
@@ -111,7 +122,7 @@ def find_runs(paths: Iterable[str | Path]) -> list[Path]:
 class Archive(sqlite_file.SQLiteFile):
     """An open archive. `Archive.open(path)` to read, `Archive.open(path, create=True)` to build."""
 
-    SCHEMAS = (_SCHEMA,)
+    SCHEMAS = (_SCHEMA, _SCHEMA_BEFORE_ENERGY + _ADD_ENERGY, _SCHEMA_BEFORE_ENERGY)
 
     def __init__(self, path: Path, conn: sqlite3.Connection):
         self.path, self._conn = path, conn
@@ -137,6 +148,9 @@ class Archive(sqlite_file.SQLiteFile):
                 raise ArchiveError(f"{path}: not a dyret archive (format {meta.get('format')!r} version "
                                    f"{meta.get('format_version')!r}, expected {FORMAT!r} {FORMAT_VERSION}); "
                                    "rebuild it with `dyret archive build`")
+            cols = {r[1] for r in conn.execute("PRAGMA table_info(evaluations)")}
+            if create and "energy_j" not in cols:  # an archive from before the energy, built into
+                conn.executescript(_ADD_ENERGY)
             archive = cls(path, conn)
             archive._check_runs()
             archive.entries()
@@ -162,7 +176,7 @@ class Archive(sqlite_file.SQLiteFile):
         c.execute("BEGIN")
         try:
             before = c.total_changes
-            c.executemany("INSERT OR IGNORE INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", values)
+            c.executemany("INSERT OR IGNORE INTO evaluations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", values)
             added = c.total_changes - before
             c.execute("INSERT OR IGNORE INTO runs VALUES (?, ?, ?)", (run_id, str(run_dir), time.time()))
             c.execute("COMMIT")
@@ -183,7 +197,8 @@ class Archive(sqlite_file.SQLiteFile):
         return [self._entry(r) for r in rows]
 
     def _entry(self, r: Sequence) -> Entry:
-        run_id, eval_id, surface, kind, st, speed, stab, params, ter = r
+        run_id, eval_id, surface, kind, st, speed, stab, params, ter = r[:9]
+        energy, cot = tuple(r[9:11]) if len(r) >= 11 else (None, None)  # an archive from before the energy, read only
         where = f"{self.path}: table evaluations, row {str(eval_id)[:60]!r} of run {str(run_id)[:60]!r}"
         try:
             if not all(isinstance(v, str) for v in (run_id, eval_id, surface, kind, st, params)):
@@ -202,10 +217,12 @@ class Archive(sqlite_file.SQLiteFile):
                 if not isinstance(ter, str):
                     raise ValueError("the terrain column holds something else (binary data?)")
                 d = msgspec.json.decode(ter, type=m.TerrainDescriptor)
+            energy = None if energy is None else msgspec.convert(energy, type=b.Joules)
+            cot = None if cot is None else msgspec.convert(cot, type=b.CostOfTransport)
         except (ValueError, TypeError, ParameterError, msgspec.ValidationError, msgspec.DecodeError) as e:
             raise ArchiveError(f"{where} is damaged or tampered with ({e}); rebuild the archive with "
                                "`dyret archive build`") from None
-        return Entry(run_id, eval_id, surface, kind, st, speed, stab, p, d)
+        return Entry(run_id, eval_id, surface, kind, st, speed, stab, p, d, energy, cot)
 
     def surfaces(self) -> list[str]:
         return [r[0] for r in self._conn.execute("SELECT DISTINCT surface FROM evaluations ORDER BY surface")]
@@ -254,7 +271,8 @@ def _run_rows(run_dir: Path) -> tuple[str, list]:
         values.append((run_id, e["eval_id"], str(surface), e["agent_kind"] or "", e["status"],
                        float(e["speed_m_per_min"]), float(e["stability"]),
                        json.dumps(params[e["individual_id"]], sort_keys=True),
-                       json.dumps(e["terrain"]) if e.get("terrain") else None))
+                       json.dumps(e["terrain"]) if e.get("terrain") else None,
+                       e.get("energy_j"), e.get("cost_of_transport")))
     return run_id, values
 
 

@@ -12,6 +12,7 @@ from typing import Callable
 import zenoh
 
 from common import keys
+from common import objectives as obj
 from common import messages as m
 from common.edge.bus import put
 
@@ -51,7 +52,8 @@ def zenoh_run(session: zenoh.Session, store: RunStore, settings: RunSettings,
         run.on_message(text)
 
     dispatcher = Dispatcher(session, kind=settings.kind, surface=settings.surface,
-                            eval_timeout_s=settings.eval_timeout_s, on_status=on_status)
+                            eval_timeout_s=settings.eval_timeout_s, on_status=on_status,
+                            needs_energy=obj.needs_energy(store.objectives_names))
     run = EvolutionRun(store, settings, dispatcher, BusRunPublisher(session, store.run_id),
                        on_update=on_update, on_message=on_message, restore=restore)
     run.services.append(OperatorService(session, store.run_id, run))

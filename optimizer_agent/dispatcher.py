@@ -109,10 +109,15 @@ class DispatchControl:
 class Dispatcher:
     def __init__(self, session: zenoh.Session, *, kind: str = "sim", surface: str | None = None,
                  eval_timeout_s: float = run_defaults.DISPATCHER_EVAL_TIMEOUT_S, query_timeout_s: float = 5.0,
-                 on_status: Callable[[str], None] | None = None):
+                 on_status: Callable[[str], None] | None = None, needs_energy: bool = False):
+        """needs_energy: the run minimises the cost of transport, so an agent whose AgentInfo does
+        not say it measures energy is not used (`without_energy`), and waiting for agents ends as
+        soon as one such agent is all there is."""
         self.session = session
         self.kind = kind
         self.surface = surface
+        self.needs_energy = needs_energy
+        self.without_energy: set[str] = set()  # agents of the run's kind and surface that measure no energy
         self.eval_timeout_s = eval_timeout_s
         self.query_timeout_s = query_timeout_s
         self.on_status = on_status or (lambda text: None)
@@ -179,7 +184,7 @@ class Dispatcher:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self._drain(0.1, {}, lambda job, res: None)
-            if len(self.usable_agents()) >= count:
+            if len(self.usable_agents()) >= count or (self.without_energy and not self.usable_agents()):
                 break
         return len(self.usable_agents())
 
@@ -417,6 +422,11 @@ class Dispatcher:
         if self.surface and info.surface and info.surface != self.surface:
             self.ignored[aid] = f"surface {info.surface}, the run wants {self.surface}"
             return
+        if self.needs_energy and not info.measures_energy:
+            self.without_energy.add(aid)
+            self.ignored[aid] = "it does not measure energy, and the run's objectives include cot"
+            return
+        self.without_energy.discard(aid)
         entry = self.agents.get(aid)
         if entry is not None and entry.refused:  # coming back does not make it trusted again
             entry.alive = True

@@ -6,7 +6,8 @@ then every value against the run's configuration. `decode_state` raises `StateEr
 message that says what is wrong; `algorithm.py` builds the pymoo algorithm from a decoded state.
 
 What pymoo 0.6 needs to continue identically (all of it is here):
-- the survivors (`algorithm.pop`): genome X, objectives F, the generation they were born in and
+- the survivors (`algorithm.pop`): genome X, objectives F (one per objective of the run's
+  configuration, AlgorithmConfig.objectives: 2 or 3), the generation they were born in and
   what survival wrote on them (rank and crowding for rank-and-crowding survival; rank, niche and
   distance to the niche for NSGA-III's reference-direction survival);
 - `algorithm.opt` (the current non-dominated set; only reported, it never steers the search);
@@ -27,7 +28,7 @@ from typing import Annotated, Literal
 import msgspec
 from msgspec import Meta, Struct
 
-from .algorithm_config import AlgorithmConfig
+from .algorithm_config import AlgorithmConfig, nsga3_directions, nsga3_partitions
 
 STATE_FORMAT = "dyret.evolution/v2"
 # A paper-sized state is ~3 KB; 8 MiB holds populations of thousands. Anything larger is refused
@@ -163,7 +164,7 @@ def _check(state: EvolutionState, c: AlgorithmConfig) -> None:
     if has_norm != (c.algorithm == "nsga3"):
         raise StateError(f"normalization is {'present' if has_norm else 'missing'} for algorithm {c.algorithm}")
     if has_norm:
-        _normalization(state.normalization)
+        _normalization(state.normalization, c.n_obj)
 
 
 def _individuals(name: str, inds: list[IndividualState], c: AlgorithmConfig, g: int, told: bool,
@@ -171,26 +172,27 @@ def _individuals(name: str, inds: list[IndividualState], c: AlgorithmConfig, g: 
     if count is not None and len(inds) != count:
         raise StateError(f"{name} has {len(inds)} individuals, the run's population is {c.population} "
                          f"(generation {g})")
+    directions = nsga3_directions(nsga3_partitions(c), c.n_obj)
     for i, ind in enumerate(inds):
         where = f"{name}[{i}]"
         if len(ind.X) != c.n_var or not all(0.0 <= x <= 1.0 for x in ind.X):
             raise StateError(f"{where}: a genome is {c.n_var} numbers in [0, 1]")
-        if told != bool(ind.F) or (told and (len(ind.F) != 2 or not all(map(math.isfinite, ind.F)))):
-            raise StateError(f"{where}: objectives must be {'2 finite numbers' if told else 'empty (not told)'}")
+        if told != bool(ind.F) or (told and (len(ind.F) != c.n_obj or not all(map(math.isfinite, ind.F)))):
+            raise StateError(f"{where}: objectives must be {f'{c.n_obj} finite numbers' if told else 'empty (not told)'}")
         if ind.n_gen > g + 1:
             raise StateError(f"{where}: born in generation {ind.n_gen}, after generation {g + 1}")
         if ind.crowding is not None and not ind.crowding >= 0.0:  # inf is a boundary point
             raise StateError(f"{where}: crowding distance {ind.crowding} is not >= 0")
-        if ind.niche is not None and ind.niche >= c.population:
-            raise StateError(f"{where}: niche {ind.niche} of {c.population} reference directions")
+        if ind.niche is not None and ind.niche >= directions:
+            raise StateError(f"{where}: niche {ind.niche} of {directions} reference directions")
         if ind.dist_to_niche is not None and not (math.isfinite(ind.dist_to_niche) and ind.dist_to_niche >= 0):
             raise StateError(f"{where}: distance to niche {ind.dist_to_niche} is not finite and >= 0")
 
 
-def _normalization(n: NormalizationState) -> None:
+def _normalization(n: NormalizationState, k: int) -> None:
     rows = [n.ideal_point, n.worst_point] + ([n.nadir_point] if n.nadir_point is not None else [])
     rows += n.extreme_points or []
-    if n.extreme_points is not None and len(n.extreme_points) != 2:
-        raise StateError("normalization: extreme points must be 2 points of 2 objectives")
-    if any(len(r) != 2 or any(math.isnan(v) for v in r) for r in rows):
-        raise StateError("normalization: points must be 2 numbers, not NaN")
+    if n.extreme_points is not None and len(n.extreme_points) != k:
+        raise StateError(f"normalization: extreme points must be {k} points of {k} objectives")
+    if any(len(r) != k or any(math.isnan(v) for v in r) for r in rows):
+        raise StateError(f"normalization: points must be {k} numbers, not NaN")

@@ -29,11 +29,12 @@ import numpy as np
 
 from common import messages as m
 from common import run_defaults
-from common.fitness import OBJECTIVE_UPPER, hypervolume_2d, non_dominated
-from common.status import (RUN_ABORTED, RUN_FINISHED, RUN_PAUSED, RUN_RUNNING, RUN_STARTING, RUN_WAITING,
+from common import objectives as obj
+from common.status import (OK, RUN_ABORTED, RUN_FINISHED, RUN_PAUSED, RUN_RUNNING, RUN_STARTING, RUN_WAITING,
                            SCORED_STATUSES)
 
 from .dispatcher import AgentEntry, DispatchControl, Job
+from .hypervolume import front_mask, hypervolume
 from .ordering import order_genomes
 from .store import RunStore, RunStoreError
 from .traces import foot_paths_for_store
@@ -69,6 +70,7 @@ class EvaluationDispatcher(Protocol):
     """Runs evaluations on agents (over the bus: `optimizer_agent.dispatcher.Dispatcher`)."""
 
     ignored: dict[str, str]  # agent_id -> why it is not used
+    without_energy: set[str]  # agents not used because they measure no energy and the run needs it
 
     def start(self) -> object:
         """Begin following the agents."""
@@ -142,21 +144,23 @@ class EvolutionRun:
         self.optimizer_cpu_ms: list[float] = []
         self._results_version = 0  # bumped at each change of _results: the hypervolume's cache key
         self._hv_cache: tuple[int, float] = (-1, 0.0)
+        self.objectives = store.objectives_names  # the run's (common.objectives), frozen with it
         with self._lock:
             self._reload_results()
 
     def _reload_results(self) -> None:
-        """The counting results so far, in eval order: (individual_id, speed, stability, parameters).
-        Kept in memory so that a generation's bookkeeping does not grow with the run."""
+        """The counting results so far, in eval order: (individual_id, the run's objectives (common.objectives),
+        parameters). Kept in memory so that a generation's bookkeeping
+        does not grow with the run."""
         params = {i["individual_id"]: i["parameters"] for i in self.store.individuals()}
-        self._results = [(e["individual_id"], e["speed_m_per_min"], e["stability"], params[e["individual_id"]])
+        self._results = [(e["individual_id"], obj.values(e, self.objectives), params[e["individual_id"]])
                          for e in sorted(self.store.evaluations(statuses=SCORED_STATUSES),
                                          key=lambda e: e["result_seq"])]
         self._results_version += 1
 
     @property
-    def _hv_points(self) -> list[tuple[float, float]]:
-        return [(speed, stab) for _, speed, stab, _ in self._results]
+    def _hv_points(self) -> list[tuple[float, ...]]:
+        return [values for _, values, _ in self._results]
 
     # --- numbers for the progress display and the status message ---------------------------------
     @property
@@ -183,7 +187,7 @@ class EvolutionRun:
         current = self._results_version  # read first: the results change before their version does
         if version != current:
             points = self._hv_points
-            value = hypervolume_2d(points, upper=OBJECTIVE_UPPER) if points else 0.0
+            value = hypervolume(points, self.objectives) if points else 0.0
             self._hv_cache = (current, value)
         return value
 
@@ -230,6 +234,11 @@ class EvolutionRun:
             self.control.waiting_for = f"an agent of kind {self.settings.kind}" + (
                 f" on surface {self.settings.surface}" if self.settings.surface else "")
             n = self.dispatcher.wait_for_agents(1, self.settings.agents_timeout_s or 1e9)
+            if n == 0 and self.dispatcher.without_energy:
+                raise RuntimeError(
+                    f"agent {sorted(self.dispatcher.without_energy)[0]} does not measure energy, and the run's "
+                    f"objectives ({obj.text(self.objectives)}) include cot; use agents that do (simulation "
+                    "agents; a robot whose servos report current) or a run without cot")
             if n == 0:
                 raise RuntimeError(
                     f"no {self.settings.kind} agent on surface {self.settings.surface} appeared within "
@@ -260,7 +269,7 @@ class EvolutionRun:
         """(femur, tibia) mm of the last evaluated individual: where the robot's legs are now."""
         if not self._results:
             return (0.0, 0.0)
-        p = self._results[-1][3]
+        p = self._results[-1][2]
         return (p["femur_length"], p["tibia_length"])
 
     def _run_generation(self) -> bool:
@@ -329,10 +338,13 @@ class EvolutionRun:
                 return
             row = self.store.evaluation(job.eval_id)
             if result.status in SCORED_STATUSES:
-                self._results.append((job.request.individual_id, result.speed_m_per_min, result.stability,
+                self._results.append((job.request.individual_id, obj.values(result, self.objectives),
                                       job.request.parameters))
                 self._results_version += 1
             self._last_finished = job.eval_id
+        if result.status == OK and result.energy_j is None and obj.needs_energy(self.objectives):
+            self.on_message(f"{job.eval_id}: its energy was not measured; it is stored as not measured and "
+                            f"scores the worst cost of transport that counts ({obj.COT_REFERENCE:g})")
         self.on_message(f"{job.eval_id} on {result.agent_id}: {result.status}, "
                         f"{result.speed_m_per_min:.2f} m/min, stability {result.stability:.3f}"
                         + (f" ({result.reason})" if result.reason else ""))
@@ -354,9 +366,9 @@ class EvolutionRun:
             hypervolume = self.hypervolume  # of these results
         if not results:
             return
-        pts = np.array([[speed, stab] for _, speed, stab, _ in results])
-        members = [m.FrontMember(individual_id=iid, speed_m_per_min=speed, stability=stab, parameters=params)
-                   for (iid, speed, stab, params), keep in zip(results, non_dominated(pts)) if keep]
+        pts = np.array([values for _, values, _ in results])
+        members = [m.FrontMember(individual_id=iid, speed_m_per_min=values[0], stability=values[1], parameters=params)
+                   for (iid, values, params), keep in zip(results, front_mask(pts, self.objectives)) if keep]
         try:
             self.publisher.front(m.RunFront(
                 sender="optimizer", run_id=self.run_id, generation=generation,

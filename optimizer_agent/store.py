@@ -44,7 +44,8 @@ from msgspec import Meta, Struct
 
 from common import bounds as b
 from common import messages as m
-from common.fitness import OBJECTIVE_UPPER, SPEED_MAX_M_PER_MIN, STABILITY_CEILING, hypervolume_2d, non_dominated
+from common import objectives as obj
+from common.fitness import SPEED_MAX_M_PER_MIN, STABILITY_CEILING
 from common.errors import UserError
 from common.keys import SURFACE_NAME_PATTERN
 from common.parameters import N_PARAMETERS, ParameterError, to_parameters, validate_parameters
@@ -63,6 +64,7 @@ from common.status import (
 from . import sqlite_file
 from .algorithm_config import ALGORITHMS, AlgorithmConfig
 from .evolution_state import MAX_STATE_BYTES, PickledStateError, StateError, decode_state
+from .hypervolume import front_mask, hypervolume
 from .traces import expand as expand_traces
 
 SCHEMA_VERSION = 1
@@ -149,6 +151,7 @@ class _ConfigRow(Struct):
     seed_from: dict | None = None
     adapt: dict | None = None
     adapt_archive: str | None = None
+    surfaces_config: str | None = None
 
 
 class _MetaRows(Struct):
@@ -743,21 +746,34 @@ class RunStore(sqlite_file.SQLiteFile):
         ).fetchall()
         return [r[0] for r in rows]
 
-    def objectives(self, generation: int) -> tuple[list[np.ndarray], list[tuple[float, float]]]:
-        """(genomes, [(speed, stability)]) of a complete generation in asked order, for tell."""
+    def _objective_columns(self) -> str:
+        """What common.objectives reads of an evaluation row (the cost only in a run that has it: a
+        store from before the energy has no such column)."""
+        cols = ["status", "speed_m_per_min", "stability"] + (["cost_of_transport"] if "cot" in self.objectives_names else [])
+        return ", ".join(f"e.{c} AS {c}" for c in cols)
+
+    @property
+    def objectives_names(self) -> tuple[str, ...]:
+        """The run's objectives (common.objectives), from its frozen configuration."""
+        return obj.parse(self.config.get("algorithm", {}).get("objectives", obj.DEFAULT))
+
+    def objectives(self, generation: int) -> tuple[list[np.ndarray], list[tuple[float, ...]]]:
+        """(genomes, [(speed, stability[, cot])]) of a complete generation in asked order, for tell
+        (the run's objectives, read by common.objectives)."""
         missing = self.missing(generation)
         if missing:
             raise RunStoreError(f"generation {generation} lacks results for {', '.join(missing)}")
         rows = self._conn.execute(
-            "SELECT i.genome, e.speed_m_per_min, e.stability FROM individuals i JOIN evaluations e "
+            f"SELECT i.genome, {self._objective_columns()} FROM individuals i JOIN evaluations e "
             f"ON e.individual_id=i.individual_id AND e.status IN ({_SQL_COUNTING}) "
             "WHERE i.generation=? ORDER BY i.idx",
             (generation,),
         ).fetchall()
         if not rows:
             raise RunStoreError(f"generation {generation} is not stored")
+        names = self.objectives_names
         return ([np.frombuffer(r[0], dtype=np.float64).copy() for r in rows],
-                [(float(r[1]), float(r[2])) for r in rows])
+                [obj.values(dict(r), names) for r in rows])
 
     def counts(self) -> dict[str, int]:
         """Evaluation attempts by status (every status present, zeros included)."""
@@ -856,35 +872,42 @@ class RunStore(sqlite_file.SQLiteFile):
         return ev
 
     # -- analysis --
-    def _counting(self) -> list[sqlite3.Row]:
-        return self._conn.execute(
-            "SELECT generation, speed_m_per_min, stability FROM evaluations "
-            f"WHERE status IN ({_SQL_COUNTING}) ORDER BY result_seq").fetchall()
+    def _counting(self) -> tuple[np.ndarray, np.ndarray]:
+        """(generation of each counting result, its objectives (n, k)), in commit order."""
+        rows = self._conn.execute(
+            f"SELECT e.generation, {self._objective_columns()} FROM evaluations e "
+            f"WHERE e.status IN ({_SQL_COUNTING}) ORDER BY e.result_seq").fetchall()
+        names = self.objectives_names
+        return (np.array([r[0] for r in rows], dtype=int),
+                np.array([obj.values(dict(r), names) for r in rows], dtype=float).reshape(-1, len(names)))
 
     def hypervolume_history(self) -> list[tuple[int, float]]:
         """[(evaluations so far, hypervolume)] after every counting result, in commit order
-        (reference speed 0 m/min, stability -1)."""
-        out, front = [], np.zeros((0, 2))
-        for n, r in enumerate(self._counting(), start=1):
-            pts = np.vstack([front, [[r[1], r[2]]]])
-            front = pts[non_dominated(pts)]
-            out.append((n, hypervolume_2d(front, upper=OBJECTIVE_UPPER)))
+        (the reference point of common.objectives: speed 0 m/min, stability -1[, cot 15])."""
+        names = self.objectives_names
+        _, points = self._counting()
+        out, front = [], np.zeros((0, len(names)))
+        for n, p in enumerate(points, start=1):
+            pts = np.vstack([front, p[None]])
+            front = pts[front_mask(pts, names)]
+            out.append((n, hypervolume(front, names)))
         return out
 
     def hypervolume_by_generation(self) -> list[tuple[int, float]]:
         """[(generation, hypervolume of every counting result of generations <= it)]."""
-        rows = self._counting()
-        gens = sorted({r[0] for r in rows})
-        pts = np.array([[r[0], r[1], r[2]] for r in rows]).reshape(-1, 3)
-        return [(g, hypervolume_2d(pts[pts[:, 0] <= g][:, 1:], upper=OBJECTIVE_UPPER)) for g in gens]
+        names = self.objectives_names
+        gen, points = self._counting()
+        return [(int(g), hypervolume(points[gen <= g], names)) for g in sorted(set(gen.tolist()))]
 
     def best_front(self) -> list[dict]:
-        """The non-dominated counting evaluations of the run (speed desc), with parameters."""
+        """The non-dominated counting evaluations of the run (speed desc), with parameters; in a
+        run with the cost of transport, non-dominated in all three."""
         rows = self.evaluations(statuses=COUNTING_STATUSES)
         if not rows:
             return []
-        pts = np.array([[e["speed_m_per_min"], e["stability"]] for e in rows])
-        front = [e for e, keep in zip(rows, non_dominated(pts)) if keep]
+        names = self.objectives_names
+        pts = np.array([obj.values(e, names) for e in rows])
+        front = [e for e, keep in zip(rows, front_mask(pts, names)) if keep]
         params = {i["individual_id"]: i["parameters"] for i in self.individuals()}
         for e in front:
             e["parameters"] = params[e["individual_id"]]

@@ -186,6 +186,7 @@ class ControlLoop:
         self.present = np.zeros(12)
         self.temperatures = [0.0] * 12
         self.voltages = [12.0] * 12
+        self.currents_read = False  # the last servo read had every servo's current (a walk's energy needs them)
         self.torque_on = False
         self.motion: Motion = Hold()
         self.lengths = [0.0] * 8
@@ -379,6 +380,12 @@ class ControlLoop:
             self.counters["write_failures"] += 1
             self._maybe_reconnect(e)
 
+    @property
+    def reports_current(self) -> bool:
+        """The servos report their current (the last read had it for every one): a walk's energy
+        can be measured (AgentInfo.measures_energy)."""
+        return self.have_state.is_set() and self.currents_read
+
     def _read_servos(self, now: float) -> None:
         bus = self.dev.servos
         try:
@@ -394,6 +401,7 @@ class ControlLoop:
         self.temperatures = [states[i].temperature_c for i in self.ids]
         self.voltages = [states[i].voltage_v for i in self.ids]
         currents = [states[i].current_a for i in self.ids]
+        self.currents_read = all(math.isfinite(c) for c in currents)
         recorder = self.recorder
         if recorder is not None:  # the walk's power, from this same read (no bus transaction of its own)
             recorder.add_servos(now, self.voltages, currents, [states[i].pwm for i in self.ids])

@@ -72,7 +72,8 @@ class RobotCore:
         return m.AgentInfo(sender=self.agent_id, agent_id=self.agent_id, kind="robot",
                            surface=self.cfg.agent.surface or None, parameter_space=PARAMETER_SPACE_ID,
                            parameters=describe(), limits=m.EvaluationLimits(),
-                           can_self_reset=self.self_reset is not None, software_version=SOFTWARE_VERSION)
+                           can_self_reset=self.self_reset is not None, software_version=SOFTWARE_VERSION,
+                           measures_energy=self.loop.reports_current)
 
     def state(self) -> tuple[str, str]:
         sev = self.sup.severity()

@@ -97,7 +97,7 @@ class SimCore:
             sender=self.agent_id, agent_id=self.agent_id, kind="sim", surface=self.surface.name,
             parameter_space=PARAMETER_SPACE_ID, parameters=describe(), limits=m.EvaluationLimits(),
             can_self_reset=True, software_version=SOFTWARE_VERSION,
-            surface_parameters=self.surface.parameters(),
+            surface_parameters=self.surface.parameters(), measures_energy=True,
         )
 
     def state(self) -> tuple[str, str]:

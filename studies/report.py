@@ -1,7 +1,8 @@
 """Figures and a Markdown summary of one or more runs (`dyret report`).
 
 - pareto.png: speed (m/min) vs stability of every counting evaluation (grey), each run's
-  non-dominated front highlighted in its own colour;
+  non-dominated front highlighted in its own colour; for runs that also minimise the cost of
+  transport, the three 2-D projections of the front (speed-stability, speed-cost, stability-cost);
 - hypervolume.png: hypervolume of the non-dominated set so far against evaluations (reference
   speed 0 m/min, stability -1), one line per run;
 - foot_paths.png (when the results carry foot paths): commanded against measured foot paths of the
@@ -23,6 +24,7 @@ import numpy as np
 
 from common import foot_paths as fp
 from common import geometry as geo
+from common import objectives as obj
 from common.output_file import write_output, write_text
 
 from optimizer_agent.store import COUNTING_STATUSES, STATUSES, RunStore
@@ -46,6 +48,8 @@ class RunData:
     hypervolume: list[tuple[int, float]] = field(default_factory=list)  # (evaluations, hv)
     foot_paths: list[tuple[dict, dict]] = field(default_factory=list)  # (front member, traces["foot_paths"])
     cots: list[float] = field(default_factory=list)  # cost of transport of every counting evaluation that has one
+    objectives: tuple[str, ...] = obj.DEFAULT  # the run's (common.objectives)
+    evaluations: list[dict] = field(default_factory=list)  # every counting evaluation (rows of the store)
 
     @property
     def lowest_cot(self) -> float | None:
@@ -71,6 +75,8 @@ def load_run(run_dir) -> RunData:
             hypervolume=s.hypervolume_history(),
             foot_paths=_best_foot_paths(s, s.best_front()),
             cots=[e["cost_of_transport"] for e in evals if e["cost_of_transport"] is not None],
+            objectives=s.objectives_names,
+            evaluations=evals,
         )
 
 
@@ -102,7 +108,11 @@ def _pyplot():
 
 
 def pareto_figure(runs: Sequence[RunData], path) -> Path:
-    """Speed vs stability: all counting evaluations grey, each run's front in its colour."""
+    """Speed vs stability: all counting evaluations grey, each run's front in its colour; the
+    projections of pareto_projections when a run has more objectives."""
+    names = obj.parse({n for r in runs for n in r.objectives} or obj.DEFAULT)
+    if names != obj.DEFAULT:
+        return pareto_projections(runs, names, path)
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=120)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -128,6 +138,34 @@ def pareto_figure(runs: Sequence[RunData], path) -> Path:
     return path
 
 
+def pareto_projections(runs: Sequence[RunData], names: Sequence[str], path) -> Path:
+    """One panel per pair of objectives: every counting evaluation grey, each run's front (in all
+    its objectives: a projection shows members that look dominated in two) in its colour."""
+    plt = _pyplot()
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+    fig, axes = plt.subplots(1, len(pairs), figsize=(4.6 * len(pairs), 4.4), dpi=120)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (a, b) in zip(np.atleast_1d(axes), pairs):
+        for k, r in enumerate(runs):
+            if r.evaluations:
+                ax.scatter([obj.value(e, a) for e in r.evaluations], [obj.value(e, b) for e in r.evaluations], s=8,
+                           color="0.75", label="all evaluations" if k == 0 else None, zorder=1)
+            if r.front:
+                ax.scatter([obj.value(e, a) for e in r.front], [obj.value(e, b) for e in r.front], s=24,
+                           color=colours[k % len(colours)], edgecolor="k", linewidth=0.5, zorder=3,
+                           label=f"{r.run_id} ({r.surface or '?'}) front")
+        ax.set_xlabel(obj.OBJECTIVES[a].label)
+        ax.set_ylabel(obj.OBJECTIVES[b].label)
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].legend(fontsize="small")
+    fig.suptitle(f"Pareto front of {obj.text(names)}, projected (a cost of transport of "
+                 f"{obj.COT_REFERENCE:g}: none measured)")
+    fig.tight_layout()
+    path = write_output(path, lambda tmp: fig.savefig(tmp, format="png"))
+    plt.close(fig)
+    return path
+
+
 def hypervolume_figure(runs: Sequence[RunData], path) -> Path:
     """Hypervolume of the non-dominated set so far against counting evaluations, per run."""
     plt = _pyplot()
@@ -137,7 +175,8 @@ def hypervolume_figure(runs: Sequence[RunData], path) -> Path:
             n, hv = zip(*r.hypervolume)
             ax.plot(n, hv, label=f"{r.run_id} ({r.surface or '?'})")
     ax.set_xlabel("evaluations")
-    ax.set_ylabel("hypervolume (ref. speed 0 m/min, stability -1)")
+    names = obj.parse({n for r in runs for n in r.objectives} or obj.DEFAULT)
+    ax.set_ylabel("hypervolume (ref. " + ", ".join(f"{n} {v:g}" for n, v in zip(names, obj.reference(names))) + ")")
     ax.set_title("Hypervolume")
     ax.grid(alpha=0.3)
     if runs:

@@ -30,6 +30,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from common import objectives as obj
 from common import run_defaults
 from common.fitness import non_dominated
 from common.gait import gait_for
@@ -56,6 +57,11 @@ class Exp1Options(ExperimentOptions):
     distance_m: float = run_defaults.DISTANCE_M
     duration_s: float = run_defaults.DURATION_S
     kind: str = "sim"  # the agents that evaluate: "sim" or "robot"
+    objectives: str = obj.DEFAULT_TEXT  # every run's (common.objectives)
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "objectives", obj.text(obj.parse(self.objectives)))  # ObjectivesError: a ValueError
 
     @classmethod
     def from_dict(cls, d: dict) -> "Exp1Options":
@@ -95,7 +101,7 @@ def _open_run(plan: RunPlan, options: Exp1Options, traces: str | None = None):
     if (plan.run_dir / "run.sqlite").exists():
         return RunStore.open(plan.run_dir, synchronous=sync)
     algorithm = AlgorithmConfig(population=options.population, generations=options.generations,
-                                seed=plan.seed)
+                                seed=plan.seed, objectives=options.objectives)
     config = {"algorithm": algorithm.to_dict(), "kind": options.kind, "surface": plan.surface,
               "distance_m": options.distance_m, "duration_s": options.duration_s,
               "traces": traces or default_mode(options.kind),

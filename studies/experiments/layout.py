@@ -15,7 +15,7 @@ from optimizer_agent.out_dir import make_out_dir
 
 EXPERIMENT_FILE = "experiment.json"
 AGENT_KINDS = ("sim", "robot")  # who evaluates an experiment's individuals
-ADDED_LATER = {"kind": "sim"}  # options that experiment files written before them lack, as they were
+ADDED_LATER = {"kind": "sim", "objectives": "speed,stability"}  # options that experiment files written before them lack, as they were
 
 
 def check_kind(kind: str) -> None:

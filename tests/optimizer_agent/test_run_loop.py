@@ -53,6 +53,7 @@ class BusStandInDispatcher:
                            parameter_space=PARAMETER_SPACE_ID)
         self.agent = AgentEntry(agent_id, info)
         self.ignored: dict[str, str] = {}
+        self.without_energy: set[str] = set()
         self.on_submit = on_submit or (lambda job: None)
         self.command_error = command_error
         self.submitted: list[Job] = []  # every job started on the agent, in order
