@@ -3,6 +3,7 @@ none lost, none run twice, and the same final population as an uninterrupted run
 
 from __future__ import annotations
 
+import csv
 import os
 import signal
 import subprocess
@@ -16,6 +17,7 @@ pytest.importorskip("pymoo")
 
 from optimizer_agent.algorithm import Evolution  # noqa: E402
 from optimizer_agent.store import RunStore  # noqa: E402
+from tests.procs import one_line, run_dyret  # noqa: E402
 from tests.waiting import wait_until  # noqa: E402
 
 pytestmark = pytest.mark.slow  # real evolutions killed and resumed
@@ -57,16 +59,19 @@ def _final_population(run_dir):
         return sorted((g.tobytes(), o) for g, o in ev.population()), s.evaluations(), s.finished
 
 
-def test_sigkill_at_several_points_then_resume(tmp_path):
+def _kill_and_resume(tmp_path, kill_points, *extra):
+    """A reference run and a run SIGKILLed after each of kill_points counting evaluations and
+    resumed (without the extra options: the run keeps its own); both end alike. Returns the
+    resumed run's directory and its counting evaluations."""
     ref = tmp_path / "ref"
-    p = _evolve("--out", str(ref), "--run-id", "ref")
+    p = _evolve("--out", str(ref), "--run-id", "ref", *extra)
     assert p.wait(180) == 0, p.stdout.read().decode()
     ref_pop, ref_evals, ref_finished = _final_population(ref)
     assert ref_finished and len(ref_evals) == 12
 
     run = tmp_path / "killed"
-    p = _evolve("--out", str(run), "--run-id", "killed")
-    for kill_after in (2, 6, 9):  # mid generation 0, mid generation 1, mid generation 2
+    p = _evolve("--out", str(run), "--run-id", "killed", *extra)
+    for kill_after in kill_points:
         wait_until(lambda: _counting(run) >= kill_after or p.poll() is not None, 120, 0.02,
                    f"{kill_after} evaluations in the run store")
         assert p.poll() is None, "the run ended before it could be killed"
@@ -88,9 +93,39 @@ def test_sigkill_at_several_points_then_resume(tmp_path):
     assert all(e["status"] != "pending" for e in evals)
     assert [x[0] for x in pop] == [x[0] for x in ref_pop]  # the same final population, bit for bit
     assert np.allclose([x[1] for x in pop], [x[1] for x in ref_pop])
-    by_id = {e["individual_id"]: (e["speed_m_per_min"], e["stability"]) for e in counting}
-    ref_by_id = {e["individual_id"]: (e["speed_m_per_min"], e["stability"]) for e in ref_evals}
+    fields = ("speed_m_per_min", "stability", "energy_j", "cost_of_transport")
+    by_id = {e["individual_id"]: tuple(e[f] for f in fields) for e in counting}
+    ref_by_id = {e["individual_id"]: tuple(e[f] for f in fields) for e in ref_evals}
     assert by_id == ref_by_id  # simulated evaluations are deterministic per individual
+    return run, counting
+
+
+def test_sigkill_at_several_points_then_resume(tmp_path):
+    _kill_and_resume(tmp_path, (2, 6, 9))  # mid generation 0, mid generation 1, mid generation 2
+
+
+def test_three_objectives_sigkill_resume_and_export(tmp_path):
+    """`--objectives speed,stability,cot`: killed mid generation 1, resumed bit for bit with its three
+    objectives kept (the resume names none), and exported with a cost_of_transport column."""
+    run, counting = _kill_and_resume(tmp_path, (6,), "--objectives", "speed,stability,cot")
+    with RunStore.open(run, readonly=True) as s:
+        assert s.objectives_names == ("speed", "stability", "cot")
+        assert len(Evolution.from_state(s.latest_state()[1]).population()[0][1]) == 3
+    assert all(e["energy_j"] is not None and e["energy_j"] > 0 for e in counting)  # simulation measures it
+    out = run_dyret("export", str(run), "--out", str(tmp_path / "e.csv"))
+    assert out.returncode == 0, out.stderr
+    with open(tmp_path / "e.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["status"] in ("ok", "fallen", "invalid")]
+    assert "cost_of_transport" in rows[0] and len(rows) == len(counting)
+    exported = {r["individual_id"]: r["cost_of_transport"] for r in rows}
+    for e in counting:  # empty where not measured, never 0
+        cot = e["cost_of_transport"]
+        assert exported[e["individual_id"]] == "" if cot is None else float(exported[e["individual_id"]]) == pytest.approx(cot)
+    # a resume that names other objectives is one line, and changes nothing
+    before = (run / "run.sqlite").stat().st_mtime_ns
+    bad = run_dyret("evolve", "--resume", str(run), "--objectives", "speed,stability")
+    assert bad.returncode == 2 and "objectives are speed,stability,cot" in one_line(bad.stderr)
+    assert (run / "run.sqlite").stat().st_mtime_ns == before
 
 
 def test_finished_run_is_never_overwritten(tmp_path):
