@@ -10,14 +10,17 @@ from __future__ import annotations
 
 import threading
 
+import msgspec
 import numpy as np
 import pytest
 
 from common import messages as m
+from common import objectives as obj
 from common.fitness import hypervolume_2d, non_dominated
 from common.parameters import PARAMETER_SPACE_ID, to_genome
 from optimizer_agent.algorithm import AlgorithmConfig
 from optimizer_agent.dispatcher import AgentEntry, DispatchControl, Job
+from optimizer_agent.hypervolume import hypervolume
 from optimizer_agent.run import EvolutionRun, RunSettings, evaluation_seed
 from optimizer_agent.store import RunStore
 
@@ -48,13 +51,14 @@ class BusStandInDispatcher:
     """
 
     def __init__(self, kind: str = "sim", surface: str = "A", agent_id: str = "stand-in-1",
-                 on_submit=None, command_error: str | None = None):
+                 on_submit=None, command_error: str | None = None, scorer=score):
         info = m.AgentInfo(sender=agent_id, agent_id=agent_id, kind=kind, surface=surface,
                            parameter_space=PARAMETER_SPACE_ID)
         self.agent = AgentEntry(agent_id, info)
         self.ignored: dict[str, str] = {}
         self.without_energy: set[str] = set()
         self.on_submit = on_submit or (lambda job: None)
+        self.scorer = scorer
         self.command_error = command_error
         self.submitted: list[Job] = []  # every job started on the agent, in order
         self.scored: list[str] = []  # eval_ids whose result was handed to the run
@@ -116,7 +120,7 @@ class BusStandInDispatcher:
                 returned.append(job)
                 continue
             self.scored.append(job.eval_id)
-            on_result(job, score(job.request, self.agent))
+            on_result(job, self.scorer(job.request, self.agent))
         return returned
 
 
@@ -150,8 +154,9 @@ class Service:
         self.lifecycle.append("close")
 
 
-def _store(tmp_path, name: str, seed: int = SEED) -> RunStore:
-    cfg = {"algorithm": AlgorithmConfig(population=POPULATION, generations=GENERATIONS, seed=seed).to_dict(),
+def _store(tmp_path, name: str, seed: int = SEED, objectives: str = "speed,stability") -> RunStore:
+    cfg = {"algorithm": AlgorithmConfig(population=POPULATION, generations=GENERATIONS, seed=seed,
+                                        objectives=objectives).to_dict(),
            "kind": "sim", "surface": "A"}
     return RunStore.create(tmp_path / name, cfg, run_id=name)
 
@@ -423,3 +428,61 @@ def test_resume_after_an_interruption_at_a_generation_boundary_ends_as_an_uninte
     with RunStore.open(tmp_path / "ref", readonly=True) as ref:
         assert [(i["individual_id"], i["parameters"]) for i in store.individuals()] == [
             (i["individual_id"], i["parameters"]) for i in ref.individuals()]
+
+
+# --- a run that minimises the cost of transport ------------------------------------------------
+def _with_energy(request: m.EvaluationRequest, agent: AgentEntry) -> m.EvaluationResult:
+    """score, with an energy for every other individual (the odd ones: energy not measured)."""
+    result = score(request, agent)
+    if int(request.individual_id[-2:]) % 2:
+        return result
+    energy = 50.0 + 100.0 * float(np.mean(to_genome(request.parameters)))
+    return msgspec.structs.replace(result, energy_j=energy, cost_of_transport=energy / (5.2 * 9.81 * result.distance_m))
+
+
+def test_a_cot_run_keeps_unmeasured_energy_as_not_measured_and_scores_it_the_worst_cost(tmp_path):
+    """A walk whose energy was not measured (None) counts with its speed and stability, is stored as
+    not measured (NULL, never 0) and scores the worst cost of transport that counts, said in a message."""
+    store = _store(tmp_path, "cot", objectives="speed,stability,cot")
+    messages: list[str] = []
+    run = _run(store, BusStandInDispatcher(scorer=_with_energy), on_message=messages.append)
+    assert run.execute() == "finished"
+    _assert_every_individual_counted_once(store)
+    rows = store.evaluations(statuses=COUNTING)
+    unmeasured = [e for e in rows if int(e["individual_id"][-2:]) % 2]
+    assert unmeasured and all(e["energy_j"] is None and e["cost_of_transport"] is None for e in unmeasured)
+    assert all(e["energy_j"] > 0 for e in rows if e not in unmeasured)
+    genomes, told = store.objectives(0)
+    by_id = {e["individual_id"]: e for e in store.evaluations(generation=0, statuses=COUNTING)}
+    for (iid, _), values in zip(store.asked(0), told):
+        cot = by_id[iid]["cost_of_transport"]
+        assert len(values) == 3 and values[2] == (obj.COT_REFERENCE if cot is None else cot)
+    assert sum("its energy was not measured" in t for t in messages) == len(unmeasured)
+    assert all(len(o) == 3 for _, o in run.evolution.population())
+    points = [obj.values(e, obj.parse("speed,stability,cot")) for e in rows]
+    assert run.hypervolume == pytest.approx(hypervolume(points, ("speed", "stability", "cot"))) and run.hypervolume > 0
+
+
+class NoEnergyDispatcher(BusStandInDispatcher):
+    """The stand-in as the bus dispatcher is when the only agent measures no energy in a cot run."""
+
+    def __init__(self):
+        super().__init__(kind="robot", agent_id="robot-1")
+        self.without_energy = {"robot-1"}
+        self.ignored = {"robot-1": "it does not measure energy, and the run's objectives include cot"}
+
+    def wait_for_agents(self, count: int = 1, timeout_s: float = 30.0) -> int:
+        return 0
+
+    def usable_agents(self) -> list[AgentEntry]:
+        return []
+
+
+def test_a_cot_run_whose_agent_measures_no_energy_stops_before_the_first_walk(tmp_path):
+    store = _store(tmp_path, "noenergy", objectives="speed,stability,cot")
+    dispatcher = NoEnergyDispatcher()
+    run = _run(store, dispatcher, settings=RunSettings(kind="robot"))
+    with pytest.raises(RuntimeError) as e:
+        run.execute()
+    assert "agent robot-1 does not measure energy" in str(e.value) and "\n" not in str(e.value)
+    assert dispatcher.submitted == [] and store.individuals() == []  # nothing walked, nothing asked
