@@ -304,3 +304,12 @@ def test_schema_command_prints_every_message():
     bad = subprocess.run([sys.executable, "-m", "dyret.cli", "schema", "--message", "Nope"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "Nope" in bad.stderr
+
+
+def test_agent_info_from_before_the_energy_decodes_as_not_measuring_it():
+    """An agent that does not say whether it measures energy (an older one) is taken not to."""
+    info = M.AgentInfo(sender="sim-1", agent_id="sim-1", kind="sim", parameter_space="p", measures_energy=True)
+    doc = json.loads(M.encode(info))
+    assert doc["measures_energy"] is True and M.decode(M.AgentInfo, M.encode(info)).measures_energy
+    del doc["measures_energy"]
+    assert M.decode(M.AgentInfo, json.dumps(doc).encode()).measures_energy is False

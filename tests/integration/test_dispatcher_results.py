@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import threading
 
+import msgspec
 import pytest
 
 from common import keys
@@ -153,3 +154,35 @@ def test_a_lying_agent_is_refused_counted_never_stored(bus, lie, traces):
         dispatcher.close()
         liar.close()
         honest.close()
+
+
+# --- a run that minimises the cost of transport takes only agents that measure energy ------------
+class NoEnergySimCore(SimCore):
+    """A real simulation agent that announces what an agent from before the energy did: no
+    measures_energy (AgentInfo's default)."""
+
+    def info(self):
+        return msgspec.structs.replace(super().info(), measures_energy=False)
+
+
+@pytest.mark.slow
+def test_a_cot_run_takes_no_agent_that_measures_no_energy(bus):
+    old = EvaluatorEdge(bus.connect(), NoEnergySimCore("old-1", "A")).start()
+    dispatcher = Dispatcher(bus.session, kind="sim", surface="A", needs_energy=True).start()
+    plain = Dispatcher(bus.session, kind="sim", surface="A").start()  # a run without cot
+    new = None
+    try:
+        assert dispatcher.wait_for_agents(1, 30) == 0  # ends as soon as that agent is all there is
+        assert dispatcher.without_energy == {"old-1"}
+        assert "does not measure energy" in dispatcher.ignored["old-1"]
+        assert plain.wait_for_agents(1, 30) == 1  # the same agent serves a run without cot
+        new = EvaluatorEdge(bus.connect(), SimCore("new-1", "A")).start()
+        assert dispatcher.wait_for_agents(1, 30) == 1
+        assert [a.agent_id for a in dispatcher.usable_agents()] == ["new-1"]
+        assert dispatcher.agents["new-1"].info.measures_energy
+    finally:
+        dispatcher.close()
+        plain.close()
+        old.close()
+        if new is not None:
+            new.close()
