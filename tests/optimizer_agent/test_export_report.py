@@ -158,3 +158,25 @@ def test_the_reports_summary_gives_the_lowest_cost_of_transport(run_dir, tmp_pat
     row = next(line for line in summary.splitlines() if line.startswith("| c1 |"))
     assert row.endswith("| 3.250 |")
     assert next(line for line in summary.splitlines() if line.startswith("| a1 |")).endswith("| not measured |")
+
+
+def test_a_three_objective_runs_report_projects_its_front(tmp_path):
+    """A run with the cost of transport: its front is non-dominated in all three (a low cost keeps a
+    walk that two objectives would drop), the figure has the three 2-D projections side by side, and
+    the hypervolume is the 3-D one (reference speed 0, stability -1, cost 15)."""
+    from studies.report import make_report
+
+    cfg = {"algorithm": {**config_dict(seed=1, generations=1)["algorithm"], "objectives": "speed,stability,cot"}}
+    with RunStore.create(tmp_path / "t1", cfg, run_id="t1") as s:
+        ids = s.start_generation(0, list(np.random.default_rng(0).random((3, 18))))
+        s.record_result(ids[0], status="ok", speed_m_per_min=2.0, stability=-0.2, energy_j=200.0, cost_of_transport=4.5)
+        s.record_result(ids[1], status="ok", speed_m_per_min=1.0, stability=-0.3, energy_j=60.0, cost_of_transport=2.0)
+        s.record_result(ids[2], status="ok", speed_m_per_min=1.5, stability=-0.3)  # not measured: the worst cost
+        assert [e["eval_id"] for e in s.best_front()] == ids[:2]
+        hv = s.hypervolume_history()[-1][1]
+    assert hv == pytest.approx(2.0 * 0.8 * 10.5 + 1.0 * 0.7 * 13.0 - 1.0 * 0.7 * 10.5)
+    rep = make_report([tmp_path / "t1"])
+    png = rep.pareto_png.read_bytes()
+    width = int.from_bytes(png[16:20], "big")
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and width > 3 * 500  # three panels
+    assert f"{hv:.4f}" in rep.summary
