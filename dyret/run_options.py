@@ -72,7 +72,8 @@ def add_objectives_argument(group) -> None:
 def objectives_of(args) -> tuple[str, ...]:
     """The objectives --objectives names (the default without it); UserError in one line otherwise."""
     try:
-        return obj.parse(args.objectives if args.objectives is not None else obj.DEFAULT)
+        given = getattr(args, "objectives", None)  # a command without the option: the default
+        return obj.parse(obj.DEFAULT if given is None else given)
     except obj.ObjectivesError as e:
         raise UserError(f"--objectives: {e}", exit_code=2) from None
 
@@ -89,7 +90,7 @@ def check_frozen_options(store, args) -> None:
     """A resume keeps what the run was started with: --objectives, and --surfaces-config where the
     command has it (filled in from the run when not given). UserError in one line if a given one
     differs (a run from before a setting was frozen takes what is given)."""
-    if args.objectives is not None and objectives_of(args) != store.objectives_names:
+    if getattr(args, "objectives", None) is not None and objectives_of(args) != store.objectives_names:
         raise UserError(f"cannot resume: the run's objectives are {obj.text(store.objectives_names)}, --objectives "
                         f"says {obj.text(objectives_of(args))} (a run's objectives are frozen: leave the option out, "
                         "or start a new run)", exit_code=2)

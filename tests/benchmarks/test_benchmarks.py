@@ -25,7 +25,7 @@ RUNS = {
     "bench_robot.py": (["--quick"], "`dyret robot --emulate` agent process RSS: ", SLOW),
     "bench_sim.py": (["--quick"], "overhead_ratio=", SLOW),
     "bench_telemetry.py": (["--quick"], "P6: ", SLOW),
-    "bench_evolve.py": (["--quick"], "wall_ratio=", SLOW),
+    "bench_evolve.py": (["--quick", "--objectives", "speed,stability,cot"], "wall_ratio=", SLOW),
     "bench_scale.py": (["--quick"], "overhead_ms_at_32=", SLOW),
     "bench_sysid.py": (["--quick"], "prediction_error_ratio=", SLOW),
     "bench_adapt.py": (["--quick", "--agents", "1"], "adapt_ratio_mean=", SLOW),
