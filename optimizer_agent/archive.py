@@ -4,8 +4,8 @@ One SQLite file of plain data (numbers, text, JSON; never a pickle): the individ
 its objectives, the surface, the agent kind, the terrain descriptor (common.terrain) and the energy
 and cost of transport (common.energy; NULL where not measured) of each evaluation. An archive from
 before the energy is read as it is (its entries' energy not measured) and gains the two columns
-when it is next built into. `build` adds the runs found under the given directories and grows: an evaluation
-already in the archive (same run id and evaluation id) is never added twice. Everything read back
+when it is next built into. `build` adds the runs found under the given directories and grows: an
+evaluation already in the archive (same run id and evaluation id) is never added twice. Everything read back
 is checked (the parameters against their ranges, the descriptor against its bounds, the
 objectives against the fitness' range): a damaged or tampered archive is an ArchiveError that
 names the row, and no code runs.

@@ -149,9 +149,9 @@ class EvolutionRun:
             self._reload_results()
 
     def _reload_results(self) -> None:
-        """The counting results so far, in eval order: (individual_id, the run's objectives (common.objectives),
-        parameters). Kept in memory so that a generation's bookkeeping
-        does not grow with the run."""
+        """The counting results so far, in eval order: (individual_id, the run's objectives read by
+        common.objectives, parameters). Kept in memory so that a generation's bookkeeping does not
+        grow with the run."""
         params = {i["individual_id"]: i["parameters"] for i in self.store.individuals()}
         self._results = [(e["individual_id"], obj.values(e, self.objectives), params[e["individual_id"]])
                          for e in sorted(self.store.evaluations(statuses=SCORED_STATUSES),

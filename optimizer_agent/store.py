@@ -747,9 +747,9 @@ class RunStore(sqlite_file.SQLiteFile):
         return [r[0] for r in rows]
 
     def _objective_columns(self) -> str:
-        """What common.objectives reads of an evaluation row (the cost only in a run that has it: a
-        store from before the energy has no such column)."""
-        cols = ["status", "speed_m_per_min", "stability"] + (["cost_of_transport"] if "cot" in self.objectives_names else [])
+        """What common.objectives reads of an evaluation row: the status and the run's objectives'
+        fields (only those: a store from before the energy has no cost column)."""
+        cols = ["status"] + [o.field for o in obj.of(self.objectives_names)]
         return ", ".join(f"e.{c} AS {c}" for c in cols)
 
     @property
