@@ -14,7 +14,7 @@ from common import messages as m
 from common import objectives as obj
 from common.edge.bus import RemoteError, request
 from common.errors import UserError
-from dyret.run_options import check_frozen_options, frozen_options, objectives_of
+from dyret.run_options import frozen_options, objectives_of, resumed_with
 from optimizer_agent.archive import Archive
 from optimizer_agent.out_dir import make_out_dir
 from optimizer_agent.store import DB_NAME, RunExistsError, RunStore, RunStoreError, new_run_id, synchronous_for
@@ -69,12 +69,7 @@ def open_adapt_store(args):
         except (RunStoreError, AdaptError, TypeError, msgspec.DecodeError, msgspec.ValidationError) as e:
             raise UserError(f"cannot resume {args.resume}: damaged or tampered adaptation run ({e}); nothing "
                             "was changed. Start a new one with --out", 1) from None
-        try:
-            check_frozen_options(store, args)
-        except UserError:
-            store.close()
-            raise
-        return store
+        return resumed_with(store, args)
     objectives = objectives_of(args)
     try:
         config = AdaptConfig(budget=args.budget, batch=args.batch,

@@ -103,6 +103,16 @@ def check_frozen_options(store, args) -> None:
         args.surfaces_config = frozen
 
 
+def resumed_with(store, args):
+    """The resumed store, once check_frozen_options passed (closed, and the UserError raised, if not)."""
+    try:
+        check_frozen_options(store, args)
+    except UserError:
+        store.close()
+        raise
+    return store
+
+
 def check_embedded_surface(surface: str, surfaces_config: str | None) -> None:
     """UserError naming the known surfaces unless the embedded simulation agents know `surface` (the
     built-in ones and those of --surfaces-config): they would refuse it, and the run wait for ever."""
@@ -127,12 +137,7 @@ def open_store(args):
                 store.check_state()  # a damaged or tampered state stops here, before anything starts
         except RunStoreError as e:
             raise SystemExit(f"cannot resume: {e}")
-        try:
-            check_frozen_options(store, args)
-        except UserError:
-            store.close()
-            raise
-        return store
+        return resumed_with(store, args)
     objectives = objectives_of(args)  # checked before a run directory exists
     seed_from = None
     if getattr(args, "seed_from", None):
