@@ -25,6 +25,7 @@ def test_hil_robot_walks_the_simulated_robot_forward_and_resets_itself():
     try:
         assert agent.core.info().can_self_reset
         wait_until(lambda: agent.core.loop.torque_on)
+        assert agent.core.info().measures_energy  # its servos (emulated) report current
         starts = []
         for k in range(2):
             req = request(f"e-hil-{k}", duration_s=3.0)

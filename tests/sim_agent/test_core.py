@@ -27,6 +27,7 @@ def core():
 def test_info_and_state(core):
     info = core.info()
     assert info.kind == "sim" and info.surface == "A" and info.can_self_reset
+    assert info.measures_energy  # its results carry energy and cost of transport
     assert info.surface_parameters["contact_stiffness"] == pytest.approx(get_surface("A").contact_stiffness)
     assert len(info.parameters) == 18
     m.decode(m.AgentInfo, m.encode(info))  # valid on the wire
