@@ -160,6 +160,7 @@ def test_the_reports_summary_gives_the_lowest_cost_of_transport(run_dir, tmp_pat
     assert next(line for line in summary.splitlines() if line.startswith("| a1 |")).endswith("| not measured |")
 
 
+@pytest.mark.slow  # three matplotlib panels: seconds here
 def test_a_three_objective_runs_report_projects_its_front(tmp_path):
     """A run with the cost of transport: its front is non-dominated in all three (a low cost keeps a
     walk that two objectives would drop), the figure has the three 2-D projections side by side, and
