@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import tempfile
 import threading
@@ -189,6 +190,8 @@ def serve(args: argparse.Namespace) -> int:
     finally:
         if hasattr(state, "stop"):
             state.stop()
+        if not args.dir:  # made here for the endpoints' links: gone with them
+            shutil.rmtree(directory, ignore_errors=True)
 
 
 def main(argv=None) -> int:

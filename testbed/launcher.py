@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import select
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -37,6 +38,7 @@ class EmulatorProcess:
                  mocap_rate_hz: float = 100.0, mocap_protocol: str = "natnet", rigid_body_id: int = 1,
                  qtm_body: str = "dyret", start_timeout_s: float = 30.0) -> None:
         self.directory = directory or tempfile.mkdtemp(prefix="dyret-emu-")
+        self._own_directory = directory is None  # made here: removed again by stop()
         cmd = [sys.executable, "-m", "testbed.host", "--dir", self.directory,
                "--devices", ",".join(devices), "--stuck-window", str(stuck_window_s),
                "--actuator-speed", str(actuator_speed_mm_s), "--mocap-rate", str(mocap_rate_hz),
@@ -74,6 +76,8 @@ class EmulatorProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        if self._own_directory:
+            shutil.rmtree(self.directory, ignore_errors=True)
 
     def __enter__(self) -> "EmulatorProcess":
         return self

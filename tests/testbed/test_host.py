@@ -50,6 +50,13 @@ def test_the_serial_devices_keep_their_other_keys():
         d = cfg.devices
         assert (d.servos.port, d.servos.latency_timer_ms, d.servos.baudrate) == (emu.paths["servos"], 100.0, 57600)
         assert d.ahrs.port == emu.paths["ahrs"] and d.actuators.port == "/dev/lab-board"  # not emulated: as configured
+    assert not os.path.exists(emu.directory)  # the links' directory it made is gone with it
+
+
+def test_a_given_directory_is_left_where_it_was(tmp_path):
+    with EmulatorProcess(devices=("ahrs",), directory=str(tmp_path / "links")) as emu:
+        assert os.path.exists(emu.paths["ahrs"])
+    assert (tmp_path / "links").is_dir()
 
 
 @pytest.mark.slow
