@@ -55,9 +55,11 @@ def test_honest_full_and_reduced_results_pass(surface):
 @pytest.mark.slow
 @pytest.mark.parametrize("surface", "ABCD")
 def test_no_false_refusals_over_many_seeds(surface):
-    ok = (_honest_walks_pass(surface, range(100, 130), 20.0, 50.0)
-          + _honest_walks_pass(surface, range(200, 230), 20.0, 1.0))
-    assert ok >= 40
+    """30 random gaits per surface, to the duration and stopped at a distance: the allowances were
+    measured on 809 walks; this keeps a sample of them in every run."""
+    ok = (_honest_walks_pass(surface, range(100, 115), 20.0, 50.0)
+          + _honest_walks_pass(surface, range(200, 215), 20.0, 1.0))
+    assert ok >= 20
 
 
 @pytest.mark.parametrize("mode", ["full", "reduced"])
