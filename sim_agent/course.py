@@ -7,8 +7,9 @@ contact pairs of that segment's surface, and for textured surfaces a height fiel
 from (the surface's texture_seed, the course seed) over the same stretch. Pile drag acts on a foot
 by the surface of the segment it is over.
 
-The walk (`walk_course`) settles in the first individual's start pose, then ticks at 50 Hz like
-runner.free_walk. Every window_s of walk time it hands the window's telemetry (noisy traces made
+The walk (`walk_course`) settles in the first individual's start pose, then ticks at 50 Hz with
+the runner's tick (`CourseBody`: runner.SimBody.advance, its physics steps, sensor rows and pile
+drag, the drag of the segment under each foot). Every window_s of walk time it hands the window's telemetry (noisy traces made
 from that window's own sensor rows, as the robot records them: sim_agent.sensors) to decide(),
 which may name the individual to walk next. The gait switches at the current gait's next period
 boundary; new leg lengths are driven at the actuators' speed while walking (the gait's feet follow
@@ -36,8 +37,8 @@ from common.status import FALLEN
 from common.walk import MAX_GOAL_STEP_RAD, TICK_S
 
 from . import model, sensors
-from .model import MM, N_SENSORS, N_SERVOS, SimModel
-from .runner import PER_TICK_STEPS, STEPS_PER_SAMPLE, RunConfig, reset
+from .model import MM, N_SERVOS, SimModel
+from .runner import RunConfig, SimBody, reset
 from .surfaces import Surface
 
 BEHIND_M = 1.0  # the first segment reaches this far behind the start (the hind legs stand there)
@@ -165,6 +166,20 @@ Decide = Callable[[Window], "tuple[str | None, dict]"]  # -> (the individual to 
 TruthSwitch = Callable[[float], "str | None"]  # the oracle only: true y -> individual
 
 
+class CourseBody(SimBody):
+    """The runner's body (its tick: the physics steps, the sensor rows, the pile drag) on a course:
+    the pile drag of the segment under each foot."""
+
+    def __init__(self, world: CourseWorld, data: mujoco.MjData, rng: np.random.Generator, config: RunConfig):
+        super().__init__(world.sim, data, rng, config, with_traces=False)
+        self.world = world
+        self.drag = max(s.pile_drag for s in world.surfaces)  # > 0: the runner applies drag_under's
+
+    def drag_under(self, y_m: float) -> tuple[float, float]:
+        s = self.world.surfaces[self.world.segment_at(y_m)]
+        return s.pile_drag, s.pile_depth
+
+
 def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float]], first: str, decide: Decide,
                 *, window_s: float = 2.0, seed: int = 0, config: RunConfig = RunConfig(), max_s: float = 600.0,
                 truth: TruthSwitch | None = None) -> CourseWalk:
@@ -173,7 +188,7 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
     sim, m = world.sim, world.sim.model
     d = mujoco.MjData(m)
     rng = np.random.default_rng(seed)
-    noise_rng = np.random.default_rng([seed, 1])
+    body = CourseBody(world, d, np.random.default_rng([seed, 1]), config)  # its rng: the sensor noise
     end_y = course_length(world.segments)
     fall_cos = math.cos(math.radians(config.fitness.fall_tilt_deg))
     speed = config.extension_speed_mm_s
@@ -189,10 +204,7 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
 
     window_ticks = max(1, int(round(window_s / TICK_S)))
     max_ticks = int(round(max_s / TICK_S))
-    raw = np.empty((2 * window_ticks + 1, N_SENSORS))
-    mujoco.mj_forward(m, d)
-    raw[0] = d.sensordata
-    n_raw = 1
+    body.start_walk(window_ticks)
     walk = CourseWalk("timeout", 0.0, 0.0)
     goal = start.copy()
     gait_t0 = 0.0
@@ -203,24 +215,6 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
     gait_key = (key, lengths)
     shown = lengths  # the lengths the gait is computed for (steps of LENGTH_STEP_MM)
     ext = np.array(lengths, dtype=float)  # the extension actuators' goals, mm
-    cos_zz = sim.trunk_body * 9 + 8
-    xmat = d.xmat.reshape(-1)
-    drag = [s.pile_drag for s in world.surfaces]
-    depth = [s.pile_depth for s in world.surfaces]
-    vel = np.zeros(6)
-    r_foot = geo.FOOT_RADIUS_MM * MM
-
-    def pile_drag() -> None:
-        for site, body in zip(sim.foot_sites, sim.foot_bodies):
-            i = world.segment_at(float(d.site_xpos[site, 1]))
-            sink = r_foot - d.site_xpos[site, 2]
-            if drag[i] <= 0 or sink <= 0:
-                d.xfrc_applied[body] = 0.0
-                continue
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, site, vel, 0)
-            f = np.array([-vel[3], -vel[4], 0.0]) * (drag[i] * min(1.0, sink / depth[i]))
-            d.xfrc_applied[body, :3] = f
-            d.xfrc_applied[body, 3:] = np.cross(d.site_xpos[site] - d.xipos[body], f)
 
     for tick in range(1, max_ticks + 1):
         t = tick * TICK_S
@@ -254,23 +248,17 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
             goal = goal + np.clip(goal_target - goal, -MAX_GOAL_STEP_RAD, MAX_GOAL_STEP_RAD)
         except UnreachableError:
             pass  # an intermediate length out of reach: hold the last goal
-        d.ctrl[:N_SERVOS] = goal
         d.ctrl[N_SERVOS:] = np.tile(ext * MM, 4)
-        for _ in range(PER_TICK_STEPS // STEPS_PER_SAMPLE):
-            mujoco.mj_step(m, d, nstep=STEPS_PER_SAMPLE)
-            raw[n_raw] = d.sensordata
-            n_raw += 1
-            pile_drag()
+        body.advance(t, goal)
         y_now = float(d.qpos[1])
         done = y_now >= end_y
-        fallen = xmat[cos_zz] < fall_cos
+        fallen = body.read().cos_tilt < fall_cos
         if tick % window_ticks == 0 or done or fallen:
-            w = _window(world, len(walk.windows), win_t0, t, raw[:n_raw], noise_rng, config, gait, key, steady,
-                        win_y0, y_now)
+            traces, _ = body.end_walk(None)
+            w = _window(world, len(walk.windows), win_t0, t, traces, config, gait, key, steady, win_y0, y_now)
             steady = True
             walk.windows.append(w)
-            raw[0] = raw[n_raw - 1]
-            n_raw = 1
+            body.start_walk(window_ticks)  # the next window's rows, from this state
             win_t0, win_y0 = t, y_now
             nxt, log = decide(w) if not (done or fallen) else (None, {})
             walk.rows.append(_row(w) | log)
@@ -286,9 +274,8 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
     return walk
 
 
-def _window(world: CourseWorld, index: int, t0: float, t1: float, rows: np.ndarray, rng: np.random.Generator,
-            config: RunConfig, gait: Gait, key: str, steady: bool, y0: float, y1: float) -> Window:
-    tr = sensors.make_traces(rows, config.noise, rng)
+def _window(world: CourseWorld, index: int, t0: float, t1: float, tr: sensors.SensorTraces, config: RunConfig,
+            gait: Gait, key: str, steady: bool, y0: float, y1: float) -> Window:
     tr = dataclasses.replace(tr, imu_t=tr.imu_t + t0, pose_t=tr.pose_t + t0)
     fit = evaluate_fitness(tr.imu_t, tr.imu_acc, tr.imu_quat, tr.pose_t, tr.pose_pos, config.fitness)
     return Window(index, t0, t1, tr, terrain.commanded(gait), key, float(fit.speed_m_per_min),

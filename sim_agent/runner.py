@@ -408,20 +408,26 @@ class SimBody:
     def _pile_drag(self) -> None:
         """Pile drag on the feet below the surface until the next sample: -pile_drag x the foot's
         horizontal velocity, scaled by its depth up to pile_depth (a small force, never Coulomb)."""
-        sim, d, surface = self.sim, self.data, self.sim.surface
+        sim, d = self.sim, self.data
         r = geo.FOOT_RADIUS_MM * MM
         vel, site_xpos, xipos, xfrc = self._vel, d.site_xpos, d.xipos, d.xfrc_applied
         for site, body in zip(sim.foot_sites.tolist(), sim.foot_bodies.tolist()):
             depth = r - site_xpos[site, 2]
-            if depth <= 0:
+            drag, pile_depth = self.drag_under(float(site_xpos[site, 1]))
+            if depth <= 0 or drag <= 0:
                 xfrc[body] = 0.0
                 continue
             mujoco.mj_objectVelocity(sim.model, d, mujoco.mjtObj.mjOBJ_SITE, site, vel, 0)
-            k = self.drag * min(1.0, depth / surface.pile_depth)
+            k = drag * min(1.0, depth / pile_depth)
             fx, fy = -vel[3] * k, -vel[4] * k  # the force is horizontal: its z is 0
             rx, ry, rz = (site_xpos[site] - xipos[body]).tolist()
             # r x f with f = (fx, fy, 0), in the float operations np.cross does (bit for bit)
             xfrc[body] = (fx, fy, 0.0, ry * 0.0 - rz * fy, rz * fx - rx * 0.0, rx * fy - ry * fx)
+
+    def drag_under(self, y_m: float) -> tuple[float, float]:
+        """(pile_drag, pile_depth) of the floor under a foot at y_m: one floor here (a course's
+        body, sim_agent.course, has one per segment)."""
+        return self.drag, self.sim.surface.pile_depth
 
     def measured_angles(self) -> np.ndarray:
         return self.sim.link_angles(self.data)
