@@ -82,3 +82,11 @@ def segment_at(segments: Sequence[Segment], distance_m: float) -> int:
 def format_course(segments: Sequence[Segment]) -> str:
     """The spec of segments (parse_course's inverse)."""
     return ",".join(f"{s.surface}:{s.length_m:g}" for s in segments)
+
+
+def timeline_row(w) -> dict:
+    """One window of a course walk as a timeline row (sim_agent.course and optimizer_agent.course_bus
+    windows: index, t0_s, t1_s, y0_m, y1_m, segment, individual, speed_m_per_min, stability, steady)."""
+    return {"window": w.index, "t0_s": round(w.t0_s, 3), "t1_s": round(w.t1_s, 3), "y0_m": round(w.y0_m, 4),
+            "y1_m": round(w.y1_m, 4), "segment": w.segment, "individual": w.individual,
+            "speed_m_per_min": round(w.speed_m_per_min, 4), "stability": round(w.stability, 5), "steady": w.steady}

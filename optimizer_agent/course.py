@@ -7,9 +7,12 @@ of walking told (its terrain descriptor, common.terrain), and nothing else.
 - `Chooser.step(descriptor, speed, stability, steady)`: the sensed surface, its distance and who
   walks next. A descriptor depends on the gait that walked as well as on the floor, so each surface
   is compared as the individual walking would see it: its own archived descriptor shifted by the
-  difference of the two surfaces' descriptors (in common.terrain.features space). Farther than
-  `unknown_distance` from every surface is "unknown". Hysteresis: the believed surface changes only
-  to one nearer by `margin` (relative). The first CALIBRATION windows that confirm the believed
+  difference of the two surfaces' descriptors (in common.terrain.features space), the features
+  weighed by how well one window measures them (WINDOW_WEIGHTS); once the walker has walked steady
+  windows that confirmed the believed surface, the surfaces are expected relative to what it
+  measured there (the anchor: its own bias cancels). Farther than `unknown_distance` from every
+  surface is "unknown". Hysteresis: the believed surface changes only to one nearer by `margin`
+  (relative), or to one sensed nearest two windows in a row. The first CALIBRATION windows that confirm the believed
   surface calibrate out what a window differs from an archived evaluation by. On an unknown floor
   the picks of the `tries` nearest surfaces walk a window each and the best measured (speed at
   >= min_stability) is kept while the floor stays unknown; it counts as left after LEAVE_UNKNOWN
@@ -43,6 +46,12 @@ TRIES = 3  # nearest surfaces' picks tried on an unknown floor
 # wrong belief later cannot drift it).
 CALIBRATION = 5
 LEAVE_UNKNOWN = 2  # consecutive windows well inside the threshold before an unknown floor counts as left
+# A window's features weighed by how well a window of walking measures them: its speed ratio
+# (the body's speed over one or two gait periods) varies from window to window on one floor about
+# ten times as much as the other features do (measured on the simulated course: std ~1.1 feature
+# units against ~0.15), so it counts a tenth.
+WINDOW_WEIGHTS = np.array([1.0, 1.0, 0.1, 1.0] + [1.0] * (2 * len(terrain.BANDS_HZ)))
+ANCHOR_WINDOWS = 3  # the anchor: the mean of the walker's last steady windows that confirmed the believed floor
 
 
 @dataclass(frozen=True)
@@ -92,11 +101,20 @@ def expected_features(walking: Pick, surface: Pick) -> np.ndarray:
 
 
 def ranking(descriptor: m.TerrainDescriptor, walking: Pick, table: Mapping[str, Pick],
-            offset: np.ndarray | None = None) -> list[tuple[str, float]]:
-    """The surfaces by distance to the descriptor (less offset, features space) as walking would
-    see them, nearest first."""
-    f = terrain.features(descriptor) - (0.0 if offset is None else offset)
-    out = [(s, float(np.linalg.norm(f - expected_features(walking, p)))) for s, p in table.items()]
+            offset: np.ndarray | None = None, anchor: tuple[str, np.ndarray] | None = None) -> list[tuple[str, float]]:
+    """The surfaces by weighted distance (WINDOW_WEIGHTS) to the descriptor (less offset, features
+    space) as walking would see them, nearest first. anchor (surface, features): what walking
+    measured on that surface in this walk; each surface is then expected where the anchor is, moved
+    by the difference of the two surfaces' references (the walker's own bias cancels)."""
+    f = terrain.features(descriptor)
+    if anchor is not None:
+        base, at = anchor[1], terrain.features(table[anchor[0]].reference)
+        out = [(s, float(np.linalg.norm((f - (base + terrain.features(p.reference) - at)) * WINDOW_WEIGHTS)))
+               for s, p in table.items()]
+    else:
+        f = f - (0.0 if offset is None else offset)
+        out = [(s, float(np.linalg.norm((f - expected_features(walking, p)) * WINDOW_WEIGHTS)))
+               for s, p in table.items()]
     return sorted(out, key=lambda t: (t[1], t[0]))
 
 
@@ -124,6 +142,8 @@ class Chooser:
     _on_known: dict = field(default_factory=dict)  # surface -> pick key -> [(speed, stability)], steady windows
     _known_streak: int = 0  # consecutive known windows while on an unknown floor
     _residuals: list = field(default_factory=list)  # features: window - expected, on confirmed windows
+    _last_sensed: str = ""  # the known surface the window before sensed
+    _anchor: list = field(default_factory=list)  # features of the walker's steady windows confirming the belief
 
     def __post_init__(self):
         self.believed = self.first
@@ -139,11 +159,22 @@ class Chooser:
             return Decision("", float("nan"), self.believed, self.walking, "no descriptor")
         f = terrain.features(descriptor)
         offset = np.median(self._residuals, axis=0) if self._residuals else None
-        rank = ranking(descriptor, walker, self.table, offset)
+        anchor = (self.believed, np.mean(self._anchor, axis=0)) if self._anchor else None
+        rank = ranking(descriptor, walker, self.table, offset, anchor)
         nearest, dist = rank[0]
         sensed = nearest if dist <= self.unknown_distance else UNKNOWN
-        if sensed == self.believed != UNKNOWN and len(self._residuals) < CALIBRATION:  # confirmed, from the start
-            self._residuals.append(f - expected_features(walker, self.table[nearest]))
+        if steady and sensed == self.believed != UNKNOWN:  # confirmed
+            if len(self._residuals) < CALIBRATION:
+                self._residuals.append(f - expected_features(walker, self.table[nearest]))
+            self._anchor = (self._anchor + [f])[-ANCHOR_WINDOWS:]
+        walking_before, believed_before = self.walking, self.believed
+        decision = self._decide(sensed, dist, rank, speed, stability, steady)
+        if (self.walking, self.believed) != (walking_before, believed_before):
+            self._anchor = []  # another walker or another floor: anchored anew
+        return decision
+
+    def _decide(self, sensed: str, dist: float, rank: list, speed: float, stability: float,
+                steady: bool) -> Decision:
         if sensed == UNKNOWN:
             if self.believed != UNKNOWN:  # a new unknown floor: try the nearest surfaces' picks
                 self.believed = UNKNOWN
@@ -171,7 +202,8 @@ class Chooser:
             self._on_known.setdefault(sensed, {}).setdefault(self.walking, []).append((speed, stability))
         current = dict(rank).get(self.believed)
         why = "keep"
-        if sensed != self.believed and (current is None or dist < (1.0 - self.margin) * current):
+        again, self._last_sensed = self._last_sensed == sensed, sensed
+        if sensed != self.believed and (again or current is None or dist < (1.0 - self.margin) * current):
             self.believed, why = sensed, "switch"
         best = self._best_on(self.believed)
         if best != self.walking and why == "keep":

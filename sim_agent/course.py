@@ -11,9 +11,11 @@ The walk (`walk_course`) settles in the first individual's start pose, then tick
 the runner's tick (`CourseBody`: runner.SimBody.advance, its physics steps, sensor rows and pile
 drag, the drag of the segment under each foot). Every window_s of walk time it hands the window's telemetry (noisy traces made
 from that window's own sensor rows, as the robot records them: sim_agent.sensors) to decide(),
-which may name the individual to walk next. The gait switches at the current gait's next period
-boundary; new leg lengths are driven at the actuators' speed while walking (the gait's feet follow
-the lengths the legs have), so a change of legs takes its real time. The true position and the
+which may name the individual to walk next. A window is whole periods of the gait walking (as
+near window_s as they come; a descriptor of part of a period would depend on its phase), so the
+gait switches at the period boundary that ends the window; new leg lengths are driven at the
+actuators' speed while walking (the gait's feet follow the lengths the legs have), so a change of
+legs takes its real time. The true position and the
 segment under the robot go to the log only, never to decide().
 """
 
@@ -29,7 +31,7 @@ import numpy as np
 
 from common import geometry as geo
 from common import terrain
-from common.course import Segment, course_length, segment_at
+from common.course import Segment, course_length, segment_at, timeline_row
 from common.fitness import evaluate_fitness
 from common.gait import Gait, gait_for
 from common.kinematics import UnreachableError, legs_ik
@@ -202,9 +204,12 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
     mujoco.mj_step(m, d, nstep=int(round(config.settle_s / model.TIMESTEP_S)))
     y_start = float(d.qpos[1])
 
-    window_ticks = max(1, int(round(window_s / TICK_S)))
     max_ticks = int(round(max_s / TICK_S))
-    body.start_walk(window_ticks)
+    # a window ends at a period boundary (whole periods, as near window_s as they come), so the
+    # switch it decides comes at once; its rows: at most window_s and one period
+    buffer_ticks = int(math.ceil((window_s + max(1.0 / gait_for(p).frequency for p in individuals.values()))
+                                 / TICK_S)) + 1
+    body.start_walk(buffer_ticks)
     walk = CourseWalk("timeout", 0.0, 0.0)
     goal = start.copy()
     gait_t0 = 0.0
@@ -253,15 +258,16 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
         y_now = float(d.qpos[1])
         done = y_now >= end_y
         fallen = body.read().cos_tilt < fall_cos
-        if tick % window_ticks == 0 or done or fallen:
+        period_ends = math.floor((t + TICK_S - gait_t0) * gait.frequency) > math.floor((t - gait_t0) * gait.frequency)
+        if (period_ends and t - win_t0 >= window_s - 0.5 / gait.frequency) or done or fallen:
             traces, _ = body.end_walk(None)
             w = _window(world, len(walk.windows), win_t0, t, traces, config, gait, key, steady, win_y0, y_now)
             steady = True
             walk.windows.append(w)
-            body.start_walk(window_ticks)  # the next window's rows, from this state
+            body.start_walk(buffer_ticks)  # the next window's rows, from this state
             win_t0, win_y0 = t, y_now
             nxt, log = decide(w) if not (done or fallen) else (None, {})
-            walk.rows.append(_row(w) | log)
+            walk.rows.append(timeline_row(w) | log)
             if nxt is not None and nxt != key:
                 pending = nxt
             elif nxt == key:
@@ -280,9 +286,3 @@ def _window(world: CourseWorld, index: int, t0: float, t1: float, tr: sensors.Se
     fit = evaluate_fitness(tr.imu_t, tr.imu_acc, tr.imu_quat, tr.pose_t, tr.pose_pos, config.fitness)
     return Window(index, t0, t1, tr, terrain.commanded(gait), key, float(fit.speed_m_per_min),
                   float(fit.stability), steady, y0, y1, world.segment_at((y0 + y1) / 2))
-
-
-def _row(w: Window) -> dict:
-    return {"window": w.index, "t0_s": round(w.t0_s, 3), "t1_s": round(w.t1_s, 3), "y0_m": round(w.y0_m, 4),
-            "y1_m": round(w.y1_m, 4), "segment": w.segment, "individual": w.individual,
-            "speed_m_per_min": round(w.speed_m_per_min, 4), "stability": round(w.stability, 5), "steady": w.steady}

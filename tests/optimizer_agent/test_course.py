@@ -33,11 +33,24 @@ def test_a_clearly_different_floor_switches_in_one_window():
     assert (d.sensed, d.believed, d.walk, d.why) == ("B", "B", "B:run/e1", "switch")
 
 
-@given(st.lists(st.floats(-4.0, 4.0), min_size=1, max_size=30))
+@given(st.lists(st.floats(-2.0, 2.0), min_size=1, max_size=30))
 def test_noise_within_the_hysteresis_never_flaps(noise):
     c = Chooser(TABLE, "A", unknown_distance=10.0)
-    for x in noise:  # at most 4 mm from A, at least 11 mm from B: never nearer by the margin
+    # at most 2 mm from A (0.4 units), B 3 units away: a window is compared with the anchor (what
+    # the walker measured here, as noisy), so two noises add up, 0.8 units at most: A stays nearest
+    for x in noise:
         assert c.step(desc(x), 10, -0.1).walk == "A:run/e0"
+
+
+def test_a_walker_s_own_bias_cancels_against_its_anchor():
+    """The walker measures every floor 6 mm deeper than its archived evaluation: B's sinkage on A
+    would be nearer B's expectation without the anchor; with it (what it measured on A) A stays."""
+    c = Chooser(TABLE, "A", unknown_distance=10.0, margin=0.9)
+    for _ in range(3):
+        assert c.step(desc(6.0), 10, -0.1, steady=True).believed == "A"  # nearest A: confirms, anchors
+    for _ in range(3):
+        assert c.step(desc(8.5), 10, -0.1).believed == "A"  # nearer B (15) than A (0) by the archive alone
+    assert c.step(desc(6.0 + 15.0), 10, -0.1).sensed == "B"  # a real change of 15 mm: B
 
 
 def test_an_unknown_floor_tries_the_nearest_picks_and_keeps_the_best_measured():

@@ -4,6 +4,8 @@ at the boundaries), and the robot walks across them without stopping, switching 
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 import pytest
@@ -76,7 +78,12 @@ def test_the_robot_walks_across_every_segment_and_switches_at_a_period_boundary(
     assert len(walk.switches) == 1 and walk.switches[0].individual == "b"
     t = walk.switches[0].t_s
     period = 1.0 / gait_for(a).frequency
-    assert 4.0 <= t <= 4.0 + period + 0.02  # the next period boundary of the gait walking
+    ends = [w.t1_s for w in seen]
+    # windows are whole periods of the gait walking, as near 2 s as they come; the switch comes
+    # as the window that decided it ends
+    assert all(0.0 <= math.ceil(e / period) * period - e <= 0.02 + 1e-9 for e in ends[:2])  # a tick before one
+    assert all(abs((e - s) - 2.0) <= period / 2 + 0.02 for s, e in zip([0.0] + ends[:1], ends[:2]))
+    assert abs(t - (ends[1] + 0.02)) < 1e-9  # the next tick: the period boundary that ended window 1
     assert walk.switches[0].reconfigure_s == 0.0  # same legs: nothing to drive
     assert all(w.individual == ("a" if w.t1_s <= t else "b") for w in seen if not (w.t0_s < t < w.t1_s))
     assert walk.rows[0]["told"] == 0 and walk.speed_m_per_min > 0
