@@ -51,7 +51,7 @@ LEAVE_UNKNOWN = 2  # consecutive windows well inside the threshold before an unk
 # ten times as much as the other features do (measured on the simulated course: std ~1.1 feature
 # units against ~0.15), so it counts a tenth.
 WINDOW_WEIGHTS = np.array([1.0, 1.0, 0.1, 1.0] + [1.0] * (2 * len(terrain.BANDS_HZ)))
-ANCHOR_WINDOWS = 3  # the anchor: the mean of the walker's last steady windows that confirmed the believed floor
+ANCHOR_WINDOWS = 3  # the anchor: the mean of the walker's first steady windows that confirmed the believed floor
 
 
 @dataclass(frozen=True)
@@ -166,7 +166,8 @@ class Chooser:
         if steady and sensed == self.believed != UNKNOWN:  # confirmed
             if len(self._residuals) < CALIBRATION:
                 self._residuals.append(f - expected_features(walker, self.table[nearest]))
-            self._anchor = (self._anchor + [f])[-ANCHOR_WINDOWS:]
+            if len(self._anchor) < ANCHOR_WINDOWS:  # then frozen: one that followed the floor would never see it change
+                self._anchor.append(f)
         walking_before, believed_before = self.walking, self.believed
         decision = self._decide(sensed, dist, rank, speed, stability, steady)
         if (self.walking, self.believed) != (walking_before, believed_before):

@@ -9,14 +9,15 @@ by the surface of the segment it is over.
 
 The walk (`walk_course`) settles in the first individual's start pose, then ticks at 50 Hz with
 the runner's tick (`CourseBody`: runner.SimBody.advance, its physics steps, sensor rows and pile
-drag, the drag of the segment under each foot). Every window_s of walk time it hands the window's telemetry (noisy traces made
-from that window's own sensor rows, as the robot records them: sim_agent.sensors) to decide(),
-which may name the individual to walk next. A window is whole periods of the gait walking (as
-near window_s as they come; a descriptor of part of a period would depend on its phase), so the
-gait switches at the period boundary that ends the window; new leg lengths are driven at the
-actuators' speed while walking (the gait's feet follow the lengths the legs have), so a change of
-legs takes its real time. The true position and the
-segment under the robot go to the log only, never to decide().
+drag, the drag of the segment under each foot). At every period boundary of the gait walking it
+hands decide() the last window: whole periods as near window_s as they come (a descriptor of part
+of a period would depend on its phase), as noisy traces made from that window's own sensor rows
+as the robot records them (sim_agent.sensors). The windows overlap, so a boundary under the robot
+is seen a period later, not a window; after a switch the next window is all the new walker's.
+decide() may name the individual to walk next: its gait takes over at once (the window ended at
+a period boundary); new leg lengths are driven at the actuators' speed while walking (the gait's
+feet follow the lengths the legs have), so a change of legs takes its real time. The true
+position and the segment under the robot go to the log only, never to decide().
 """
 
 from __future__ import annotations
@@ -158,8 +159,10 @@ class CourseWalk:
 
     @property
     def stability(self) -> float:
-        """The walk time-weighted mean of the windows' stability."""
-        w = [(x.t1_s - x.t0_s, x.stability) for x in self.windows]
+        """The walk time-weighted mean of the windows' stability (windows overlap: each weighs the
+        time it adds)."""
+        ends = [0.0] + [x.t1_s for x in self.windows]
+        w = [(x.t1_s - max(x.t0_s, prev), x.stability) for x, prev in zip(self.windows, ends)]
         total = sum(d for d, _ in w)
         return sum(d * s for d, s in w) / total if total > 0 else 0.0
 
@@ -205,18 +208,17 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
     y_start = float(d.qpos[1])
 
     max_ticks = int(round(max_s / TICK_S))
-    # a window ends at a period boundary (whole periods, as near window_s as they come), so the
-    # switch it decides comes at once; its rows: at most window_s and one period
-    buffer_ticks = int(math.ceil((window_s + max(1.0 / gait_for(p).frequency for p in individuals.values()))
-                                 / TICK_S)) + 1
-    body.start_walk(buffer_ticks)
+    # the rows of each period walked (a block), its start (t, y) and whether it was steady
+    block_ticks = int(math.ceil(max(1.0 / gait_for(p).frequency for p in individuals.values()) / TICK_S)) + 2
+    body.start_walk(block_ticks)
+    blocks: list[tuple[float, float, np.ndarray, bool]] = []
     walk = CourseWalk("timeout", 0.0, 0.0)
     goal = start.copy()
     gait_t0 = 0.0
     pending: str | None = None
     switch_started: Switch | None = None
-    win_t0, win_y0 = 0.0, y_start
-    steady = True  # of the window under way
+    blk_t0, blk_y0 = 0.0, y_start
+    steady = True  # of the period under way
     gait_key = (key, lengths)
     shown = lengths  # the lengths the gait is computed for (steps of LENGTH_STEP_MM)
     ext = np.array(lengths, dtype=float)  # the extension actuators' goals, mm
@@ -236,6 +238,7 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
             switch_started = Switch(t, y_true, key, None)
             walk.switches.append(switch_started)
             steady = False
+            blocks.clear()  # a window is of one walker: the next starts here
         target_len = np.array([params["femur_length"], params["tibia_length"]])
         if np.any(ext != target_len):
             ext = ext + np.clip(target_len - ext, -speed * TICK_S, speed * TICK_S)
@@ -259,19 +262,25 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
         done = y_now >= end_y
         fallen = body.read().cos_tilt < fall_cos
         period_ends = math.floor((t + TICK_S - gait_t0) * gait.frequency) > math.floor((t - gait_t0) * gait.frequency)
-        if (period_ends and t - win_t0 >= window_s - 0.5 / gait.frequency) or done or fallen:
-            traces, _ = body.end_walk(None)
-            w = _window(world, len(walk.windows), win_t0, t, traces, config, gait, key, steady, win_y0, y_now)
-            steady = True
-            walk.windows.append(w)
-            body.start_walk(buffer_ticks)  # the next window's rows, from this state
-            win_t0, win_y0 = t, y_now
-            nxt, log = decide(w) if not (done or fallen) else (None, {})
-            walk.rows.append(timeline_row(w) | log)
-            if nxt is not None and nxt != key:
-                pending = nxt
-            elif nxt == key:
-                pending = None
+        if period_ends or done or fallen:
+            blocks.append((blk_t0, blk_y0, body.raw[: body.i + 1].copy(), steady))
+            body.start_walk(block_ticks)  # the next period's rows, from this state
+            blk_t0, blk_y0, steady = t, y_now, True
+            long_enough = window_s - 0.5 / gait.frequency
+            while len(blocks) > 1 and t - blocks[1][0] >= long_enough:
+                blocks.pop(0)  # the window: the last whole periods as near window_s as they come
+            if t - blocks[0][0] >= long_enough or done or fallen:
+                rows = np.concatenate([blocks[0][2]] + [b[2][1:] for b in blocks[1:]])
+                traces = sensors.make_traces(rows, body.noise, body.rng)
+                w = _window(world, len(walk.windows), blocks[0][0], t, traces, config, gait, key,
+                            all(b[3] for b in blocks), blocks[0][1], y_now)
+                walk.windows.append(w)
+                nxt, log = decide(w) if not (done or fallen) else (None, {})
+                walk.rows.append(timeline_row(w) | log)
+                if nxt is not None and nxt != key:
+                    pending = nxt
+                elif nxt == key:
+                    pending = None
         if done or fallen:
             walk.status = "finished" if done else FALLEN
             walk.duration_s, walk.distance_m = t, max(0.0, y_now - y_start)

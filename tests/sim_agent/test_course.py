@@ -79,11 +79,14 @@ def test_the_robot_walks_across_every_segment_and_switches_at_a_period_boundary(
     t = walk.switches[0].t_s
     period = 1.0 / gait_for(a).frequency
     ends = [w.t1_s for w in seen]
-    # windows are whole periods of the gait walking, as near 2 s as they come; the switch comes
-    # as the window that decided it ends
+    # windows are whole periods of the gait walking, as near 2 s as they come, one decided every
+    # period (they overlap); the switch comes as the window that decided it ends
     assert all(0.0 <= math.ceil(e / period) * period - e <= 0.02 + 1e-9 for e in ends[:2])  # a tick before one
-    assert all(abs((e - s) - 2.0) <= period / 2 + 0.02 for s, e in zip([0.0] + ends[:1], ends[:2]))
+    assert all(abs((w.t1_s - w.t0_s) - 2.0) <= period / 2 + 0.02 for w in seen[:2])
+    assert abs((ends[1] - ends[0]) - period) <= 0.02 + 1e-9
     assert abs(t - (ends[1] + 0.02)) < 1e-9  # the next tick: the period boundary that ended window 1
+    after = [w for w in seen if w.t1_s > t]
+    assert after[0].t0_s >= t - 0.02 and after[0].individual == "b"  # the next window: all b's
     assert walk.switches[0].reconfigure_s == 0.0  # same legs: nothing to drive
     assert all(w.individual == ("a" if w.t1_s <= t else "b") for w in seen if not (w.t0_s < t < w.t1_s))
     assert walk.rows[0]["told"] == 0 and walk.speed_m_per_min > 0
