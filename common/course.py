@@ -90,3 +90,12 @@ def timeline_row(w) -> dict:
     return {"window": w.index, "t0_s": round(w.t0_s, 3), "t1_s": round(w.t1_s, 3), "y0_m": round(w.y0_m, 4),
             "y1_m": round(w.y1_m, 4), "segment": w.segment, "individual": w.individual,
             "speed_m_per_min": round(w.speed_m_per_min, 4), "stability": round(w.stability, 5), "steady": w.steady}
+
+
+def windows_stability(windows) -> float:
+    """The walk time-weighted mean of a course walk's windows' stability (windows with t0_s, t1_s,
+    stability, in order; they may overlap: each weighs the time it adds)."""
+    ends = [0.0] + [w.t1_s for w in windows]
+    parts = [(w.t1_s - max(w.t0_s, prev), w.stability) for w, prev in zip(windows, ends)]
+    total = sum(d for d, _ in parts)
+    return sum(d * s for d, s in parts) / total if total > 0 else 0.0

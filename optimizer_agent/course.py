@@ -2,7 +2,8 @@
 of walking told (its terrain descriptor, common.terrain), and nothing else.
 
 - `picks`: per archived surface, the front member the preference picks (speed: the fastest with
-  stability >= min_stability, else the most stable; stability: the most stable), with the
+  stability >= min_stability, else the most stable; stability: the most stable; cot: the lowest
+  cost of transport of those that have one), with the
   descriptor of that very evaluation and the surface's own (the median of its evaluations).
 - `Chooser.step(descriptor, speed, stability, steady)`: the sensed surface, its distance and who
   walks next. A descriptor depends on the gait that walked as well as on the floor, so each surface
@@ -24,18 +25,21 @@ Pure: numpy and the archive's data, no bus and no simulation.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
+import msgspec
 import numpy as np
 
 from common import messages as m
 from common import terrain
 from common.course import Segment
+from common.status import OK
 
 from .archive import Archive, ArchiveError
 
-PREFERENCES = ("speed", "stability")
+PREFERENCES = ("speed", "stability", "cot")
 UNKNOWN = "unknown"
 UNKNOWN_DISTANCE = 2.5  # feature units (common.terrain): farther from every surface = an unknown floor
 MARGIN = 0.3  # a new surface must be this much (relative) nearer than the believed one
@@ -65,10 +69,18 @@ class Pick:
     reference: m.TerrainDescriptor | None  # the surface's (median of its evaluations)
 
 
-def choose(front: list, prefer: str, min_stability: float | None):
-    """The member of a front (archive Entries) the preference picks."""
+def choose(front: list, prefer: str, min_stability: float | None, surface: str = ""):
+    """The member of a front (archive Entries) the preference picks: speed (the fastest at least
+    min_stability stable, else the most stable), stability (the most stable) or cot (the lowest cost
+    of transport among the members that have one; ArchiveError if none has)."""
     if prefer not in PREFERENCES:
         raise ValueError(f"prefer must be one of {', '.join(PREFERENCES)}, got {prefer!r}")
+    if prefer == "cot":
+        measured = [e for e in front if getattr(e, "cost_of_transport", None) is not None]
+        if not measured:
+            raise ArchiveError(f"surface {surface or '?'}: no member of its front has a cost of transport (its runs "
+                               "did not measure energy); use --prefer speed or stability", 2)
+        return min(measured, key=lambda e: (e.cost_of_transport, -e.speed_m_per_min))
     if prefer == "stability":
         return max(front, key=lambda e: (e.stability, e.speed_m_per_min))
     ok = [e for e in front if min_stability is None or e.stability >= min_stability]
@@ -84,7 +96,7 @@ def picks(archive: Archive, prefer: str = "speed", min_stability: float | None =
         summary = archive.summary(s)
         if not summary.front or summary.descriptor is None:
             continue
-        e = choose(summary.front, prefer, min_stability)
+        e = choose(summary.front, prefer, min_stability, s)
         out[s] = Pick(s, f"{s}:{e.run_id}/{e.eval_id}", dict(e.parameters), e.speed_m_per_min, e.stability,
                       e.terrain, summary.descriptor)
     if not out:
@@ -212,6 +224,9 @@ class Chooser:
         self.walking = best
         return Decision(sensed, dist, self.believed, self.walking, why)
 
+    def pick_of(self, key: str) -> Pick:
+        return self._by_key[key]
+
     def _best_on(self, surface: str) -> str:
         """The surface's pick until it has walked a steady window there; then the best measured
         there (speed at >= min_stability) of every individual that walked it."""
@@ -248,3 +263,22 @@ def switch_delay_m(segments: Sequence[Segment], wanted: Sequence[str], first: st
         after = [y for y, _ in switches if seg.start_m <= y < seg.end_m]
         delays.append((min(after) - seg.start_m) if after else seg.length_m)
     return float(np.mean(delays)) if delays else 0.0
+
+
+@dataclass(frozen=True)
+class Learned:
+    """A window walked on a floor the archive did not know: what `--learn` keeps."""
+
+    surface: str  # the name the floor is filed under
+    pick: str  # the pick's key that walked it
+    parameters: dict
+    speed_m_per_min: float
+    stability: float
+    descriptor: m.TerrainDescriptor
+
+
+def learned_rows(run_id: str, agent_kind: str, learned: Sequence[Learned]) -> list[tuple]:
+    """The archive rows (optimizer_agent.archive's evaluations columns) of the learned windows."""
+    return [(run_id, f"w{i:05d}", x.surface, agent_kind, OK, float(x.speed_m_per_min), float(x.stability),
+             json.dumps(x.parameters, sort_keys=True), json.dumps(msgspec.to_builtins(x.descriptor)))
+            for i, x in enumerate(learned)]

@@ -32,7 +32,7 @@ import numpy as np
 
 from common import geometry as geo
 from common import terrain
-from common.course import Segment, course_length, segment_at, timeline_row
+from common.course import Segment, course_length, segment_at, timeline_row, windows_stability
 from common.fitness import evaluate_fitness
 from common.gait import Gait, gait_for
 from common.kinematics import UnreachableError, legs_ik
@@ -159,12 +159,7 @@ class CourseWalk:
 
     @property
     def stability(self) -> float:
-        """The walk time-weighted mean of the windows' stability (windows overlap: each weighs the
-        time it adds)."""
-        ends = [0.0] + [x.t1_s for x in self.windows]
-        w = [(x.t1_s - max(x.t0_s, prev), x.stability) for x, prev in zip(self.windows, ends)]
-        total = sum(d for d, _ in w)
-        return sum(d * s for d, s in w) / total if total > 0 else 0.0
+        return windows_stability(self.windows)
 
 
 Decide = Callable[[Window], "tuple[str | None, dict]"]  # -> (the individual to walk next or None, log)
