@@ -1,9 +1,12 @@
 """The figure of a course walk (`dyret course`): speed and stability per window over the distance
 along the course, the segments shaded and named, the adaptive walk's switches marked, the
-baselines (if walked) beside it. matplotlib on the Agg backend, imported only when drawing."""
+baselines (if walked) beside it. matplotlib on the Agg backend, imported only when drawing.
+Also `course_report`: what `dyret report DIR` makes of a course's run directory."""
 
 from __future__ import annotations
 
+import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -46,3 +49,79 @@ def course_figure(segments: Sequence[Segment], walks: Mapping[str, Sequence[Mapp
     out = write_output(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     plt.close(fig)
     return out
+
+
+# --- `dyret report DIR` on a course's run directory ------------------------------------------
+@dataclass
+class CourseReport:
+    out_dir: Path
+    summary_md: Path
+    figure: Path
+    summary: str
+
+
+def is_course_dir(path) -> bool:
+    """A `dyret course` run directory: its timeline, and no run store."""
+    return (Path(path) / "timeline.json").is_file() and not (Path(path) / "run.sqlite").exists()
+
+
+def _load(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+        if not (isinstance(data, dict) and isinstance(data.get("rows"), list) and isinstance(data.get("segments"), list)):
+            raise ValueError("no rows or segments")
+        return data
+    except (OSError, ValueError) as e:  # json.JSONDecodeError is a ValueError
+        raise ValueError(f"{path}: not a course timeline ({e}); walk the course again with `dyret course`") from None
+
+
+def course_report(course_dir, out_dir=None) -> CourseReport:
+    """summary.md (the walk, its switches, the table against the baselines if they were walked) and
+    course.png (redrawn from the timelines) of a course run directory, in out_dir (default DIR/report)."""
+    d = Path(course_dir)
+    main = _load(d / "timeline.json")
+    try:
+        segments = [Segment(str(s["surface"]), float(s["length_m"]), float(s["start_m"])) for s in main["segments"]]
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{d / 'timeline.json'}: its segments are damaged ({e})") from None
+    comparison = _load_json(d / "comparison.json")
+    walks = {"adaptive": main["rows"]}
+    lines = [f"# Course {main.get('course', '?')}", "",
+             f"{'agent ' + main['agent'] if main.get('agent') else 'simulation, seed ' + str(main.get('seed'))}, "
+             f"prefer {main.get('prefer', 'speed')}, windows of {main.get('window_s', '?')} s", "",
+             "| walk | status | distance (m) | time (s) | speed (m/min) | stability | switches |", "|---|---|---|---|---|---|---|"]
+    summaries = {"adaptive": main.get("summary", {})}
+    for name in ("apriori", "oracle"):
+        if (d / f"baseline_{name}.json").is_file():
+            b = _load(d / f"baseline_{name}.json")
+            walks[name], summaries[name] = b["rows"], b.get("summary", {})
+    if comparison:
+        h = comparison.get("hindsight_pick")
+        summaries[f"hindsight ({h})"] = comparison.get("singles", {}).get(h, {})
+    for name, s in summaries.items():
+        lines.append(f"| {name} | {s.get('status', '?')} | {s.get('distance_m', 0):.2f} | {s.get('duration_s', 0):.1f} | "
+                     f"{s.get('speed_m_per_min', 0):.2f} | {s.get('stability', 0):.3f} | {s.get('switches', 0)} |")
+    if comparison:
+        lines += ["", f"vs_apriori={comparison['vs_apriori']:.3f} vs_hindsight={comparison['vs_hindsight']:.3f} "
+                      f"vs_oracle={comparison['vs_oracle']:.3f} delay_m={comparison['delay_m']:.3f} "
+                      f"(a window is {comparison.get('window_m', 0):.2f} m)"]
+    lines += ["", "## Switches", ""] + [
+        f"- {s['t_s']:.1f} s, {s['y_m']:.2f} m: {s['individual']}"
+        + (f" (legs {s['reconfigure_s']:.1f} s)" if s.get("reconfigure_s") else "") for s in main.get("switches", [])]
+    text = "\n".join(lines) + "\n"
+    out = Path(out_dir) if out_dir is not None else d / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    md = write_output(out / "summary.md", lambda tmp: tmp.write_text(text))
+    fig = course_figure(segments, walks, main.get("switches", []), out / "course.png",
+                        title=f"course {main.get('course', '')}")
+    return CourseReport(out, md, fig, text)
+
+
+def _load_json(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: unreadable ({e})") from None
+    return data if isinstance(data, dict) else None
