@@ -1,8 +1,10 @@
 """`dyret course` end to end in real MuJoCo: an archive of tiny runs on A and B, a course A|B|E (E a
 surface the archive never saw) walked adaptively with --baselines; the run directory holds the
-timeline, the comparison and the figure, and the last line is the comparison. Bad input (a course
-that does not parse, an unknown surface, a missing or empty archive, --agent) is one line, exit 2,
-and nothing is walked."""
+timeline, the comparison, the figure and the rerun recording, `dyret report` shows it, and the last
+line is the comparison. --learn files the windows walked on an unknown floor in the archive. Bad
+input (a course that does not parse, an unknown surface, a missing or empty archive, an archive of
+another robot, --prefer cot on an archive without energy, an --agent walk asked for what only a
+simulation can do) is one line, and nothing is walked."""
 
 from __future__ import annotations
 
@@ -62,6 +64,12 @@ def test_course_end_to_end_with_baselines(archive, tmp_path):
         assert (out / f"{name}.json").is_file()
     oracle = json.loads((out / "baseline_oracle.json").read_text())
     assert oracle["rows"][0]["individual"].startswith("A:")
+    assert (out / "course.rrd").stat().st_size > 1_000
+    rep = dyret("report", out)
+    assert rep.returncode == 0, rep.stderr
+    assert "| adaptive | finished |" in rep.stdout and "| oracle |" in rep.stdout and last in rep.stdout
+    assert (out / "report" / "summary.md").read_text() == rep.stdout.rstrip("\n") + "\n"
+    assert (out / "report" / "course.png").stat().st_size > 10_000
 
 
 @pytest.mark.slow
@@ -69,8 +77,12 @@ def test_course_end_to_end_with_baselines(archive, tmp_path):
     (["--course", "A:1,B"], "segment 2 'B' is not surface:length"),
     (["--course", "A:1,Q:1"], "unknown surface 'Q'"),
     (["--course", "A:1", "--window-s", "0"], "--window-s must be"),
-    (["--course", "A:1", "--agent", "robot-1"], "not built yet"),
     (["--course", "A:1", "--archive", "/nonexistent/archive.sqlite"], "no archive there"),
+    (["--course", "A:1", "--prefer", "cot"], "no member of its front has a cost of transport"),
+    (["--course", "A:1", "--agent", "robot-1", "--baselines"], "--baselines walks the course once per baseline"),
+    (["--course", "A:1", "--agent", "Robot 1"], "is not a valid slug"),
+    (["--course", "A:1", "--mark-boundaries"], "--mark-boundaries is for a course walked with --agent"),
+    (["--course", "A:1", "--max-s", "nan"], "--max-s must be > 0 s"),
 ])
 def test_bad_input_is_one_line_and_walks_nothing(archive, tmp_path, args, words):
     out = tmp_path / "run"
@@ -79,6 +91,38 @@ def test_bad_input_is_one_line_and_walks_nothing(archive, tmp_path, args, words)
     assert p.returncode == 2, p.stderr
     assert words in p.stderr and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_an_archive_of_another_robot_is_refused(archive, tmp_path):
+    """Its individuals are not this robot's parameters (another parameter space): one line, nothing walked."""
+    other = tmp_path / "other.sqlite"
+    other.write_bytes(archive.read_bytes())
+    with sqlite3.connect(other) as c:
+        c.execute("""UPDATE evaluations SET parameters = '{"wheel_radius": 40.0, "frequency": 0.5}'""")
+    p = dyret("course", "--course", "A:1", "--archive", other, "--out", tmp_path / "run")
+    assert p.returncode != 0 and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert "other.sqlite" in p.stderr and "parameter" in p.stderr
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.slow
+def test_learn_files_an_unknown_floor_in_the_archive(archive, tmp_path):
+    grown = tmp_path / "grown.sqlite"
+    grown.write_bytes(archive.read_bytes())
+    # every floor is unknown this near: the first walker's steady windows are what is learned
+    p = dyret("course", "--course", "A:1.2", "--archive", grown, "--unknown-distance", "0.01", "--window-s", "1.5",
+              "--learn", "--no-rrd", "--out", tmp_path / "lab")
+    assert p.returncode == 0, p.stderr
+    assert "--learn:" in p.stdout and "added to" in p.stdout and "unknown-lab-1" in p.stdout
+    with sqlite3.connect(grown) as c:
+        rows = c.execute("SELECT surface, run_id, terrain FROM evaluations WHERE surface LIKE 'unknown-%'").fetchall()
+    assert rows and {r[0] for r in rows} == {"unknown-lab-1"} and all(r[1] == "course-lab" and r[2] for r in rows)
+    show = dyret("archive", "show", grown)
+    assert show.returncode == 0 and "surface unknown-lab-1:" in show.stdout
+    again = dyret("course", "--course", "A:1.2", "--archive", grown, "--window-s", "1.5", "--no-rrd", "--out",
+                  tmp_path / "again")
+    assert again.returncode == 0, again.stderr  # the grown archive is read as any other
 
 
 @pytest.mark.slow

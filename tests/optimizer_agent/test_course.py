@@ -5,6 +5,8 @@ is the distance from a boundary to the switch after it."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -12,6 +14,7 @@ from hypothesis import strategies as st
 
 from common import messages as m
 from common.course import parse_course
+from optimizer_agent.archive import ArchiveError, Entry
 from optimizer_agent.course import UNKNOWN, Chooser, Pick, choose, switch_delay_m
 
 
@@ -102,3 +105,24 @@ def test_what_is_measured_on_a_known_floor_is_kept():
     d = c.step(desc(15.0), 10.0, -0.1)  # B's pick measured slower on B than A's: back to A's
     assert (d.believed, d.walk, d.why) == ("B", "A:run/e0", "the best measured here")
     assert c.step(desc(15.0), 11.4, -0.1).walk == "A:run/e0"
+
+
+@dataclass(frozen=True)
+class _Measured(Entry):
+    """An archive entry with the cost of transport the archive is about to store (None: not measured)."""
+
+    cost_of_transport: float | None = None
+
+
+def _entry(speed, stability, cot):
+    return _Measured("r", f"e{speed}", "A", "sim", "ok", speed, stability, {}, None, cot)
+
+
+def test_prefer_cot_picks_the_lowest_cost_of_transport_among_those_that_have_one():
+    front = [_entry(12, -0.3, 2.5), _entry(9, -0.15, None), _entry(5, -0.05, 1.9), _entry(4, -0.04, 1.9)]
+    assert choose(front, "cot", None, "A") is front[2]  # the lowest; of two equal, the faster
+    with pytest.raises(ArchiveError, match="surface A: no member of its front has a cost of transport"):
+        choose([_entry(12, -0.3, None), _entry(9, -0.1, None)], "cot", None, "A")
+    plain = [Entry("r", "e1", "A", "sim", "ok", 12, -0.3, {}, None)]  # an archive without the column
+    with pytest.raises(ArchiveError, match="use --prefer speed or stability"):
+        choose(plain, "cot", None, "A")
