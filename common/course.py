@@ -99,3 +99,16 @@ def windows_stability(windows) -> float:
     parts = [(w.t1_s - max(w.t0_s, prev), w.stability) for w, prev in zip(windows, ends)]
     total = sum(d for d, _ in parts)
     return sum(d * s for d, s in parts) / total if total > 0 else 0.0
+
+
+class WalkFigures:
+    """The course speed and mean stability of a course walk (a dataclass with distance_m,
+    duration_s and windows): one definition for the simulated and the bus walks."""
+
+    @property
+    def speed_m_per_min(self) -> float:
+        return self.distance_m / self.duration_s * 60.0 if self.duration_s > 0 else 0.0
+
+    @property
+    def stability(self) -> float:
+        return windows_stability(self.windows)

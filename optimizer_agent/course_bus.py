@@ -27,7 +27,7 @@ import numpy as np
 from common import keys
 from common import messages as m
 from common import terrain
-from common.course import timeline_row, windows_stability
+from common.course import WalkFigures, timeline_row
 from common.edge.bus import RemoteError, request
 from common.errors import UserError
 from common.fitness import FitnessConfig, evaluate_fitness
@@ -84,7 +84,7 @@ class Switch:
 
 
 @dataclass
-class BusWalk:
+class BusWalk(WalkFigures):
     status: str  # finished | stopped | timeout | the agent's state when it stopped by itself
     duration_s: float
     distance_m: float
@@ -92,14 +92,6 @@ class BusWalk:
     switches: list[Switch] = field(default_factory=list)
     rows: list[dict] = field(default_factory=list)
     marks: list[tuple[float, float]] = field(default_factory=list)  # (t_s, distance m) of each mark
-
-    @property
-    def speed_m_per_min(self) -> float:
-        return self.distance_m / self.duration_s * 60.0 if self.duration_s > 0 else 0.0
-
-    @property
-    def stability(self) -> float:
-        return windows_stability(self.windows)
 
 
 class _Telemetry:

@@ -32,7 +32,7 @@ import numpy as np
 
 from common import geometry as geo
 from common import terrain
-from common.course import Segment, course_length, segment_at, timeline_row, windows_stability
+from common.course import Segment, WalkFigures, course_length, segment_at, timeline_row
 from common.fitness import evaluate_fitness
 from common.gait import Gait, gait_for
 from common.kinematics import UnreachableError, legs_ik
@@ -145,21 +145,13 @@ class Switch:
 
 
 @dataclass
-class CourseWalk:
+class CourseWalk(WalkFigures):
     status: str  # finished | fallen | timeout
     duration_s: float
     distance_m: float
     windows: list[Window] = field(default_factory=list)
     switches: list[Switch] = field(default_factory=list)
     rows: list[dict] = field(default_factory=list)  # the timeline, one per window (window fields + decide's)
-
-    @property
-    def speed_m_per_min(self) -> float:
-        return self.distance_m / self.duration_s * 60.0 if self.duration_s > 0 else 0.0
-
-    @property
-    def stability(self) -> float:
-        return windows_stability(self.windows)
 
 
 Decide = Callable[[Window], "tuple[str | None, dict]"]  # -> (the individual to walk next or None, log)

@@ -8,7 +8,10 @@ import signal
 import socket
 import subprocess
 import sys
+from contextlib import contextmanager
 from pathlib import Path
+
+from common import keys
 
 from tests.waiting import wait_until
 
@@ -87,3 +90,22 @@ def one_line(stderr: str) -> str:
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert len(lines) == 1, stderr
     return lines[0]
+
+
+@contextmanager
+def hil_robot(bus, agent_id: str, surface: str = "A", actuator_speed_mm_s: float = 50.0):
+    """`dyret robot --emulate --physics` (the robot agent on emulated devices driven by MuJoCo) on
+    bus, waited for until its liveliness token is there; terminated (then killed) at the end."""
+    robot = subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--physics", "--surface", surface,
+                              "--actuator-speed", str(actuator_speed_mm_s), "--id", agent_id, "--connect", bus.endpoint,
+                              "--no-multicast-scouting"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        client = bus.connect()
+        wait_until(lambda: list(client.liveliness().get(keys.agent(agent_id), timeout=1.0)), 60.0, 0.5)
+        yield robot
+    finally:
+        robot.terminate()
+        try:
+            robot.wait(15)
+        except subprocess.TimeoutExpired:
+            robot.kill()

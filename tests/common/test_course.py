@@ -4,12 +4,14 @@ one-line CourseError naming the segment."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace as W
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common.course import CourseError, SEGMENT_MAX_M, SEGMENT_MIN_M, format_course, parse_course, segment_at
+from common.course import (CourseError, SEGMENT_MAX_M, SEGMENT_MIN_M, format_course, parse_course, segment_at,
+                           windows_stability)
 
 KNOWN = ("A", "B", "C", "D", "wet-sand")
 segments = st.lists(st.tuples(st.sampled_from(KNOWN), st.floats(SEGMENT_MIN_M, SEGMENT_MAX_M)), min_size=1,
@@ -58,3 +60,11 @@ def test_any_text_parses_or_is_a_course_error(spec):
         parse_course(spec, KNOWN)
     except CourseError as e:
         assert "\n" not in str(e)
+
+
+def test_overlapping_windows_weigh_the_time_each_adds():
+    # windows of 2 s decided every second: [0,2] adds 2 s, [1,3] and [2,4] one each
+    windows = [W(t0_s=0.0, t1_s=2.0, stability=-0.1), W(t0_s=1.0, t1_s=3.0, stability=-0.3),
+               W(t0_s=2.0, t1_s=4.0, stability=-0.5)]
+    assert windows_stability(windows) == pytest.approx((2 * -0.1 + -0.3 + -0.5) / 4)
+    assert windows_stability([]) == 0.0

@@ -9,9 +9,7 @@ import sys
 
 import pytest
 
-from common import keys
-
-from tests.waiting import wait_until
+from tests.procs import hil_robot
 
 pytest.importorskip("mujoco")
 pytest.importorskip("pymoo")
@@ -33,23 +31,12 @@ def test_adapt_runs_end_to_end_on_the_hil_robot(bus, tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     assert dyret("archive", "build", tmp_path / "sim-a", "--out", tmp_path / "archive.sqlite").returncode == 0
     flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
-    robot = subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--physics", "--surface", "B",
-                              "--actuator-speed", "50", "--id", "hil-adapt", *flags],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        client = bus.connect()
-        wait_until(lambda: list(client.liveliness().get(keys.agent("hil-adapt"), timeout=1.0)), 60.0, 0.5)
+    with hil_robot(bus, "hil-adapt", surface="B"):
         run = tmp_path / "adapt"
         p = dyret("adapt", "--agent", "hil-adapt", "--archive", tmp_path / "archive.sqlite", "--budget", "3",
                   "--batch", "1", "--seeds", "1", "--duration", "3", "--out", run, "--run-id", "hil-adapt",
                   "--agents-timeout", "60", "--no-report", *flags)
         assert p.returncode == 0, p.stdout + p.stderr
-    finally:
-        robot.terminate()
-        try:
-            robot.wait(15)
-        except subprocess.TimeoutExpired:
-            robot.kill()
     with RunStore.open(run, readonly=True) as store:
         rows = store.evaluations()
         assert store.finished and store.config["kind"] == "robot" and store.config["surface"] == "B"

@@ -11,9 +11,7 @@ import sys
 
 import pytest
 
-from common import keys
-
-from tests.waiting import wait_until
+from tests.procs import hil_robot
 
 pytest.importorskip("mujoco")
 pytest.importorskip("matplotlib")
@@ -34,22 +32,11 @@ def test_a_course_walked_on_the_hil_robot_decides_from_its_own_telemetry(bus, tm
         assert p.returncode == 0, p.stdout + p.stderr
     assert dyret("archive", "build", tmp_path / "exp", "--out", tmp_path / "archive.sqlite").returncode == 0
     flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
-    robot = subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--physics", "--surface", "B",
-                              "--actuator-speed", "50", "--id", "hil-course", *flags],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        client = bus.connect()
-        wait_until(lambda: list(client.liveliness().get(keys.agent("hil-course"), timeout=1.0)), 60.0, 0.5)
+    with hil_robot(bus, "hil-course", surface="B"):
         run = tmp_path / "run"
         p = dyret("course", "--agent", "hil-course", "--course", "A:0.6,B:0.6", "--archive", tmp_path / "archive.sqlite",
                   "--window-s", "1.5", "--max-s", "90", "--mark-boundaries", "--out", run, *flags, input="\n")
         assert p.returncode == 0, p.stdout + p.stderr
-    finally:
-        robot.terminate()
-        try:
-            robot.wait(15)
-        except subprocess.TimeoutExpired:
-            robot.kill()
     timeline = json.loads((run / "timeline.json").read_text())
     rows, summary = timeline["rows"], timeline["summary"]
     assert summary["status"] == "finished" and summary["distance_m"] >= 1.2  # the course's length, by motion capture
