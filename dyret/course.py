@@ -167,6 +167,9 @@ def run(args) -> int:
         c = comparison
         print(f"vs_apriori={c['vs_apriori']:.3f} vs_hindsight={c['vs_hindsight']:.3f} "
               f"vs_oracle={c['vs_oracle']:.3f} delay_m={c['delay_m']:.3f}")
+    if args.agent and adaptive.status != "finished":  # stopped, timed out, or the agent stopped by itself
+        print(f"dyret course: the walk on {args.agent} ended before the course did: {adaptive.status}", file=sys.stderr)
+        return 1
     return 0
 
 

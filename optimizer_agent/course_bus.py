@@ -209,19 +209,19 @@ def walk_course_on(session, agent_id: str, individuals: Mapping[str, Mapping[str
     try:
         key = first
         params = dict(individuals[key])
+        deadline = time.monotonic() + timeout_s
+        while tel.position() is None:  # before anything moves: the distance walked is motion capture's
+            if time.monotonic() > deadline:
+                raise CourseBusError(f"agent {agent_id} sent no telemetry/pose within {timeout_s:g} s (motion "
+                                     "capture is needed to walk a course); nothing moved")
+            time.sleep(POLL_S)
         legs(params)
         gait: Gait = gait_for(params)
+        p0 = tel.position()  # distances are from where the walk starts
         send_gait(params)
         start_wall = time.time()
         t_mono0 = time.monotonic()
         gait_t0 = t_last = renewed = 0.0  # walk time the gait was sent, last looked, renewed
-        p0 = None
-        while p0 is None:  # the first pose after the walk started: distances are from here
-            if time.monotonic() - t_mono0 > timeout_s:
-                raise CourseBusError(f"agent {agent_id} sent no telemetry/pose within {timeout_s:g} s "
-                                     "(motion capture is needed to walk a course)")
-            p0 = tel.position()
-            time.sleep(POLL_S)
         y = 0.0
         blocks: list[tuple[float, float, bool]] = []  # (t, y, steady) where each period since the switch began
         blk = (0.0, 0.0, True)
