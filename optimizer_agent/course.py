@@ -3,23 +3,24 @@ of walking told (its terrain descriptor, common.terrain), and nothing else.
 
 - `picks`: per archived surface, the front member the preference picks (speed: the fastest with
   stability >= min_stability, else the most stable; stability: the most stable; cot: the lowest
-  cost of transport of those that have one), with the
-  descriptor of that very evaluation and the surface's own (the median of its evaluations).
+  cost of transport of those that have one), with the descriptor of that very evaluation and the
+  surface's own (the median of its evaluations).
 - `Chooser.step(descriptor, speed, stability, steady)`: the sensed surface, its distance and who
   walks next. A descriptor depends on the gait that walked as well as on the floor, so each surface
   is compared as the individual walking would see it: its own archived descriptor shifted by the
   difference of the two surfaces' descriptors (in common.terrain.features space), the features
   weighed by how well one window measures them (WINDOW_WEIGHTS); once the walker has walked steady
   windows that confirmed the believed surface, the surfaces are expected relative to what it
-  measured there (the anchor: its own bias cancels). Farther than `unknown_distance` from every
-  surface is "unknown". Hysteresis: the believed surface changes only to one nearer by `margin`
-  (relative), or to one sensed nearest two windows in a row. The first CALIBRATION windows that confirm the believed
-  surface calibrate out what a window differs from an archived evaluation by. On an unknown floor
-  the picks of the `tries` nearest surfaces walk a window each and the best measured (speed at
-  >= min_stability) is kept while the floor stays unknown; it counts as left after LEAVE_UNKNOWN
-  windows well inside the threshold (another individual walking an unknown floor may well look like
-  a known one for a window). What is measured is kept on known floors too: once a surface's pick
-  has walked a steady window there, the individual that measured fastest there walks it.
+  measured there (the anchor: its own bias cancels). Before it has an anchor, the first
+  CALIBRATION steady windows that confirm the believed surface calibrate out what a window differs
+  from an archived evaluation by. Farther than `unknown_distance` from every surface is "unknown".
+  Hysteresis: the believed surface changes only to one nearer by `margin` (relative), or to one
+  sensed nearest two windows in a row. On an unknown floor the picks of the `tries` nearest
+  surfaces walk a window each and the best measured (speed at >= min_stability) is kept while the
+  floor stays unknown; it counts as left after LEAVE_UNKNOWN windows well inside the threshold
+  (another individual walking an unknown floor may well look like a known one for a window). What
+  is measured is kept on known floors too: once a surface's pick has walked a steady window there,
+  the individual that measured fastest there walks it.
 Pure: numpy and the archive's data, no bus and no simulation.
 """
 
