@@ -175,8 +175,9 @@ class CourseBody(SimBody):
 def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float]], first: str, decide: Decide,
                 *, window_s: float = 2.0, seed: int = 0, config: RunConfig = RunConfig(), max_s: float = 600.0,
                 truth: TruthSwitch | None = None) -> CourseWalk:
-    """Walk the course from its start to its end with individuals[first] first, asking decide()
-    every window_s (or, for the oracle, truth(y) every tick). Deterministic for a seed."""
+    """Walk the course from its start to its end with individuals[first] first, asking decide() at
+    every period boundary about the last window_s or so (module doc), or, for the oracle, truth(y)
+    every tick. Deterministic for a seed."""
     sim, m = world.sim, world.sim.model
     d = mujoco.MjData(m)
     rng = np.random.default_rng(seed)
