@@ -2,37 +2,45 @@
 of walking told (its terrain descriptor, common.terrain), and nothing else.
 
 - `picks`: per archived surface, the front member the preference picks (speed: the fastest with
-  stability >= min_stability, else the most stable; stability: the most stable), with the
-  descriptor of that very evaluation and the surface's own (the median of its evaluations).
+  stability >= min_stability, else the most stable; stability: the most stable; cot: the lowest
+  cost of transport of those that have one), with the descriptor of that very evaluation and the
+  surface's own (the median of its evaluations).
 - `Chooser.step(descriptor, speed, stability, steady)`: the sensed surface, its distance and who
   walks next. A descriptor depends on the gait that walked as well as on the floor, so each surface
   is compared as the individual walking would see it: its own archived descriptor shifted by the
-  difference of the two surfaces' descriptors (in common.terrain.features space). Farther than
-  `unknown_distance` from every surface is "unknown". Hysteresis: the believed surface changes only
-  to one nearer by `margin` (relative). The first CALIBRATION windows that confirm the believed
-  surface calibrate out what a window differs from an archived evaluation by. On an unknown floor
-  the picks of the `tries` nearest surfaces walk a window each and the best measured (speed at
-  >= min_stability) is kept while the floor stays unknown; it counts as left after LEAVE_UNKNOWN
-  windows well inside the threshold (another individual walking an unknown floor may well look like
-  a known one for a window). What is measured is kept on known floors too: once a surface's pick
-  has walked a steady window there, the individual that measured fastest there walks it.
+  difference of the two surfaces' descriptors (in common.terrain.features space), the features
+  weighed by how well one window measures them (WINDOW_WEIGHTS); once the walker has walked steady
+  windows that confirmed the believed surface, the surfaces are expected relative to what it
+  measured there (the anchor: its own bias cancels). Before it has an anchor, the first
+  CALIBRATION steady windows that confirm the believed surface calibrate out what a window differs
+  from an archived evaluation by. Farther than `unknown_distance` from every surface is "unknown".
+  Hysteresis: the believed surface changes only to one nearer by `margin` (relative), or to one
+  sensed nearest two windows in a row. On an unknown floor the picks of the `tries` nearest
+  surfaces walk a window each and the best measured (speed at >= min_stability) is kept while the
+  floor stays unknown; it counts as left after LEAVE_UNKNOWN windows well inside the threshold
+  (another individual walking an unknown floor may well look like a known one for a window). What
+  is measured is kept on known floors too: once a surface's pick has walked a steady window there,
+  the individual that measured fastest there walks it.
 Pure: numpy and the archive's data, no bus and no simulation.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
+import msgspec
 import numpy as np
 
 from common import messages as m
 from common import terrain
 from common.course import Segment
+from common.status import OK
 
 from .archive import Archive, ArchiveError
 
-PREFERENCES = ("speed", "stability")
+PREFERENCES = ("speed", "stability", "cot")
 UNKNOWN = "unknown"
 UNKNOWN_DISTANCE = 2.5  # feature units (common.terrain): farther from every surface = an unknown floor
 MARGIN = 0.3  # a new surface must be this much (relative) nearer than the believed one
@@ -43,6 +51,12 @@ TRIES = 3  # nearest surfaces' picks tried on an unknown floor
 # wrong belief later cannot drift it).
 CALIBRATION = 5
 LEAVE_UNKNOWN = 2  # consecutive windows well inside the threshold before an unknown floor counts as left
+# A window's features weighed by how well a window of walking measures them: its speed ratio
+# (the body's speed over one or two gait periods) varies from window to window on one floor about
+# ten times as much as the other features do (measured on the simulated course: std ~1.1 feature
+# units against ~0.15), so it counts a tenth.
+WINDOW_WEIGHTS = np.array([1.0, 1.0, 0.1, 1.0] + [1.0] * (2 * len(terrain.BANDS_HZ)))
+ANCHOR_WINDOWS = 3  # the anchor: the mean of the walker's first steady windows that confirmed the believed floor
 
 
 @dataclass(frozen=True)
@@ -56,10 +70,18 @@ class Pick:
     reference: m.TerrainDescriptor | None  # the surface's (median of its evaluations)
 
 
-def choose(front: list, prefer: str, min_stability: float | None):
-    """The member of a front (archive Entries) the preference picks."""
+def choose(front: list, prefer: str, min_stability: float | None, surface: str = ""):
+    """The member of a front (archive Entries) the preference picks: speed (the fastest at least
+    min_stability stable, else the most stable), stability (the most stable) or cot (the lowest cost
+    of transport among the members that have one; ArchiveError if none has)."""
     if prefer not in PREFERENCES:
         raise ValueError(f"prefer must be one of {', '.join(PREFERENCES)}, got {prefer!r}")
+    if prefer == "cot":
+        measured = [e for e in front if getattr(e, "cost_of_transport", None) is not None]
+        if not measured:
+            raise ArchiveError(f"surface {surface or '?'}: no member of its front has a cost of transport (its runs "
+                               "did not measure energy); use --prefer speed or stability", 2)
+        return min(measured, key=lambda e: (e.cost_of_transport, -e.speed_m_per_min))
     if prefer == "stability":
         return max(front, key=lambda e: (e.stability, e.speed_m_per_min))
     ok = [e for e in front if min_stability is None or e.stability >= min_stability]
@@ -75,7 +97,7 @@ def picks(archive: Archive, prefer: str = "speed", min_stability: float | None =
         summary = archive.summary(s)
         if not summary.front or summary.descriptor is None:
             continue
-        e = choose(summary.front, prefer, min_stability)
+        e = choose(summary.front, prefer, min_stability, s)
         out[s] = Pick(s, f"{s}:{e.run_id}/{e.eval_id}", dict(e.parameters), e.speed_m_per_min, e.stability,
                       e.terrain, summary.descriptor)
     if not out:
@@ -92,11 +114,20 @@ def expected_features(walking: Pick, surface: Pick) -> np.ndarray:
 
 
 def ranking(descriptor: m.TerrainDescriptor, walking: Pick, table: Mapping[str, Pick],
-            offset: np.ndarray | None = None) -> list[tuple[str, float]]:
-    """The surfaces by distance to the descriptor (less offset, features space) as walking would
-    see them, nearest first."""
-    f = terrain.features(descriptor) - (0.0 if offset is None else offset)
-    out = [(s, float(np.linalg.norm(f - expected_features(walking, p)))) for s, p in table.items()]
+            offset: np.ndarray | None = None, anchor: tuple[str, np.ndarray] | None = None) -> list[tuple[str, float]]:
+    """The surfaces by weighted distance (WINDOW_WEIGHTS) to the descriptor (less offset, features
+    space) as walking would see them, nearest first. anchor (surface, features): what walking
+    measured on that surface in this walk; each surface is then expected where the anchor is, moved
+    by the difference of the two surfaces' references (the walker's own bias cancels)."""
+    f = terrain.features(descriptor)
+    if anchor is not None:
+        base, at = anchor[1], terrain.features(table[anchor[0]].reference)
+        out = [(s, float(np.linalg.norm((f - (base + terrain.features(p.reference) - at)) * WINDOW_WEIGHTS)))
+               for s, p in table.items()]
+    else:
+        f = f - (0.0 if offset is None else offset)
+        out = [(s, float(np.linalg.norm((f - expected_features(walking, p)) * WINDOW_WEIGHTS)))
+               for s, p in table.items()]
     return sorted(out, key=lambda t: (t[1], t[0]))
 
 
@@ -124,6 +155,8 @@ class Chooser:
     _on_known: dict = field(default_factory=dict)  # surface -> pick key -> [(speed, stability)], steady windows
     _known_streak: int = 0  # consecutive known windows while on an unknown floor
     _residuals: list = field(default_factory=list)  # features: window - expected, on confirmed windows
+    _last_sensed: str = ""  # the known surface the window before sensed
+    _anchor: list = field(default_factory=list)  # features of the walker's steady windows confirming the belief
 
     def __post_init__(self):
         self.believed = self.first
@@ -139,11 +172,23 @@ class Chooser:
             return Decision("", float("nan"), self.believed, self.walking, "no descriptor")
         f = terrain.features(descriptor)
         offset = np.median(self._residuals, axis=0) if self._residuals else None
-        rank = ranking(descriptor, walker, self.table, offset)
+        anchor = (self.believed, np.mean(self._anchor, axis=0)) if self._anchor else None
+        rank = ranking(descriptor, walker, self.table, offset, anchor)
         nearest, dist = rank[0]
         sensed = nearest if dist <= self.unknown_distance else UNKNOWN
-        if sensed == self.believed != UNKNOWN and len(self._residuals) < CALIBRATION:  # confirmed, from the start
-            self._residuals.append(f - expected_features(walker, self.table[nearest]))
+        if steady and sensed == self.believed != UNKNOWN:  # confirmed
+            if len(self._residuals) < CALIBRATION:
+                self._residuals.append(f - expected_features(walker, self.table[nearest]))
+            if len(self._anchor) < ANCHOR_WINDOWS:  # then frozen: one that followed the floor would never see it change
+                self._anchor.append(f)
+        walking_before, believed_before = self.walking, self.believed
+        decision = self._decide(sensed, dist, rank, speed, stability, steady)
+        if (self.walking, self.believed) != (walking_before, believed_before):
+            self._anchor = []  # another walker or another floor: anchored anew
+        return decision
+
+    def _decide(self, sensed: str, dist: float, rank: list, speed: float, stability: float,
+                steady: bool) -> Decision:
         if sensed == UNKNOWN:
             if self.believed != UNKNOWN:  # a new unknown floor: try the nearest surfaces' picks
                 self.believed = UNKNOWN
@@ -171,13 +216,17 @@ class Chooser:
             self._on_known.setdefault(sensed, {}).setdefault(self.walking, []).append((speed, stability))
         current = dict(rank).get(self.believed)
         why = "keep"
-        if sensed != self.believed and (current is None or dist < (1.0 - self.margin) * current):
+        again, self._last_sensed = self._last_sensed == sensed, sensed
+        if sensed != self.believed and (again or current is None or dist < (1.0 - self.margin) * current):
             self.believed, why = sensed, "switch"
         best = self._best_on(self.believed)
         if best != self.walking and why == "keep":
             why = "the best measured here"
         self.walking = best
         return Decision(sensed, dist, self.believed, self.walking, why)
+
+    def pick_of(self, key: str) -> Pick:
+        return self._by_key[key]
 
     def _best_on(self, surface: str) -> str:
         """The surface's pick until it has walked a steady window there; then the best measured
@@ -215,3 +264,22 @@ def switch_delay_m(segments: Sequence[Segment], wanted: Sequence[str], first: st
         after = [y for y, _ in switches if seg.start_m <= y < seg.end_m]
         delays.append((min(after) - seg.start_m) if after else seg.length_m)
     return float(np.mean(delays)) if delays else 0.0
+
+
+@dataclass(frozen=True)
+class Learned:
+    """A window walked on a floor the archive did not know: what `--learn` keeps."""
+
+    surface: str  # the name the floor is filed under
+    pick: str  # the pick's key that walked it
+    parameters: dict
+    speed_m_per_min: float
+    stability: float
+    descriptor: m.TerrainDescriptor
+
+
+def learned_rows(run_id: str, agent_kind: str, learned: Sequence[Learned]) -> list[tuple]:
+    """The archive rows (optimizer_agent.archive's evaluations columns) of the learned windows."""
+    return [(run_id, f"w{i:05d}", x.surface, agent_kind, OK, float(x.speed_m_per_min), float(x.stability),
+             json.dumps(x.parameters, sort_keys=True), json.dumps(msgspec.to_builtins(x.descriptor)))
+            for i, x in enumerate(learned)]

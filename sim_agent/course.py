@@ -7,13 +7,17 @@ contact pairs of that segment's surface, and for textured surfaces a height fiel
 from (the surface's texture_seed, the course seed) over the same stretch. Pile drag acts on a foot
 by the surface of the segment it is over.
 
-The walk (`walk_course`) settles in the first individual's start pose, then ticks at 50 Hz like
-runner.free_walk. Every window_s of walk time it hands the window's telemetry (noisy traces made
-from that window's own sensor rows, as the robot records them: sim_agent.sensors) to decide(),
-which may name the individual to walk next. The gait switches at the current gait's next period
-boundary; new leg lengths are driven at the actuators' speed while walking (the gait's feet follow
-the lengths the legs have), so a change of legs takes its real time. The true position and the
-segment under the robot go to the log only, never to decide().
+The walk (`walk_course`) settles in the first individual's start pose, then ticks at 50 Hz with
+the runner's tick (`CourseBody`: runner.SimBody.advance, its physics steps, sensor rows and pile
+drag, the drag of the segment under each foot). At every period boundary of the gait walking it
+hands decide() the last window: whole periods as near window_s as they come (a descriptor of part
+of a period would depend on its phase), as noisy traces made from that window's own sensor rows
+as the robot records them (sim_agent.sensors). The windows overlap, so a boundary under the robot
+is seen a period later, not a window; after a switch the next window is all the new walker's.
+decide() may name the individual to walk next: its gait takes over at once (the window ended at
+a period boundary); new leg lengths are driven at the actuators' speed while walking (the gait's
+feet follow the lengths the legs have), so a change of legs takes its real time. The true
+position and the segment under the robot go to the log only, never to decide().
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import numpy as np
 
 from common import geometry as geo
 from common import terrain
-from common.course import Segment, course_length, segment_at
+from common.course import Segment, WalkFigures, course_length, segment_at, timeline_row
 from common.fitness import evaluate_fitness
 from common.gait import Gait, gait_for
 from common.kinematics import UnreachableError, legs_ik
@@ -36,8 +40,8 @@ from common.status import FALLEN
 from common.walk import MAX_GOAL_STEP_RAD, TICK_S
 
 from . import model, sensors
-from .model import MM, N_SENSORS, N_SERVOS, SimModel
-from .runner import PER_TICK_STEPS, STEPS_PER_SAMPLE, RunConfig, reset
+from .model import MM, N_SERVOS, SimModel
+from .runner import RunConfig, SimBody, reset
 from .surfaces import Surface
 
 BEHIND_M = 1.0  # the first segment reaches this far behind the start (the hind legs stand there)
@@ -141,7 +145,7 @@ class Switch:
 
 
 @dataclass
-class CourseWalk:
+class CourseWalk(WalkFigures):
     status: str  # finished | fallen | timeout
     duration_s: float
     distance_m: float
@@ -149,31 +153,35 @@ class CourseWalk:
     switches: list[Switch] = field(default_factory=list)
     rows: list[dict] = field(default_factory=list)  # the timeline, one per window (window fields + decide's)
 
-    @property
-    def speed_m_per_min(self) -> float:
-        return self.distance_m / self.duration_s * 60.0 if self.duration_s > 0 else 0.0
-
-    @property
-    def stability(self) -> float:
-        """The walk time-weighted mean of the windows' stability."""
-        w = [(x.t1_s - x.t0_s, x.stability) for x in self.windows]
-        total = sum(d for d, _ in w)
-        return sum(d * s for d, s in w) / total if total > 0 else 0.0
-
 
 Decide = Callable[[Window], "tuple[str | None, dict]"]  # -> (the individual to walk next or None, log)
 TruthSwitch = Callable[[float], "str | None"]  # the oracle only: true y -> individual
 
 
+class CourseBody(SimBody):
+    """The runner's body (its tick: the physics steps, the sensor rows, the pile drag) on a course:
+    the pile drag of the segment under each foot."""
+
+    def __init__(self, world: CourseWorld, data: mujoco.MjData, rng: np.random.Generator, config: RunConfig):
+        super().__init__(world.sim, data, rng, config, with_traces=False)
+        self.world = world
+        self.drag = max(s.pile_drag for s in world.surfaces)  # > 0: the runner applies drag_under's
+
+    def drag_under(self, y_m: float) -> tuple[float, float]:
+        s = self.world.surfaces[self.world.segment_at(y_m)]
+        return s.pile_drag, s.pile_depth
+
+
 def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float]], first: str, decide: Decide,
                 *, window_s: float = 2.0, seed: int = 0, config: RunConfig = RunConfig(), max_s: float = 600.0,
                 truth: TruthSwitch | None = None) -> CourseWalk:
-    """Walk the course from its start to its end with individuals[first] first, asking decide()
-    every window_s (or, for the oracle, truth(y) every tick). Deterministic for a seed."""
+    """Walk the course from its start to its end with individuals[first] first, asking decide() at
+    every period boundary about the last window_s or so (module doc), or, for the oracle, truth(y)
+    every tick. Deterministic for a seed."""
     sim, m = world.sim, world.sim.model
     d = mujoco.MjData(m)
     rng = np.random.default_rng(seed)
-    noise_rng = np.random.default_rng([seed, 1])
+    body = CourseBody(world, d, np.random.default_rng([seed, 1]), config)  # its rng: the sensor noise
     end_y = course_length(world.segments)
     fall_cos = math.cos(math.radians(config.fitness.fall_tilt_deg))
     speed = config.extension_speed_mm_s
@@ -187,40 +195,21 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
     mujoco.mj_step(m, d, nstep=int(round(config.settle_s / model.TIMESTEP_S)))
     y_start = float(d.qpos[1])
 
-    window_ticks = max(1, int(round(window_s / TICK_S)))
     max_ticks = int(round(max_s / TICK_S))
-    raw = np.empty((2 * window_ticks + 1, N_SENSORS))
-    mujoco.mj_forward(m, d)
-    raw[0] = d.sensordata
-    n_raw = 1
+    # the rows of each period walked (a block), its start (t, y) and whether it was steady
+    block_ticks = int(math.ceil(max(1.0 / gait_for(p).frequency for p in individuals.values()) / TICK_S)) + 2
+    body.start_walk(block_ticks)
+    blocks: list[tuple[float, float, np.ndarray, bool]] = []
     walk = CourseWalk("timeout", 0.0, 0.0)
     goal = start.copy()
     gait_t0 = 0.0
     pending: str | None = None
     switch_started: Switch | None = None
-    win_t0, win_y0 = 0.0, y_start
-    steady = True  # of the window under way
+    blk_t0, blk_y0 = 0.0, y_start
+    steady = True  # of the period under way
     gait_key = (key, lengths)
     shown = lengths  # the lengths the gait is computed for (steps of LENGTH_STEP_MM)
     ext = np.array(lengths, dtype=float)  # the extension actuators' goals, mm
-    cos_zz = sim.trunk_body * 9 + 8
-    xmat = d.xmat.reshape(-1)
-    drag = [s.pile_drag for s in world.surfaces]
-    depth = [s.pile_depth for s in world.surfaces]
-    vel = np.zeros(6)
-    r_foot = geo.FOOT_RADIUS_MM * MM
-
-    def pile_drag() -> None:
-        for site, body in zip(sim.foot_sites, sim.foot_bodies):
-            i = world.segment_at(float(d.site_xpos[site, 1]))
-            sink = r_foot - d.site_xpos[site, 2]
-            if drag[i] <= 0 or sink <= 0:
-                d.xfrc_applied[body] = 0.0
-                continue
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, site, vel, 0)
-            f = np.array([-vel[3], -vel[4], 0.0]) * (drag[i] * min(1.0, sink / depth[i]))
-            d.xfrc_applied[body, :3] = f
-            d.xfrc_applied[body, 3:] = np.cross(d.site_xpos[site] - d.xipos[body], f)
 
     for tick in range(1, max_ticks + 1):
         t = tick * TICK_S
@@ -237,6 +226,7 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
             switch_started = Switch(t, y_true, key, None)
             walk.switches.append(switch_started)
             steady = False
+            blocks.clear()  # a window is of one walker: the next starts here
         target_len = np.array([params["femur_length"], params["tibia_length"]])
         if np.any(ext != target_len):
             ext = ext + np.clip(target_len - ext, -speed * TICK_S, speed * TICK_S)
@@ -254,30 +244,31 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
             goal = goal + np.clip(goal_target - goal, -MAX_GOAL_STEP_RAD, MAX_GOAL_STEP_RAD)
         except UnreachableError:
             pass  # an intermediate length out of reach: hold the last goal
-        d.ctrl[:N_SERVOS] = goal
         d.ctrl[N_SERVOS:] = np.tile(ext * MM, 4)
-        for _ in range(PER_TICK_STEPS // STEPS_PER_SAMPLE):
-            mujoco.mj_step(m, d, nstep=STEPS_PER_SAMPLE)
-            raw[n_raw] = d.sensordata
-            n_raw += 1
-            pile_drag()
+        body.advance(t, goal)
         y_now = float(d.qpos[1])
         done = y_now >= end_y
-        fallen = xmat[cos_zz] < fall_cos
-        if tick % window_ticks == 0 or done or fallen:
-            w = _window(world, len(walk.windows), win_t0, t, raw[:n_raw], noise_rng, config, gait, key, steady,
-                        win_y0, y_now)
-            steady = True
-            walk.windows.append(w)
-            raw[0] = raw[n_raw - 1]
-            n_raw = 1
-            win_t0, win_y0 = t, y_now
-            nxt, log = decide(w) if not (done or fallen) else (None, {})
-            walk.rows.append(_row(w) | log)
-            if nxt is not None and nxt != key:
-                pending = nxt
-            elif nxt == key:
-                pending = None
+        fallen = body.read().cos_tilt < fall_cos
+        period_ends = math.floor((t + TICK_S - gait_t0) * gait.frequency) > math.floor((t - gait_t0) * gait.frequency)
+        if period_ends or done or fallen:
+            blocks.append((blk_t0, blk_y0, body.raw[: body.i + 1].copy(), steady))
+            body.start_walk(block_ticks)  # the next period's rows, from this state
+            blk_t0, blk_y0, steady = t, y_now, True
+            long_enough = window_s - 0.5 / gait.frequency
+            while len(blocks) > 1 and t - blocks[1][0] >= long_enough:
+                blocks.pop(0)  # the window: the last whole periods as near window_s as they come
+            if t - blocks[0][0] >= long_enough or done or fallen:
+                rows = np.concatenate([blocks[0][2]] + [b[2][1:] for b in blocks[1:]])
+                traces = sensors.make_traces(rows, body.noise, body.rng)
+                w = _window(world, len(walk.windows), blocks[0][0], t, traces, config, gait, key,
+                            all(b[3] for b in blocks), blocks[0][1], y_now)
+                walk.windows.append(w)
+                nxt, log = decide(w) if not (done or fallen) else (None, {})
+                walk.rows.append(timeline_row(w) | log)
+                if nxt is not None and nxt != key:
+                    pending = nxt
+                elif nxt == key:
+                    pending = None
         if done or fallen:
             walk.status = "finished" if done else FALLEN
             walk.duration_s, walk.distance_m = t, max(0.0, y_now - y_start)
@@ -286,16 +277,9 @@ def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float
     return walk
 
 
-def _window(world: CourseWorld, index: int, t0: float, t1: float, rows: np.ndarray, rng: np.random.Generator,
-            config: RunConfig, gait: Gait, key: str, steady: bool, y0: float, y1: float) -> Window:
-    tr = sensors.make_traces(rows, config.noise, rng)
+def _window(world: CourseWorld, index: int, t0: float, t1: float, tr: sensors.SensorTraces, config: RunConfig,
+            gait: Gait, key: str, steady: bool, y0: float, y1: float) -> Window:
     tr = dataclasses.replace(tr, imu_t=tr.imu_t + t0, pose_t=tr.pose_t + t0)
     fit = evaluate_fitness(tr.imu_t, tr.imu_acc, tr.imu_quat, tr.pose_t, tr.pose_pos, config.fitness)
     return Window(index, t0, t1, tr, terrain.commanded(gait), key, float(fit.speed_m_per_min),
                   float(fit.stability), steady, y0, y1, world.segment_at((y0 + y1) / 2))
-
-
-def _row(w: Window) -> dict:
-    return {"window": w.index, "t0_s": round(w.t0_s, 3), "t1_s": round(w.t1_s, 3), "y0_m": round(w.y0_m, 4),
-            "y1_m": round(w.y1_m, 4), "segment": w.segment, "individual": w.individual,
-            "speed_m_per_min": round(w.speed_m_per_min, 4), "stability": round(w.stability, 5), "steady": w.steady}

@@ -5,6 +5,8 @@ is the distance from a boundary to the switch after it."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -12,6 +14,7 @@ from hypothesis import strategies as st
 
 from common import messages as m
 from common.course import parse_course
+from optimizer_agent.archive import ArchiveError, Entry
 from optimizer_agent.course import UNKNOWN, Chooser, Pick, choose, switch_delay_m
 
 
@@ -33,11 +36,24 @@ def test_a_clearly_different_floor_switches_in_one_window():
     assert (d.sensed, d.believed, d.walk, d.why) == ("B", "B", "B:run/e1", "switch")
 
 
-@given(st.lists(st.floats(-4.0, 4.0), min_size=1, max_size=30))
+@given(st.lists(st.floats(-2.0, 2.0), min_size=1, max_size=30))
 def test_noise_within_the_hysteresis_never_flaps(noise):
     c = Chooser(TABLE, "A", unknown_distance=10.0)
-    for x in noise:  # at most 4 mm from A, at least 11 mm from B: never nearer by the margin
+    # at most 2 mm from A (0.4 units), B 3 units away: a window is compared with the anchor (what
+    # the walker measured here, as noisy), so two noises add up, 0.8 units at most: A stays nearest
+    for x in noise:
         assert c.step(desc(x), 10, -0.1).walk == "A:run/e0"
+
+
+def test_a_walker_s_own_bias_cancels_against_its_anchor():
+    """The walker measures every floor 6 mm deeper than its archived evaluation: B's sinkage on A
+    would be nearer B's expectation without the anchor; with it (what it measured on A) A stays."""
+    c = Chooser(TABLE, "A", unknown_distance=10.0, margin=0.9)
+    for _ in range(3):
+        assert c.step(desc(6.0), 10, -0.1, steady=True).believed == "A"  # nearest A: confirms, anchors
+    for _ in range(3):
+        assert c.step(desc(8.5), 10, -0.1).believed == "A"  # nearer B (15) than A (0) by the archive alone
+    assert c.step(desc(6.0 + 15.0), 10, -0.1).sensed == "B"  # a real change of 15 mm: B
 
 
 def test_an_unknown_floor_tries_the_nearest_picks_and_keeps_the_best_measured():
@@ -89,3 +105,24 @@ def test_what_is_measured_on_a_known_floor_is_kept():
     d = c.step(desc(15.0), 10.0, -0.1)  # B's pick measured slower on B than A's: back to A's
     assert (d.believed, d.walk, d.why) == ("B", "A:run/e0", "the best measured here")
     assert c.step(desc(15.0), 11.4, -0.1).walk == "A:run/e0"
+
+
+@dataclass(frozen=True)
+class _Measured(Entry):
+    """An archive entry with the cost of transport the archive is about to store (None: not measured)."""
+
+    cost_of_transport: float | None = None
+
+
+def _entry(speed, stability, cot):
+    return _Measured("r", f"e{speed}", "A", "sim", "ok", speed, stability, {}, None, cot)
+
+
+def test_prefer_cot_picks_the_lowest_cost_of_transport_among_those_that_have_one():
+    front = [_entry(12, -0.3, 2.5), _entry(9, -0.15, None), _entry(5, -0.05, 1.9), _entry(4, -0.04, 1.9)]
+    assert choose(front, "cot", None, "A") is front[2]  # the lowest; of two equal, the faster
+    with pytest.raises(ArchiveError, match="surface A: no member of its front has a cost of transport"):
+        choose([_entry(12, -0.3, None), _entry(9, -0.1, None)], "cot", None, "A")
+    plain = [Entry("r", "e1", "A", "sim", "ok", 12, -0.3, {}, None)]  # an archive without the column
+    with pytest.raises(ArchiveError, match="use --prefer speed or stability"):
+        choose(plain, "cot", None, "A")
