@@ -77,7 +77,7 @@ def choose(front: list, prefer: str, min_stability: float | None, surface: str =
     if prefer not in PREFERENCES:
         raise ValueError(f"prefer must be one of {', '.join(PREFERENCES)}, got {prefer!r}")
     if prefer == "cot":
-        measured = [e for e in front if getattr(e, "cost_of_transport", None) is not None]
+        measured = [e for e in front if e.cost_of_transport is not None]
         if not measured:
             raise ArchiveError(f"surface {surface or '?'}: no member of its front has a cost of transport (its runs "
                                "did not measure energy); use --prefer speed or stability", 2)
@@ -279,7 +279,8 @@ class Learned:
 
 
 def learned_rows(run_id: str, agent_kind: str, learned: Sequence[Learned]) -> list[tuple]:
-    """The archive rows (optimizer_agent.archive's evaluations columns) of the learned windows."""
+    """The archive rows (optimizer_agent.archive's evaluations columns) of the learned windows; a
+    window's energy is not measured on its own (None), so `--prefer cot` never picks from them."""
     return [(run_id, f"w{i:05d}", x.surface, agent_kind, OK, float(x.speed_m_per_min), float(x.stability),
-             json.dumps(x.parameters, sort_keys=True), json.dumps(msgspec.to_builtins(x.descriptor)))
+             json.dumps(x.parameters, sort_keys=True), json.dumps(msgspec.to_builtins(x.descriptor)), None, None)
             for i, x in enumerate(learned)]

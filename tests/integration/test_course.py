@@ -78,7 +78,6 @@ def test_course_end_to_end_with_baselines(archive, tmp_path):
     (["--course", "A:1,Q:1"], "unknown surface 'Q'"),
     (["--course", "A:1", "--window-s", "0"], "--window-s must be"),
     (["--course", "A:1", "--archive", "/nonexistent/archive.sqlite"], "no archive there"),
-    (["--course", "A:1", "--prefer", "cot"], "no member of its front has a cost of transport"),
     (["--course", "A:1", "--agent", "robot-1", "--baselines"], "--baselines walks the course once per baseline"),
     (["--course", "A:1", "--agent", "Robot 1"], "is not a valid slug"),
     (["--course", "A:1", "--mark-boundaries"], "--mark-boundaries is for a course walked with --agent"),
@@ -91,6 +90,18 @@ def test_bad_input_is_one_line_and_walks_nothing(archive, tmp_path, args, words)
     assert p.returncode == 2, p.stderr
     assert words in p.stderr and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_prefer_cot_on_an_archive_without_energy_is_refused(archive, tmp_path):
+    """Runs that did not measure energy (an archive from before it, or a robot without current sensing)."""
+    plain = tmp_path / "plain.sqlite"
+    plain.write_bytes(archive.read_bytes())
+    with sqlite3.connect(plain) as c:
+        c.execute("UPDATE evaluations SET energy_j = NULL, cost_of_transport = NULL")
+    p = dyret("course", "--course", "A:1", "--prefer", "cot", "--archive", plain, "--out", tmp_path / "run")
+    assert p.returncode == 2 and "no member of its front has a cost of transport" in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
 
 
 @pytest.mark.slow

@@ -5,7 +5,6 @@ is the distance from a boundary to the switch after it."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -107,15 +106,8 @@ def test_what_is_measured_on_a_known_floor_is_kept():
     assert c.step(desc(15.0), 11.4, -0.1).walk == "A:run/e0"
 
 
-@dataclass(frozen=True)
-class _Measured(Entry):
-    """An archive entry with the cost of transport the archive is about to store (None: not measured)."""
-
-    cost_of_transport: float | None = None
-
-
 def _entry(speed, stability, cot):
-    return _Measured("r", f"e{speed}", "A", "sim", "ok", speed, stability, {}, None, cot)
+    return Entry("r", f"e{speed}", "A", "sim", "ok", speed, stability, {}, None, None, cot)
 
 
 def test_prefer_cot_picks_the_lowest_cost_of_transport_among_those_that_have_one():
@@ -123,6 +115,6 @@ def test_prefer_cot_picks_the_lowest_cost_of_transport_among_those_that_have_one
     assert choose(front, "cot", None, "A") is front[2]  # the lowest; of two equal, the faster
     with pytest.raises(ArchiveError, match="surface A: no member of its front has a cost of transport"):
         choose([_entry(12, -0.3, None), _entry(9, -0.1, None)], "cot", None, "A")
-    plain = [Entry("r", "e1", "A", "sim", "ok", 12, -0.3, {}, None)]  # an archive without the column
+    plain = [Entry("r", "e1", "A", "sim", "ok", 12, -0.3, {}, None)]  # an archive from before the energy
     with pytest.raises(ArchiveError, match="use --prefer speed or stability"):
         choose(plain, "cot", None, "A")
