@@ -1,13 +1,19 @@
 """Fixtures for tests that cross packages: real zenoh sessions on loopback (explicit endpoints,
-multicast scouting off), real simulation agents in-process or as child processes."""
+multicast scouting off), real simulation agents in-process or as child processes, and the tiny
+archive that `dyret adapt` and `dyret course` choose from."""
 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import pytest
 
 from common.edge.bus import free_tcp_port, loopback_options, open_session
+from tests.procs import run_dyret
+
+TINY_EVOLVE = ("--population", "4", "--generations", "1", "--agents", "1", "--no-rrd", "--no-report",
+               "--duration", "2")
 
 
 class Bus:
@@ -36,3 +42,22 @@ def bus():
     b = Bus()
     yield b
     b.close()
+
+
+def tiny_evolve(out: Path, surface: str, run_id: str, seed: int = 1) -> None:
+    """One tiny simulated run (4 walks of 2 s) on `surface`, to its end."""
+    p = run_dyret("evolve", *TINY_EVOLVE, "--seed", str(seed), "--surface", surface, "--out", str(out),
+                  "--run-id", run_id, timeout_s=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+@pytest.fixture(scope="session")
+def sim_archive(tmp_path_factory) -> Path:
+    """An archive of two tiny simulated runs, on A and on B (seed 1). Shared: a test that changes an
+    archive changes a copy of it."""
+    root = tmp_path_factory.mktemp("sim-archive")
+    for s in "AB":
+        tiny_evolve(root / "exp" / s, s, f"arch-{s.lower()}")
+    p = run_dyret("archive", "build", str(root / "exp"), "--out", str(root / "archive.sqlite"), timeout_s=120)
+    assert p.returncode == 0, p.stderr
+    return root / "archive.sqlite"

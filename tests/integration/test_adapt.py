@@ -28,8 +28,6 @@ from tests.waiting import wait_until  # noqa: E402
 
 pytestmark = pytest.mark.slow  # real archives and adapt runs in processes
 
-TINY = ["--population", "4", "--generations", "1", "--agents", "1", "--no-rrd", "--no-report", "--duration", "2",
-        "--seed", "1"]
 ADAPT = ["--surface", "D", "--budget", "8", "--batch", "2", "--seeds", "3", "--agents", "2", "--duration", "2",
          "--agents-timeout", "60"]
 
@@ -39,15 +37,9 @@ def dyret(*args, timeout=240):
                           timeout=timeout)
 
 
-@pytest.fixture(scope="module")
-def archive(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("adapt")
-    for s in "AB":
-        p = dyret("evolve", *TINY, "--surface", s, "--out", root / "exp" / s, "--run-id", f"arch-{s.lower()}")
-        assert p.returncode == 0, p.stdout + p.stderr
-    p = dyret("archive", "build", root / "exp", "--out", root / "archive.sqlite")
-    assert p.returncode == 0, p.stderr
-    return root / "archive.sqlite"
+@pytest.fixture
+def archive(sim_archive) -> Path:
+    return sim_archive
 
 
 def _counting(run_dir: Path) -> int:

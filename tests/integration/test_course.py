@@ -20,8 +20,6 @@ import pytest
 pytest.importorskip("mujoco")
 pytest.importorskip("matplotlib")
 
-TINY = ["--population", "4", "--generations", "1", "--agents", "1", "--no-rrd", "--no-report", "--duration", "2",
-        "--seed", "1"]
 HELDOUT = Path(__file__).resolve().parents[2] / "benchmarks" / "heldout_surfaces.toml"
 
 
@@ -30,15 +28,9 @@ def dyret(*args, timeout=400):
                           timeout=timeout)
 
 
-@pytest.fixture(scope="module")
-def archive(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("course")
-    for s in "AB":
-        p = dyret("evolve", *TINY, "--surface", s, "--out", root / "exp" / s, "--run-id", f"course-{s.lower()}")
-        assert p.returncode == 0, p.stdout + p.stderr
-    p = dyret("archive", "build", root / "exp", "--out", root / "archive.sqlite")
-    assert p.returncode == 0, p.stderr
-    return root / "archive.sqlite"
+@pytest.fixture
+def archive(sim_archive) -> Path:
+    return sim_archive
 
 
 @pytest.mark.slow
