@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable, Mapping, NamedTuple, Protocol, Sequence
 
 import numpy as np
@@ -151,6 +152,24 @@ def plan(gait: Gait, duration_s: float, *, rate_hz: float = CONTROL_HZ, joint_li
     if max_step_rad is not None:
         goals = rate_limit(goals, start, max_step_rad)
     return Plan(gait, start, goals, rate_hz)
+
+
+@lru_cache(maxsize=64)
+def _cached_plan(gait: Gait, duration_s: float, rate_hz: float, joint_limits: tuple | None,
+                 max_step_rad: tuple | None) -> Plan:
+    p = plan(gait, duration_s, rate_hz=rate_hz, joint_limits=joint_limits,
+             max_step_rad=None if max_step_rad is None else np.array(max_step_rad))
+    p.start.flags.writeable = p.goals.flags.writeable = False  # shared by every walk of this plan
+    return p
+
+
+def cached_plan(gait: Gait, duration_s: float, *, rate_hz: float = CONTROL_HZ,
+                joint_limits: JointLimits | None = None, max_step_rad: np.ndarray | None = None) -> Plan:
+    """plan(), kept for the last 64 (gait, duration, ...) asked (an individual walks many seeds and
+    surfaces in a calibration or an experiment): read-only arrays."""
+    return _cached_plan(gait, float(duration_s), float(rate_hz),
+                        None if joint_limits is None else tuple(tuple(map(float, j)) for j in joint_limits),
+                        None if max_step_rad is None else tuple(np.asarray(max_step_rad, dtype=float).tolist()))
 
 
 def check_cycle(gait: Gait, joint_limits: JointLimits | None = None, samples: int = 200) -> None:
@@ -443,7 +462,8 @@ def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: 
     else:
         gait = parameters if isinstance(parameters, Gait) else gait_for(parameters)
         try:
-            p = plan(gait, limits.duration_s, rate_hz=rate_hz, joint_limits=joint_limits, max_step_rad=max_step_rad)
+            p = cached_plan(gait, limits.duration_s, rate_hz=rate_hz, joint_limits=joint_limits,
+                            max_step_rad=max_step_rad)
         except PlanError as e:
             return Outcome(status.INVALID, reason=str(e), stop=status.INVALID, wall_s=time.perf_counter() - wall0)
     gait = p.gait

@@ -12,6 +12,7 @@ rows, with the tick-by-tick walk's results bit for bit. Noise is applied to the 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
@@ -446,6 +447,18 @@ class SimBody:
                           pose_quat=tr.pose_quat.tolist())
 
 
+_scratch = threading.local()
+
+
+def _scratch_data(m: mujoco.MjModel) -> mujoco.MjData:
+    """An MjData of m kept for this thread's next evaluation of m (an evaluation resets it from
+    scratch: mj_resetData), so a walk does not allocate and free the arena each time."""
+    kept = getattr(_scratch, "data", None)
+    if kept is None or kept[0] is not m:
+        _scratch.data = kept = (m, mujoco.MjData(m))
+    return kept[1]
+
+
 def evaluate(
     sim: SimModel,
     parameters: Mapping[str, float] | Gait,
@@ -473,7 +486,7 @@ def evaluate(
         raise ValueError(f"data was made for another model ({data.qpos.shape[0]} qpos, the model with "
                          f"{config.backlash_deg:g} deg of backlash has {sim.model.nq}): make it with "
                          f"mujoco.MjData(model.build(surface, backlash_deg).model)")
-    d = data if data is not None else mujoco.MjData(sim.model)
+    d = data if data is not None else _scratch_data(sim.model)
     inst = instantiate(sim, seed, config.randomization, config.noise, config.payload_kg, scratch=d)
     body = SimBody(sim, d, np.random.default_rng(seed), config, from_lengths_mm, should_abort, with_traces, inst)
     tick = None if on_tick is None else (lambda k, t: on_tick(d, k, t))

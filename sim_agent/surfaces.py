@@ -145,14 +145,26 @@ class Surface:
         each knot a paraboloid cap, texture_depth below the surface elsewhere."""
         xs, ys = self.grid()
         z = np.full((len(ys), len(xs)), -self.texture_depth)
-        for x, y, r, h in self.knots(seed):
-            c0, c1 = np.searchsorted(xs, [x - r, x + r])
-            r0, r1 = np.searchsorted(ys, [y - r, y + r])
-            dx = xs[c0:c1][None, :] - x
-            dy = ys[r0:r1][:, None] - y
-            cap = h * (1.0 - (dx * dx + dy * dy) / (r * r))
-            cap = np.where(cap > 0, cap, -self.texture_depth)
-            z[r0:r1, c0:c1] = np.maximum(z[r0:r1, c0:c1], cap)
+        k = self.knots(seed)
+        if not len(k):
+            return z
+        x, y, r, h = (c[:, None] for c in k.T)
+        # Every knot at once over a window of cells wide enough for the largest knot: a cell beyond a
+        # knot's radius gets a cap <= 0, i.e. the floor, as it would untouched (the same values as
+        # knot by knot, to the bit: each cell's cap is the same float expression, and max is exact).
+        c0 = np.searchsorted(xs, k[:, 0] - k[:, 2])[:, None]
+        r0 = np.searchsorted(ys, k[:, 1] - k[:, 2])[:, None]
+        w = int(np.ceil(2 * self.knot_radius_max / self.texture_cell)) + 2
+        cols, rows = c0 + np.arange(w), r0 + np.arange(w)  # (n, w) each
+        inx, iny = cols < len(xs), rows < len(ys)
+        cols, rows = np.minimum(cols, len(xs) - 1), np.minimum(rows, len(ys) - 1)
+        dx = xs[cols] - x  # (n, w)
+        dy = ys[rows] - y
+        cap = h[:, :, None] * (1.0 - (dx[:, None, :] * dx[:, None, :] + dy[:, :, None] * dy[:, :, None])
+                               / (r * r)[:, :, None])  # (n, row, col)
+        on = (cap > 0) & iny[:, :, None] & inx[:, None, :]
+        at = np.broadcast_to(rows[:, :, None] * len(xs), cap.shape)[on] + np.broadcast_to(cols[:, None, :], cap.shape)[on]
+        np.maximum.at(z.reshape(-1), at, cap[on])
         return z
 
     def parameters(self) -> dict[str, float | str | bool]:

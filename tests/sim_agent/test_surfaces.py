@@ -1,6 +1,7 @@
 """Surfaces as data: the built-in table, seeded texture, user surfaces from TOML/JSON."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -23,6 +24,28 @@ def test_builtin_family():
     assert 0.2 < np.mean(z > 0) < 0.6  # knots cover part of the ground
     for s in BUILTIN.values():
         assert all(isinstance(v, (str, float, bool)) for v in s.parameters().values())
+
+
+def _heights_knot_by_knot(s, seed):
+    """The height field as the knots lay it one after another (what heights() does at once)."""
+    xs, ys = s.grid()
+    z = np.full((len(ys), len(xs)), -s.texture_depth)
+    for x, y, r, h in s.knots(seed):
+        c0, c1 = np.searchsorted(xs, [x - r, x + r])
+        r0, r1 = np.searchsorted(ys, [y - r, y + r])
+        dx = xs[c0:c1][None, :] - x
+        dy = ys[r0:r1][:, None] - y
+        cap = h * (1.0 - (dx * dx + dy * dy) / (r * r))
+        z[r0:r1, c0:c1] = np.maximum(z[r0:r1, c0:c1], np.where(cap > 0, cap, -s.texture_depth))
+    return z
+
+
+@pytest.mark.parametrize("name,seed", [("C", 0), ("C", 7), ("D", 1), ("D", 12)])
+def test_heights_equal_the_knots_laid_one_by_one(name, seed):
+    s = BUILTIN[name]
+    np.testing.assert_array_equal(s.heights(seed), _heights_knot_by_knot(s, seed))
+    wide = replace(s, knot_radius_min=0.03, knot_radius_max=0.05, area_x_max=0.1, area_y_max=0.3)  # knots past the edges
+    np.testing.assert_array_equal(wide.heights(seed), _heights_knot_by_knot(wide, seed))
 
 
 def test_user_surfaces_from_toml_and_json(tmp_path):
