@@ -91,6 +91,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--queue-depth", type=int, default=1, metavar="N",
                         help="agent mode: accept up to N evaluations behind the running one, so the next "
                              "starts without waiting for the optimizer (0 = one at a time, like the robot)")
+    parser.add_argument("--threads", type=int, default=1, metavar="N",
+                        help="agent mode: evaluate up to N requests at once on threads when several are "
+                             "queued (the results are those of one at a time; needs --reconfigure fast; "
+                             "the queue depth is raised to at least N - 1)")
     parser.add_argument("--nice", type=int, default=AGENT_NICE, metavar="N",
                         help=f"agent mode: run at CPU niceness at least N (0..19; default {AGENT_NICE}), so that the "
                              "router, the optimizer and the operator's tools on the same machine get a core as "
@@ -124,6 +128,11 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"--seed must be >= 0, got {args.seed}")
     if not 0 <= args.nice <= 19:
         return _fail(f"--nice must be 0..19, got {args.nice}")
+    if args.threads < 1:
+        return _fail(f"--threads must be >= 1, got {args.threads}")
+    if args.threads > 1 and args.reconfigure == "slow":
+        return _fail("--threads above 1 needs --reconfigure fast (a slow reconfiguration starts from the "
+                     "previous walk's leg lengths, so walks cannot run side by side)")
     if args.telemetry_every < 1:
         return _fail(f"--telemetry-every must be >= 1, got {args.telemetry_every}")
     if not (math.isfinite(args.payload_kg) and 0 <= args.payload_kg <= 20):
@@ -207,7 +216,7 @@ def _agent(table, args, config) -> int:
     _yield_cpu(args.nice)
 
     try:
-        core = SimCore(args.agent_id, args.surface, surfaces=table, config=config)
+        core = SimCore(args.agent_id, args.surface, surfaces=table, config=config, threads=args.threads)
     except ValueError as e:
         return _fail(str(e))
     try:
@@ -217,7 +226,7 @@ def _agent(table, args, config) -> int:
     stop = StopSignals()
     with session:
         try:
-            edge = EvaluatorEdge(session, core, queue_depth=args.queue_depth)
+            edge = EvaluatorEdge(session, core, queue_depth=max(args.queue_depth, args.threads - 1))
         except ValueError as e:
             return _fail(str(e))
         edge.start()
@@ -249,7 +258,7 @@ def _child_argv(args, agent_id: str) -> list[str]:
     """The `dyret sim` command line of one agent of a --count fleet: these options, its own id."""
     argv = [sys.executable, "-m", "dyret.cli", "sim", "--surface", args.surface, "--id", agent_id,
             "--telemetry-every", str(args.telemetry_every), "--reconfigure", args.reconfigure,
-            "--queue-depth", str(args.queue_depth), "--nice", str(args.nice),
+            "--queue-depth", str(args.queue_depth), "--threads", str(args.threads), "--nice", str(args.nice),
             "--payload-kg", repr(args.payload_kg), "--backlash-deg", repr(args.backlash_deg)]
     if args.surfaces_config:
         argv += ["--surfaces-config", args.surfaces_config]

@@ -6,6 +6,13 @@ decoded (`cmd_<name>(message)`, common.commands); `stop`/`estop` abort the walk 
 produced from the simulation state every `RunConfig.telemetry_every` ticks of simulated time, so at
 50x real time it costs a few percent, not a per-step Python call.
 
+With `threads` N > 1 the core evaluates up to N - 1 of the edge's queued requests ahead, on
+helper threads (each with its own MjData; the walks are rolled out, so MuJoCo steps them side by
+side without the GIL), while the edge's worker runs the current one; the edge still takes the
+results one at a time, in order, and they are the ones a single thread gives (a queued request
+that is dropped or stopped is aborted). Only with fast reconfiguration: a slow one starts from the
+previous walk's leg lengths.
+
 `cmd/gait` walks a manual gait as the robot does (state `walking`, detail `manual gait`): on its
 own thread and MjData, paced to real time (runner.free_walk), until its watchdog expires without
 a renewal, cmd/stop, cmd/estop, cmd/torque off, cmd/morphology or a fall. Evaluations are refused
@@ -19,6 +26,8 @@ import logging
 import threading
 import time
 import zlib
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import replace
 from typing import Callable, Mapping
 
@@ -59,19 +68,32 @@ class _ManualWalk:
         self.thread: threading.Thread | None = None
 
 
+class _Ahead:
+    """A queued evaluation started ahead on a helper thread: its future and its own abort flag."""
+
+    def __init__(self, future: Future, abort: threading.Event):
+        self.future, self.abort = future, abort
+
+
 class SimCore:
     """EvaluatorCore for a simulated DyRET on one surface.
 
     agent_id: slug; surface: a name in `surfaces` (default the built-in table A-D);
     config: runner.RunConfig (noise, settle time, telemetry decimation...);
-    with_traces: include the raw traces in every result (as the robot does).
+    with_traces: include the raw traces in every result (as the robot does);
+    threads: evaluations at once when the edge has several requests (see the module docstring).
     """
 
     kind = "sim"
 
     def __init__(self, agent_id: str = "sim-1", surface: str = "A", *,
                  surfaces: Mapping[str, Surface] | None = None,
-                 config: runner.RunConfig = runner.RunConfig(), with_traces: bool = True):
+                 config: runner.RunConfig = runner.RunConfig(), with_traces: bool = True, threads: int = 1):
+        if threads < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        if threads > 1 and config.reconfigure == "slow":
+            raise ValueError("several evaluation threads need fast reconfiguration (a slow one starts "
+                             "from the previous walk's leg lengths, so walks cannot run side by side)")
         self.agent_id = agent_id
         self.surface: Surface = get_surface(surface, surfaces)
         self.sim = model.build(self.surface, config.backlash_deg)
@@ -90,6 +112,10 @@ class SimCore:
         self._watched: Callable[[str], bool] = lambda stream: True  # the edge's: anyone subscribed?
         self._manual: _ManualWalk | None = None  # the manual gait being walked
         self._manual_thread: threading.Thread | None = None  # the last one started
+        self.threads = threads
+        self._helpers = ThreadPoolExecutor(threads - 1, thread_name_prefix=f"{agent_id}-ahead") if threads > 1 else None
+        self._ahead: dict[str, _Ahead] = {}  # eval_id -> queued evaluation started ahead
+        self._accepted: list[m.EvaluationRequest] = []  # the edge's requests, current first
 
     # --- EvaluatorCore -------------------------------------------------------------------------
     def info(self) -> m.AgentInfo:
@@ -122,9 +148,9 @@ class SimCore:
         started = time.time()
         with self._lock:
             self._busy = True
+            ahead = self._ahead.pop(request.eval_id, None)
         self._stop_manual("stopped: evaluation")  # refused by check_request; a race: it takes over
         self._abort.clear()
-        seed = request.seed if request.seed is not None else zlib.crc32(request.eval_id.encode())
 
         def phase(name: str, elapsed: float, distance: float) -> None:
             if name != self._state:
@@ -132,23 +158,83 @@ class SimCore:
             progress(name, elapsed, distance)
 
         try:
-            outcome = runner.evaluate(
-                self.sim, request.parameters, limits=request.limits, seed=seed, config=self.config,
-                data=self.data, on_tick=self._on_tick if self._watching() else None,
-                should_abort=lambda: self._abort.is_set() or should_abort(), progress=phase,
-                with_traces=self.with_traces, from_lengths_mm=self._morphology,
-            )
+            if ahead is None:
+                outcome = self._outcome(request, self.data, lambda: self._abort.is_set() or should_abort(), phase,
+                                        self._on_tick if self._watching() else None)
+            else:
+                phase(status.WALKING, 0.0, 0.0)
+                outcome = self._wait(ahead, lambda: self._abort.is_set() or should_abort())
             if outcome.stop != status.INVALID:  # refused before moving: the legs kept their lengths
                 with self._lock:
                     self._morphology = (request.parameters["femur_length"], request.parameters["tibia_length"])
-        except ParameterError as e:
-            outcome = walk_procedure.Outcome(status.INVALID, reason=str(e), surface_parameters=self.surface.parameters())
         finally:
             with self._lock:
                 self._busy = False
             self._set_state(status.ESTOPPED if self._estopped else status.IDLE, "")
         return walk_procedure.result_for(request, outcome, agent_id=self.agent_id, agent_kind="sim",
                                          surface=self.surface.name, started_at=started)
+
+    def _outcome(self, request: m.EvaluationRequest, data: mujoco.MjData | None, should_abort, progress,
+                 on_tick) -> walk_procedure.Outcome:
+        """One walk of the request (data None: the thread's own MjData)."""
+        seed = request.seed if request.seed is not None else zlib.crc32(request.eval_id.encode())
+        try:
+            return runner.evaluate(
+                self.sim, request.parameters, limits=request.limits, seed=seed, config=self.config,
+                data=data, on_tick=on_tick, should_abort=should_abort, progress=progress,
+                with_traces=self.with_traces, from_lengths_mm=self._morphology,
+            )
+        except ParameterError as e:
+            return walk_procedure.Outcome(status.INVALID, reason=str(e), surface_parameters=self.surface.parameters())
+
+    def _wait(self, ahead: _Ahead, should_abort) -> walk_procedure.Outcome:
+        """The outcome of an evaluation started ahead, passing a stop on to it while it runs."""
+        while True:
+            try:
+                return ahead.future.result(timeout=0.05)
+            except FutureTimeout:
+                if should_abort():
+                    ahead.abort.set()
+
+    # --- evaluations ahead (threads > 1) -------------------------------------------------------
+    def accepted(self, requests: list[m.EvaluationRequest]) -> None:
+        """The edge's requests changed (current first): abort those started ahead that it no longer
+        holds, start the next queued ones on the free helper threads."""
+        if self._helpers is None:
+            return
+        with self._lock:
+            self._accepted = list(requests)
+            held = {r.eval_id for r in requests}
+            for eid in [e for e in self._ahead if e not in held]:
+                self._ahead.pop(eid).abort.set()
+            self._start_ahead()
+
+    def _start_ahead(self) -> None:
+        """Start queued requests (not the current one: the edge's worker runs it) on the helper
+        threads that are free (lock held)."""
+        if self._helpers is None or self._estopped or not self._torque or self._manual is not None:
+            return
+        running = sum(not a.future.done() for a in self._ahead.values())
+        for r in self._accepted[1:]:
+            if running >= self.threads - 1:
+                break
+            if r.eval_id in self._ahead:
+                continue
+            abort = threading.Event()
+            future = self._helpers.submit(self._outcome, r, None, abort.is_set, None, None)
+            self._ahead[r.eval_id] = _Ahead(future, abort)
+            running += 1
+            future.add_done_callback(self._ahead_done)
+
+    def _ahead_done(self, _future: Future) -> None:
+        with self._lock:
+            self._start_ahead()
+
+    def _abort_ahead(self) -> None:
+        """Abort every evaluation started ahead (lock held)."""
+        for a in self._ahead.values():
+            a.abort.set()
+        self._ahead.clear()
 
     def attach(self, telemetry, state_changed, watched=None) -> None:
         self._telemetry = telemetry
@@ -158,6 +244,11 @@ class SimCore:
 
     def close(self) -> None:
         self._abort.set()
+        with self._lock:
+            self._abort_ahead()
+            helpers, self._helpers = self._helpers, None
+        if helpers is not None:
+            helpers.shutdown(wait=True, cancel_futures=True)
         self._stop_manual("stopped: agent closing")
 
     # --- commands (common.commands: decoded by the edge) ----------------------------------------
@@ -173,6 +264,7 @@ class SimCore:
         self._abort.set()
         with self._lock:
             self._estopped = True
+            self._abort_ahead()
             walk, self._manual = self._manual, None  # detached: its end changes no state
             if walk is not None:
                 walk.why = "stopped: emergency stop"

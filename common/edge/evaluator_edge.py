@@ -71,6 +71,11 @@ class EvaluatorCore(Protocol):
     def close(self) -> None:
         """Stop everything safely (torque off / stop stepping)."""
 
+    # Optional: accepted(requests), called (quickly, under the edge's lock) whenever the requests
+    # the edge holds change: the running or next one first, then the queued ones in order. A core
+    # that can evaluate several at once (a simulation on threads) may start the queued ones ahead;
+    # the edge still hands them to `evaluate` one at a time, in order.
+
 
 # --- the edge ------------------------------------------------------------------------------
 import logging  # noqa: E402
@@ -268,6 +273,7 @@ class EvaluatorEdge:
                 self._abort.clear()
             else:
                 self._queued.append(request)
+            self._tell_accepted()
         self._jobs.put(request)
         return m.SubmitReply(sender=self.agent_id, eval_id=eid, accepted=True, state="accepted")
 
@@ -349,6 +355,7 @@ class EvaluatorEdge:
             if queued is not None:
                 self._queued.remove(queued)
                 self._known.pop(eid, None)  # forgotten: never runs; a new submit may run it
+                self._tell_accepted()
         self._state_event.set()
         return m.CommandReply(sender=self.agent_id, command="stop", ok=queued is not None,
                               state=self.core.state()[0],
@@ -360,12 +367,20 @@ class EvaluatorEdge:
         self._current = self._queued.pop(0) if self._queued else None
         if self._current is not None:
             self._abort.clear()
+        self._tell_accepted()
 
     def _drop_queued(self) -> None:
         """Forget every queued request (lock held)."""
         for r in self._queued:
             self._known.pop(r.eval_id, None)
         self._queued.clear()
+        self._tell_accepted()
+
+    def _tell_accepted(self) -> None:
+        """The core's optional `accepted` hook: the requests held now, current first (lock held)."""
+        hook = getattr(self.core, "accepted", None)
+        if hook is not None:
+            hook(([self._current] if self._current is not None else []) + list(self._queued))
 
     def _on_estop_put(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()

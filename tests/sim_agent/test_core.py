@@ -136,3 +136,61 @@ def test_evaluation_over_zenoh_on_loopback_equals_the_local_runner(mid, sims):
         edge.close()
         client.close()
         agent_session.close()
+
+
+def _serve(threads: int, requests: list) -> dict:
+    """Results (eval_id -> EvaluationResult) of an agent with `threads` evaluation threads, over a
+    real Zenoh session on loopback, the requests submitted at once (all queued behind the first)."""
+    from common.edge.evaluator_edge import EvaluatorEdge
+
+    port = bus.free_tcp_port()
+    agent_session = bus.open_session(bus.loopback_options(listen_port=port))
+    client = bus.open_session(bus.loopback_options(connect_ports=(port,)))
+    core = SimCore(f"sim-th{threads}", "A", threads=threads)
+    aid = core.agent_id
+    edge = EvaluatorEdge(agent_session, core, queue_depth=len(requests)).start()
+    try:
+        def info_or_none():
+            try:
+                return bus.request(client, keys.info(aid), None, m.AgentInfo, timeout_s=1.0)
+            except TimeoutError:
+                return None
+
+        wait_until(info_or_none, what="the agent's info")
+        for r in requests:
+            assert bus.request(client, keys.eval_submit(aid), r, m.SubmitReply).accepted
+        stopped = requests[-1].eval_id  # dropped from the queue: never a result
+        assert bus.request(client, keys.command(aid, "stop"), m.SimpleCommand(eval_id=stopped), m.CommandReply).ok
+
+        def result(eid):
+            rr = bus.request(client, keys.eval_result(aid, eid), m.ResultQuery(), m.ResultReply)
+            return rr.result if rr.state == "done" else None
+
+        out = {r.eval_id: wait_until(lambda r=r: result(r.eval_id), timeout_s=120, what=f"result {r.eval_id}")
+               for r in requests[:-1]}
+        assert bus.request(client, keys.eval_result(aid, stopped), m.ResultQuery(), m.ResultReply).state == "unknown"
+        return out
+    finally:
+        edge.close()
+        client.close()
+        agent_session.close()
+
+
+@pytest.mark.slow
+def test_two_evaluation_threads_give_the_results_of_one(mid):
+    limits = m.EvaluationLimits(duration_s=2.0)
+    params = [mid, {**mid, "frequency": 0.8}, {**mid, "lift_duration": 0.15}]
+    requests = [_request(params[k % 3], eval_id=f"t{k}", seed=k, limits=limits, traces="full") for k in range(6)]
+    one, two = _serve(1, requests), _serve(2, requests)
+    assert set(one) == set(two) == {f"t{k}" for k in range(5)}
+    for eid in one:
+        a, b = one[eid], two[eid]
+        assert (a.status, a.speed_m_per_min, a.stability, a.distance_m, a.duration_s, a.traces, a.foot_paths) == \
+               (b.status, b.speed_m_per_min, b.stability, b.distance_m, b.duration_s, b.traces, b.foot_paths), eid
+
+
+def test_several_threads_need_fast_reconfiguration():
+    with pytest.raises(ValueError, match="fast reconfiguration"):
+        SimCore("sim-x", "A", config=runner.RunConfig(reconfigure="slow"), threads=2)
+    with pytest.raises(ValueError, match="threads"):
+        SimCore("sim-x", "A", threads=0)
