@@ -34,11 +34,16 @@ evaluating CPU: the agents' evaluation threads; their edge's own threads (result
 state); their other threads (zenoh's, and the queries and callbacks run on them); the routers; the
 dispatcher's loop (this thread); this process's other threads (zenoh's, and the subscribers run on
 them). A throughput of 0.9 of the ideal leaves at most 11% beside the evaluation.
+All of that twice: the counts with short walks (--duration, 1 s: dispatch costs show), then
+--long-counts (32) with the walks a user runs (--long-duration, the default 10 s limit), where P9 is
+judged (throughput at least 0.9 of the cores' ideal). The fixed CPU beside each evaluation (extra
+cpu ms: agents' edges, bus, routers, optimizer) is a figure of its own, goal at most 2 ms.
 Last line: overhead_ms_at_32=X throughput_ratio_at_32=Y (targets <= 2 ms and >= 0.9), then the same
 against T1, the extra CPU per evaluation, the busy time, T1, and the CPU beside the evaluation as a
-share of it.
+share of it, all of the short walks; then throughput_ratio_at_32_10s, overhead_ms_at_32_10s and
+extra_cpu_ms_at_32_10s of the long ones.
 Usage: python benchmarks/bench_scale.py [--counts 1,2,4,8,16,32] [--duration 1.0] [--per-agent 16]
-       [--no-linked] [--profile] [-v] [--quick]
+       [--long-counts 32] [--long-duration 10] [--long-per-agent 3] [--no-linked] [--profile] [-v] [--quick]
 """
 
 from __future__ import annotations
@@ -70,6 +75,7 @@ from optimizer_agent.traces import default_mode  # noqa: E402
 AGENT_ARGS: list[str] = []  # extra `dyret sim` options (--agent-args)
 MIN_EVALS = [96]  # timed evaluations per count at the least (--quick lowers it)
 TARGET_OVERHEAD_MS, TARGET_RATIO = 2.0, 0.9  # P9 (docs/targets.md)
+TARGET_EXTRA_CPU_MS = 2.0  # the fixed CPU beside each evaluation (issue 31)
 
 
 def _dyret(log: Path, *args: str) -> subprocess.Popen:
@@ -250,23 +256,9 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
     return out
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--counts", default="1,2,4,8,16,32")
-    ap.add_argument("--duration", type=float, default=1.0, help="simulated seconds per evaluation")
-    ap.add_argument("--per-agent", type=int, default=16, help="timed evaluations per agent (at least 96 in all)")
-    ap.add_argument("--no-linked", action="store_true", help="skip the two linked routers")
-    ap.add_argument("-v", "--verbose", action="store_true", help="print the dispatcher's counters for each count")
-    ap.add_argument("--profile", action="store_true", help="print a profile of the dispatcher at the largest count")
-    ap.add_argument("--agent-args", default="", help="extra `dyret sim` options, e.g. '--telemetry-every 25'")
-    ap.add_argument("--quick", action="store_true", help="a smoke-test size (seconds): 2 agents behind one router, "
-                    "8 evaluations of 0.5 s")
-    a = ap.parse_args()
-    if a.quick:
-        a.counts, a.duration, a.per_agent, a.no_linked, MIN_EVALS[0] = "2", 0.5, 4, True, 8
-    AGENT_ARGS[:] = a.agent_args.split()
-    counts = sorted({int(c) for c in a.counts.split(",")})
-    cores = os.cpu_count() or 1
+def run_table(counts: list[int], duration_s: float, per_agent: int, linked: bool, profile: bool) -> tuple:
+    """(rows, the in-process evaluation CPU s, the lone agent's runs) of one table: the counts
+    behind one router (and the largest behind two linked ones), a lone agent before and after each."""
     with tempfile.TemporaryDirectory() as tmp:
         logs = Path(tmp)
         rows: list[dict] = []
@@ -275,30 +267,37 @@ def main() -> int:
         routers = [_dyret(logs / "router1.log", "router", "--listen", e1, "--no-multicast-scouting")]
         try:
             _wait_port(p1)
-            if not a.no_linked:
+            if linked:
                 routers.append(_dyret(logs / "router2.log", "router", "--listen", e2, "--connect", e1,
                                       "--no-multicast-scouting"))
                 _wait_port(p2)
             router_pids = [p.pid for p in routers]
-            cpu1 = evaluation_cpu_s(a.duration)
+            cpu1 = evaluation_cpu_s(duration_s)
             plan = [("one router", n, e1, e1) for n in counts]
-            if not a.no_linked:
+            if linked:
                 plan.append(("two linked routers", counts[-1], e2, e1))
-            solo = [measure(1, e1, e1, a.duration, a.per_agent, logs, "solo-0", router_pids)]
+            solo = [measure(1, e1, e1, duration_s, per_agent, logs, "solo-0", router_pids)]
             for k, (topology, n, agent_ep, opt_ep) in enumerate(plan):
-                print(f"measuring {n} agent(s) behind {topology}...", file=sys.stderr, flush=True)
+                print(f"measuring {n} agent(s) behind {topology}, {duration_s:g} s walks...", file=sys.stderr,
+                      flush=True)
                 r = dict(solo[-1]) if (n == 1 and topology == "one router") else measure(
-                    n, agent_ep, opt_ep, a.duration, a.per_agent, logs, f"{k}", router_pids,
-                    profile=a.profile and n == counts[-1] and topology == "one router")
-                solo.append(measure(1, e1, e1, a.duration, a.per_agent, logs, f"solo-{k + 1}", router_pids))
+                    n, agent_ep, opt_ep, duration_s, per_agent, logs, f"{k}", router_pids,
+                    profile=profile and n == counts[-1] and topology == "one router")
+                solo.append(measure(1, e1, e1, duration_s, per_agent, logs, f"solo-{k + 1}", router_pids))
                 r["topology"] = topology
                 r["t1"] = (solo[-2]["compute_s"] + solo[-1]["compute_s"]) / 2  # before and after this count
                 rows.append(r)
         finally:
             for p in reversed(routers):
                 _stop(p)
+    return rows, cpu1, solo
+
+
+def print_table(rows: list[dict], cpu1: float, solo: list[dict], duration_s: float, verbose: bool) -> dict:
+    """Print one table and where its CPU goes; returns the row P9 is read from (32 agents, one router)."""
+    cores = os.cpu_count() or 1
     t1s = [r["compute_s"] * 1e3 for r in solo]
-    print(f"cores: {cores}; one evaluation ({a.duration:g} s simulated): {cpu1 * 1e3:.1f} ms CPU in-process "
+    print(f"cores: {cores}; one evaluation ({duration_s:g} s simulated): {cpu1 * 1e3:.1f} ms CPU in-process "
           f"(no bus); T1 on a lone agent between the counts: {', '.join(f'{t:.1f}' for t in t1s)} ms; "
           f"load average {os.getloadavg()[0]:.1f}")
     print(f"{'topology':<19}{'agents':>6}{'evals':>6}{'window s':>9}{'busy ms':>8}{'evals/s':>8}{'ideal/s':>8}"
@@ -319,7 +318,7 @@ def main() -> int:
               f"{r['t1_overhead_ms']:>12.2f}{r['idle_ms']:>14.2f}{cpu_per_eval * 1e3:>12.1f}"
               f"{r['extra_ms']:>13.2f}{r['idle_share'] * 100:>7.1f}"
               f"{r['steal_share'] * 100:>8.1f}", flush=True)
-        if a.verbose:
+        if verbose:
             print("   dispatcher counters:", r["counters"])
         if "profile" in r:
             print(r["profile"])
@@ -336,18 +335,51 @@ def main() -> int:
         cells = {**{k: f"{v:.2f} ({v / busy_ms:.0%})" for k, v in parts.items()},
                  "agents evaluating": f"{busy_ms:.2f}", "beside the evaluation": f"{beside:.2f} ({beside / busy_ms:.0%})"}
         print(f"{r['topology']:<19}{r['agents']:>6}" + "".join(f"{cells[p]:>{w}}" for p, w in widths.items()))
+    return next((r for r in rows if r["topology"] == "one router" and r["agents"] == 32),
+                next(r for r in reversed(rows) if r["topology"] == "one router"))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--counts", default="1,2,4,8,16,32")
+    ap.add_argument("--duration", type=float, default=1.0, help="simulated seconds per evaluation")
+    ap.add_argument("--per-agent", type=int, default=16, help="timed evaluations per agent (at least 96 in all)")
+    ap.add_argument("--long-counts", default="32", help="the counts of the second table, with long walks")
+    ap.add_argument("--long-duration", type=float, default=m.EvaluationLimits().duration_s,
+                    help="simulated seconds per evaluation of the second table (the default walk)")
+    ap.add_argument("--long-per-agent", type=int, default=3, help="timed evaluations per agent of the second table")
+    ap.add_argument("--no-linked", action="store_true", help="skip the two linked routers")
+    ap.add_argument("-v", "--verbose", action="store_true", help="print the dispatcher's counters for each count")
+    ap.add_argument("--profile", action="store_true", help="print a profile of the dispatcher at the largest count")
+    ap.add_argument("--agent-args", default="", help="extra `dyret sim` options, e.g. '--telemetry-every 25'")
+    ap.add_argument("--quick", action="store_true", help="a smoke-test size (seconds): 2 agents behind one router, "
+                    "8 evaluations of 0.5 s, then 8 of 1 s")
+    a = ap.parse_args()
+    if a.quick:
+        a.counts, a.duration, a.per_agent, a.no_linked, MIN_EVALS[0] = "2", 0.5, 4, True, 8
+        a.long_counts, a.long_duration, a.long_per_agent = "2", 1.0, 4
+    AGENT_ARGS[:] = a.agent_args.split()
+    counts = sorted({int(c) for c in a.counts.split(",")})
+    long_counts = sorted({int(c) for c in a.long_counts.split(",")})
+    short = run_table(counts, a.duration, a.per_agent, not a.no_linked, a.profile)
+    long = run_table(long_counts, a.long_duration, a.long_per_agent, False, False)
+    print(f"--- {a.duration:g} s walks (dispatch costs show) ---")
+    top = print_table(*short, a.duration, a.verbose)
+    print(f"--- {a.long_duration:g} s walks (the walks a user runs; P9 is judged here) ---")
+    top_long = print_table(*long, a.long_duration, a.verbose)
     print("busy ms: the agents' evaluating CPU per evaluation in this run; ratio, overhead ms: against it; "
           "T1 ratio, T1 overhead: against a lone agent's evaluation time, measured before and after; agent idle "
           "ms: an agent's wall time between evaluations; extra cpu ms: CPU of agents, routers and optimizer per "
           "evaluation beyond the evaluation's own in-process CPU; idle %, steal %: of the machine's CPU time during "
           "the run, idle, and taken by the hypervisor (wall time in which no process here ran)")
     print(f"targets (P9): overhead <= {TARGET_OVERHEAD_MS:g} ms per evaluation at 32 agents, throughput >= "
-          f"{TARGET_RATIO:g} of the cores' ideal")
-    top = next((r for r in rows if r["topology"] == "one router" and r["agents"] == 32), rows[-1])
+          f"{TARGET_RATIO:g} of the cores' ideal ({a.long_duration:g} s walks); extra cpu <= {TARGET_EXTRA_CPU_MS:g} ms "
+          f"per evaluation")
     print(f"overhead_ms_at_32={top['overhead_ms']:.2f} throughput_ratio_at_32={top['ratio']:.3f} "
           f"t1_overhead_ms_at_32={top['t1_overhead_ms']:.2f} t1_ratio_at_32={top['t1_ratio']:.3f} "
           f"extra_cpu_ms_at_32={top['extra_ms']:.2f} busy_ms={top['busy_cpu_s'] * 1e3:.2f} t1_ms={top['t1'] * 1e3:.2f} "
-          f"beside_share_at_32={top['beside_share']:.3f}")
+          f"beside_share_at_32={top['beside_share']:.3f} throughput_ratio_at_32_10s={top_long['ratio']:.3f} "
+          f"overhead_ms_at_32_10s={top_long['overhead_ms']:.2f} extra_cpu_ms_at_32_10s={top_long['extra_ms']:.2f}")
     return 0
 
 
