@@ -34,6 +34,7 @@ import numpy as np
 from common import geometry as geo
 from common import hardware as hw
 
+from . import pile_drag
 from .surfaces import Surface
 
 TIMESTEP_S = 0.002
@@ -240,6 +241,9 @@ def spec(surface: Surface, backlash_deg: float = 0.0,
     floor.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
     s.worldbody.add_light(pos=[0, 0, 3], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
     (lay_floor or _add_floor)(s, surface)
+    if lay_floor is None and surface.pile_drag > 0:  # another floor brings its own
+        pile_drag.add(s, [f"{leg}_foot" for leg in geo.LEGS], surface.pile_drag, surface.pile_depth,
+                      geo.FOOT_RADIUS_MM * MM)
 
     trunk = s.worldbody.add_body(name="trunk", pos=[0, 0, 0.5])
     trunk.add_freejoint(name="trunk")

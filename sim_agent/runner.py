@@ -3,10 +3,12 @@
 common.walk plans the gait (50 Hz goals, rate-limited to the servos' no-load speed, computed up
 front), applies the stop rule and scores. `SimBody.advance` only copies a row into `ctrl`, calls
 `mj_step(nstep=5)` twice (2 ms steps: 100 Hz samples, 50 Hz ticks) and copies the sensor row into a
-preallocated buffer, so Python adds a few percent to the physics. Where that is exact (no pile
-drag, no diagnostics, no per-tick telemetry) the walk is rolled out instead: `SimBody.play` steps
-runs of ticks in one `mujoco.rollout` call and common.walk applies the stop rule to the recorded
-rows, with the tick-by-tick walk's results bit for bit. Noise is applied to the whole trace afterwards. Deterministic for a given seed. Also here: the manual walk (`free_walk`).
+preallocated buffer, so Python adds a few percent to the physics. Where that is exact (no
+diagnostics, no per-tick telemetry) the walk is rolled out instead: `SimBody.play` steps runs of
+ticks in one `mujoco.rollout` call and common.walk applies the stop rule to the recorded rows, with
+the tick-by-tick walk's results bit for bit, on every surface (the pile drag of the soft ones is a
+MuJoCo plugin in the model: sim_agent.pile_drag). Noise is applied to the whole trace afterwards.
+Deterministic for a given seed. Also here: the manual walk (`free_walk`).
 """
 
 from __future__ import annotations
@@ -65,8 +67,8 @@ class RunConfig:
     backlash_deg: float = 0.0  # play of every servo joint (model.py: a free hinge with a dead band); 0 = none
     diagnostics: bool = False  # record contact/actuator diagnostics (Outcome.diagnostics)
     # Walk in MuJoCo rollouts (runs of ticks stepped in C, the stop rule applied afterwards) where
-    # that gives the tick-by-tick walk's result bit for bit: on surfaces without pile drag (a force
-    # computed per sample in Python) and without diagnostics; False = always tick by tick.
+    # that gives the tick-by-tick walk's result bit for bit: without diagnostics (recorded per
+    # sample in Python); False = always tick by tick.
     rollout: bool = True
 
     def __post_init__(self):
@@ -258,11 +260,9 @@ class SimBody:
         self.noise = instance.noise if instance is not None else config.noise
         self.pose_error = instance.start_offset_rad if instance is not None else None
         self.schedule = tick_schedule(instance.latency_steps if instance is not None else 0)
-        self.drag = sim.surface.pile_drag
         self.recorder: diagnostics.Recorder | None = None
         self.diagnostics: dict = {}
         self.gait: Gait | None = None
-        self._vel = np.zeros(6)
         self.with_traces = with_traces
         self.from_lengths_mm = from_lengths_mm
         self.should_abort = should_abort
@@ -275,7 +275,7 @@ class SimBody:
         self._trunk_zz = sim.trunk_body * 9 + 8  # xmat[trunk] z-z: cos(tilt)
         self._xmat = data.xmat.reshape(-1)
         # common.walk.PlayingBody: runs of ticks as rollouts where they are exact (RunConfig.rollout)
-        self.plays = config.rollout and not self.drag and not config.diagnostics
+        self.plays = config.rollout and not config.diagnostics
         self._latency = instance.latency_steps if instance is not None else 0
         # the tilts computed exactly: near the fall limit and beyond (1e-6: far more than the ulps)
         self._exact_below = math.cos(math.radians(config.fitness.fall_tilt_deg)) + 1e-6
@@ -314,8 +314,6 @@ class SimBody:
         self.i = 0
         if self.config.diagnostics:
             self.recorder = diagnostics.Recorder(self.sim, n_ticks * SAMPLES_PER_TICK, n_ticks)
-        if self.drag:
-            self._pile_drag()
         return None
 
     def advance(self, t_s: float, goals: np.ndarray) -> None:
@@ -328,8 +326,6 @@ class SimBody:
             if sample:
                 i += 1
                 raw[i] = d.sensordata
-                if self.drag:
-                    self._pile_drag()
                 if self.recorder is not None:
                     self.recorder.sample(d)
         self.i = i
@@ -405,24 +401,6 @@ class SimBody:
             mujoco.mj_setState(m, d, self._state[0, end], FULL)
             d.ctrl[:] = self._ctrl[end]  # the controls of that tick (the run left its last ones)
             mujoco.mj_forward(m, d)
-
-    def _pile_drag(self) -> None:
-        """Pile drag on the feet below the surface until the next sample: -pile_drag x the foot's
-        horizontal velocity, scaled by its depth up to pile_depth (a small force, never Coulomb)."""
-        sim, d, surface = self.sim, self.data, self.sim.surface
-        r = geo.FOOT_RADIUS_MM * MM
-        vel, site_xpos, xipos, xfrc = self._vel, d.site_xpos, d.xipos, d.xfrc_applied
-        for site, body in zip(sim.foot_sites.tolist(), sim.foot_bodies.tolist()):
-            depth = r - site_xpos[site, 2]
-            if depth <= 0:
-                xfrc[body] = 0.0
-                continue
-            mujoco.mj_objectVelocity(sim.model, d, mujoco.mjtObj.mjOBJ_SITE, site, vel, 0)
-            k = self.drag * min(1.0, depth / surface.pile_depth)
-            fx, fy = -vel[3] * k, -vel[4] * k  # the force is horizontal: its z is 0
-            rx, ry, rz = (site_xpos[site] - xipos[body]).tolist()
-            # r x f with f = (fx, fy, 0), in the float operations np.cross does (bit for bit)
-            xfrc[body] = (fx, fy, 0.0, ry * 0.0 - rz * fy, rz * fx - rx * 0.0, rx * fy - ry * fx)
 
     def measured_angles(self) -> np.ndarray:
         return self.sim.link_angles(self.data)

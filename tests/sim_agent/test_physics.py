@@ -3,16 +3,20 @@ a torque-speed envelope, repeats that vary, textures drawn from the evaluation's
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 
+import mujoco
 import numpy as np
 import pytest
 
+from common import geometry as geo
 from common import hardware as hw
 from common.parameters import mid_parameters
 from sim_agent import model, randomize, runner, sensors
 from sim_agent.surfaces import BUILTIN
+from tests.procs import ROOT
 
 DIAG = runner.RunConfig(diagnostics=True)
 SEED = 1
@@ -133,3 +137,53 @@ def test_bad_randomization_is_refused_by_name():
     with pytest.raises(ValueError, match="latency_max_s"):
         randomize.Randomization(latency_max_s=0.5)
     assert BUILTIN["B"].pile_drag > 0 and BUILTIN["A"].pile_drag == 0
+
+
+@pytest.mark.parametrize("sink_mm", [0.0, 4.0, 15.0])
+def test_the_pile_drag_plugin_pushes_a_sunk_foot_against_its_horizontal_velocity(sims, sink_mm):
+    """The plugin's passive force is J^T f of f = -pile_drag x the foot's horizontal velocity x
+    min(1, sink / pile_depth), at each foot site below the surface, and nothing above it."""
+    surface = BUILTIN["D"]
+    with_drag = sims["D"]
+    without = model.build(dataclasses.replace(surface, pile_drag=0.0))
+    assert with_drag.model.nplugin == 1 and without.model.nplugin == 0
+    r = geo.FOOT_RADIUS_MM * model.MM
+    forces = []
+    for sim in (with_drag, without):
+        d = mujoco.MjData(sim.model)
+        mujoco.mj_resetData(sim.model, d)
+        d.qpos[sim.ext_qpos] = 0.0
+        mujoco.mj_kinematics(sim.model, d)
+        lowest = min(d.site_xpos[s, 2] for s in sim.foot_sites)
+        d.qpos[2] += r - sink_mm * model.MM - lowest  # the lowest foot sunk by sink_mm
+        d.qvel[:3] = (0.3, -0.2, 0.05)  # the trunk sliding (and sinking)
+        d.qvel[3:6] = (0.0, 0.0, 0.4)
+        mujoco.mj_forward(sim.model, d)
+        forces.append(d.qfrc_passive.copy())
+    want = np.zeros(sim.model.nv)
+    vel = np.zeros(6)
+    for s, b in zip(sim.foot_sites, sim.foot_bodies):
+        sink = r - d.site_xpos[s, 2]
+        if sink <= 0:
+            continue
+        mujoco.mj_objectVelocity(sim.model, d, mujoco.mjtObj.mjOBJ_SITE, s, vel, 0)
+        k = surface.pile_drag * min(1.0, sink / surface.pile_depth)
+        mujoco.mj_applyFT(sim.model, d, np.array([-vel[3] * k, -vel[4] * k, 0.0]), np.zeros(3), d.site_xpos[s],
+                          b, want)
+    np.testing.assert_allclose(forces[0] - forces[1], want, rtol=1e-12, atol=1e-12)
+    assert (np.abs(want).max() > 0.01) == (sink_mm > 0)
+
+
+@pytest.mark.slow
+def test_the_pile_drag_plugin_is_built_on_first_use_and_without_a_compiler_the_error_says_so(tmp_path):
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-m", "dyret.cli", "sim", "--evaluate", "mid", "--surface", "B",
+                        "--duration", "0.5"], capture_output=True, text=True, timeout=120,
+                       env={**env, "CC": str(tmp_path / "no-such-cc")})
+    assert r.returncode != 0 and "C compiler" in r.stderr and "Traceback" not in r.stderr
+    assert r.stderr.count("\n") == 1
+    r = subprocess.run([sys.executable, "-m", "dyret.cli", "sim", "--evaluate", "mid", "--surface", "B",
+                        "--duration", "0.5"], capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["status"] == "ok"
+    assert len(list((tmp_path / "cache" / "dyret").glob("pile_drag-*.so"))) == 1

@@ -32,7 +32,7 @@ def assert_same(a, b):
     assert a.surface_parameters == b.surface_parameters
 
 
-@pytest.mark.parametrize("surface", ["A", "C"])
+@pytest.mark.parametrize("surface", ["A", "B", "C", "D"])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_rolled_out_walk_to_its_distance_is_the_tick_by_tick_walk(sims, mid, surface, seed):
     tick, rolled = both(sims[surface], mid, seed=seed)
@@ -66,15 +66,15 @@ def test_rolled_out_walks_of_other_genomes_and_bodies_are_the_tick_by_tick_walks
 
 
 def test_the_rollout_is_used_only_where_it_is_exact(sims, mid):
-    """Pile drag (B, D) is a per-sample Python force and diagnostics a per-sample recorder: those
-    walks tick by tick."""
+    """Diagnostics are a per-sample recorder: those walks tick by tick. The pile drag (B, D) is a
+    plugin in the model: those walks roll out."""
     def plays(surface, **config):
         sim = sims[surface]
         return runner.SimBody(sim, mujoco.MjData(sim.model), np.random.default_rng(0),
                               runner.RunConfig(**config)).plays
-    assert plays("A") and plays("C")
-    assert not plays("B") and not plays("D")
+    assert plays("A") and plays("B") and plays("C") and plays("D")
     assert not plays("A", diagnostics=True) and not plays("A", rollout=False)
+    assert sims["B"].model.nplugin == sims["D"].model.nplugin == 1 and sims["A"].model.nplugin == 0
 
 
 @settings(max_examples=200, deadline=None)

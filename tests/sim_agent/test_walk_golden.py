@@ -1,8 +1,10 @@
 """Golden results of mid-genome evaluations in simulation, a refactoring guard: a change that is not
 meant to change the physics must leave them as recorded (status, speed, stability, duration, distance,
 reason, and a summary of every trace field). Recorded from the model of issue 14 (pair contacts,
-torque-speed envelope, seeded textures, per-evaluation randomization on by default); a deliberate
-change of the physics re-records them (`python -m tests.sim_agent.test_walk_golden` prints the table).
+torque-speed envelope, seeded textures, per-evaluation randomization on by default); B, B-slow and D
+again when their pile drag became a MuJoCo plugin acting every physics step (issue 31: it was a
+Python force set every sample, held for 5 steps); a deliberate change of the physics re-records them
+(`python -m tests.sim_agent.test_walk_golden` prints the table).
 
 MuJoCo's floating point differs between processors in the last bits (the record was made on one
 processor; an AMD EPYC gives values up to 1.5e-14 apart, relative), so numbers compare with a relative
@@ -37,7 +39,8 @@ CASES = {
     "D": ("D", {}, None),
 }
 EXACT = ("status", "reason")
-# The result's numbers were recorded on one processor, the trace summaries on an AMD EPYC.
+# The result's numbers were recorded on one processor, the trace summaries on an AMD EPYC (B, B-slow and D
+# entirely on an AMD EPYC).
 GOLDEN = {
     'A': {
         'status': 'ok', 'reason': '', 'speed': 8.696155554814572, 'stability': -0.16160283731387376,
@@ -65,29 +68,29 @@ GOLDEN = {
         'pose_quat.std': [0.0017599800997352344, 0.005380455561718364, 0.005934980385753782, 0.03154928527043448],
     },
     'B': {
-        'status': 'ok', 'reason': '', 'speed': 8.396996457173499, 'stability': -0.17979523677076945,
-        'duration': 7.16, 'distance': 1.0020415772227043,
+        'status': 'ok', 'reason': '', 'speed': 8.396996506017725, 'stability': -0.1797952217053615,
+        'duration': 7.16, 'distance': 1.0020415830514484,
         'imu_t.n': 717,
         'imu_t.mean': [3.5799999999999996],
         'imu_t.std': [2.069798701967577],
         'imu_quat.n': 717,
-        'imu_quat.mean': [0.9987275592748396, 0.0019408797120964985, -8.406191705989679e-05, 0.04250038135800654],
-        'imu_quat.std': [0.00106530416380255, 0.008102783699457881, 0.008691020811765943, 0.02430806511205974],
+        'imu_quat.mean': [0.9987275594025586, 0.0019408802480939246, -8.406125603141457e-05, 0.04250037927410518],
+        'imu_quat.std': [0.0010653040751739892, 0.008102783218202196, 0.00869102035001663, 0.02430806379696688],
         'imu_acc.n': 717,
-        'imu_acc.mean': [0.0006729863963365393, 0.08538618301229847, 9.829443380900917],
-        'imu_acc.std': [1.4991931639672889, 1.8709586206020046, 1.5090161160306768],
+        'imu_acc.mean': [0.0006730144776651861, 0.08538618003908803, 9.829443345740428],
+        'imu_acc.std': [1.4991931222408443, 1.8709584945900755, 1.5090157567231892],
         'imu_gyro.n': 717,
-        'imu_gyro.mean': [-0.0016106715525128037, 0.0004161340462492698, 0.024191703111753508],
-        'imu_gyro.std': [0.1775425148412468, 0.17152349235931588, 0.13500269345657956],
+        'imu_gyro.mean': [-0.0016106718151636468, 0.0004161337689179194, 0.024191703523234333],
+        'imu_gyro.std': [0.17754249742988518, 0.17152348900943967, 0.1350027024706771],
         'pose_t.n': 717,
         'pose_t.mean': [3.5799999999999996],
         'pose_t.std': [2.069798701967577],
         'pose_pos.n': 717,
-        'pose_pos.mean': [-0.053961871924257325, 0.5002506517242364, 0.49530987390680176],
-        'pose_pos.std': [0.03692678861892286, 0.29114137688097447, 0.0018007120492586446],
+        'pose_pos.mean': [-0.0539618674669428, 0.5002506536806127, 0.4953098735696465],
+        'pose_pos.std': [0.036926785984274825, 0.29114137824710684, 0.0018007118314540195],
         'pose_quat.n': 717,
-        'pose_quat.mean': [0.9987291694292598, 0.001889888957239457, -0.00012276000085873436, 0.04249567521601882],
-        'pose_quat.std': [0.0010626625296784977, 0.00809533933940144, 0.008662290085143812, 0.0242668071364682],
+        'pose_quat.mean': [0.9987291695568568, 0.0018898894931355474, -0.00012275933964949072, 0.04249567313222052],
+        'pose_quat.std': [0.0010626624407728206, 0.008095338864441262, 0.008662289625370842, 0.0242668058221837],
     },
     'A-short': {
         'status': 'ok', 'reason': '', 'speed': 8.34581553980492, 'stability': -0.1230211216346694,
@@ -140,29 +143,29 @@ GOLDEN = {
         'pose_quat.std': [0.0073121239917214535, 0.00591440999602013, 0.0005787589502302241, 0.00036170184214189054],
     },
     'B-slow': {
-        'status': 'ok', 'reason': '', 'speed': 8.377067696318123, 'stability': -0.1801747800939158,
-        'duration': 7.18, 'distance': 1.002455767659402,
+        'status': 'ok', 'reason': '', 'speed': 8.377067740399767, 'stability': -0.18017476644197122,
+        'duration': 7.18, 'distance': 1.0024557729345054,
         'imu_t.n': 719,
         'imu_t.mean': [3.59],
         'imu_t.std': [2.0755722102591374],
         'imu_quat.n': 719,
-        'imu_quat.mean': [0.9986645671703713, 0.001894577263912768, -7.696943955061397e-05, 0.04382864830585835],
-        'imu_quat.std': [0.0011041350617077344, 0.008111162269467072, 0.008665854594785596, 0.024544437564074737],
+        'imu_quat.mean': [0.9986645672877944, 0.001894577773540827, -7.696881728644066e-05, 0.04382864633254947],
+        'imu_quat.std': [0.00110413499133958, 0.0081111617602494, 0.00866585409679956, 0.024544436619963472],
         'imu_acc.n': 719,
-        'imu_acc.mean': [-0.00322831194596064, 0.08843743312626262, 9.83157477651367],
-        'imu_acc.std': [1.494405107784662, 1.868508195525789, 1.5130193660549958],
+        'imu_acc.mean': [-0.003228294875132105, 0.0884374042630469, 9.831574752523066],
+        'imu_acc.std': [1.4944050854413113, 1.8685080624234869, 1.5130190343664045],
         'imu_gyro.n': 719,
-        'imu_gyro.mean': [-0.0016394768182208266, 0.0004900611346201391, 0.023978956427074222],
-        'imu_gyro.std': [0.17733322189615422, 0.17147336326306395, 0.13615150958463884],
+        'imu_gyro.mean': [-0.0016394771978377142, 0.0004900610789389325, 0.023978956774988885],
+        'imu_gyro.std': [0.17733320442742084, 0.17147336009951294, 0.13615151992583283],
         'pose_t.n': 719,
         'pose_t.mean': [3.59],
         'pose_t.std': [2.0755722102591374],
         'pose_pos.n': 719,
-        'pose_pos.mean': [-0.057897970454127465, 0.49917888733137944, 0.49531644663338464],
-        'pose_pos.std': [0.037835779611510495, 0.29168546867769934, 0.001796888708716029],
+        'pose_pos.mean': [-0.057897965848080615, 0.49917888893274487, 0.4953164463034823],
+        'pose_pos.std': [0.03783577696425919, 0.2916854701022272, 0.001796888490212405],
         'pose_quat.n': 719,
-        'pose_quat.mean': [0.9986670010252849, 0.001842624093088043, -0.00011575811380173175, 0.04381734182697363],
-        'pose_quat.std': [0.0011013539047063407, 0.008060086087237461, 0.008626987190420893, 0.024500001607166137],
+        'pose_quat.mean': [0.9986670011425479, 0.0018426246026263915, -0.00011575749144524249, 0.04381733985380305],
+        'pose_quat.std': [0.0011013538339326567, 0.008060085584475674, 0.008626986698116032, 0.02450000066274971],
     },
     'C': {
         'status': 'ok', 'reason': '', 'speed': 8.754876936712911, 'stability': -0.1769752913400104,
@@ -190,29 +193,29 @@ GOLDEN = {
         'pose_quat.std': [0.002195330064474606, 0.0059051152980839445, 0.00687431026360145, 0.03616074137726164],
     },
     'D': {
-        'status': 'ok', 'reason': '', 'speed': 8.656150281912435, 'stability': -0.19257231094502553,
-        'duration': 6.94, 'distance': 1.0012280492745385,
+        'status': 'ok', 'reason': '', 'speed': 8.654342228670604, 'stability': -0.19359864427624252,
+        'duration': 6.94, 'distance': 1.0010189177828999,
         'imu_t.n': 695,
         'imu_t.mean': [3.4699999999999993],
         'imu_t.std': [2.0062901086333453],
         'imu_quat.n': 695,
-        'imu_quat.mean': [0.9977784485907085, 0.002286091440325172, -0.0005720995880866455, 0.05593771168531903],
-        'imu_quat.std': [0.0018428795501837605, 0.00779090986775047, 0.008602296528855505, 0.03413930930965712],
+        'imu_quat.mean': [0.9977818388619368, 0.002270520444531759, -0.0005694512481531067, 0.05589800212954896],
+        'imu_quat.std': [0.0018404674299852789, 0.0077672745577888475, 0.00858883119527516, 0.03411524529714287],
         'imu_acc.n': 695,
-        'imu_acc.mean': [-0.014396016764733137, 0.0768412335067316, 9.786346242984497],
-        'imu_acc.std': [1.5657703902408187, 1.7045370235215536, 1.300753844062402],
+        'imu_acc.mean': [-0.009531757430473123, 0.060941167825290354, 9.782536613751248],
+        'imu_acc.std': [1.5838164389628615, 1.7334454464336688, 1.3112596424517222],
         'imu_gyro.n': 695,
-        'imu_gyro.mean': [-0.0028952205021765924, -0.0019679358350321516, 0.031447382457023894],
-        'imu_gyro.std': [0.17280151998516974, 0.1734178357778298, 0.1462993925227934],
+        'imu_gyro.mean': [-0.002954426608959384, -0.0020071161162701417, 0.03144318776449102],
+        'imu_gyro.std': [0.172543180649611, 0.17346770289128757, 0.14644929824099528],
         'pose_t.n': 695,
         'pose_t.mean': [3.4699999999999993],
         'pose_t.std': [2.0062901086333453],
         'pose_pos.n': 695,
-        'pose_pos.mean': [-0.0618400383318231, 0.4905454737056545, 0.4968028134103675],
-        'pose_pos.std': [0.04383284379993116, 0.2867827932313455, 0.0018143718062255292],
+        'pose_pos.mean': [-0.0616344447997078, 0.4904811460051151, 0.49680862820899285],
+        'pose_pos.std': [0.0436751386107412, 0.28670797371098705, 0.0018102404355185662],
         'pose_quat.n': 695,
-        'pose_quat.mean': [0.997779443200727, 0.0022271526342355777, -0.0006042907677722084, 0.055937530031290185],
-        'pose_quat.std': [0.001842237428800178, 0.007737541324613529, 0.008580765025001007, 0.03413146892459192],
+        'pose_quat.mean': [0.9977828339112357, 0.002211585366816212, -0.000601625980686935, 0.055897819927525454],
+        'pose_quat.std': [0.0018398380038105314, 0.0077132030894484765, 0.008567497311047098, 0.03410742587478365],
     },
 }
 
@@ -272,6 +275,12 @@ def test_a_one_percent_change_of_a_contact_parameter_falls_outside_the_tolerance
     assert {"speed", "stability", "distance"} <= set(bad)
     assert any(k.startswith("pose_pos.") for k in bad)  # the traces alone would show it too
     assert any(k.startswith("imu_acc.") for k in bad)
+
+
+def test_a_one_percent_change_of_the_pile_drag_falls_outside_the_tolerance():
+    surfaces = dict(BUILTIN, D=dataclasses.replace(BUILTIN["D"], pile_drag=BUILTIN["D"].pile_drag * 1.01))
+    bad = mismatches(summary(evaluate("D", surfaces)), GOLDEN["D"])
+    assert {"speed", "stability", "distance"} <= set(bad)
 
 
 def test_two_walks_with_one_seed_in_one_process_are_bit_identical():
