@@ -398,9 +398,11 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
 
 # Ticks per run a PlayingBody plays: the first run, then runs sized to end just past the tick where
 # the distance is predicted to be reached (the ticks played past the stop are wasted work), within
-# these bounds (a run is also when an interruption is noticed and progress reported).
+# these bounds and no longer than the walk so far (a fall wastes at most the rest of its run, and
+# falls come early; each run costs a Python round trip; a run is also when an interruption is
+# noticed and progress reported).
 FIRST_RUN_TICKS = 50
-MIN_RUN_TICKS, MAX_RUN_TICKS = 4, 50
+MIN_RUN_TICKS, MAX_RUN_TICKS = 4, 150
 
 
 def _play(body: PlayingBody, goals: np.ndarray, x0: float, y0: float, dist2: float, cos_fall: float,
@@ -441,7 +443,7 @@ def _play(body: PlayingBody, goals: np.ndarray, x0: float, y0: float, dist2: flo
         walked = math.hypot(qx, qy)
         if walked > 0:
             ahead = (rule.distance_m - walked) / (walked / k1)
-            run = int(min(MAX_RUN_TICKS, max(MIN_RUN_TICKS, math.ceil(ahead) + 1)))
+            run = int(min(MAX_RUN_TICKS, max(FIRST_RUN_TICKS, k1), max(MIN_RUN_TICKS, math.ceil(ahead) + 1)))
         k0 = k1
     return "duration", None, n / rate_hz, qx, qy
 
