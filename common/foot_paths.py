@@ -49,6 +49,15 @@ class FootPathRecorder:
         self.angles[i] = angles
         self.n = i + 1
 
+    def add_many(self, t_s: np.ndarray, goals: np.ndarray, angles: np.ndarray) -> None:
+        """add() for rows of samples (n,), (n, 12), (n, 12), as many as there is room for."""
+        i = self.n
+        n = min(len(t_s), len(self.t) - i)
+        self.t[i:i + n] = t_s[:n]
+        self.goals[i:i + n] = goals[:n]
+        self.angles[i:i + n] = angles[:n]
+        self.n = i + n
+
     def paths(self, femur_length_mm: float, tibia_length_mm: float) -> m.FootPaths:
         """The samples as foot paths for these leg extensions (mm); non-finite angles (a sensor
         that failed) drop their sample rather than the whole record."""

@@ -425,10 +425,9 @@ def _play(body: PlayingBody, goals: np.ndarray, x0: float, y0: float, dist2: flo
         j = min(j_gone, j_fell)
         early = body.interrupted() if j == k1 - k0 else None  # polled once per run
         last = min(j, k1 - k0 - 1)
-        if paths is not None:
-            for k in range(-(-k0 // paths.every) * paths.every, k0 + last + 1, paths.every):
-                if paths.wants(k):
-                    paths.add((k + 1) / rate_hz, goals[k], p.angles[k - k0])
+        if paths is not None:  # the ticks walk() samples, at once
+            ks = np.arange(-(-k0 // paths.every) * paths.every, k0 + last + 1, paths.every)
+            paths.add_many((ks + 1) / rate_hz, goals[ks], p.angles[ks - k0])
         t, qx, qy = (k0 + last + 1) / rate_hz, float(px[last]), float(py[last])
         if j < k1 - k0:  # distance first: the tick path checks it before the tilt
             body.keep(j)
