@@ -7,7 +7,10 @@ P1 overhead_ratio: wall time of one evaluation (mid genome, surface A: plan, res
    N steps from the same start state with the same servo goals (mj_step(nstep=settle), then one
    mj_step(nstep=10) per 50 Hz goal: the physics the evaluation has to do). Target <= 1.05 (the
    walk is rolled out: issue 31; 1.10 before). For reference it also prints raw mj_step(nstep=N) of
-   the robot standing still (fewer impacts, so cheaper physics than walking).
+   the robot standing still (fewer impacts, so cheaper physics than walking), and the ratio against
+   raw mj_step of the evaluation's own model (the surface's compiled model as randomized for seed 0,
+   randomize.instantiate: other masses, gains and contacts make other physics, which may cost a few
+   percent more or less than the nominal model's).
 P2 realtime_factor: simulated seconds per wall second of that evaluation on one core (target >= 100;
    50 before issue 31).
 P3 scaling: throughput of os.cpu_count() evaluating processes / (cpu_count x one process's
@@ -34,13 +37,14 @@ def _one_eval(surface: str, seed: int):
     return runner.evaluate(sim, mid_parameters(), seed=seed)
 
 
-def p1_p2(surface: str, repeats: int) -> tuple[float, float, float, float]:
+def p1_p2(surface: str, repeats: int) -> tuple[float, float, float, float, float]:
     import mujoco
     import numpy as np
 
     from common.gait import gait_for
     from common.parameters import mid_parameters
     from sim_agent import model, runner, surfaces
+    from sim_agent.randomize import instantiate
 
     sim = model.build(surfaces.BUILTIN[surface])
     steps = _one_eval(surface, 0).sim_steps  # also warms up caches and first-call costs
@@ -50,25 +54,32 @@ def p1_p2(surface: str, repeats: int) -> tuple[float, float, float, float]:
     per_tick = runner.STEPS_PER_SAMPLE * runner.SAMPLES_PER_TICK
     n_ticks = (steps - settle) // per_tick
     m, d = sim.model, mujoco.MjData(sim.model)
-    best_eval = best_raw = best_stand = float("inf")
+    own = instantiate(sim, 0).sim.model  # the evaluation's model (seed 0)
+
+    def raw(model_: mujoco.MjModel, r: int) -> float:
+        dd = mujoco.MjData(model_)
+        runner.reset(sim, dd, gait, start, np.random.default_rng(r))
+        t = time.perf_counter()
+        mujoco.mj_step(model_, dd, nstep=settle)
+        for k in range(n_ticks):
+            dd.ctrl[:12] = goals[k]
+            mujoco.mj_step(model_, dd, nstep=per_tick)
+        return time.perf_counter() - t
+
+    best_eval = best_raw = best_own = best_stand = float("inf")
     for r in range(repeats):  # interleaved, so background load hits both sides alike
         t = time.perf_counter()
         _one_eval(surface, 0)
         best_eval = min(best_eval, time.perf_counter() - t)
-        runner.reset(sim, d, gait, start, np.random.default_rng(r))
-        t = time.perf_counter()
-        mujoco.mj_step(m, d, nstep=settle)
-        for k in range(n_ticks):
-            d.ctrl[:12] = goals[k]
-            mujoco.mj_step(m, d, nstep=per_tick)
-        best_raw = min(best_raw, time.perf_counter() - t)
+        best_raw = min(best_raw, raw(m, r))
+        best_own = min(best_own, raw(own, r))
         runner.reset(sim, d, gait, start, np.random.default_rng(r))
         t = time.perf_counter()
         mujoco.mj_step(m, d, nstep=steps)
         best_stand = min(best_stand, time.perf_counter() - t)
     print(f"raw mj_step of the robot standing for the same {steps} steps: {best_stand * 1e3:.1f} ms")
     sim_s = steps * model.TIMESTEP_S
-    return best_eval / best_raw, sim_s / best_eval, best_eval, best_raw
+    return best_eval / best_raw, sim_s / best_eval, best_eval, best_raw, best_eval / best_own
 
 
 def _worker(args) -> float:
@@ -174,8 +185,9 @@ def main() -> None:
     a = ap.parse_args()
     if a.quick:
         a.repeats, a.evals, a.rss_evals = 1, 1, 2
-    ratio, rtf, t_eval, t_raw = p1_p2(a.surface, a.repeats)
-    print(f"P1: evaluation {t_eval * 1e3:.1f} ms vs raw mj_step {t_raw * 1e3:.1f} ms")
+    ratio, rtf, t_eval, t_raw, own_ratio = p1_p2(a.surface, a.repeats)
+    print(f"P1: evaluation {t_eval * 1e3:.1f} ms vs raw mj_step {t_raw * 1e3:.1f} ms ({own_ratio:.3f} against raw "
+          f"mj_step of the evaluation's own randomized model)")
     print(f"P2: {rtf:.0f}x real time on one core")
     scaling = p3(a.surface, a.evals)
     print(f"P3: {os.cpu_count()} processes at {scaling:.2f} of linear scaling")
@@ -187,7 +199,8 @@ def main() -> None:
           f"peak {peak:.0f} MB (target <= 300 MB: ratio {peak / 300:.2f}x)")
     rss, peak = p8_agent_rss(a.rss_evals, ack=False)
     print(f"    the same with every result kept unacknowledged (an optimizer gone away): peak {peak:.0f} MB")
-    print(f"overhead_ratio={ratio:.3f} realtime_factor={rtf:.1f} scaling={scaling:.2f}")
+    print(f"overhead_ratio={ratio:.3f} realtime_factor={rtf:.1f} scaling={scaling:.2f} "
+          f"overhead_ratio_own_model={own_ratio:.3f}")
 
 
 if __name__ == "__main__":

@@ -116,6 +116,7 @@ class SimCore:
         self._helpers = ThreadPoolExecutor(threads - 1, thread_name_prefix=f"{agent_id}-ahead") if threads > 1 else None
         self._ahead: dict[str, _Ahead] = {}  # eval_id -> queued evaluation started ahead
         self._accepted: list[m.EvaluationRequest] = []  # the edge's requests, current first
+        self._running_ahead = 0  # helper threads evaluating now
 
     # --- EvaluatorCore -------------------------------------------------------------------------
     def info(self) -> m.AgentInfo:
@@ -214,21 +215,23 @@ class SimCore:
         threads that are free (lock held)."""
         if self._helpers is None or self._estopped or not self._torque or self._manual is not None:
             return
-        running = sum(not a.future.done() for a in self._ahead.values())
         for r in self._accepted[1:]:
-            if running >= self.threads - 1:
+            if self._running_ahead >= self.threads - 1:
                 break
             if r.eval_id in self._ahead:
                 continue
             abort = threading.Event()
-            future = self._helpers.submit(self._outcome, r, None, abort.is_set, None, None)
-            self._ahead[r.eval_id] = _Ahead(future, abort)
-            running += 1
-            future.add_done_callback(self._ahead_done)
+            self._running_ahead += 1
+            self._ahead[r.eval_id] = _Ahead(self._helpers.submit(self._run_ahead, r, abort), abort)
 
-    def _ahead_done(self, _future: Future) -> None:
-        with self._lock:
-            self._start_ahead()
+    def _run_ahead(self, request: m.EvaluationRequest, abort: threading.Event) -> walk_procedure.Outcome:
+        """A helper thread's evaluation; then the next queued one starts on it."""
+        try:
+            return self._outcome(request, None, abort.is_set, None, None)
+        finally:
+            with self._lock:
+                self._running_ahead -= 1
+                self._start_ahead()
 
     def _abort_ahead(self) -> None:
         """Abort every evaluation started ahead (lock held)."""
