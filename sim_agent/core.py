@@ -8,7 +8,8 @@ produced from the simulation state every `RunConfig.telemetry_every` ticks of si
 
 With `threads` N > 1 the core evaluates up to N - 1 of the edge's queued requests ahead, on
 helper threads (each with its own MjData; the walks are rolled out, so MuJoCo steps them side by
-side without the GIL), while the edge's worker runs the current one; the edge still takes the
+side without the GIL), while the edge's worker runs the current one (N ahead while the worker
+waits for one of them: N walks at a time in all); the edge still takes the
 results one at a time, in order, and they are the ones a single thread gives (a queued request
 that is dropped or stopped is aborted). Only with fast reconfiguration: a slow one starts from the
 previous walk's leg lengths.
@@ -113,10 +114,12 @@ class SimCore:
         self._manual: _ManualWalk | None = None  # the manual gait being walked
         self._manual_thread: threading.Thread | None = None  # the last one started
         self.threads = threads
-        self._helpers = ThreadPoolExecutor(threads - 1, thread_name_prefix=f"{agent_id}-ahead") if threads > 1 else None
+        # up to `threads` helpers: threads - 1 beside the edge's worker, all of them while it waits for one
+        self._helpers = ThreadPoolExecutor(threads, thread_name_prefix=f"{agent_id}-ahead") if threads > 1 else None
         self._ahead: dict[str, _Ahead] = {}  # eval_id -> queued evaluation started ahead
         self._accepted: list[m.EvaluationRequest] = []  # the edge's requests, current first
         self._running_ahead = 0  # helper threads evaluating now
+        self._worker_waiting = False  # the edge's worker waits for a helper's evaluation
 
     # --- EvaluatorCore -------------------------------------------------------------------------
     def info(self) -> m.AgentInfo:
@@ -150,6 +153,9 @@ class SimCore:
         with self._lock:
             self._busy = True
             ahead = self._ahead.pop(request.eval_id, None)
+            if ahead is not None:  # the worker idles meanwhile: one more helper may start
+                self._worker_waiting = True
+                self._start_ahead()
         self._stop_manual("stopped: evaluation")  # refused by check_request; a race: it takes over
         self._abort.clear()
 
@@ -170,7 +176,7 @@ class SimCore:
                     self._morphology = (request.parameters["femur_length"], request.parameters["tibia_length"])
         finally:
             with self._lock:
-                self._busy = False
+                self._busy = self._worker_waiting = False
             self._set_state(status.ESTOPPED if self._estopped else status.IDLE, "")
         return walk_procedure.result_for(request, outcome, agent_id=self.agent_id, agent_kind="sim",
                                          surface=self.surface.name, started_at=started)
@@ -216,7 +222,7 @@ class SimCore:
         if self._helpers is None or self._estopped or not self._torque or self._manual is not None:
             return
         for r in self._accepted[1:]:
-            if self._running_ahead >= self.threads - 1:
+            if self._running_ahead >= self.threads - (0 if self._worker_waiting else 1):
                 break
             if r.eval_id in self._ahead:
                 continue
