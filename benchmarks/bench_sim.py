@@ -8,9 +8,10 @@ P1 overhead_ratio: wall time of one evaluation (mid genome, surface A: plan, res
    mj_step(nstep=10) per 50 Hz goal: the physics the evaluation has to do). Target <= 1.05 (the
    walk is rolled out: issue 31; 1.10 before). For reference it also prints raw mj_step(nstep=N) of
    the robot standing still (fewer impacts, so cheaper physics than walking), and the ratio against
-   raw mj_step of the evaluation's own model (the surface's compiled model as randomized for seed 0,
-   randomize.instantiate: other masses, gains and contacts make other physics, which may cost a few
-   percent more or less than the nominal model's).
+   raw mj_step of the evaluation's own walk: its own model (randomized for seed 0,
+   randomize.instantiate), start state (placement jitter, start-pose error) and servo latency, so the
+   very physics the evaluation steps (another model or start makes other contacts, which cost up to
+   20% more or less on the textured surfaces): the evaluation's overhead alone.
 P2 realtime_factor: simulated seconds per wall second of that evaluation on one core (target >= 100;
    50 before issue 31).
 P3 scaling: throughput of os.cpu_count() evaluating processes / (cpu_count x one process's
@@ -54,16 +55,30 @@ def p1_p2(surface: str, repeats: int) -> tuple[float, float, float, float, float
     per_tick = runner.STEPS_PER_SAMPLE * runner.SAMPLES_PER_TICK
     n_ticks = (steps - settle) // per_tick
     m, d = sim.model, mujoco.MjData(sim.model)
-    own = instantiate(sim, 0).sim.model  # the evaluation's model (seed 0)
+    inst = instantiate(sim, 0)  # the evaluation's own physics (seed 0)
+    lat = inst.latency_steps
 
-    def raw(model_: mujoco.MjModel, r: int) -> float:
-        dd = mujoco.MjData(model_)
-        runner.reset(sim, dd, gait, start, np.random.default_rng(r))
+    def raw(r: int) -> float:
+        runner.reset(sim, d, gait, start, np.random.default_rng(r))
         t = time.perf_counter()
-        mujoco.mj_step(model_, dd, nstep=settle)
+        mujoco.mj_step(m, d, nstep=settle)
         for k in range(n_ticks):
-            dd.ctrl[:12] = goals[k]
-            mujoco.mj_step(model_, dd, nstep=per_tick)
+            d.ctrl[:12] = goals[k]
+            mujoco.mj_step(m, d, nstep=per_tick)
+        return time.perf_counter() - t
+
+    def own_walk() -> float:
+        """The evaluation's walk as runner.evaluate steps it, as plain mj_step calls."""
+        om = inst.sim.model
+        od = mujoco.MjData(om)
+        runner.reset(inst.sim, od, gait, start, np.random.default_rng(0), pose_error_rad=inst.start_offset_rad)
+        t = time.perf_counter()
+        mujoco.mj_step(om, od, nstep=settle)
+        for k in range(n_ticks):
+            if lat:
+                mujoco.mj_step(om, od, nstep=lat)
+            od.ctrl[:12] = goals[k]
+            mujoco.mj_step(om, od, nstep=per_tick - lat)
         return time.perf_counter() - t
 
     best_eval = best_raw = best_own = best_stand = float("inf")
@@ -71,8 +86,8 @@ def p1_p2(surface: str, repeats: int) -> tuple[float, float, float, float, float
         t = time.perf_counter()
         _one_eval(surface, 0)
         best_eval = min(best_eval, time.perf_counter() - t)
-        best_raw = min(best_raw, raw(m, r))
-        best_own = min(best_own, raw(own, r))
+        best_raw = min(best_raw, raw(r))
+        best_own = min(best_own, own_walk())
         runner.reset(sim, d, gait, start, np.random.default_rng(r))
         t = time.perf_counter()
         mujoco.mj_step(m, d, nstep=steps)
@@ -187,7 +202,7 @@ def main() -> None:
         a.repeats, a.evals, a.rss_evals = 1, 1, 2
     ratio, rtf, t_eval, t_raw, own_ratio = p1_p2(a.surface, a.repeats)
     print(f"P1: evaluation {t_eval * 1e3:.1f} ms vs raw mj_step {t_raw * 1e3:.1f} ms ({own_ratio:.3f} against raw "
-          f"mj_step of the evaluation's own randomized model)")
+          f"mj_step of the evaluation's own walk: its model, start and latency)")
     print(f"P2: {rtf:.0f}x real time on one core")
     scaling = p3(a.surface, a.evals)
     print(f"P3: {os.cpu_count()} processes at {scaling:.2f} of linear scaling")
@@ -200,7 +215,7 @@ def main() -> None:
     rss, peak = p8_agent_rss(a.rss_evals, ack=False)
     print(f"    the same with every result kept unacknowledged (an optimizer gone away): peak {peak:.0f} MB")
     print(f"overhead_ratio={ratio:.3f} realtime_factor={rtf:.1f} scaling={scaling:.2f} "
-          f"overhead_ratio_own_model={own_ratio:.3f}")
+          f"overhead_ratio_own_walk={own_ratio:.3f}")
 
 
 if __name__ == "__main__":
