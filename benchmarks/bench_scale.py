@@ -373,8 +373,8 @@ def main() -> int:
           "evaluation beyond the evaluation's own in-process CPU; idle %, steal %: of the machine's CPU time during "
           "the run, idle, and taken by the hypervisor (wall time in which no process here ran)")
     print(f"targets (P9): overhead <= {TARGET_OVERHEAD_MS:g} ms per evaluation at 32 agents, throughput >= "
-          f"{TARGET_RATIO:g} of the cores' ideal ({a.long_duration:g} s walks); extra cpu <= {TARGET_EXTRA_CPU_MS:g} ms "
-          f"per evaluation")
+          f"{TARGET_RATIO:g} of the cores' ideal ({a.long_duration:g} s walks); extra cpu <= "
+          f"{TARGET_EXTRA_CPU_MS:g} ms per evaluation")
     print(f"overhead_ms_at_32={top['overhead_ms']:.2f} throughput_ratio_at_32={top['ratio']:.3f} "
           f"t1_overhead_ms_at_32={top['t1_overhead_ms']:.2f} t1_ratio_at_32={top['t1_ratio']:.3f} "
           f"extra_cpu_ms_at_32={top['extra_ms']:.2f} busy_ms={top['busy_cpu_s'] * 1e3:.2f} t1_ms={top['t1'] * 1e3:.2f} "

@@ -59,8 +59,9 @@ def _build(out: Path) -> None:
         try:
             r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         except FileNotFoundError:
-            raise PileDragError(f"pile drag: the plugin is built from {SOURCE.name} with a C compiler, and there "
-                                f"is none ({cc[0]!r} not found): install one (e.g. apt install gcc) or set CC") from None
+            raise PileDragError(f"pile drag: the plugin is built from {SOURCE.name} with a C compiler, and "
+                                f"there is none ({cc[0]!r} not found): install one (e.g. apt install gcc) "
+                                f"or set CC") from None
         if r.returncode != 0:
             raise PileDragError(f"pile drag: building the plugin failed ({' '.join(cmd)}): {r.stderr.strip()[-500:]}")
         os.replace(tmp_out, out)  # atomic: processes building at once each put a whole file

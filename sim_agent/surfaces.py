@@ -163,7 +163,8 @@ class Surface:
         cap = h[:, :, None] * (1.0 - (dx[:, None, :] * dx[:, None, :] + dy[:, :, None] * dy[:, :, None])
                                / (r * r)[:, :, None])  # (n, row, col)
         on = (cap > 0) & iny[:, :, None] & inx[:, None, :]
-        at = np.broadcast_to(rows[:, :, None] * len(xs), cap.shape)[on] + np.broadcast_to(cols[:, None, :], cap.shape)[on]
+        at = (np.broadcast_to(rows[:, :, None] * len(xs), cap.shape)[on]
+              + np.broadcast_to(cols[:, None, :], cap.shape)[on])
         np.maximum.at(z.reshape(-1), at, cap[on])
         return z
 

@@ -44,7 +44,8 @@ def _heights_knot_by_knot(s, seed):
 def test_heights_equal_the_knots_laid_one_by_one(name, seed):
     s = BUILTIN[name]
     np.testing.assert_array_equal(s.heights(seed), _heights_knot_by_knot(s, seed))
-    wide = replace(s, knot_radius_min=0.03, knot_radius_max=0.05, area_x_max=0.1, area_y_max=0.3)  # knots past the edges
+    # larger knots, and knots past the field's edges
+    wide = replace(s, knot_radius_min=0.03, knot_radius_max=0.05, area_x_max=0.1, area_y_max=0.3)
     np.testing.assert_array_equal(wide.heights(seed), _heights_knot_by_knot(wide, seed))
 
 
