@@ -58,3 +58,11 @@ def test_unreadable_file_and_unknown_surface_fail_clearly(tmp_path):
     assert r.returncode != 0 and "cannot read parameters" in r.stderr
     r = _dyret("--evaluate", "mid", "--surface", "Q")
     assert r.returncode != 0 and "unknown surface 'Q'" in r.stderr
+
+
+@pytest.mark.slow
+def test_threads_are_refused_with_slow_reconfiguration_or_below_one():
+    r = _dyret("--threads", "2", "--reconfigure", "slow", "--evaluate", "mid")
+    assert r.returncode == 2 and "--reconfigure fast" in r.stderr and r.stdout == ""
+    r = _dyret("--threads", "0", "--evaluate", "mid")
+    assert r.returncode == 2 and "--threads must be >= 1" in r.stderr
