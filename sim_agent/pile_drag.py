@@ -74,7 +74,11 @@ def load() -> None:
             return
         out = library_path()
         if not out.exists():
-            _build(out)
+            try:
+                _build(out)
+            except OSError as e:  # the cache directory cannot be written
+                raise PileDragError(f"pile drag: cannot build the plugin into {out.parent}: {e} (set XDG_CACHE_HOME "
+                                    f"to a writable directory)") from None
         try:
             _loaded.append(ctypes.CDLL(str(out)))
         except OSError as e:
