@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable, Mapping, NamedTuple, Protocol, Sequence
 
 import numpy as np
@@ -151,6 +152,24 @@ def plan(gait: Gait, duration_s: float, *, rate_hz: float = CONTROL_HZ, joint_li
     if max_step_rad is not None:
         goals = rate_limit(goals, start, max_step_rad)
     return Plan(gait, start, goals, rate_hz)
+
+
+@lru_cache(maxsize=64)
+def _cached_plan(gait: Gait, duration_s: float, rate_hz: float, joint_limits: tuple | None,
+                 max_step_rad: tuple | None) -> Plan:
+    p = plan(gait, duration_s, rate_hz=rate_hz, joint_limits=joint_limits,
+             max_step_rad=None if max_step_rad is None else np.array(max_step_rad))
+    p.start.flags.writeable = p.goals.flags.writeable = False  # shared by every walk of this plan
+    return p
+
+
+def cached_plan(gait: Gait, duration_s: float, *, rate_hz: float = CONTROL_HZ,
+                joint_limits: JointLimits | None = None, max_step_rad: np.ndarray | None = None) -> Plan:
+    """plan(), kept for the last 64 (gait, duration, ...) asked (an individual walks many seeds and
+    surfaces in a calibration or an experiment): read-only arrays."""
+    return _cached_plan(gait, float(duration_s), float(rate_hz),
+                        None if joint_limits is None else tuple(tuple(map(float, j)) for j in joint_limits),
+                        None if max_step_rad is None else tuple(np.asarray(max_step_rad, dtype=float).tolist()))
 
 
 def check_cycle(gait: Gait, joint_limits: JointLimits | None = None, samples: int = 200) -> None:
@@ -379,9 +398,11 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
 
 # Ticks per run a PlayingBody plays: the first run, then runs sized to end just past the tick where
 # the distance is predicted to be reached (the ticks played past the stop are wasted work), within
-# these bounds (a run is also when an interruption is noticed and progress reported).
+# these bounds and no longer than the walk so far (a fall wastes at most the rest of its run, and
+# falls come early; each run costs a Python round trip; a run is also when an interruption is
+# noticed and progress reported).
 FIRST_RUN_TICKS = 50
-MIN_RUN_TICKS, MAX_RUN_TICKS = 4, 50
+MIN_RUN_TICKS, MAX_RUN_TICKS = 4, 150
 
 
 def _play(body: PlayingBody, goals: np.ndarray, x0: float, y0: float, dist2: float, cos_fall: float,
@@ -404,10 +425,9 @@ def _play(body: PlayingBody, goals: np.ndarray, x0: float, y0: float, dist2: flo
         j = min(j_gone, j_fell)
         early = body.interrupted() if j == k1 - k0 else None  # polled once per run
         last = min(j, k1 - k0 - 1)
-        if paths is not None:
-            for k in range(-(-k0 // paths.every) * paths.every, k0 + last + 1, paths.every):
-                if paths.wants(k):
-                    paths.add((k + 1) / rate_hz, goals[k], p.angles[k - k0])
+        if paths is not None:  # the ticks walk() samples, at once
+            ks = np.arange(-(-k0 // paths.every) * paths.every, k0 + last + 1, paths.every)
+            paths.add_many((ks + 1) / rate_hz, goals[ks], p.angles[ks - k0])
         t, qx, qy = (k0 + last + 1) / rate_hz, float(px[last]), float(py[last])
         if j < k1 - k0:  # distance first: the tick path checks it before the tilt
             body.keep(j)
@@ -422,7 +442,7 @@ def _play(body: PlayingBody, goals: np.ndarray, x0: float, y0: float, dist2: flo
         walked = math.hypot(qx, qy)
         if walked > 0:
             ahead = (rule.distance_m - walked) / (walked / k1)
-            run = int(min(MAX_RUN_TICKS, max(MIN_RUN_TICKS, math.ceil(ahead) + 1)))
+            run = int(min(MAX_RUN_TICKS, max(FIRST_RUN_TICKS, k1), max(MIN_RUN_TICKS, math.ceil(ahead) + 1)))
         k0 = k1
     return "duration", None, n / rate_hz, qx, qy
 
@@ -443,7 +463,8 @@ def evaluate(body: Body, parameters: Mapping[str, float] | Gait | Plan, limits: 
     else:
         gait = parameters if isinstance(parameters, Gait) else gait_for(parameters)
         try:
-            p = plan(gait, limits.duration_s, rate_hz=rate_hz, joint_limits=joint_limits, max_step_rad=max_step_rad)
+            p = cached_plan(gait, limits.duration_s, rate_hz=rate_hz, joint_limits=joint_limits,
+                            max_step_rad=max_step_rad)
         except PlanError as e:
             return Outcome(status.INVALID, reason=str(e), stop=status.INVALID, wall_s=time.perf_counter() - wall0)
     gait = p.gait

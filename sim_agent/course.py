@@ -159,17 +159,36 @@ TruthSwitch = Callable[[float], "str | None"]  # the oracle only: true y -> indi
 
 
 class CourseBody(SimBody):
-    """The runner's body (its tick: the physics steps, the sensor rows, the pile drag) on a course:
-    the pile drag of the segment under each foot."""
+    """The runner's body (its tick: the physics steps, the sensor rows) on a course, with the pile
+    drag of the segment under each foot set every sample in Python: a single floor's drag is a
+    plugin in its model (sim_agent.pile_drag) holding one value, so a course walks tick by tick."""
 
     def __init__(self, world: CourseWorld, data: mujoco.MjData, rng: np.random.Generator, config: RunConfig):
         super().__init__(world.sim, data, rng, config, with_traces=False)
         self.world = world
-        self.drag = max(s.pile_drag for s in world.surfaces)  # > 0: the runner applies drag_under's
+        self.drag = max(s.pile_drag for s in world.surfaces)  # > 0: the runner calls pile_drag() every sample
+        self.plays = False  # walked tick by tick: the drag is per sample in Python
+        self._vel = np.zeros(6)
 
-    def drag_under(self, y_m: float) -> tuple[float, float]:
-        s = self.world.surfaces[self.world.segment_at(y_m)]
-        return s.pile_drag, s.pile_depth
+    def pile_drag(self) -> None:
+        """Pile drag on the feet below the surface until the next sample: -pile_drag x the foot's
+        horizontal velocity, scaled by its depth up to pile_depth (a small force, never Coulomb)."""
+        sim, d = self.sim, self.data
+        r = geo.FOOT_RADIUS_MM * MM
+        vel, site_xpos, xipos, xfrc = self._vel, d.site_xpos, d.xipos, d.xfrc_applied
+        for site, body in zip(sim.foot_sites.tolist(), sim.foot_bodies.tolist()):
+            depth = r - site_xpos[site, 2]
+            floor = self.world.surfaces[self.world.segment_at(float(site_xpos[site, 1]))]
+            drag, pile_depth = floor.pile_drag, floor.pile_depth
+            if depth <= 0 or drag <= 0:
+                xfrc[body] = 0.0
+                continue
+            mujoco.mj_objectVelocity(sim.model, d, mujoco.mjtObj.mjOBJ_SITE, site, vel, 0)
+            k = drag * min(1.0, depth / pile_depth)
+            fx, fy = -vel[3] * k, -vel[4] * k  # the force is horizontal: its z is 0
+            rx, ry, rz = (site_xpos[site] - xipos[body]).tolist()
+            # r x f with f = (fx, fy, 0), in the float operations np.cross does (bit for bit)
+            xfrc[body] = (fx, fy, 0.0, ry * 0.0 - rz * fy, rz * fx - rx * 0.0, rx * fy - ry * fx)
 
 
 def walk_course(world: CourseWorld, individuals: Mapping[str, Mapping[str, float]], first: str, decide: Decide,

@@ -3,15 +3,18 @@
 common.walk plans the gait (50 Hz goals, rate-limited to the servos' no-load speed, computed up
 front), applies the stop rule and scores. `SimBody.advance` only copies a row into `ctrl`, calls
 `mj_step(nstep=5)` twice (2 ms steps: 100 Hz samples, 50 Hz ticks) and copies the sensor row into a
-preallocated buffer, so Python adds a few percent to the physics. Where that is exact (no pile
-drag, no diagnostics, no per-tick telemetry) the walk is rolled out instead: `SimBody.play` steps
-runs of ticks in one `mujoco.rollout` call and common.walk applies the stop rule to the recorded
-rows, with the tick-by-tick walk's results bit for bit. Noise is applied to the whole trace afterwards. Deterministic for a given seed. Also here: the manual walk (`free_walk`).
+preallocated buffer, so Python adds a few percent to the physics. Where that is exact (no
+diagnostics, no per-tick telemetry) the walk is rolled out instead: `SimBody.play` steps runs of
+ticks in one `mujoco.rollout` call and common.walk applies the stop rule to the recorded rows, with
+the tick-by-tick walk's results bit for bit, on every surface (the pile drag of the soft ones is a
+MuJoCo plugin in the model: sim_agent.pile_drag). Noise is applied to the whole trace afterwards.
+Deterministic for a given seed. Also here: the manual walk (`free_walk`).
 """
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
@@ -64,8 +67,8 @@ class RunConfig:
     backlash_deg: float = 0.0  # play of every servo joint (model.py: a free hinge with a dead band); 0 = none
     diagnostics: bool = False  # record contact/actuator diagnostics (Outcome.diagnostics)
     # Walk in MuJoCo rollouts (runs of ticks stepped in C, the stop rule applied afterwards) where
-    # that gives the tick-by-tick walk's result bit for bit: on surfaces without pile drag (a force
-    # computed per sample in Python) and without diagnostics; False = always tick by tick.
+    # that gives the tick-by-tick walk's result bit for bit: without diagnostics (recorded per
+    # sample in Python); False = always tick by tick.
     rollout: bool = True
 
     def __post_init__(self):
@@ -257,11 +260,9 @@ class SimBody:
         self.noise = instance.noise if instance is not None else config.noise
         self.pose_error = instance.start_offset_rad if instance is not None else None
         self.schedule = tick_schedule(instance.latency_steps if instance is not None else 0)
-        self.drag = sim.surface.pile_drag
         self.recorder: diagnostics.Recorder | None = None
         self.diagnostics: dict = {}
         self.gait: Gait | None = None
-        self._vel = np.zeros(6)
         self.with_traces = with_traces
         self.from_lengths_mm = from_lengths_mm
         self.should_abort = should_abort
@@ -274,7 +275,8 @@ class SimBody:
         self._trunk_zz = sim.trunk_body * 9 + 8  # xmat[trunk] z-z: cos(tilt)
         self._xmat = data.xmat.reshape(-1)
         # common.walk.PlayingBody: runs of ticks as rollouts where they are exact (RunConfig.rollout)
-        self.plays = config.rollout and not self.drag and not config.diagnostics
+        self.plays = config.rollout and not config.diagnostics
+        self.drag = 0.0  # a single floor's pile drag is in its model (sim_agent.pile_drag); see pile_drag()
         self._latency = instance.latency_steps if instance is not None else 0
         # the tilts computed exactly: near the fall limit and beyond (1e-6: far more than the ulps)
         self._exact_below = math.cos(math.radians(config.fitness.fall_tilt_deg)) + 1e-6
@@ -314,7 +316,7 @@ class SimBody:
         if self.config.diagnostics:
             self.recorder = diagnostics.Recorder(self.sim, n_ticks * SAMPLES_PER_TICK, n_ticks)
         if self.drag:
-            self._pile_drag()
+            self.pile_drag()
         return None
 
     def advance(self, t_s: float, goals: np.ndarray) -> None:
@@ -328,7 +330,7 @@ class SimBody:
                 i += 1
                 raw[i] = d.sensordata
                 if self.drag:
-                    self._pile_drag()
+                    self.pile_drag()
                 if self.recorder is not None:
                     self.recorder.sample(d)
         self.i = i
@@ -405,29 +407,10 @@ class SimBody:
             d.ctrl[:] = self._ctrl[end]  # the controls of that tick (the run left its last ones)
             mujoco.mj_forward(m, d)
 
-    def _pile_drag(self) -> None:
-        """Pile drag on the feet below the surface until the next sample: -pile_drag x the foot's
-        horizontal velocity, scaled by its depth up to pile_depth (a small force, never Coulomb)."""
-        sim, d = self.sim, self.data
-        r = geo.FOOT_RADIUS_MM * MM
-        vel, site_xpos, xipos, xfrc = self._vel, d.site_xpos, d.xipos, d.xfrc_applied
-        for site, body in zip(sim.foot_sites.tolist(), sim.foot_bodies.tolist()):
-            depth = r - site_xpos[site, 2]
-            drag, pile_depth = self.drag_under(float(site_xpos[site, 1]))
-            if depth <= 0 or drag <= 0:
-                xfrc[body] = 0.0
-                continue
-            mujoco.mj_objectVelocity(sim.model, d, mujoco.mjtObj.mjOBJ_SITE, site, vel, 0)
-            k = drag * min(1.0, depth / pile_depth)
-            fx, fy = -vel[3] * k, -vel[4] * k  # the force is horizontal: its z is 0
-            rx, ry, rz = (site_xpos[site] - xipos[body]).tolist()
-            # r x f with f = (fx, fy, 0), in the float operations np.cross does (bit for bit)
-            xfrc[body] = (fx, fy, 0.0, ry * 0.0 - rz * fy, rz * fx - rx * 0.0, rx * fy - ry * fx)
-
-    def drag_under(self, y_m: float) -> tuple[float, float]:
-        """(pile_drag, pile_depth) of the floor under a foot at y_m: one floor here (a course's
-        body, sim_agent.course, has one per segment)."""
-        return self.drag, self.sim.surface.pile_depth
+    def pile_drag(self) -> None:
+        """The per-sample forces of a body whose floors its model does not hold (drag > 0: a
+        course's segments, sim_agent.course.CourseBody); a single floor's are in its model."""
+        raise NotImplementedError
 
     def measured_angles(self) -> np.ndarray:
         return self.sim.link_angles(self.data)
@@ -450,6 +433,18 @@ class SimBody:
         return tr, Traces(imu_t=tr.imu_t.tolist(), imu_quat=tr.imu_quat.tolist(), imu_acc=tr.imu_acc.tolist(),
                           imu_gyro=tr.imu_gyro.tolist(), pose_t=tr.pose_t.tolist(), pose_pos=tr.pose_pos.tolist(),
                           pose_quat=tr.pose_quat.tolist())
+
+
+_scratch = threading.local()
+
+
+def _scratch_data(m: mujoco.MjModel) -> mujoco.MjData:
+    """An MjData of m kept for this thread's next evaluation of m (an evaluation resets it from
+    scratch: mj_resetData), so a walk does not allocate and free the arena each time."""
+    kept = getattr(_scratch, "data", None)
+    if kept is None or kept[0] is not m:
+        _scratch.data = kept = (m, mujoco.MjData(m))
+    return kept[1]
 
 
 def evaluate(
@@ -479,7 +474,7 @@ def evaluate(
         raise ValueError(f"data was made for another model ({data.qpos.shape[0]} qpos, the model with "
                          f"{config.backlash_deg:g} deg of backlash has {sim.model.nq}): make it with "
                          f"mujoco.MjData(model.build(surface, backlash_deg).model)")
-    d = data if data is not None else mujoco.MjData(sim.model)
+    d = data if data is not None else _scratch_data(sim.model)
     inst = instantiate(sim, seed, config.randomization, config.noise, config.payload_kg, scratch=d)
     body = SimBody(sim, d, np.random.default_rng(seed), config, from_lengths_mm, should_abort, with_traces, inst)
     tick = None if on_tick is None else (lambda k, t: on_tick(d, k, t))
