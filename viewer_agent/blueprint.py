@@ -35,9 +35,12 @@ def default_blueprint(agent_ids=(), run_ids=()):
             rrb.TimeSeriesView(name=f"{a} temperature", origin=f"{base}/joints",
                                contents=[f"+ {base}/joints/{j}/temperature" for j in geo.JOINT_NAMES]
                                + [f"+ {base}/health/max_temperature"]),
+            rrb.TimeSeriesView(name=f"{a} power per leg (W)", origin=f"{base}/legs",
+                               contents=[f"+ {base}/legs/{leg}/power" for leg in geo.LEGS]),
             rrb.TimeSeriesView(name=f"{a} AHRS", origin=f"{base}/imu"),
             rrb.TimeSeriesView(name=f"{a} legs & health", origin=base,
-                               contents=[f"+ {base}/legs/**", f"+ {base}/health/voltage", f"+ {base}/alive"]),
+                               contents=[f"+ {base}/legs/**", f"+ {base}/health/voltage", f"+ {base}/alive"]
+                               + [f"- {base}/legs/{leg}/power" for leg in geo.LEGS]),
             name=a,
         ))
     if not signal_tabs:

@@ -7,6 +7,7 @@ it with common.messages.decode and turns it into rerun data on entity paths that
     /agents/<agent_id>/imu/{orientation,euler,rate_of_turn,acceleration}      Scalars (4/3 wide)
     /agents/<agent_id>/pose/position                                         Scalars (3 wide)
     /agents/<agent_id>/legs/<actuator>/{length,status}                       Scalars
+    /agents/<agent_id>/legs/<leg>/power                                      Scalars (W, common.energy.leg_power_w)
     /agents/<agent_id>/health/{max_temperature,voltage,counters/<name>}      Scalars
     /agents/<agent_id>/health/faults                                         TextLog (on change)
     /agents/<agent_id>/state                                                 TextLog (on change)
@@ -16,7 +17,7 @@ it with common.messages.decode and turns it into rerun data on entity paths that
     /agents/<agent_id>/robot/{chassis,legs,feet,foot_targets,foot_paths}     Boxes3D, LineStrips3D, Points3D
     /runs/<run_id>/status, /runs/<run_id>/events                             TextLog
     /runs/<run_id>/hypervolume, /runs/<run_id>/generation                    Scalars
-    /runs/<run_id>/evaluations/{speed,stability}                             Scalars
+    /runs/<run_id>/evaluations/{speed,stability,cost_of_transport}           Scalars (CoT if measured)
     /runs/<run_id>/evaluations                                               Points2D (every evaluation so far)
     /runs/<run_id>/front                                                     Points2D per generation
     /runs/<run_id>/foot_paths/<individual_id>/{commanded,measured}           LineStrips3D (from a result)
@@ -44,6 +45,7 @@ from typing import Callable
 
 import numpy as np
 
+from common import energy
 from common import geometry as geo
 from common import keys
 from common import messages as m
@@ -507,16 +509,22 @@ class ViewerCore:
         return emit
 
     def _emit_joints(self, base: str):
-        """Rows (position 12, goal 12, current 12, temperature 12, femur ext 4, tibia ext 4) -> one
-        scalar entity per joint and signal, plus the legs drawn by forward kinematics."""
+        """Rows (position 12, goal 12, current 12, temperature 12, femur ext 4, tibia ext 4,
+        voltage 12) -> one scalar entity per joint and signal, each leg's power, plus the legs drawn
+        by forward kinematics."""
         rr, rec = self.rr, self.rec
         entities = {sig: [f"{base}/joints/{j}/{sig}" for j in geo.JOINT_NAMES] for sig in JOINT_SIGNALS}
+        power_entities = [f"{base}/legs/{leg}/power" for leg in geo.LEGS]
 
         def emit(idx, rows):
-            arr = np.asarray(rows, dtype=float)  # (n, 56)
+            arr = np.asarray(rows, dtype=float)  # (n, 68)
             n = len(arr)
-            send_scalars(rec, idx, [(entity, arr[:, 12 * k + j]) for k, sig in enumerate(JOINT_SIGNALS)
-                                    for j, entity in enumerate(entities[sig])])
+            series = [(entity, arr[:, 12 * k + j]) for k, sig in enumerate(JOINT_SIGNALS)
+                      for j, entity in enumerate(entities[sig])]
+            # finite: the decoder refuses a message with a missing (NaN) current, so it logs no power
+            power = energy.leg_power_w(arr[:, 56:68], arr[:, 24:36])  # (n, 4)
+            series += [(entity, power[:, leg]) for leg, entity in enumerate(power_entities)]
+            send_scalars(rec, idx, series)
             fe, ti = arr[:, 48:52], arr[:, 52:56]
             legs = robot3d.leg_polylines_batch_m(arr[:, 0:12], fe, ti)  # (n, 4, 4, 3)
             targets = robot3d.leg_polylines_batch_m(arr[:, 12:24], fe, ti)[:, :, 3, :]
@@ -580,7 +588,7 @@ class ViewerCore:
 
     def _joints(self, a: _Agent, msg: m.JointTelemetry) -> None:
         self._queue("joints", a.base, a, msg.stamp, msg.t,
-                    msg.position + msg.goal + msg.current + msg.temperature + a.extensions)
+                    msg.position + msg.goal + msg.current + msg.temperature + a.extensions + msg.voltage)
 
     def _imu(self, a: _Agent, msg: m.ImuTelemetry) -> None:
         w = msg.stamp
@@ -661,7 +669,9 @@ class ViewerCore:
         else:
             text = (f"eval {msg.eval_id} ({msg.run_id}/{msg.individual_id}): {msg.status}, "
                     f"{msg.speed_m_per_min:.3f} m/min, stability {msg.stability:.4f}, "
-                    f"{msg.distance_m:.3f} m in {msg.duration_s:.2f} s" + (f" - {msg.reason}" if msg.reason else ""))
+                    f"{msg.distance_m:.3f} m in {msg.duration_s:.2f} s, energy {_measured(msg.energy_j, '.1f', ' J')}, "
+                    f"cost of transport {_measured(msg.cost_of_transport, '.3f')}"
+                    + (f" - {msg.reason}" if msg.reason else ""))
             self._log_now(f"{a.base}/events", rr.TextLog(text, level="INFO" if msg.status == OK else "WARN"),
                           wall=msg.stamp, **self._eval_times(a, msg.stamp))
             if msg.parameters and getattr(a, "paths_eval", None) != msg.eval_id:
@@ -720,13 +730,17 @@ class ViewerCore:
         t = {"eval_index": msg.eval_index, "generation": msg.generation}
         self._log_now(f"{r.base}/evaluations/speed", rr.Scalars(msg.speed_m_per_min), wall=msg.stamp, **t)
         self._log_now(f"{r.base}/evaluations/stability", rr.Scalars(msg.stability), wall=msg.stamp, **t)
+        if msg.cost_of_transport is not None:
+            self._log_now(f"{r.base}/evaluations/cost_of_transport", rr.Scalars(msg.cost_of_transport),
+                          wall=msg.stamp, **t)
         if msg.status in MEASURED_STATUSES:
             r.points.append((msg.speed_m_per_min, -msg.stability))
             r.labels.append(msg.individual_id)
             self._log_now(f"{r.base}/evaluations", rr.Points2D(r.points, radii=0.02, colors=(150, 150, 150)),
                           wall=msg.stamp, **t)
         text = (f"#{msg.eval_index} gen {msg.generation} {msg.individual_id} on {msg.agent_id}: {msg.status}, "
-                f"{msg.speed_m_per_min:.3f} m/min, stability {msg.stability:.4f}")
+                f"{msg.speed_m_per_min:.3f} m/min, stability {msg.stability:.4f}, "
+                f"cost of transport {_measured(msg.cost_of_transport, '.3f')}")
         self._log_now(f"{r.base}/events", rr.TextLog(text, level="INFO" if msg.status == OK else "WARN"),
                       wall=msg.stamp, **t)
 
@@ -742,3 +756,8 @@ class ViewerCore:
             f"generation {msg.generation}: front of {len(msg.members)}, hypervolume {msg.hypervolume:.4f}",
             level="INFO"), wall=msg.stamp, **t)
         self._hypervolume(r, msg.stamp, msg.hypervolume)
+
+
+def _measured(value: float | None, fmt: str, unit: str = "") -> str:
+    """A result's energy figure for the log: formatted, or "not measured" (None, never 0)."""
+    return "not measured" if value is None else f"{value:{fmt}}{unit}"

@@ -10,6 +10,7 @@ import rerun as rr
 
 from common import foot_paths
 from common import geometry as geo
+from common import hardware as hw
 from common import keys
 from common import messages as m
 from common.kinematics import leg_fk
@@ -37,20 +38,30 @@ def imu(i, q=(1.0, 0.0, 0.0, 0.0)):
 
 
 @pytest.fixture
-def core_rrd(tmp_path):
-    path = tmp_path / "core.rrd"
-    rec = rr.RecordingStream("dyret-test")
-    rec.set_sinks(rr.FileSink(str(path)))
-    core = ViewerCore(rec)
+def open_core(tmp_path):
+    """open_core(**ViewerCore options) -> (core recording to an .rrd file, finish() -> its chunks)."""
 
-    def finish():
-        core.flush()
-        core.log_stats()
-        rec.flush()
-        rec.disconnect()
-        return read_rrd(path)
+    def opened(**options):
+        path = tmp_path / "core.rrd"
+        rec = rr.RecordingStream("dyret-test")
+        rec.set_sinks(rr.FileSink(str(path)))
+        core = ViewerCore(rec, **options)
 
-    return core, finish
+        def finish():
+            core.flush()
+            core.log_stats()
+            rec.flush()
+            rec.disconnect()
+            return read_rrd(path)
+
+        return core, finish
+
+    return opened
+
+
+@pytest.fixture
+def core_rrd(open_core):
+    return open_core()
 
 
 def test_telemetry_entities_rows_and_values(core_rrd):
@@ -98,6 +109,53 @@ def test_telemetry_entities_rows_and_values(core_rrd):
     lengths = column_values(chunks, f"/agents/{A}/legs/BR_tibia/length", "Scalars:scalars")
     assert lengths[0][1] == [20.0]
     assert core.counts["bad"] == 0 and core.counts["logged"] == 20 + 15 + 2
+
+
+def test_joint_telemetry_logs_each_legs_power(core_rrd):
+    """Each leg's power is its three servos' V x |I| plus their idle draw (common.energy); a
+    message with a servo's current missing is refused whole: no power row, never 0 W."""
+    core, finish = core_rrd
+    current = [(-1) ** k * 0.2 * (k + 1) for k in range(12)]  # signed, as the robot reads them
+    voltage = [11.0 + 0.1 * k for k in range(12)]
+    for i in range(5):
+        msg = joints(i)
+        msg.current, msg.voltage = current, voltage
+        assert core.handle(keys.telemetry(A, "joints"), *enc(msg))
+    missing = joints(5)
+    missing.current = [math.nan] + [0.5] * 11
+    assert core.handle(keys.telemetry(A, "joints"), *enc(missing)) is False
+    chunks = finish()
+    for leg_index, leg in enumerate(geo.LEGS):
+        servos = range(3 * leg_index, 3 * leg_index + 3)
+        expected = sum(voltage[k] * (abs(current[k]) + hw.SERVO_IDLE_CURRENT_A) for k in servos)
+        power = column_values(chunks, f"/agents/{A}/legs/{leg}/power", "Scalars:scalars")
+        assert [v for _, v in power] == [pytest.approx([expected])] * 5, leg
+
+
+def test_a_results_energy_and_cost_of_transport_in_the_evaluation_logs(core_rrd):
+    core, finish = core_rrd
+    R = "run-1"
+    measured = m.EvaluationResult(eval_id="e-1", run_id=R, individual_id="ind-1", agent_id=A, agent_kind="sim",
+                                  status="ok", speed_m_per_min=4.5, stability=-0.12, duration_s=10.0,
+                                  distance_m=0.75, energy_j=41.25, cost_of_transport=1.234, stamp=1003.0)
+    unmeasured = m.EvaluationResult(eval_id="e-2", run_id=R, individual_id="ind-2", agent_id=A, agent_kind="robot",
+                                    status="ok", speed_m_per_min=4.5, stability=-0.12, duration_s=10.0,
+                                    distance_m=0.75, stamp=1004.0)
+    for res in (measured, unmeasured):
+        core.handle(keys.eval_updates(A, res.eval_id), *enc(res))
+    for i, cot in ((1, 0.9), (2, None)):
+        core.handle(keys.run_evaluations(R), *enc(m.RunEvaluation(
+            run_id=R, eval_index=i, generation=1, individual_id=f"i{i}", eval_id=f"e{i}", agent_id=A,
+            agent_kind="sim", surface="A", status="ok", speed_m_per_min=1.0, stability=-0.1, duration_s=10.0,
+            parameters={}, cost_of_transport=cot)))
+    chunks = finish()
+    events = [v[0] for _, v in column_values(chunks, f"/agents/{A}/events", "TextLog:text")]
+    assert "energy 41.2 J, cost of transport 1.234" in events[0]
+    assert "energy not measured, cost of transport not measured" in events[1]
+    run_events = [v[0] for _, v in column_values(chunks, f"/runs/{R}/events", "TextLog:text")]
+    assert "cost of transport 0.900" in run_events[0] and "cost of transport not measured" in run_events[1]
+    cot = column_values(chunks, f"/runs/{R}/evaluations/cost_of_transport", "Scalars:scalars", timeline="eval_index")
+    assert [(t, v[0]) for t, v in cot] == [(1, 0.9)]  # not measured: no row, never 0
 
 
 def test_legs_follow_common_forward_kinematics():
@@ -262,41 +320,29 @@ def test_bad_and_unknown_messages_are_counted_never_raised(core_rrd):
     assert bad_col[-1][1] == [float(len(bad))]
 
 
-def test_decimation_keeps_one_in_n_of_high_rate_streams(tmp_path):
-    rec = rr.RecordingStream("dyret-test")
-    path = tmp_path / "d.rrd"
-    rec.set_sinks(rr.FileSink(str(path)))
-    core = ViewerCore(rec, decimate=5)
+def test_decimation_keeps_one_in_n_of_high_rate_streams(open_core):
+    core, finish = open_core(decimate=5)
     for i in range(50):
         core.handle(keys.telemetry(A, "imu"), *enc(imu(i)))
     for _ in range(3):
         core.handle(keys.telemetry(A, "legs"), *enc(m.LegTelemetry(t=0, lengths=[0] * 8, status=[0] * 8)))
-    core.flush()
-    rec.flush()
-    rec.disconnect()
-    rows = temporal_rows(read_rrd(path))
+    rows = temporal_rows(finish())
     assert rows[f"/agents/{A}/imu/acceleration"] == 10
     assert rows[f"/agents/{A}/legs/FL_femur/length"] == 3  # low-rate streams are never decimated
     assert core.counts["decimated"] == 40
 
 
 @pytest.mark.parametrize("rate_hz, kept", [(10.0, 20), (0.0, 0), (None, 100)])
-def test_the_record_rate_keeps_so_many_high_rate_samples_per_second_of_walk_time(rate_hz, kept, tmp_path):
+def test_the_record_rate_keeps_so_many_high_rate_samples_per_second_of_walk_time(rate_hz, kept, open_core):
     """50 joint samples a second for two seconds (a robot's rate): 10 Hz keeps 20; a new walk (its
     time starting again) is kept from its first sample; low-rate streams are never thinned."""
-    rec = rr.RecordingStream("dyret-test")
-    path = tmp_path / "r.rrd"
-    rec.set_sinks(rr.FileSink(str(path)))
-    core = ViewerCore(rec, rate_hz=rate_hz)
+    core, finish = open_core(rate_hz=rate_hz)
     for walk in range(2):
         for i in range(50):
             core.handle(keys.telemetry(A, "joints"), *enc(joints(i)))  # t = 0 .. 0.98 s
     for _ in range(3):
         core.handle(keys.telemetry(A, "legs"), *enc(m.LegTelemetry(t=0, lengths=[0] * 8, status=[0] * 8)))
-    core.flush()
-    rec.flush()
-    rec.disconnect()
-    rows = temporal_rows(read_rrd(path))
+    rows = temporal_rows(finish())
     assert rows.get(f"/agents/{A}/joints/FL_coxa/position", 0) == kept
     assert rows[f"/agents/{A}/legs/FL_femur/length"] == 3
     assert core.counts["decimated"] == 100 - kept
