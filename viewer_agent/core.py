@@ -521,7 +521,7 @@ class ViewerCore:
             n = len(arr)
             series = [(entity, arr[:, 12 * k + j]) for k, sig in enumerate(JOINT_SIGNALS)
                       for j, entity in enumerate(entities[sig])]
-            # finite: the decoder refuses a message with a missing (NaN) current, so it logs no power
+            # a missing (NaN) current never gets here: the decoder refuses its message, so no power for it
             power = energy.leg_power_w(arr[:, 56:68], arr[:, 24:36])  # (n, 4)
             series += [(entity, power[:, leg]) for leg, entity in enumerate(power_entities)]
             send_scalars(rec, idx, series)
