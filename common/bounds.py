@@ -78,6 +78,7 @@ RadPerS = _range(-ANGULAR_RATE_MAX_RAD_S, ANGULAR_RATE_MAX_RAD_S, "angular rate,
 MPerS2 = _range(-ACCELERATION_MAX_M_S2, ACCELERATION_MAX_M_S2, "acceleration with gravity, m/s^2", "~200 g: the AHRS saturates at 16 g, simulated impacts peak higher")
 QuatComponent = _range(-QUATERNION_COMPONENT_MAX, QUATERNION_COMPONENT_MAX, "unit quaternion component", "a unit quaternion, with float rounding")
 Amperes = _range(-CURRENT_MAX_A, CURRENT_MAX_A, "current, A", "the servos' signed current register spans +-110 A")
+Duty = _range(-1.0, 1.0, "motor PWM duty, a fraction of full either way", "full duty either way")
 Volts = _range(0.0, VOLTAGE_MAX_V, "voltage, V", "the servos run at 12 V")
 Celsius = _range(TEMPERATURE_MIN_C, TEMPERATURE_MAX_C, "temperature, C", "the servos' temperature register is 0..255 C")
 LegLengthMm = _range(-LEG_LENGTH_MAX_MM, LEG_LENGTH_MAX_MM, "measured leg extension, mm", "twice the longest actuator travel (common.hardware)")

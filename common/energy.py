@@ -64,14 +64,17 @@ def servo_power_w(voltage_v, current_a, pwm, idle_current_a: float = hw.SERVO_ID
     return np.maximum(motor, 0.0) + v * idle_current_a
 
 
-def leg_power_w(voltage_v, current_a) -> np.ndarray:
+def leg_power_w(voltage_v, current_a, pwm=None) -> np.ndarray:
     """Electrical power (W) of each leg, (..., 4) in common.hardware.LEGS order, from per-servo
-    voltage and current (..., 12) in servo-id order: servo_power_w summed over the leg's three
-    servos. Joint telemetry carries no PWM, so at full duty in the current's direction (V x |I|
-    plus the idle draw): the most the servos draw at that current, not the walk's energy, which
-    uses the PWM the control loop reads. NaN for a leg with a servo's current or voltage missing
-    (NaN): not measured, never zero."""
-    per_servo = servo_power_w(voltage_v, np.abs(np.asarray(current_a, dtype=float)), 1.0)
+    voltage, current and PWM duty (..., 12) in servo-id order: servo_power_w summed over the leg's
+    three servos, what the walk's energy integrates. Where the duty is not known (pwm None, or NaN
+    for a servo: telemetry from an agent that does not send it), full duty in the current's
+    direction (V x |I| plus the idle draw): the most the servo draws at that current. NaN for a
+    leg with a servo's current or voltage missing (NaN): not measured, never zero."""
+    current = np.asarray(current_a, dtype=float)
+    duty = np.sign(current) if pwm is None else np.asarray(pwm, dtype=float)
+    duty = np.where(np.isnan(duty), np.sign(current), duty)
+    per_servo = servo_power_w(voltage_v, current, duty)
     return per_servo.reshape(*per_servo.shape[:-1], len(hw.LEGS), len(hw.JOINTS)).sum(axis=-1)
 
 

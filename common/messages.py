@@ -228,6 +228,7 @@ class JointTelemetry(Message, kw_only=True):
     temperature: Per12[b.Celsius]
     voltage: Per12[b.Volts]
     goal: Per12[b.Radians]
+    pwm: Per12[b.Duty] | None = None  # the motors' duty (common.energy's power needs it); None: not sent
 
 
 class ImuTelemetry(Message, kw_only=True):

@@ -439,7 +439,7 @@ class ControlLoop:
                 t=time.time(), position=self.present.tolist(),
                 velocity=[states[i].velocity_rad_s for i in self.ids],
                 current=currents, temperature=self.temperatures,
-                voltage=self.voltages, goal=self.goals.tolist()))
+                voltage=self.voltages, goal=self.goals.tolist(), pwm=[states[i].pwm for i in self.ids]))
 
     def _stop_motion(self, why: str) -> None:
         if not isinstance(self.motion, Hold):

@@ -36,6 +36,8 @@ import mujoco
 import numpy as np
 
 from common import commands
+from common import energy
+from common import hardware as hw
 from common import messages as m
 from common import status
 from common import walk as walk_procedure
@@ -46,9 +48,7 @@ from . import model, runner
 from .surfaces import Surface, get_surface
 
 SOFTWARE_VERSION = "dyret-sim/0.1 mujoco-" + mujoco.__version__
-SERVO_AMPS_PER_NM = 0.6  # rough MX-106 torque constant, for the `current` field of joint telemetry
 SIM_TEMPERATURE_C = 30.0  # simulated servos neither heat nor sag
-SIM_VOLTAGE_V = 12.0
 TICK_STREAMS = ("joints", "imu", "pose", "legs")  # the telemetry _on_tick sends
 MANUAL_DETAIL = "manual gait"  # the robot's detail while it walks a manual gait
 MANUAL_BUSY = "busy with a manual gait; send cmd/stop to end it"  # the robot's refusal of an evaluation then
@@ -425,7 +425,7 @@ class SimCore:
         if self._telemetry and self._watched("health"):
             self._telemetry("health", m.HealthTelemetry(
                 sender=self.agent_id, state=self._state, max_temperature_c=SIM_TEMPERATURE_C,
-                voltage_v=SIM_VOLTAGE_V, faults=[status.ESTOPPED] if self._estopped else [],
+                voltage_v=hw.SUPPLY_V, faults=[status.ESTOPPED] if self._estopped else [],
                 counters={}))
 
     def _emit_legs(self, t: float) -> None:
@@ -446,11 +446,12 @@ class SimCore:
         sim = self.sim
         s = d.sensordata
         if watched("joints"):
+            velocity = d.qvel[sim.servo_dof]
+            pwm, current = energy.drive(s[model.SENSOR_DRIVE], s[model.SENSOR_SERVO_VEL])  # what the energy integrates
             emit("joints", m.JointTelemetry(
-                t=t, position=d.qpos[sim.servo_qpos].tolist(), velocity=d.qvel[sim.servo_dof].tolist(),
-                current=(np.abs(d.actuator_force[: model.N_SERVOS]) * SERVO_AMPS_PER_NM).tolist(),
-                temperature=[SIM_TEMPERATURE_C] * model.N_SERVOS, voltage=[SIM_VOLTAGE_V] * model.N_SERVOS,
-                goal=d.ctrl[: model.N_SERVOS].tolist()))
+                t=t, position=d.qpos[sim.servo_qpos].tolist(), velocity=velocity.tolist(), current=current.tolist(),
+                temperature=[SIM_TEMPERATURE_C] * model.N_SERVOS, voltage=[hw.SUPPLY_V] * model.N_SERVOS,
+                goal=d.ctrl[: model.N_SERVOS].tolist(), pwm=pwm.tolist()))
         if watched("imu"):
             emit("imu", m.ImuTelemetry(t=t, sample_time=t, quaternion=s[model.SENSOR_QUAT].tolist(),
                                        rate_of_turn=s[model.SENSOR_GYRO].tolist(),

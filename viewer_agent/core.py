@@ -57,6 +57,7 @@ from . import robot3d
 log = logging.getLogger("dyret.viewer")
 
 JOINT_SIGNALS = ("position", "goal", "current", "temperature")
+NO_PWM = [math.nan] * 12  # joint telemetry without the duty: its power is the bound at full duty
 HIGH_RATE_STREAMS = frozenset({"joints", "imu", "pose"})
 POSE_FRESH_S = 1.0  # use the AHRS for the body pose only if no valid mocap pose this recent
 _ROUTED = frozenset({"telemetry", "state", "eval", "status", "evaluations", "front"})  # keys.parse topics shown
@@ -510,19 +511,19 @@ class ViewerCore:
 
     def _emit_joints(self, base: str):
         """Rows (position 12, goal 12, current 12, temperature 12, femur ext 4, tibia ext 4,
-        voltage 12) -> one scalar entity per joint and signal, each leg's power, plus the legs drawn
+        voltage 12, pwm 12 (NaN: not sent)) -> one scalar entity per joint and signal, each leg's power, plus the legs drawn
         by forward kinematics."""
         rr, rec = self.rr, self.rec
         entities = {sig: [f"{base}/joints/{j}/{sig}" for j in geo.JOINT_NAMES] for sig in JOINT_SIGNALS}
         power_entities = [f"{base}/legs/{leg}/power" for leg in geo.LEGS]
 
         def emit(idx, rows):
-            arr = np.asarray(rows, dtype=float)  # (n, 68)
+            arr = np.asarray(rows, dtype=float)  # (n, 80)
             n = len(arr)
             series = [(entity, arr[:, 12 * k + j]) for k, sig in enumerate(JOINT_SIGNALS)
                       for j, entity in enumerate(entities[sig])]
             # a missing (NaN) current never gets here: the decoder refuses its message, so no power for it
-            power = energy.leg_power_w(arr[:, 56:68], arr[:, 24:36])  # (n, 4)
+            power = energy.leg_power_w(arr[:, 56:68], arr[:, 24:36], arr[:, 68:80])  # (n, 4)
             series += [(entity, power[:, leg]) for leg, entity in enumerate(power_entities)]
             send_scalars(rec, idx, series)
             fe, ti = arr[:, 48:52], arr[:, 52:56]
@@ -588,7 +589,8 @@ class ViewerCore:
 
     def _joints(self, a: _Agent, msg: m.JointTelemetry) -> None:
         self._queue("joints", a.base, a, msg.stamp, msg.t,
-                    msg.position + msg.goal + msg.current + msg.temperature + a.extensions + msg.voltage)
+                    msg.position + msg.goal + msg.current + msg.temperature + a.extensions + msg.voltage
+                    + (msg.pwm or NO_PWM))
 
     def _imu(self, a: _Agent, msg: m.ImuTelemetry) -> None:
         w = msg.stamp

@@ -68,9 +68,11 @@ def test_evaluation_over_zenoh_with_progress_traces_and_ack(bus_agent):
         m.decode_one_of((m.EvaluationProgress, m.EvaluationResult), s.payload)))
     client.declare_subscriber(f"{keys.agent(AID)}/telemetry/*",
                               lambda s: telemetry.update([str(s.key_expr).rsplit("/", 1)[-1]]))
-    health = []
+    health, joints = [], []
     client.declare_subscriber(keys.telemetry(AID, "health"), lambda s: health.append(
         m.decode(m.HealthTelemetry, s.payload, s.encoding)))
+    client.declare_subscriber(keys.telemetry(AID, "joints"), lambda s: joints.append(
+        m.decode(m.JointTelemetry, s.payload, s.encoding)))
     assert bus_request(client, keys.command(AID, "ready"), m.SimpleCommand(reason="at the start"), m.CommandReply).ok
     rep = bus_request(client, keys.eval_submit(AID), request("e-bus-1", duration_s=1.0), m.SubmitReply)
     assert rep.accepted, rep.reason
@@ -89,6 +91,7 @@ def test_evaluation_over_zenoh_with_progress_traces_and_ack(bus_agent):
         assert ph in phases
     wait_until(lambda: any(isinstance(x, m.EvaluationResult) for x in seen))
     assert {"joints", "imu", "pose", "legs", "health"} <= set(telemetry)
+    assert joints and all(j.pwm is not None and len(j.pwm) == 12 for j in joints)  # the duty the power needs
     counters = health[-1].counters  # the motion-capture source's counters are in health
     assert counters["mocap_frames"] > 0 and counters["mocap_send_errors"] == counters["mocap_foreign_frames"] == 0
     ack = bus_request(client, keys.eval_result(AID, "e-bus-1"), m.ResultQuery(ack=True), m.ResultReply)

@@ -1,7 +1,9 @@
 """SimCore (the EvaluatorCore of the simulation) directly and over a real Zenoh session on loopback."""
 
+import numpy as np
 import pytest
 
+from common import energy
 from common.commands import run as run_command
 from common import keys
 from common.edge import bus
@@ -51,6 +53,22 @@ def test_evaluate_matches_the_local_runner_and_publishes_telemetry(core, mid, si
         m.decode(type(msg), m.encode(msg))
     assert phases[0] == "posing" and "walking" in phases
     assert states[-1] == "idle" and "walking" in states
+
+
+def test_the_joint_telemetrys_power_is_the_power_the_walks_energy_integrates(mid):
+    """Current and duty from the motor model the energy uses: the live power per leg (the viewer's)
+    averages to the result's energy over its duration; without the duty it is only a bound."""
+    c = SimCore("sim-p", "A", config=runner.RunConfig(telemetry_every=1))
+    joints = []
+    c.attach(lambda stream, msg: joints.append(msg) if stream == "joints" else None, lambda s, d: None)
+    try:
+        res = c.evaluate(_request(mid, seed=5), lambda *a: None, lambda: False)
+    finally:
+        c.close()
+    live = np.mean([energy.leg_power_w(j.voltage, j.current, j.pwm).sum() for j in joints])
+    assert live == pytest.approx(res.energy_j / res.duration_s, rel=0.15)
+    bound = np.mean([energy.leg_power_w(j.voltage, j.current).sum() for j in joints])
+    assert bound > 1.5 * live
 
 
 def test_only_watched_telemetry_streams_are_built(core, mid):
