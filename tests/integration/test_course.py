@@ -84,13 +84,19 @@ def test_bad_input_is_one_line_and_walks_nothing(archive, tmp_path, args, words)
     assert not out.exists()
 
 
+def _altered(archive: Path, tmp_path: Path, name: str, sql: str) -> Path:
+    """A copy of the shared archive with `sql` run on it."""
+    copy = tmp_path / f"{name}.sqlite"
+    copy.write_bytes(archive.read_bytes())
+    with sqlite3.connect(copy) as c:
+        c.execute(sql)
+    return copy
+
+
 @pytest.mark.slow
 def test_prefer_cot_on_an_archive_without_energy_is_refused(archive, tmp_path):
     """Runs that did not measure energy (an archive from before it, or a robot without current sensing)."""
-    plain = tmp_path / "plain.sqlite"
-    plain.write_bytes(archive.read_bytes())
-    with sqlite3.connect(plain) as c:
-        c.execute("UPDATE evaluations SET energy_j = NULL, cost_of_transport = NULL")
+    plain = _altered(archive, tmp_path, "plain", "UPDATE evaluations SET energy_j = NULL, cost_of_transport = NULL")
     p = dyret("course", "--course", "A:1", "--prefer", "cot", "--archive", plain, "--out", tmp_path / "run")
     assert p.returncode == 2 and "no member of its front has a cost of transport" in p.stderr, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and not (tmp_path / "run").exists()
@@ -99,10 +105,8 @@ def test_prefer_cot_on_an_archive_without_energy_is_refused(archive, tmp_path):
 @pytest.mark.slow
 def test_an_archive_of_another_robot_is_refused(archive, tmp_path):
     """Its individuals are not this robot's parameters (another parameter space): one line, nothing walked."""
-    other = tmp_path / "other.sqlite"
-    other.write_bytes(archive.read_bytes())
-    with sqlite3.connect(other) as c:
-        c.execute("""UPDATE evaluations SET parameters = '{"wheel_radius": 40.0, "frequency": 0.5}'""")
+    other = _altered(archive, tmp_path, "other",
+                     """UPDATE evaluations SET parameters = '{"wheel_radius": 40.0, "frequency": 0.5}'""")
     p = dyret("course", "--course", "A:1", "--archive", other, "--out", tmp_path / "run")
     assert p.returncode != 0 and "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert "other.sqlite" in p.stderr and "parameter" in p.stderr
@@ -111,8 +115,7 @@ def test_an_archive_of_another_robot_is_refused(archive, tmp_path):
 
 @pytest.mark.slow
 def test_learn_files_an_unknown_floor_in_the_archive(archive, tmp_path):
-    grown = tmp_path / "grown.sqlite"
-    grown.write_bytes(archive.read_bytes())
+    grown = _altered(archive, tmp_path, "grown", "SELECT 1")
     # every floor is unknown this near: the first walker's steady windows are what is learned
     p = dyret("course", "--course", "A:1.2", "--archive", grown, "--unknown-distance", "0.01", "--window-s", "1.5",
               "--learn", "--no-rrd", "--out", tmp_path / "lab")
@@ -130,10 +133,7 @@ def test_learn_files_an_unknown_floor_in_the_archive(archive, tmp_path):
 
 @pytest.mark.slow
 def test_an_empty_archive_is_refused(archive, tmp_path):
-    empty = tmp_path / "empty.sqlite"
-    empty.write_bytes(archive.read_bytes())
-    with sqlite3.connect(empty) as c:
-        c.execute("DELETE FROM evaluations")
+    empty = _altered(archive, tmp_path, "empty", "DELETE FROM evaluations")
     p = dyret("course", "--course", "A:1", "--archive", empty, "--out", tmp_path / "run")
     assert p.returncode == 2 and "is empty" in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "run").exists()
