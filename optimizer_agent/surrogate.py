@@ -1,26 +1,39 @@
-"""Surrogate-assisted proposals for two objectives (speed m/min, stability; both maximised).
+"""Surrogate-assisted proposals for k objectives, every one maximised: (speed m/min, stability) by
+default, or any k >= 2 with the caller's objective box.
+
+Objectives: Y (n, k), each column maximised. A minimised objective is passed sign-flipped by the
+caller (cost of transport as -cot), with its `reference` (the worst value that still counts, e.g.
+-COT_REFERENCE) and `upper` (the best there can be, 0 for -cot) in the same flipped form. For k = 2
+the box defaults to the run's (common.fitness HYPERVOLUME_REFERENCE .. OBJECTIVE_UPPER), so the
+two-objective API is unchanged.
 
 A Gaussian process per objective (scikit-learn's GaussianProcessRegressor: a constant times a
 Matern-5/2 kernel with one length scale per gene, plus white noise, the targets normalised) over
 the genomes in [0, 1]^18. The acquisition is the hypervolume improvement of the optimistic point:
 for a candidate x, the point UCB(x) = mean(x) + kappa * std(x) per objective, and its gain
-HV(front + UCB(x)) - HV(front) over the front found so far (common.fitness.hypervolume_2d, the
-run's reference point). It is a simple, well-founded upper-confidence form of expected
-hypervolume improvement: zero where the model is sure nothing better lies, large where the
-prediction or its uncertainty reaches past the front.
+HV(front + UCB(x)) - HV(front) over the front found so far (bounded by the objective box). It is a
+simple, well-founded upper-confidence form of expected hypervolume improvement: zero where the
+model is sure nothing better lies, large where the prediction or its uncertainty reaches past the
+front. With two objectives the gain of all candidates is one vectorised staircase sum (exactly
+the difference of common.fitness.hypervolume_2d's areas); with more, moocore's exact hypervolume.
 
-Candidates come from pymoo: NSGA-II run on the surrogate (objectives: the two UCBs) gives a
+Candidates come from pymoo: NSGA-II run on the surrogate (objectives: the k UCBs) gives a
 spread of optimistic genomes, and beside them Gaussian perturbations of the front's genomes (the
 local search around what walks well: LOCAL_SIGMA, reflected at the box); from them a batch is
 picked greedily by acquisition, each pick's
 predicted mean added to the front before the next ("kriging believer"), so that a batch spreads
 along the front instead of piling onto one point.
+
+Speed (P7): the matrices are tiny (n <= a few dozen walks), so BLAS threads only contend with the
+walks for the cores (on a loaded 2-core machine they made a batch 3-4 times slower): every fit and
+prediction runs on one BLAS/OpenMP thread.
 """
 
 from __future__ import annotations
 
 import warnings
 
+import moocore
 import numpy as np
 from pymoo.algorithms.moo.nsga2 import NSGA2
 from pymoo.core.problem import Problem
@@ -28,8 +41,9 @@ from pymoo.optimize import minimize
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+from threadpoolctl import ThreadpoolController
 
-from common.fitness import HYPERVOLUME_REFERENCE, OBJECTIVE_UPPER, hypervolume_2d, non_dominated
+from common.fitness import HYPERVOLUME_REFERENCE, OBJECTIVE_UPPER, non_dominated
 
 KAPPA = 1.0  # UCB = mean + KAPPA * std
 CANDIDATE_POPULATION = 48  # NSGA-II on the surrogate
@@ -37,6 +51,9 @@ CANDIDATE_GENERATIONS = 25
 LOCAL_CANDIDATES = 400  # perturbations of the front's genomes
 LOCAL_SIGMA = 0.08  # genome units
 MIN_DISTANCE = 1e-3  # genome units: a candidate this close to an evaluated genome is not proposed
+
+# Found once (inspecting the loaded libraries costs ~10 ms); limiting through it costs ~0.4 ms.
+_THREADS = ThreadpoolController()
 
 
 def fit(X: np.ndarray, y: np.ndarray, seed: int) -> GaussianProcessRegressor:
@@ -47,47 +64,70 @@ def fit(X: np.ndarray, y: np.ndarray, seed: int) -> GaussianProcessRegressor:
     kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(scales, (1e-2, 1e2), nu=2.5) \
         + WhiteKernel(1e-2, (1e-6, 1e0))
     gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=1, random_state=seed)
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _THREADS.limit(limits=1):
         warnings.simplefilter("ignore", ConvergenceWarning)
         gp.fit(X, y)
     return gp
 
 
 class Surrogate:
-    """GPs of (speed, stability) over the evaluated genomes X (n, d) with objectives Y (n, 2)."""
+    """GPs of the k objectives over the evaluated genomes X (n, d) with objectives Y (n, k), every
+    column maximised, in the box reference .. upper (k values each; default for k = 2: the run's
+    (speed, stability) box)."""
 
-    def __init__(self, X: np.ndarray, Y: np.ndarray, seed: int = 0, kappa: float = KAPPA):
+    def __init__(self, X: np.ndarray, Y: np.ndarray, seed: int = 0, kappa: float = KAPPA,
+                 reference=None, upper=None):
         self.X, self.Y = np.asarray(X, float), np.asarray(Y, float)
+        k = self.Y.shape[1] if self.Y.ndim == 2 else 0
+        if k < 2 or len(self.Y) != len(self.X):
+            raise ValueError(f"objectives must be (n, k >= 2) beside genomes (n, d), got {self.Y.shape} "
+                             f"and {self.X.shape}")
+        if (reference is None or upper is None) and k != 2:
+            raise ValueError(f"{k} objectives need their box: reference and upper (maximised form)")
+        self.reference = np.asarray(HYPERVOLUME_REFERENCE if reference is None else reference, float)
+        self.upper = np.asarray(OBJECTIVE_UPPER if upper is None else upper, float)
+        if self.reference.shape != (k,) or self.upper.shape != (k,) or not (self.upper > self.reference).all():
+            raise ValueError(f"the objective box must be {k} values each, upper above reference")
         self.kappa = kappa
-        self.models = [fit(self.X, self.Y[:, k], seed + k) for k in range(2)]
-        pts = self.Y
-        self.front = pts[non_dominated(pts)] if len(pts) else np.zeros((0, 2))
+        self.models = [fit(self.X, self.Y[:, j], seed + j) for j in range(k)]
+        self.front = self.Y[non_dominated(self.Y)]
+
+    @property
+    def k(self) -> int:
+        return len(self.models)
 
     def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(mean (n, 2), std (n, 2)) at genomes X (n, d)."""
-        out = [gp.predict(np.atleast_2d(X), return_std=True) for gp in self.models]
+        """(mean (n, k), std (n, k)) at genomes X (n, d)."""
+        with _THREADS.limit(limits=1):
+            out = [gp.predict(np.atleast_2d(X), return_std=True) for gp in self.models]
         return np.column_stack([o[0] for o in out]), np.column_stack([o[1] for o in out])
 
     def ucb(self, X: np.ndarray) -> np.ndarray:
         mu, sd = self.predict(X)
-        return clip_objectives(mu + self.kappa * sd)
+        return self.clip(mu + self.kappa * sd)
+
+    def clip(self, P: np.ndarray) -> np.ndarray:
+        """Points clipped to the objective box (reference .. upper)."""
+        return np.clip(P, self.reference, self.upper)
 
     def gain(self, points: np.ndarray, front: np.ndarray | None = None) -> np.ndarray:
-        """Hypervolume improvement of each point (n, 2) over front (default: the data's)."""
+        """Hypervolume improvement of each point (m, k) over front (default: the data's), both
+        bounded by the objective box."""
         front = self.front if front is None else front
-        base = hypervolume_2d(front, upper=OBJECTIVE_UPPER) if len(front) else 0.0
-        return np.array([hypervolume_2d(np.vstack([front, p[None]]), upper=OBJECTIVE_UPPER) - base
-                         for p in points])
+        P = np.asarray(points, float).reshape(-1, self.k)
+        if self.k == 2:
+            return gain_2d(P, front, self.reference, self.upper)
+        return gain_exact(P, front, self.reference, self.upper)
 
     def candidates(self, seed: int) -> np.ndarray:
-        """Optimistic genomes (m, d): NSGA-II (pymoo) on the two UCBs, with the data as part of
+        """Optimistic genomes (m, d): NSGA-II (pymoo) on the k UCBs, with the data as part of
         its first population."""
         d = self.X.shape[1]
         surrogate = self
 
         class _P(Problem):
             def __init__(self):
-                super().__init__(n_var=d, n_obj=2, xl=0.0, xu=1.0)
+                super().__init__(n_var=d, n_obj=surrogate.k, xl=0.0, xu=1.0)
 
             def _evaluate(self, x, out, *args, **kwargs):
                 out["F"] = -surrogate.ucb(x)
@@ -109,7 +149,7 @@ class Surrogate:
         far = np.min(np.linalg.norm(C[:, None, :] - self.X[None], axis=2), axis=1) > MIN_DISTANCE
         C = C[far] if far.any() else C
         mu, sd = self.predict(C)
-        ucb = clip_objectives(mu + self.kappa * sd)
+        ucb = self.clip(mu + self.kappa * sd)
         front = self.front.copy()
         chosen: list[int] = []
         for _ in range(min(n, len(C))):
@@ -119,7 +159,7 @@ class Surrogate:
             i = int(np.argmax(g)) if np.max(g) > 0 else int(np.argmax(np.where(np.isin(np.arange(len(C)), chosen),
                                                                               -np.inf, sd.sum(axis=1))))
             chosen.append(i)
-            front = np.vstack([front, clip_objectives(mu[i][None])])
+            front = np.vstack([front, self.clip(mu[i][None])])
             front = front[non_dominated(front)]
         out = C[chosen]
         if len(out) < n:  # fewer candidates than asked: random genomes fill the batch
@@ -127,6 +167,44 @@ class Surrogate:
         return out
 
 
+def _counting(front: np.ndarray, reference: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The front's points that count in a hypervolume (finite, past the reference in every
+    objective), clipped to upper, non-dominated."""
+    F = np.asarray(front, float).reshape(-1, len(reference))
+    F = np.minimum(F[np.isfinite(F).all(axis=1) & (F > reference).all(axis=1)], upper)
+    return F[non_dominated(F)]
+
+
+def gain_2d(P: np.ndarray, front: np.ndarray, reference: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Hypervolume improvement of each point of P (m, 2) over front, all at once: the front's
+    staircase splits the second objective into bands, in each of which the front covers the first
+    up to one value; a point adds, band by band, the band's height times how far it reaches past
+    that value."""
+    rx, ry = reference
+    P = np.minimum(P, upper)
+    F = _counting(front, reference, upper)
+    F = F[np.argsort(F[:, 1], kind="stable")]  # second ascending, so first descending (non-dominated)
+    lo = np.concatenate([[ry], F[:, 1]])  # band j: (lo[j], hi[j]], covered up to cover[j]
+    hi = np.concatenate([F[:, 1], [np.inf]])
+    cover = np.concatenate([F[:, 0], [rx]])
+    height = np.clip(np.minimum(hi[None], P[:, 1:2]) - lo[None], 0.0, None)
+    width = np.clip(P[:, 0:1] - cover[None], 0.0, None)
+    g = (height * width).sum(axis=1)
+    return np.where(np.isfinite(P).all(axis=1), g, 0.0)
+
+
+def gain_exact(P: np.ndarray, front: np.ndarray, reference: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Hypervolume improvement of each point of P (m, k) over front, point by point with moocore's
+    exact hypervolume (any k; moocore minimises, hence the signs)."""
+    F = _counting(front, reference, upper)
+    base = moocore.hypervolume(-F, ref=-reference) if len(F) else 0.0
+    out = np.zeros(len(P))
+    for i, p in enumerate(np.minimum(P, upper)):
+        if np.isfinite(p).all() and (p > reference).all():
+            out[i] = max(moocore.hypervolume(-np.vstack([F, p[None]]), ref=-reference) - base, 0.0)
+    return out
+
+
 def clip_objectives(P: np.ndarray) -> np.ndarray:
-    """Points clipped to the objective box (reference .. upper)."""
+    """Points clipped to the two-objective box (reference .. upper)."""
     return np.clip(P, HYPERVOLUME_REFERENCE, OBJECTIVE_UPPER)
