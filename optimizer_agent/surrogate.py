@@ -35,9 +35,10 @@ import warnings
 
 import moocore
 import numpy as np
-from pymoo.algorithms.moo.nsga2 import NSGA2
-from pymoo.core.problem import Problem
-from pymoo.optimize import minimize
+from pymoo.operators.crossover.sbx import cross_sbx
+from pymoo.operators.mutation.pm import mut_pm
+from pymoo.operators.survival.rank_and_crowding.metrics import calc_crowding_distance
+from scipy.linalg import solve_triangular
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
@@ -46,8 +47,8 @@ from threadpoolctl import ThreadpoolController
 from common.fitness import HYPERVOLUME_REFERENCE, OBJECTIVE_UPPER, non_dominated
 
 KAPPA = 1.0  # UCB = mean + KAPPA * std
-CANDIDATE_POPULATION = 48  # NSGA-II on the surrogate
-CANDIDATE_GENERATIONS = 25
+CANDIDATE_POPULATION = 128  # NSGA-II on the surrogate
+CANDIDATE_GENERATIONS = 10
 LOCAL_CANDIDATES = 400  # perturbations of the front's genomes
 LOCAL_SIGMA = 0.08  # genome units
 MIN_DISTANCE = 1e-3  # genome units: a candidate this close to an evaluated genome is not proposed
@@ -63,7 +64,7 @@ def fit(X: np.ndarray, y: np.ndarray, seed: int) -> GaussianProcessRegressor:
     scales = np.full(d, 0.5) if len(X) >= 3 * d else 0.5
     kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(scales, (1e-2, 1e2), nu=2.5) \
         + WhiteKernel(1e-2, (1e-6, 1e0))
-    gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=1, random_state=seed)
+    gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=0, random_state=seed)
     with warnings.catch_warnings(), _THREADS.limit(limits=1):
         warnings.simplefilter("ignore", ConvergenceWarning)
         gp.fit(X, y)
@@ -98,8 +99,9 @@ class Surrogate:
 
     def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(mean (n, k), std (n, k)) at genomes X (n, d)."""
+        X = np.atleast_2d(np.asarray(X, float))
         with _THREADS.limit(limits=1):
-            out = [gp.predict(np.atleast_2d(X), return_std=True) for gp in self.models]
+            out = [posterior(gp, X) for gp in self.models]
         return np.column_stack([o[0] for o in out]), np.column_stack([o[1] for o in out])
 
     def ucb(self, X: np.ndarray) -> np.ndarray:
@@ -120,24 +122,13 @@ class Surrogate:
         return gain_exact(P, front, self.reference, self.upper)
 
     def candidates(self, seed: int) -> np.ndarray:
-        """Optimistic genomes (m, d): NSGA-II (pymoo) on the k UCBs, with the data as part of
-        its first population."""
+        """Optimistic genomes (m, d): NSGA-II on the k UCBs (inner_nsga2), with the data's front
+        as part of its first population, and perturbations of the front's genomes."""
         d = self.X.shape[1]
-        surrogate = self
-
-        class _P(Problem):
-            def __init__(self):
-                super().__init__(n_var=d, n_obj=surrogate.k, xl=0.0, xu=1.0)
-
-            def _evaluate(self, x, out, *args, **kwargs):
-                out["F"] = -surrogate.ucb(x)
-
         rng = np.random.default_rng(seed)
-        start = np.vstack([self.X[non_dominated(self.Y)], rng.random((CANDIDATE_POPULATION, d))])[:CANDIDATE_POPULATION]
-        res = minimize(_P(), NSGA2(pop_size=CANDIDATE_POPULATION, sampling=start, eliminate_duplicates=True),
-                       ("n_gen", CANDIDATE_GENERATIONS), seed=int(seed % (2**31)), verbose=False)
-        pop = res.pop.get("X") if res.pop is not None else start
         front = self.X[non_dominated(self.Y)]
+        start = np.vstack([front, rng.random((CANDIDATE_POPULATION, d))])[:CANDIDATE_POPULATION]
+        pop = inner_nsga2(self.ucb, start, CANDIDATE_GENERATIONS, rng)
         local = front[rng.integers(0, len(front), LOCAL_CANDIDATES)] + rng.normal(0, LOCAL_SIGMA, (LOCAL_CANDIDATES, d))
         local = np.abs(local) % 2.0
         local = np.where(local > 1.0, 2.0 - local, local)  # reflected into [0, 1]
@@ -165,6 +156,59 @@ class Surrogate:
         if len(out) < n:  # fewer candidates than asked: random genomes fill the batch
             out = np.vstack([out, np.random.default_rng(seed + 1).random((n - len(out), self.X.shape[1]))])
         return out
+
+
+def posterior(gp: GaussianProcessRegressor, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """gp.predict(X, return_std=True) of a fitted GP (normalize_y) from its Cholesky factor, without
+    scikit-learn's input checks (most of a small prediction's time, and the inner search predicts
+    thousands of times): the same operations in the same order, so the same values."""
+    K = gp.kernel_(X, gp.X_train_)
+    mean = gp._y_train_std * (K @ gp.alpha_) + gp._y_train_mean
+    V = solve_triangular(gp.L_, K.T, lower=True, check_finite=False)
+    var = gp.kernel_.diag(X).copy()
+    var -= np.einsum("ij,ji->i", V.T, V)
+    var[var < 0] = 0.0  # rounding; scikit-learn does the same
+    return mean, np.sqrt(var * gp._y_train_std**2)
+
+
+def inner_nsga2(f, start: np.ndarray, generations: int, rng: np.random.Generator) -> np.ndarray:
+    """The last population of NSGA-II maximising f (genomes (m, d) in [0, 1]^d -> objectives
+    (m, k)) from the population start: binary tournaments on rank then crowding distance, pymoo's
+    SBX (eta 15, 0.9 of the matings, half the genes) and polynomial mutation (eta 20, one gene in
+    d), the merged parents and children truncated by rank then crowding (moocore's ranks, pymoo's
+    crowding distance). The loop is written here on whole arrays because pymoo's driver keeps an
+    object per individual: ~5 ms a generation of bookkeeping, 20 times the surrogate's own cost."""
+    P, F = start, f(start)
+    rank, crowd = _rank_crowding(F)
+    m, d = len(P) // 2, P.shape[1]
+    xl, xu = np.zeros(d), np.ones(d)
+    for _ in range(generations):
+        a, b = rng.integers(0, len(P), (2, 2 * m))
+        coin = rng.random(2 * m) < 0.5
+        a_wins = (rank[a] < rank[b]) | ((rank[a] == rank[b]) & ((crowd[a] > crowd[b]) | ((crowd[a] == crowd[b]) & coin)))
+        parents = P[np.where(a_wins, a, b).reshape(2, m)]
+        kids = cross_sbx(parents, xl, xu, np.full((m, 1), 15.0), np.full((m, 1), 0.5), np.full((m, 1), 0.5),
+                         random_state=rng)
+        copied = rng.random(m) >= 0.9  # matings without crossover: the parents' copies
+        kids[:, copied] = parents[:, copied]
+        kids = mut_pm(kids.reshape(-1, d), xl, xu, np.full(2 * m, 20.0), np.full(2 * m, 1.0 / d), False,
+                      random_state=rng)
+        P, F = np.vstack([P, kids]), np.vstack([F, f(kids)])
+        rank, crowd = _rank_crowding(F)
+        keep = np.lexsort((-crowd, rank))[:len(start)]
+        P, F, rank, crowd = P[keep], F[keep], rank[keep], crowd[keep]
+    return P
+
+
+def _rank_crowding(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(non-domination rank from 1, crowding distance within its front) of each row of F, maximised."""
+    rank = moocore.pareto_rank(F, maximise=True)
+    crowd = np.full(len(F), np.inf)
+    for r in np.unique(rank):
+        i = np.flatnonzero(rank == r)
+        if len(i) > 2:
+            crowd[i] = calc_crowding_distance(-F[i])
+    return rank, crowd
 
 
 def _counting(front: np.ndarray, reference: np.ndarray, upper: np.ndarray) -> np.ndarray:
