@@ -24,7 +24,15 @@ processes and real MuJoCo throughout; --quick is a smoke version (one floor, one
 budgets, 1 s walks: under a minute). --only references|adaptations fills the cache alone (two
 such runs at once share the cores); --traces full keeps the result check exact.
 
+--proposal-times (P7 for the surrogate's proposals): every adaptation's surrogate batches are
+replayed from its store (the batches before each told as stored) and timed, and each replayed batch
+is checked to be the stored one (the proposals are a function of the data and the seed). Prints,
+before the last line, `proposal_ms_median=X proposal_ms_max=Y wall_ms_median=Z batches=N same=B`
+(CPU time of one batch's ask: the GPs' fit and the proposal; the median and the largest over all
+batches of all adaptations) and that time against the batch's walks (batch x duration).
+
 Usage: python benchmarks/bench_adapt.py [--quick] [--floors 8] [--seeds 3] [--family-seed 1] [--agents 2]
+       [--proposal-times]
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ import numpy as np
 
 from common import messages as m
 from common import run_defaults as defaults
+from optimizer_agent.adapt import AdaptConfig, Adaptation, ArchiveSeeds
 from optimizer_agent.archive import Archive
 from optimizer_agent.store import RunStore, individual_id_for
 from sim_agent.surfaces import BUILTIN, Surface, load_surfaces
@@ -167,6 +176,26 @@ def probe_descriptor(run_dir: Path) -> m.TerrainDescriptor | None:
     return msgspec.convert(rows[0]["terrain"], m.TerrainDescriptor) if rows and rows[0].get("terrain") else None
 
 
+def proposal_times(run_dir: Path) -> tuple[list[float], list[float], bool]:
+    """(CPU s, wall s) of each surrogate batch's ask of an adaptation run, replayed from its store
+    with the batches before it told as stored, and whether every replayed batch is the stored one."""
+    with RunStore.open(run_dir, readonly=True) as s:
+        config = AdaptConfig.from_dict(s.config["adapt"])
+        ad = Adaptation(config, ArchiveSeeds(None), lambda generation: None)  # the archive phases are adopted
+        cpu, wall, same = [], [], True
+        for g in range(config.generations):
+            stored = [x for _, x in s.asked(g)]
+            if ad.phase(g) == "surrogate":
+                c, w = time.process_time(), time.perf_counter()
+                asked = ad.ask()
+                cpu.append(time.process_time() - c)
+                wall.append(time.perf_counter() - w)
+                same &= len(asked) == len(stored) and all(np.array_equal(x, y) for x, y in zip(asked, stored))
+            ad.adopt_asked(stored)
+            ad.tell(*s.objectives(g))
+    return cpu, wall, same
+
+
 def reference(a, work: Path, name: str, floor_key: str, seed: int, config: Path, common: list) -> Path:
     """The run directory of NSGA-II from scratch on a floor with a seed, run unless cached."""
     ev = work / "nsga2" / f"{name}-{floor_key}-{a.population}x{a.generations}-s{seed}"
@@ -205,6 +234,8 @@ def main() -> int:
     ap.add_argument("--out", default=str(HERE / "out" / "bench_adapt.json"))
     ap.add_argument("--only", choices=["references", "adaptations"], default=None,
                     help="only run (and cache) these runs, e.g. two at once on more cores; report nothing")
+    ap.add_argument("--proposal-times", action="store_true",
+                    help="also replay and time every surrogate batch of the adaptations (P7)")
     a = ap.parse_args()
     if a.floors < 1 or a.seeds < 1:
         ap.error("--floors and --seeds must be at least 1")
@@ -239,6 +270,7 @@ def main() -> int:
     print(f"family {a.family_seed}: {len(floors)} floors, {a.seeds} seeds; method {method}", flush=True)
 
     results: dict = {"config": vars(a), "method": method, "floors": {}}
+    adaptations: list[Path] = []
     if a.only:
         for seed in range(1, a.seeds + 1):  # seed by seed: a partial cache covers every floor
             for name in floors:
@@ -258,6 +290,7 @@ def main() -> int:
             for seed in range(1, a.seeds + 1):
                 ev = reference(a, work, name, floor_key, seed, config, common)
                 ad = adaptation(a, work, method, archive, name, floor_key, seed, config, common)
+                adaptations.append(ad)
                 ratios.append(at(hv_curve(ad), a.budget) / max(at(hv_curve(ev), nsga_total), 1e-9))
                 d = probe_descriptor(ad)
                 ranking = [s for s, _ in arch.nearest(d)] if d is not None else []
@@ -272,6 +305,19 @@ def main() -> int:
     ranks = [r for f in results["floors"].values() for r in f["ranks"]]
     print(f"descriptor: base surface ranked first in {ranks.count(1)}/{len(ranks)} walks, mean rank "
           f"{np.mean(ranks):.2f}")
+    cpu, wall, same = [], [], True
+    for ad in adaptations if a.proposal_times else []:
+        c, w, ok = proposal_times(ad)
+        cpu, wall, same = cpu + c, wall + w, same and ok
+    if cpu:
+        results["proposal_s"] = {"cpu": cpu, "wall": wall, "same_as_stored": same}
+        walks = a.batch * a.duration
+        print(f"proposals: {len(cpu)} surrogate batches of {a.batch}; CPU per batch median "
+              f"{1e3 * np.median(cpu):.1f} ms, largest {1e3 * max(cpu):.1f} ms, "
+              f"{np.median(cpu) / walks:.5f} of the batch's walks ({a.batch} x {a.duration:g} s); "
+              f"replayed batches the stored ones: {same}")
+        print(f"proposal_ms_median={1e3 * np.median(cpu):.1f} proposal_ms_max={1e3 * max(cpu):.1f} "
+              f"wall_ms_median={1e3 * np.median(wall):.1f} batches={len(cpu)} same={same}")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(results, indent=1))
     print(f"total {time.time() - t0:.0f} s; results in {a.out}")

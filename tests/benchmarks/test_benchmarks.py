@@ -28,7 +28,7 @@ RUNS = {
     "bench_evolve.py": (["--quick"], "wall_ratio=", SLOW),
     "bench_scale.py": (["--quick"], "overhead_ms_at_32=", SLOW),
     "bench_sysid.py": (["--quick"], "prediction_error_ratio=", SLOW),
-    "bench_adapt.py": (["--quick", "--agents", "1"], "adapt_ratio_mean=", SLOW),
+    "bench_adapt.py": (["--quick", "--agents", "1", "--proposal-times"], "adapt_ratio_mean=", SLOW),
 }
 
 
@@ -59,3 +59,5 @@ def test_benchmark_runs_at_its_smoke_size(script, tmp_path):
     assert p.returncode == 0, out[-2000:] + err[-3000:]
     lines = out.strip().splitlines()
     assert lines and lines[-1].startswith(last), out[-2000:]
+    if script == "bench_adapt.py":  # --proposal-times: the surrogate's batches replayed as stored
+        assert any(line.startswith("proposal_ms_median=") and line.endswith("same=True") for line in lines), out[-2000:]

@@ -1,6 +1,8 @@
 """The surrogate (optimizer_agent.surrogate) and the adaptation's ask/tell (optimizer_agent.adapt) on a
 synthetic two-objective problem: proposals in the genome box, never an evaluated genome again,
-reproducible with the seed, and better than as many random genomes."""
+reproducible with the seed, and better than as many random genomes; with three objectives the
+same; and its fast parts against what they stand for (scikit-learn's prediction, the difference
+of common.fitness.hypervolume_2d's areas, moocore's exact hypervolume)."""
 
 from __future__ import annotations
 
@@ -9,9 +11,12 @@ import pytest
 
 pytest.importorskip("sklearn")
 
-from common.fitness import OBJECTIVE_UPPER, hypervolume_2d  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from common.fitness import HYPERVOLUME_REFERENCE, OBJECTIVE_UPPER, hypervolume_2d  # noqa: E402
 from optimizer_agent.adapt import AdaptConfig, AdaptError, Adaptation, ArchiveSeeds  # noqa: E402
-from optimizer_agent.surrogate import Surrogate  # noqa: E402
+from optimizer_agent.surrogate import Surrogate, fit, gain_2d, gain_exact, inner_nsga2, posterior  # noqa: E402
 
 D = 18
 
@@ -57,3 +62,70 @@ def test_the_adaptation_beats_random_search_on_a_synthetic_problem():
 def test_bad_settings_are_refused(bad):
     with pytest.raises(AdaptError):
         AdaptConfig(**bad)
+
+
+def test_the_posterior_is_scikit_learns_prediction_bit_for_bit():
+    rng = np.random.default_rng(2)
+    X = rng.random((12, D))
+    gp = fit(X, objectives(X)[:, 1], seed=4)
+    C = rng.random((200, D))
+    mean, std = gp.predict(C, return_std=True)
+    ours = posterior(gp, C)
+    assert np.array_equal(ours[0], mean) and np.array_equal(ours[1], std)
+
+
+POINTS_2D = st.lists(st.tuples(st.floats(-3.0, 25.0, allow_nan=False), st.floats(-1.5, 0.2, allow_nan=False)),
+                     min_size=0, max_size=8).map(lambda p: np.array(p, float).reshape(-1, 2))
+BOX_2D = (np.asarray(HYPERVOLUME_REFERENCE, float), np.asarray(OBJECTIVE_UPPER, float))
+
+
+@settings(max_examples=150, deadline=None)
+@given(POINTS_2D, POINTS_2D)
+def test_the_two_objective_gain_is_the_difference_of_the_areas(front, points):
+    """The vectorised staircase against common.fitness.hypervolume_2d, points outside the box,
+    behind the reference and dominated ones included."""
+    base = hypervolume_2d(front, upper=OBJECTIVE_UPPER) if len(front) else 0.0
+    want = [hypervolume_2d(np.vstack([front, p[None]]), upper=OBJECTIVE_UPPER) - base for p in points]
+    assert np.allclose(gain_2d(points, front, *BOX_2D), want, rtol=1e-9, atol=1e-9)
+    assert np.allclose(gain_exact(points, front, *BOX_2D), want, rtol=1e-9, atol=1e-9)  # moocore's, any k
+
+
+def test_a_point_past_the_front_gains_its_own_box_in_three_objectives():
+    ref, top = np.array([0.0, -1.0, -15.0]), np.array([30.0, 0.0, 0.0])
+    front = np.array([[10.0, -0.5, -5.0]])
+    g = gain_exact(np.array([[12.0, -0.5, -5.0], [5.0, -0.8, -9.0], [10.0, -0.2, -5.0], [np.nan, 0.0, 0.0]]),
+                   front, ref, top)
+    assert np.allclose(g, [2.0 * 0.5 * 10.0, 0.0, 10.0 * 0.3 * 10.0, 0.0])
+
+
+def three_objectives(X):
+    """objectives() and a cost of transport (minimised, passed as -cot) lowest at x3 = 0.2."""
+    return np.column_stack([objectives(X), -(2.0 + 8.0 * (np.atleast_2d(X)[:, 3] - 0.2) ** 2)])
+
+
+def test_three_objectives_give_k_columns_and_reproducible_new_proposals():
+    X = np.random.default_rng(0).random((10, D))
+    Y = three_objectives(X)
+    box = dict(reference=[0.0, -1.0, -15.0], upper=[OBJECTIVE_UPPER[0], OBJECTIVE_UPPER[1], 0.0])
+    s = Surrogate(X, Y, seed=1, **box)
+    mean, std = s.predict(X[:3])
+    assert mean.shape == std.shape == (3, 3) and s.k == 3 and s.front.shape[1] == 3
+    a = s.propose(4, seed=3)
+    assert a.shape == (4, D) and np.all((a >= 0) & (a <= 1))
+    assert np.array_equal(a, Surrogate(X, Y, seed=1, **box).propose(4, seed=3))
+    assert not ({x.tobytes() for x in a} & {x.tobytes() for x in X})
+    with pytest.raises(ValueError, match="need their box"):
+        Surrogate(X, Y)
+    with pytest.raises(ValueError, match="objectives must be"):
+        Surrogate(X, Y[:, :1])
+
+
+def test_the_inner_nsga2_is_seeded_and_moves_its_population_forward():
+    def f(P):  # two conflicting objectives, maximised: near x0 = 1, near x0 = 0
+        return np.column_stack([-(P[:, 0] - 1.0) ** 2 - P[:, 1] ** 2, -P[:, 0] ** 2 - P[:, 1] ** 2])
+
+    start = np.random.default_rng(1).random((32, 4))
+    a = inner_nsga2(f, start, 10, np.random.default_rng(7))
+    assert a.shape == start.shape and np.array_equal(a, inner_nsga2(f, start, 10, np.random.default_rng(7)))
+    assert hypervolume_2d(f(a), reference=(-2.0, -2.0)) > hypervolume_2d(f(start), reference=(-2.0, -2.0))
+
