@@ -17,16 +17,19 @@ model is sure nothing better lies, large where the prediction or its uncertainty
 front. With two objectives the gain of all candidates is one vectorised staircase sum (exactly
 the difference of common.fitness.hypervolume_2d's areas); with more, moocore's exact hypervolume.
 
-Candidates come from pymoo: NSGA-II run on the surrogate (objectives: the k UCBs) gives a
-spread of optimistic genomes, and beside them Gaussian perturbations of the front's genomes (the
-local search around what walks well: LOCAL_SIGMA, reflected at the box); from them a batch is
-picked greedily by acquisition, each pick's
-predicted mean added to the front before the next ("kriging believer"), so that a batch spreads
-along the front instead of piling onto one point.
+Candidates: NSGA-II on the surrogate (objectives: the k UCBs; inner_nsga2, pymoo's operators)
+gives a spread of optimistic genomes, and beside them Gaussian perturbations of the front's genomes
+(the local search around what walks well: LOCAL_SIGMA, reflected at the box); from them a batch
+is picked greedily by acquisition, each pick's predicted mean added to the front before the next
+("kriging believer"), so that a batch spreads along the front instead of piling onto one point.
 
-Speed (P7): the matrices are tiny (n <= a few dozen walks), so BLAS threads only contend with the
-walks for the cores (on a loaded 2-core machine they made a batch 3-4 times slower): every fit and
-prediction runs on one BLAS/OpenMP thread.
+Speed (P7; a batch cost 1-2.5 s of CPU on a loaded machine, now about 70 ms, over half of it the
+GPs' hyperparameter fits): the matrices are tiny (n is a few dozen walks), so BLAS threads only
+contend with the walks for the cores, and every fit and prediction runs on one thread; the
+predictions come from the fitted Cholesky factor (posterior), the inner NSGA-II runs on whole
+arrays, 128 x 10 (pymoo's driver at 48 x 25 cost twice the rest; on adaptation data this finds
+batches of as high an acquisition), and the hyperparameters start once, at the kernel's initial
+values (a second, random start never found a better likelihood on adaptation data).
 """
 
 from __future__ import annotations
