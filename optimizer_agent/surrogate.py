@@ -23,7 +23,7 @@ gives a spread of optimistic genomes, and beside them Gaussian perturbations of 
 is picked greedily by acquisition, each pick's predicted mean added to the front before the next
 ("kriging believer"), so that a batch spreads along the front instead of piling onto one point.
 
-Speed (P7; a batch cost 1-2.5 s of CPU on a loaded machine, now about 70 ms, over half of it the
+Speed (P7; a batch cost 1-2.5 s of CPU on a loaded machine, now under 0.1 s, over half of it the
 GPs' hyperparameter fits): the matrices are tiny (n is a few dozen walks), so BLAS threads only
 contend with the walks for the cores, and every fit and prediction runs on one thread; the
 predictions come from the fitted Cholesky factor (posterior), the inner NSGA-II runs on whole
