@@ -50,7 +50,7 @@ def open_adapt_store(args):
     a damaged one is refused before anything starts) or created (never overwriting a run)."""
     # pymoo, scipy and scikit-learn (the optimizer extra) load only here: `dyret probe-terrain`, which
     # shares agent_identity, runs without them
-    from optimizer_agent.adapt import STATE_FORMAT, AdaptConfig, AdaptError, AdaptState, check_objectives
+    from optimizer_agent.adapt import STATE_FORMAT, AdaptConfig, AdaptError, AdaptState
 
     if args.resume:
         try:
@@ -74,7 +74,6 @@ def open_adapt_store(args):
     try:
         config = AdaptConfig(budget=args.budget, batch=args.batch,
                              seeds=args.budget // 4 if args.seeds is None else args.seeds, seed=args.seed)
-        check_objectives(objectives)
     except AdaptError as e:
         raise UserError(f"bad adaptation option: {e}", 2) from None
     archive = Path(args.archive).resolve()

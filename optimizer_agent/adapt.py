@@ -35,9 +35,6 @@ from .surrogate import Surrogate
 
 STATE_FORMAT = "dyret-adapt/1"
 MAX_BUDGET = 10_000
-# What optimizer_agent.surrogate models today: the paper's two objectives. An adaptation with the cost
-# of transport waits for a surrogate of any number of objectives (it is given the k-column matrix).
-SURROGATE_OBJECTIVES = (obj.DEFAULT,)
 
 
 class AdaptError(ValueError):
@@ -79,16 +76,6 @@ class AdaptConfig:
         if unknown:
             raise AdaptError(f"unknown adaptation setting {unknown[0]!r}")
         return cls(**d)
-
-
-def check_objectives(objectives: Sequence[str]) -> tuple[str, ...]:
-    """The objectives an adaptation can search (canonical order); AdaptError in one line otherwise."""
-    names = obj.parse(objectives)
-    if names not in SURROGATE_OBJECTIVES:
-        raise AdaptError(f"an adaptation optimises {' or '.join(obj.text(o) for o in SURROGATE_OBJECTIVES)} for now: "
-                         f"its surrogate does not model {', '.join(n for n in names if n not in obj.DEFAULT)} yet "
-                         "(evolve with --objectives speed,stability,cot instead)")
-    return names
 
 
 class AdaptState(msgspec.Struct, forbid_unknown_fields=True):
@@ -147,7 +134,7 @@ class Adaptation:
         self.descriptor_of = descriptor_of
         self.on_message = on_message
         self.generation = 0
-        self.objectives = check_objectives(objectives)
+        self.objectives = obj.parse(objectives)
         self.X = np.zeros((0, N_PARAMETERS))
         self.Y = np.zeros((0, len(self.objectives)))  # one column per objective, in its own units
         self._asked: list[np.ndarray] | None = None
@@ -202,7 +189,10 @@ class Adaptation:
             return self._fill(self._unused(genomes)[:slots])
         if len(self.X) < 2:
             return self._fill([])
-        s = Surrogate(self.X, self.Y, seed=c.seed + g, kappa=c.kappa)
+        sign = np.asarray(obj.signs(self.objectives))  # the surrogate maximises every column
+        s = Surrogate(self.X, self.Y * sign, seed=c.seed + g, kappa=c.kappa,
+                      reference=sign * np.asarray(obj.reference(self.objectives)),
+                      upper=sign * np.asarray(obj.best(self.objectives)))
         return list(s.propose(n, seed=c.seed * 1000 + g))
 
     def asked(self) -> list[np.ndarray] | None:

@@ -70,6 +70,18 @@ def test_adapt_end_to_end_in_simulation(archive, tmp_path):
     assert p.returncode == 0 and "already finished" in p.stdout
 
 
+def test_adapt_with_the_cost_of_transport_as_a_third_objective(archive, tmp_path):
+    run = tmp_path / "run"
+    p = dyret("adapt", "--archive", archive, *ADAPT, "--budget", "6", "--out", run, "--run-id", "adapt-cot",
+              "--objectives", "cot,speed,stability", "--no-report")
+    assert p.returncode == 0, p.stdout + p.stderr
+    with RunStore.open(run, readonly=True) as s:
+        assert s.finished and s.objectives_names == ("speed", "stability", "cot")
+        evals = s.evaluations()
+        assert len(evals) == 6 and all(e["cost_of_transport"] > 0 for e in evals if e["status"] == "ok")
+        assert len(s.objectives(2)[1][0]) == 3  # generation 2, the surrogate's, proposed on all three
+
+
 def test_adapt_killed_and_resumed_loses_nothing(archive, tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "dyret.cli", "adapt", "--archive", str(archive), *ADAPT,

@@ -38,17 +38,6 @@ def test_bad_objectives_are_one_line_before_a_run_directory_exists(command, bad,
 
 
 @pytest.mark.slow
-def test_adapt_with_the_cost_of_transport_is_one_line_for_now(tmp_path):
-    """The surrogate models speed and stability only (optimizer_agent.surrogate): refused, not half run."""
-    out = tmp_path / "run"
-    r = run_dyret("adapt", "--archive", "nowhere.sqlite", "--agents", "0", "--out", str(out),
-                  "--objectives", "speed,stability,cot", *ALONE, cwd=tmp_path, timeout_s=60)
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    assert "does not model cot yet" in one_line(r.stderr)
-    assert not out.exists()
-
-
-@pytest.mark.slow
 def test_a_resume_with_other_objectives_is_one_line_and_changes_nothing(tmp_path):
     run = tmp_path / "run"
     cfg = {"algorithm": AlgorithmConfig(population=4, generations=2, objectives="speed,stability,cot").to_dict(),
