@@ -1,6 +1,8 @@
 """CMA-ES (the `cma` package) over the unit cube of the free parameters, ask/tell with the caller
-owning the evaluations. Deterministic for a seed: cma's own seed is set (never 0, which cma takes
-as "random"), and results are told in the order they were asked."""
+owning the evaluations. Deterministic for a seed: cma draws its samples from a generator of its own
+seeded with it (by default cma draws from numpy's global generator, which anything else in the
+process, a thread or a library, can draw from between two batches and so change the fit), and
+results are told in the order they were asked."""
 
 from __future__ import annotations
 
@@ -31,6 +33,9 @@ class FitResult:
     stop: str = ""
 
 
+RNG_STREAM = 7  # CMA-ES's samples: a stream of the seed of its own
+
+
 def default_popsize(n: int) -> int:
     return 4 + int(3 * math.log(max(n, 2)))
 
@@ -45,8 +50,9 @@ def cmaes(objective: Callable[[Sequence[np.ndarray]], Sequence[float]], x0: Sequ
     n = len(x0)
     pad = n == 1
     lam = max(2, min(popsize or default_popsize(n + pad), budget))
-    opts = {"bounds": [0.0, 1.0], "seed": seed % (2**31 - 2) + 1, "popsize": lam, "verbose": -9,
-            "maxfevals": budget, "tolfun": 0.0, "tolflatfitness": 10**9}
+    rng = np.random.default_rng([seed, RNG_STREAM])
+    opts = {"bounds": [0.0, 1.0], "seed": math.nan, "randn": lambda *shape: rng.standard_normal(shape),
+            "popsize": lam, "verbose": -9, "maxfevals": budget, "tolfun": 0.0, "tolflatfitness": 10**9}
     es = cma.CMAEvolutionStrategy(np.append(x0, 0.5) if pad else x0, sigma0, opts)
     result = FitResult(x0.copy(), math.inf if start_value is None else float(start_value))
     done, it = 0, 0

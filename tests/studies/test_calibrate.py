@@ -166,3 +166,22 @@ def test_a_budget_that_is_not_a_multiple_of_the_population_finishes_and_keeps_ev
     fit = cmaes(sphere, [0.5] * 9, 14, seed=0, popsize=10)
     assert len(fit.candidates) == 14 and fit.stop == "budget"
     assert fit.best == min(f for _, f in fit.candidates)
+
+
+def test_a_fit_is_the_same_whatever_else_draws_from_numpys_global_generator():
+    """cma draws from numpy's global generator unless given one: anything else in the process (a
+    thread, a library) drawing from it between two batches changed the fit; each fit has its own."""
+    from studies.calibration.fit import cmaes
+
+    def sphere(points):
+        return [float(np.sum((np.asarray(p) - 0.3) ** 2)) for p in points]
+
+    def drawing(points):
+        np.random.randn(5)  # what another thread of the process may do between two batches
+        return sphere(points)
+
+    quiet = cmaes(sphere, [0.5] * 3, 30, seed=4)
+    np.random.seed(1)
+    disturbed = cmaes(drawing, [0.5] * 3, 30, seed=4)
+    assert [(list(p), f) for p, f in quiet.candidates] == [(list(p), f) for p, f in disturbed.candidates]
+    assert cmaes(sphere, [0.5] * 3, 30, seed=5).best != quiet.best  # the seed still matters
