@@ -10,11 +10,15 @@ make the simulation predict individuals it never saw?
 4. Held-out individuals (a seeded Latin hypercube, in no observed run) walked --heldout-seeds times
    each on the truth, and the same number of times (other seeds, the same for both) on the fit and
    on the start surface. Per individual the prediction error of studies.calibration.prediction
-   compares the means of its walks on the two sides (so it measures the simulation's bias, not the
-   luck of one walk); the error is the mean over the individuals.
+   compares the means of its walks on the two sides; the error is the mean over the individuals.
+   The means of 8 walks still differ by the walks' scatter: the truth itself, walked with the
+   other seeds, scores about half the start's error. So the bench prints that floor too, and the
+   noise-corrected figure: the RMS over the individuals of prediction.bias_squared (the squared
+   difference of the means less what the scatter alone gives; about 0 for the truth itself).
 
 Prints the truth, the recovery error of each perturbed parameter (|fitted - truth| / |start - truth|
-in the fit's own scale: log for stiffnesses), the calibration's own k-fold figure, and last
+in the fit's own scale: log for stiffnesses), the calibration's own k-fold figure, the held-out
+errors with the truth's own floor, the noise-corrected `bias_ratio=`, and last
 `prediction_error_ratio=X walks=N` (held-out error of the fit over the start's; P12: <= 0.3 with
 64 walks). --quick: a few seconds' smoke run (8 walks of 2 s, a 2-candidate fit), figures meaningless.
 """
@@ -96,7 +100,7 @@ def main() -> None:
     a = ap.parse_args()
     free = None
     if a.quick:
-        a.walks, a.budget, a.folds, a.heldout, a.heldout_seeds, a.duration = 8, 2, 2, 2, 1, 2.0
+        a.walks, a.budget, a.folds, a.heldout, a.heldout_seeds, a.duration = 8, 2, 2, 2, 2, 2.0
         free = "friction=0.5:1.8"
     t0 = time.perf_counter()
     truth = perturbed(a.truth_base, a.seed)
@@ -130,15 +134,18 @@ def main() -> None:
             obs = walks_on(ev, truth, individuals, truth_seeds, 1.0, a.duration)
             on_fit = walks_on(ev, fitted, individuals, pred_seeds, 1.0, a.duration)
             on_start = walks_on(ev, start, individuals, pred_seeds, 1.0, a.duration)
-        err_fit = [prediction.walk_error(prediction.mean_residuals(o, p)) for o, p in zip(obs, on_fit)]
-        err_start = [prediction.walk_error(prediction.mean_residuals(o, p)) for o, p in zip(obs, on_start)]
+            on_truth = walks_on(ev, truth, individuals, pred_seeds, 1.0, a.duration)
+        err = {k: prediction.mean_error([prediction.walk_error(prediction.mean_residuals(o, p)) for o, p in zip(obs, side)])
+               for k, side in (("fit", on_fit), ("start", on_start), ("truth", on_truth))}
+        bias = {k: prediction.rms_bias([prediction.bias_squared(o, p) for o, p in zip(obs, side)]) if a.heldout_seeds > 1
+                else math.nan for k, side in (("fit", on_fit), ("start", on_start), ("truth", on_truth))}
         t_end = time.perf_counter()
 
     print(f"truth: {a.truth_base} perturbed (seed {a.seed}): " + ", ".join(
         f"{k} {getattr(BUILTIN[a.truth_base], k):.4g} -> {getattr(truth, k):.4g}" for k in PERTURBATION))
     print(f"observed: {n_walks} walks (population {population} x {generations}) in {t_fit - t_run:.0f} s; "
           f"fit from {a.start}: {report['cost']['simulated_walks']} replays in {t_held - t_fit:.0f} s; "
-          f"held-out: {a.heldout} individuals x {a.heldout_seeds} walks x 3 surfaces in {t_end - t_held:.0f} s; "
+          f"held-out: {a.heldout} individuals x {a.heldout_seeds} walks x 4 surfaces in {t_end - t_held:.0f} s; "
           f"total {(t_end - t0) / 60:.1f} min")
     cv = report["cross_validation"]
     print(f"the calibration's own {a.folds}-fold figure (single observed walks): {cv['before']:.3f} -> "
@@ -151,9 +158,11 @@ def main() -> None:
         left = abs(g(f) - g(t)) / abs(g(s0) - g(t)) if g(s0) != g(t) else math.nan
         print(f"  {k}: truth {t:.4g}, start {s0:.4g}, fitted {f:.4g}, remaining {left:.2f}"
               f"{'' if k in scales else ' (not free)'}")
-    before, after = prediction.mean_error(err_start), prediction.mean_error(err_fit)
-    print(f"held-out prediction error: start {before:.3f}, fit {after:.3f}")
-    print(f"prediction_error_ratio={after / before:.3f} walks={n_walks}")
+    print(f"held-out prediction error: start {err['start']:.3f}, fit {err['fit']:.3f}; the truth itself "
+          f"{err['truth']:.3f} (the walks' scatter: a perfect fit's ratio {err['truth'] / err['start']:.3f})")
+    print(f"noise-corrected (RMS bias): start {bias['start']:.3f}, fit {bias['fit']:.3f}, the truth itself "
+          f"{bias['truth']:.3f}: bias_ratio={bias['fit'] / bias['start']:.3f}")
+    print(f"prediction_error_ratio={err['fit'] / err['start']:.3f} walks={n_walks}")
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from common.errors import UserError
 from common.messages import EvaluationLimits
 from common.output_file import check_output, write_text
 from studies.calibration.errors import CalibrationError
-from studies.calibration.free import floor_defaults, load_free, on_surface
+from studies.calibration.free import explicit_cross, floor_defaults, load_free, on_surface
 from studies.calibration.observations import load_observations
 from studies.calibration.report import runs_markdown, write
 from sim_agent.surfaces import SurfaceError, load_surfaces
@@ -57,10 +57,12 @@ Experiment 1's H1 outcome is the validation, never a target: check it afterwards
 With --from-runs the observations are the counting walks (ok, fallen) of run stores on one floor
 (robot runs, or runs standing in for them): each is replayed --repeats times on candidate surfaces
 that start from the built-in --start, and CMA-ES fits the free parameters (default: the start
-surface's contact, friction, pile drag and, if textured, texture fields) to the per-walk prediction
-error (speed, stability, status, terrain descriptor, foot paths; docs in the report) in --folds
-fits, each holding out a fold of the individuals. OUT holds [surfaces.NAME] (base = the start
-surface, plus the fitted fields). Cost: about (folds - 1) x budget x walks x repeats replays.
+surface's contact, friction along and across, pile drag and, if textured, texture fields) to the
+per-walk prediction error (speed, stability, status, terrain descriptor, foot paths; docs in the
+report) in --folds fits, each holding out a fold of the individuals. OUT holds [surfaces.NAME]
+(base = the start surface, plus the fitted fields). Cost: about (folds - 1) x budget x walks x
+repeats replays. Interrupted or killed, it continues with the same command and --resume (its
+replays so far are in OUT_STEM-progress.jsonl).
 """
 
 RUNS_BUDGET = 40  # candidates per fold with --from-runs
@@ -105,6 +107,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                    help="the built-in surface (or one of --surfaces-config) the fit starts from")
     g.add_argument("--folds", type=int, default=3, metavar="K",
                    help="fits, each holding out a fold of the individuals (the report's before/after and spread)")
+    g.add_argument("--resume", action="store_true",
+                   help="continue an interrupted calibration with the same options (its replays are in "
+                        "OUT_STEM-progress.jsonl)")
 
 
 def _check(args) -> None:
@@ -125,6 +130,11 @@ def outputs(out: Path) -> tuple[Path, Path, Path]:
     return out, out.with_name(out.stem + "-report.json"), out.with_name(out.stem + "-report.md")
 
 
+def progress_file(out: Path) -> Path:
+    """Where a --from-runs calibration journals its replays until it has written OUT."""
+    return out.with_name(out.stem + "-progress.jsonl")
+
+
 def _writable(args) -> tuple[Path, Path, Path]:
     """OUT and its reports, refused (nothing written) if they exist without --force or have no directory."""
     out = Path(args.out)
@@ -142,6 +152,8 @@ def run(args) -> int:
 
     if args.from_runs is not None:
         return run_from_runs(args)
+    if args.resume:
+        raise UserError("--resume continues a --from-runs calibration; give --from-runs with the same options", 2)
     if args.surface is not None or args.start is not None:
         raise UserError("--surface and --start name the fitted floor of --from-runs RUN_DIR ...; "
                         "give --from-runs, or leave them out", 2)
@@ -210,7 +222,7 @@ def run_from_runs(args) -> int:
     from sim_agent import overrides, runner
     from studies.calibration.walks import load_runs
 
-    from .calibration_from_runs import MIN_WALKS_PER_FREE, RunsCalibration
+    from .calibration_from_runs import MIN_WALKS_PER_FREE, Journal, JournalError, RunsCalibration
 
     args.budget = RUNS_BUDGET if args.budget is None else args.budget
     args.repeats = RUNS_REPEATS if args.repeats is None else args.repeats
@@ -221,11 +233,15 @@ def run_from_runs(args) -> int:
     if args.folds < 2:
         raise UserError(f"--folds must be >= 2, got {args.folds}", 2)
     files = _writable(args)
+    journal_path = progress_file(files[0])
+    if journal_path.exists() and not (args.resume or args.force):
+        raise UserError(f"{journal_path} exists: an interrupted calibration; continue it with --resume (the same "
+                        f"options) or start again with --force", 2)
     try:
         known = load_surfaces(args.surfaces_config)
         if args.start not in known:
             raise CalibrationError(f"--start {args.start!r}: unknown surface; known: {', '.join(known)}")
-        table = {args.surface: dataclasses.replace(known[args.start], name=args.surface)}
+        table = {args.surface: explicit_cross(dataclasses.replace(known[args.start], name=args.surface))}
         free = on_surface(load_free(args.free), args.surface) if args.free else \
             floor_defaults(args.surface, table[args.surface])
         config = runner.RunConfig()
@@ -252,9 +268,21 @@ def run_from_runs(args) -> int:
     calib = RunsCalibration(observed, free, table, config, args.surface, args.start, args.repeats, args.seed,
                             args.folds, workers)
     command = "dyret calibrate " + " ".join(shlex.quote(a) for a in _argv_runs(args))
-    report, toml = calib.run(args.budget, args.popsize, args.sigma0, command, console)
+    try:
+        journal = Journal(journal_path, command, args.resume)
+    except JournalError as e:
+        raise UserError(str(e), 2) from None
+    except OSError as e:
+        raise UserError(f"cannot write {journal_path}: {e.strerror}", 2) from None
+    try:
+        report, toml = calib.run(args.budget, args.popsize, args.sigma0, command, console, journal)
+    except KeyboardInterrupt:
+        journal.close(done=False)
+        console.print(f"\ninterrupted; continue with: {command} --resume")
+        return 130
     write_text(files[0], toml)
     write(report, files[1], files[2], markdown=runs_markdown)
+    journal.close(done=True)
     cv, cost = report["cross_validation"], report["cost"]
     console.print(f"held-out prediction error {cv['before']:.4g} at the start, {cv['after']:.4g} fitted (ratio "
                   f"{cv['ratio']:.3g}); {cost['simulated_walks']} replays of {cost['observed_walks']} walks in "

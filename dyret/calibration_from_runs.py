@@ -8,13 +8,21 @@ parameters k times, each time on the walks of the other folds' individuals from 
 against the start surface's on the same walks, is the report's before/after. The surface written
 is, of the k fits and their per-parameter median, the one with the least error on all walks (the
 start surface if none beats it). Every candidate is replayed with the same seeds (common random
-numbers), so candidates differ by their parameters, not by their luck."""
+numbers), so candidates differ by their parameters, not by their luck.
+
+Resumable: every batch of replays is appended to a journal beside OUT (Journal) before the fit
+goes on; `--resume` runs the same deterministic fit again, taking from the journal every replay it
+already holds, so a killed calibration resumes to the result an uninterrupted one gives."""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -30,6 +38,72 @@ from sim_agent.surfaces import SurfaceError
 
 MIN_WALKS_PER_FREE = 2  # fewer walks than this per free parameter cannot pin the parameters down
 DETERMINED_SPREAD = 0.1  # fits that agree within this fraction of a parameter's range pin it down
+
+
+class JournalError(ValueError):
+    pass
+
+
+class Journal:
+    """The replays of one calibration, appended as JSON lines to PATH (the first line: the command
+    they belong to), flushed to disk batch by batch."""
+
+    def __init__(self, path: Path, command: str, resume: bool):
+        self.path, self.results, self.reused = Path(path), {}, 0
+        if resume:
+            if not self.path.is_file():
+                raise JournalError(f"--resume: no interrupted calibration to continue ({self.path} does not exist)")
+            text = self.path.read_text()
+            text = text[:text.rfind("\n") + 1]  # a line cut short by a kill: dropped, and written again
+            lines = text.splitlines()
+            try:
+                head = json.loads(lines[0]) if lines else {}
+            except json.JSONDecodeError:
+                head = {}
+            if head.get("command") != command:
+                raise JournalError(f"--resume: {self.path} is of another calibration "
+                                   f"({head.get('command', 'unreadable')!r}); give the same options")
+            for line in lines[1:]:
+                row = json.loads(line)
+                self.results[row["key"]] = [batch.Result(*r[:4], tuple(r[4]) if r[4] is not None else None,
+                                                         tuple(r[5]) if r[5] is not None else None)
+                                            for r in row["results"]]
+            with open(self.path, "r+") as f:
+                f.truncate(len(text.encode()))
+            self._f = open(self.path, "a")
+        else:
+            self._f = open(self.path, "w")
+            self._write([{"command": command}])
+
+    @staticmethod
+    def key(task) -> str:
+        return hashlib.sha256(repr((task.surface, sorted(task.parameters.items()), task.seeds, task.distance_m,
+                                    task.duration_s, task.config)).encode()).hexdigest()
+
+    def _write(self, rows) -> None:
+        self._f.write("".join(json.dumps(r) + "\n" for r in rows))
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def run(self, ev, tasks) -> list:
+        """ev.run(tasks), taking from the journal what it holds and journalling the rest."""
+        keys = [self.key(t) for t in tasks]
+        todo = {k: t for k, t in zip(keys, tasks) if k not in self.results}
+        self.reused += sum(k in self.results for k in keys)
+        new = ev.run(list(todo.values())) if todo else []
+        rows = []
+        for k, res in zip(todo, new):
+            self.results[k] = res
+            rows.append({"key": k, "results": [[x.status, x.speed_m_per_min, x.stability, x.reason, x.terrain,
+                                                 x.foot_error_mm] for x in res]})
+        if rows:
+            self._write(rows)
+        return [self.results[k] for k in keys]
+
+    def close(self, done: bool) -> None:
+        self._f.close()
+        if done:
+            self.path.unlink(missing_ok=True)
 
 
 @dataclass
@@ -48,7 +122,7 @@ class RunsCalibration:
     def _seeds(self, w) -> tuple[int, ...]:
         return tuple(evaluation_seed(self.seed, f"{w.individual}/{w.eval_id}", self.name, r) for r in range(self.repeats))
 
-    def run(self, budget: int, popsize: int | None, sigma0: float, command: str, console):
+    def run(self, budget: int, popsize: int | None, sigma0: float, command: str, console, journal: Journal):
         t0 = time.perf_counter()
         walks = list(self.observed.walks)
         index = {id(w): k for k, w in enumerate(walks)}
@@ -73,7 +147,7 @@ class RunsCalibration:
                     prepared.append(len(tasks))
                     tasks += [batch.Task(table[self.name], w.parameters, self._seeds(w), w.distance_m, w.duration_s,
                                          config) for w in subset]
-                results = ev.run(tasks)
+                results = journal.run(ev, tasks)
                 simulated[0] += len(tasks) * self.repeats
                 progress.update(bar, advance=len(tasks) * self.repeats)
                 out = []
@@ -143,7 +217,7 @@ class RunsCalibration:
             best_err, chosen, best_vals, best_rows = start_all, "the start surface (no fit beat it)", dict(start), start_rows
         wall = time.perf_counter() - t0
         report = self._report(start, start_rows, start_all, fits, median_vals, choices, chosen, best_vals, best_rows,
-                              best_err, command, simulated[0], wall)
+                              best_err, command, simulated[0], wall, journal.reused)
         table, _ = overrides.apply(best_vals, self.table, self.config)
         cv = report["cross_validation"]
         header = (f"Surface {self.name} fitted by `dyret calibrate --from-runs` on {len(walks)} walks on floor "
@@ -159,7 +233,7 @@ class RunsCalibration:
         return report, overrides.surfaces_toml(table, [self.name], header, bases={self.name: self.base})
 
     def _report(self, start, start_rows, start_all, fits, median_vals, choices, chosen, best_vals, best_rows, best_err,
-                command, simulated, wall) -> dict:
+                command, simulated, wall, reused) -> dict:
         walks = self.observed.walks
         held_before = [start_rows[i][1] for f in fits for i in f["held_walk_ids"]]
         held_after = [e for f in fits for e in f["held_errors"]]
@@ -198,6 +272,6 @@ class RunsCalibration:
             "free": params,
             "median_of_folds": median_vals,
             "cost": {"observed_walks": len(walks), "simulated_walks": simulated, "wall_min": wall / 60.0,
-                     "workers": self.workers},
+                     "workers": self.workers, "replays_from_journal": reused},  # a resumed run's, in simulated_walks
         }
 

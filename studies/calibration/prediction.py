@@ -12,6 +12,13 @@ One walk's error is the Euclidean norm of its normalised residuals, each over it
   commanded-against-measured error (common.foot_paths.error_mm) / FOOT_SCALE_MM.
 The prediction error of a set of walks is the mean of their errors (what CMA-ES minimises and what
 the report compares before and after the fit).
+
+Compared on the means of a few walks per side, that error keeps the walks' own scatter: two sets of
+8 walks of the same individual on the same floor differ by about half of what a wrong floor adds.
+`bias_squared` takes the scatter out: per term the squared difference of the means less its
+expected value from the scatter alone (the variance of each mean, from the walks), so that a
+floor's bias over a set of individuals, `rms_bias`, is about 0 for the floor itself (what a
+twin experiment compares).
 """
 
 from __future__ import annotations
@@ -67,6 +74,35 @@ def mean_residuals(observed: Sequence, replays: Sequence[Replay]) -> dict[str, f
             diff = np.mean(np.asarray(b, dtype=float), axis=0) - np.mean(np.asarray(a, dtype=float), axis=0)
             out[term] = float(np.sqrt(np.mean(diff ** 2))) if scale is None else float(np.mean(np.abs(diff))) / scale
     return out
+
+
+def bias_squared(observed: Sequence, replays: Sequence) -> float:
+    """An unbiased estimate of the squared bias of the replays' mean against the observed walks' mean
+    (at least 2 walks a side), over the terms of mean_residuals: per term and feature (d^2 - var_a/n_a
+    - var_b/n_b) / scale^2, the terrain and foot features averaged; may come out below 0."""
+    if len(observed) < 2 or len(replays) < 2:
+        raise ValueError("need at least two walks on each side")
+
+    def term(a, b, scale):
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        d2 = (b.mean(axis=0) - a.mean(axis=0)) ** 2
+        noise = a.var(axis=0, ddof=1) / len(a) + b.var(axis=0, ddof=1) / len(b)
+        return float(np.mean(d2 - noise)) / scale ** 2
+
+    total = (term([w.speed_m_per_min for w in observed], [w.speed_m_per_min for w in replays], SPEED_SCALE_M_PER_MIN)
+             + term([w.stability for w in observed], [w.stability for w in replays], STABILITY_SCALE)
+             + term([w.status == FALLEN for w in observed], [w.status == FALLEN for w in replays], 1.0))
+    for field, scale in (("terrain", 1.0), ("foot_error_mm", FOOT_SCALE_MM)):
+        a = [getattr(w, field) for w in observed if getattr(w, field) is not None]
+        b = [getattr(w, field) for w in replays if getattr(w, field) is not None]
+        if len(a) >= 2 and len(b) >= 2:
+            total += term(a, b, scale)
+    return total
+
+
+def rms_bias(squared: Sequence[float]) -> float:
+    """The root of the mean of some individuals' bias_squared (0 where noise outweighs the bias)."""
+    return float(math.sqrt(max(0.0, float(np.mean(squared))))) if len(squared) else math.nan
 
 
 def walk_error(res: dict[str, float]) -> float:

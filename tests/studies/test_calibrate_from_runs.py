@@ -1,15 +1,19 @@
 """`dyret calibrate --from-runs`: the twin experiment in small (a hidden truth, an observed `dyret
 evolve` on it, a fit from another built-in surface, individuals in no observed run walked on the
-truth, the fit and the start), the surfaces config and report it writes, bad input refused with
-one line and nothing written, and the prediction error against a hand calculation."""
+truth, the fit and the start), the surfaces config and report it writes, the same fit in this
+process and in a process killed and resumed, bad input refused with one line and nothing written,
+and the prediction error against a hand calculation."""
 
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dyret.cli import main as dyret
@@ -17,12 +21,14 @@ from sim_agent import batch
 from sim_agent.surfaces import BUILTIN, load_surfaces
 from studies.calibration import prediction
 from studies.calibration.individuals import latin_hypercube
-from tests.procs import run_dyret
+from tests.procs import Procs, one_line, run_dyret
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 TRUTH = "[surfaces.T]\nbase = \"B\"\ncontact_stiffness = 1100.0\nfriction = 1.05\n"  # B perturbed: the fit never reads it
 TRUTH_STIFFNESS = 1100.0
 FREE = "contact_stiffness=300:30000:log"
+SMALL_FIT = ["--surface", "T", "--start", "A", "--free", FREE, "--budget", "6", "--repeats", "1", "--folds", "2"]
 
 
 def _evolve(out: Path, surfaces: Path | None, surface: str, seed: int) -> None:
@@ -47,8 +53,8 @@ def runs(tmp_path_factory):
 @pytest.mark.slow
 def test_the_twin_experiment_in_small_fits_toward_the_hidden_truth(runs, tmp_path):
     out = tmp_path / "fit.toml"
-    p = run_dyret("calibrate", "--from-runs", str(runs / "observed"), "--surface", "T", "--start", "A", "--free", FREE,
-                  "--budget", "6", "--repeats", "1", "--folds", "2", "--agents", "1", "--out", str(out), timeout_s=300)
+    p = run_dyret("calibrate", "--from-runs", str(runs / "observed"), *SMALL_FIT, "--agents", "1", "--out", str(out),
+                  timeout_s=300)
     assert p.returncode == 0, p.stderr[-2000:]
     fitted = load_surfaces(out)["T"]  # the format `dyret evolve --surfaces-config FILE --surface T` reads
     assert "base = \"A\"" in out.read_text()
@@ -80,20 +86,76 @@ def test_the_twin_experiment_in_small_fits_toward_the_hidden_truth(runs, tmp_pat
     assert err["fit"] < err["start"], err
 
 
+def _fit(out: Path) -> tuple[dict, dict]:
+    """The fitted surface and the report of a calibration, less what differs between runs of it
+    (the wall time, where it wrote, the replays a resumed one took from its journal)."""
+    report = json.loads(out.with_name(out.stem + "-report.json").read_text())
+    for k in ("wall_min", "replays_from_journal"):
+        report["cost"].pop(k)
+    report.pop("command")
+    return vars(load_surfaces(out)["T"]), report
+
+
+@pytest.mark.slow
+def test_killed_and_resumed_it_gives_the_fit_of_an_uninterrupted_one_in_this_process(runs, tmp_path, capsys):
+    # uninterrupted, in this process, while another thread draws from numpy's global generator
+    # (which CMA-ES once drew from: the fit then came out differently from run to run here)
+    ref = tmp_path / "ref" / "fit.toml"
+    ref.parent.mkdir()
+    stop = threading.Event()
+
+    def draw():
+        while not stop.wait(0.001):
+            np.random.randn(3)
+
+    drawing = threading.Thread(target=draw)
+    drawing.start()
+    try:
+        assert dyret(["calibrate", "--from-runs", str(runs / "observed"), *SMALL_FIT, "--agents", "1",
+                      "--out", str(ref)]) == 0
+    finally:
+        stop.set()
+        drawing.join()
+    capsys.readouterr()
+
+    # a process killed (SIGKILL) mid-fit, after its first fold's first batch, then resumed
+    out = tmp_path / "fit.toml"
+    journal = tmp_path / "fit-progress.jsonl"
+    args = ["calibrate", "--from-runs", str(runs / "observed"), *SMALL_FIT, "--agents", "1", "--out", str(out)]
+    procs = Procs(tmp_path / "logs")
+    try:
+        p = procs.dyret("calibrate", *args)
+        lines = lambda: len(journal.read_text().splitlines()) if journal.exists() else 0  # noqa: E731
+        wait_until(lambda: lines() >= 49 or p.poll() is not None, 240, what="the first batch of fold 1 journalled")
+        assert p.poll() is None, procs.log("calibrate")
+        assert procs.kill(p, signal.SIGKILL) == -signal.SIGKILL
+    finally:
+        procs.close()
+    assert journal.exists() and not out.exists()
+    # started again without --resume: refused, the journal kept
+    assert dyret(args) == 2
+    assert "an interrupted calibration; continue it with --resume" in one_line(capsys.readouterr().err)
+    r = run_dyret(*args, "--resume", timeout_s=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert not journal.exists()  # done: nothing left to resume
+    assert json.loads((tmp_path / "fit-report.json").read_text())["cost"]["replays_from_journal"] >= 48
+    assert _fit(out) == _fit(ref)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("args, expect", [
     (["--from-runs", "{tmp}"], "not a run directory (no run.sqlite)"),
     (["--from-runs", "{runs}/observed", "{runs}/on-a"], "on surface 'A', the other runs on 'T'"),
     (["--from-runs", "{runs}/observed", "--free", "frictoin=0.5:1.5"], "'frictoin' is not a numeric field"),
     (["--from-runs", "{runs}/observed", "--free", "B.friction=0.5:1.5"], "only the fitted surface's fields"),
-    (["--from-runs", "{runs}/observed"], "12 counting walks, too few to fit 8 free parameters"),
+    (["--from-runs", "{runs}/observed"], "12 counting walks, too few to fit 11 free parameters"),
     (["--from-runs", "{runs}/observed", "--start", "Z"], "--start 'Z': unknown surface"),
     (["--from-runs", "{runs}/observed", "--folds", "1"], "--folds must be >= 2"),
 ])
 def test_bad_input_is_refused_in_one_line_and_nothing_is_written(runs, tmp_path, capsys, args, expect):
     args = [a.format(tmp=tmp_path, runs=runs) for a in args]
     if "--start" not in args:
-        args += ["--start", "C"]  # textured: 8 default free parameters
+        args += ["--start", "C"]  # textured: 11 default free parameters
     out = tmp_path / "fit.toml"
     assert dyret(["calibrate", *args, "--surface", "T", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
@@ -122,3 +184,16 @@ def test_folds_hold_out_every_individual_once():
     assert fs == prediction.folds(names, 3, seed=4)
     with pytest.raises(ValueError):
         prediction.folds(names[:2], 3, seed=0)
+
+
+def test_the_noise_corrected_bias_against_a_hand_calculation():
+    obs = [prediction.Replay("ok", 5.0, -0.2), prediction.Replay("ok", 7.0, -0.2)]
+    rep = [prediction.Replay("ok", 8.0, -0.1), prediction.Replay("fallen", 8.0, -0.1)]
+    # speed: (8 - 6)^2 less var 2 / 2 + 0 / 2; stability: (0.1 / 0.05)^2; status: 0.5^2 less 0.5 / 2
+    assert prediction.bias_squared(obs, rep) == pytest.approx((4 - 1) + 4 + (0.25 - 0.25))
+    # the same walks on both sides: only the scatter, so below 0 (the RMS over individuals clips it)
+    assert prediction.bias_squared(obs, obs) == pytest.approx(-2 * 1.0)
+    assert prediction.rms_bias([prediction.bias_squared(obs, obs)]) == 0.0
+    assert prediction.rms_bias([3.0, 5.0]) == pytest.approx(2.0)
+    with pytest.raises(ValueError):
+        prediction.bias_squared(obs[:1], rep)
