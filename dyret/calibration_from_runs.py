@@ -41,7 +41,7 @@ DETERMINED_SPREAD = 0.1  # fits that agree within this fraction of a parameter's
 
 
 class JournalError(ValueError):
-    pass
+    """A journal that cannot be resumed (missing, of another calibration, unreadable)."""
 
 
 class Journal:
@@ -63,11 +63,15 @@ class Journal:
             if head.get("command") != command:
                 raise JournalError(f"--resume: {self.path} is of another calibration "
                                    f"({head.get('command', 'unreadable')!r}); give the same options")
-            for line in lines[1:]:
-                row = json.loads(line)
-                self.results[row["key"]] = [batch.Result(*r[:4], tuple(r[4]) if r[4] is not None else None,
-                                                         tuple(r[5]) if r[5] is not None else None)
-                                            for r in row["results"]]
+            for n, line in enumerate(lines[1:], 2):
+                try:
+                    row = json.loads(line)
+                    self.results[row["key"]] = [batch.Result(*r[:4], tuple(r[4]) if r[4] is not None else None,
+                                                             tuple(r[5]) if r[5] is not None else None)
+                                                for r in row["results"]]
+                except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+                    raise JournalError(f"--resume: {self.path} line {n} is unreadable; start again with --force") \
+                        from None
             with open(self.path, "r+") as f:
                 f.truncate(len(text.encode()))
             self._f = open(self.path, "a")

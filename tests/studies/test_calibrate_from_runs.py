@@ -151,6 +151,8 @@ def test_killed_and_resumed_it_gives_the_fit_of_an_uninterrupted_one_in_this_pro
     (["--from-runs", "{runs}/observed"], "12 counting walks, too few to fit 11 free parameters"),
     (["--from-runs", "{runs}/observed", "--start", "Z"], "--start 'Z': unknown surface"),
     (["--from-runs", "{runs}/observed", "--folds", "1"], "--folds must be >= 2"),
+    (["--from-runs", "{runs}/observed", "--start", "A", "--free", FREE, "--resume"],
+     "no interrupted calibration to continue"),
 ])
 def test_bad_input_is_refused_in_one_line_and_nothing_is_written(runs, tmp_path, capsys, args, expect):
     args = [a.format(tmp=tmp_path, runs=runs) for a in args]
