@@ -7,30 +7,26 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 
 import pytest
 
 from common import keys
 from sim_agent.surfaces import BUILTIN, load_surfaces
 
-from tests.procs import run_dyret
+from tests.procs import Procs, run_dyret
 from tests.waiting import wait_until
 
-pytest.importorskip("mujoco")
-pytest.importorskip("pymoo")
 
 pytestmark = pytest.mark.slow  # an evolution on the HIL robot, then a fit
 
 
 def test_calibrate_from_the_hil_robots_own_walks_moves_toward_its_floor(bus, tmp_path):
     flags = ["--connect", bus.endpoint, "--no-multicast-scouting"]
-    robot = subprocess.Popen([sys.executable, "-m", "dyret.cli", "robot", "--emulate", "--physics", "--surface", "B",
-                              "--actuator-speed", "50", "--id", "hil-cal", *flags],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = Procs(tmp_path / "logs")
     run = tmp_path / "robot-run"
     try:
+        procs.dyret("robot", "robot", "--emulate", "--physics", "--surface", "B", "--actuator-speed", "50",
+                    "--id", "hil-cal", *flags)
         client = bus.connect()
         wait_until(lambda: list(client.liveliness().get(keys.agent("hil-cal"), timeout=1.0)), 60.0, 0.5)
         p = run_dyret("optimize", "--kind", "robot", "--surface", "B", "--population", "4", "--generations", "1",
@@ -38,11 +34,7 @@ def test_calibrate_from_the_hil_robots_own_walks_moves_toward_its_floor(bus, tmp
                       "--agents-timeout", "60", *flags, timeout_s=400)
         assert p.returncode == 0, p.stdout + p.stderr
     finally:
-        robot.terminate()
-        try:
-            robot.wait(15)
-        except subprocess.TimeoutExpired:
-            robot.kill()
+        procs.close()
     out = tmp_path / "fit.toml"
     p = run_dyret("calibrate", "--from-runs", str(run), "--surface", "lab", "--start", "A", "--free",
                   "contact_stiffness=300:30000:log", "--budget", "6", "--repeats", "1", "--folds", "2", "--agents",
