@@ -33,9 +33,6 @@ class FitResult:
     stop: str = ""
 
 
-RNG_STREAM = 7  # CMA-ES's samples: a stream of the seed of its own
-
-
 def default_popsize(n: int) -> int:
     return 4 + int(3 * math.log(max(n, 2)))
 
@@ -50,8 +47,10 @@ def cmaes(objective: Callable[[Sequence[np.ndarray]], Sequence[float]], x0: Sequ
     n = len(x0)
     pad = n == 1
     lam = max(2, min(popsize or default_popsize(n + pad), budget))
-    rng = np.random.default_rng([seed, RNG_STREAM])
-    opts = {"bounds": [0.0, 1.0], "seed": math.nan, "randn": lambda *shape: rng.standard_normal(shape),
+    # the stream cma drew from the global generator seeded so (never 0, which cma takes as "random"):
+    # the same fits as before, whatever else the process draws
+    rng = np.random.RandomState(seed % (2**31 - 2) + 1)
+    opts = {"bounds": [0.0, 1.0], "seed": math.nan, "randn": rng.randn,
             "popsize": lam, "verbose": -9, "maxfevals": budget, "tolfun": 0.0, "tolflatfitness": 10**9}
     es = cma.CMAEvolutionStrategy(np.append(x0, 0.5) if pad else x0, sigma0, opts)
     result = FitResult(x0.copy(), math.inf if start_value is None else float(start_value))
