@@ -97,6 +97,7 @@ def _fit(out: Path) -> tuple[dict, dict]:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # three small calibrations, one after another
 def test_killed_and_resumed_it_gives_the_fit_of_an_uninterrupted_one_in_this_process(runs, tmp_path, capsys):
     # uninterrupted, in this process, while another thread draws from numpy's global generator
     # (which CMA-ES once drew from: the fit then came out differently from run to run here)
