@@ -45,7 +45,6 @@ from common.run_defaults import DURATION_S  # noqa: E402
 from sim_agent import batch, overrides  # noqa: E402
 from sim_agent.surfaces import BUILTIN, load_surfaces  # noqa: E402
 from studies.calibration import prediction  # noqa: E402
-from studies.calibration.free import explicit_cross  # noqa: E402
 from studies.calibration.individuals import latin_hypercube  # noqa: E402
 
 TRUTH = "truth"
@@ -154,9 +153,8 @@ def main() -> None:
     print("recovery (remaining = |fitted - truth| / |start - truth|, log scale for stiffnesses; the perturbed "
           "fields, then the other free ones, where D and C differ):")
     scales = {p["name"].split(".", 1)[1]: p["scale"] for p in report["free"]}
-    as_fitted = {"truth": explicit_cross(truth), "start": explicit_cross(start)}  # isotropic 0: the friction along
     for k in dict.fromkeys([*PERTURBATION, *scales]):  # the perturbed fields, then every other free one
-        t, s0, f = getattr(as_fitted["truth"], k), getattr(as_fitted["start"], k), getattr(fitted, k)
+        t, s0, f = getattr(truth, k), getattr(start, k), getattr(fitted, k)
         g = (lambda v: math.log(v)) if scales.get(k) == "log" else (lambda v: v)
         left = abs(g(f) - g(t)) / abs(g(s0) - g(t)) if g(s0) != g(t) else math.nan
         print(f"  {k}: truth {t:.4g}, start {s0:.4g}, fitted {f:.4g}, remaining {left:.2f}"

@@ -29,7 +29,7 @@ from common.errors import UserError
 from common.messages import EvaluationLimits
 from common.output_file import check_output, write_text
 from studies.calibration.errors import CalibrationError
-from studies.calibration.free import explicit_cross, floor_defaults, load_free, on_surface
+from studies.calibration.free import floor_defaults, load_free, on_surface
 from studies.calibration.observations import load_observations
 from studies.calibration.report import runs_markdown, write
 from sim_agent.surfaces import SurfaceError, load_surfaces
@@ -57,7 +57,7 @@ Experiment 1's H1 outcome is the validation, never a target: check it afterwards
 With --from-runs the observations are the counting walks (ok, fallen) of run stores on one floor
 (robot runs, or runs standing in for them): each is replayed --repeats times on candidate surfaces
 that start from the built-in --start, and CMA-ES fits the free parameters (default: the start
-surface's contact, friction along and across, pile drag and, if textured, texture fields) to the
+surface's contact, friction, pile drag and, if textured, texture fields) to the
 per-walk prediction error (speed, stability, status, terrain descriptor, foot paths; docs in the
 report) in --folds fits, each holding out a fold of the individuals. OUT holds [surfaces.NAME]
 (base = the start surface, plus the fitted fields). Cost: about (folds - 1) x budget x walks x
@@ -241,7 +241,7 @@ def run_from_runs(args) -> int:
         known = load_surfaces(args.surfaces_config)
         if args.start not in known:
             raise CalibrationError(f"--start {args.start!r}: unknown surface; known: {', '.join(known)}")
-        table = {args.surface: explicit_cross(dataclasses.replace(known[args.start], name=args.surface))}
+        table = {args.surface: dataclasses.replace(known[args.start], name=args.surface)}
         free = on_surface(load_free(args.free), args.surface) if args.free else \
             floor_defaults(args.surface, table[args.surface])
         config = runner.RunConfig()

@@ -16,7 +16,7 @@ Which names exist is the simulation's business (sim_agent.overrides checks them)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -117,24 +117,13 @@ def load_free(spec) -> tuple[FreeParameter, ...]:
 
 
 # The default free parameters of a floor fitted from walks (`dyret calibrate --from-runs`): the
-# surface's contact (stiffness, damping, impedance: how far a foot sinks in), its friction along and
-# across (strands grip one way more than the other; a start surface's isotropic 0 is taken as its
-# friction along, the same floor, so that the fit can move it) and pile drag, and on a textured one
-# its texture (the knots' height, the depth between them, their contact and friction both ways);
-# bounds wide enough for any carpet of the family, widened to hold the start surface's own value.
+# surface's contact, friction and pile drag, and on a textured one its texture (the knots' height,
+# the depth between them, their contact and friction); bounds wide enough for any carpet of the
+# family, widened to hold the start surface's own value.
 FLOOR_FIELDS = (("contact_stiffness", 300.0, 30000.0, "log"), ("contact_damping", 20.0, 1000.0, "log"),
-                ("contact_impedance", 0.8, 0.99, "linear"), ("friction", 0.5, 1.8, "linear"),
-                ("friction_cross", 0.3, 1.8, "linear"), ("pile_drag", 0.0, 10.0, "linear"))
+                ("friction", 0.5, 1.8, "linear"), ("pile_drag", 0.0, 10.0, "linear"))
 TEXTURE_FIELDS = (("knot_height_max", None, 0.019, "linear"), ("texture_depth", 0.001, 0.02, "linear"),
-                  ("texture_stiffness", 1000.0, 50000.0, "log"), ("texture_friction", 0.5, 1.8, "linear"),
-                  ("texture_friction_cross", 0.3, 1.8, "linear"))
-CROSS_FIELDS = {"friction_cross": "friction", "texture_friction_cross": "texture_friction"}  # 0: as the friction along
-
-
-def explicit_cross(surface):
-    """The same surface (a sim_agent.surfaces.Surface) with an isotropic 0 across written as its
-    friction along, so that a fit can move it."""
-    return replace(surface, **{c: getattr(surface, c) or getattr(surface, a) for c, a in CROSS_FIELDS.items()})
+                  ("texture_stiffness", 1000.0, 50000.0, "log"), ("texture_friction", 0.5, 1.8, "linear"))
 
 
 def floor_defaults(name: str, surface) -> tuple[FreeParameter, ...]:

@@ -149,7 +149,7 @@ def test_killed_and_resumed_it_gives_the_fit_of_an_uninterrupted_one_in_this_pro
     (["--from-runs", "{runs}/observed", "{runs}/on-a"], "on surface 'A', the other runs on 'T'"),
     (["--from-runs", "{runs}/observed", "--free", "frictoin=0.5:1.5"], "'frictoin' is not a numeric field"),
     (["--from-runs", "{runs}/observed", "--free", "B.friction=0.5:1.5"], "only the fitted surface's fields"),
-    (["--from-runs", "{runs}/observed"], "12 counting walks, too few to fit 11 free parameters"),
+    (["--from-runs", "{runs}/observed"], "12 counting walks, too few to fit 8 free parameters"),
     (["--from-runs", "{runs}/observed", "--start", "Z"], "--start 'Z': unknown surface"),
     (["--from-runs", "{runs}/observed", "--folds", "1"], "--folds must be >= 2"),
     (["--from-runs", "{runs}/observed", "--start", "A", "--free", FREE, "--resume"],
@@ -158,7 +158,7 @@ def test_killed_and_resumed_it_gives_the_fit_of_an_uninterrupted_one_in_this_pro
 def test_bad_input_is_refused_in_one_line_and_nothing_is_written(runs, tmp_path, capsys, args, expect):
     args = [a.format(tmp=tmp_path, runs=runs) for a in args]
     if "--start" not in args:
-        args += ["--start", "C"]  # textured: 11 default free parameters
+        args += ["--start", "C"]  # textured: 8 default free parameters
     out = tmp_path / "fit.toml"
     assert dyret(["calibrate", *args, "--surface", "T", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
