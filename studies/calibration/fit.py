@@ -1,6 +1,8 @@
 """CMA-ES (the `cma` package) over the unit cube of the free parameters, ask/tell with the caller
-owning the evaluations. Deterministic for a seed: cma's own seed is set (never 0, which cma takes
-as "random"), and results are told in the order they were asked."""
+owning the evaluations. Deterministic for a seed: cma draws its samples from a generator of its own
+seeded with it (by default cma draws from numpy's global generator, which anything else in the
+process, a thread or a library, can draw from between two batches and so change the fit), and
+results are told in the order they were asked."""
 
 from __future__ import annotations
 
@@ -45,8 +47,11 @@ def cmaes(objective: Callable[[Sequence[np.ndarray]], Sequence[float]], x0: Sequ
     n = len(x0)
     pad = n == 1
     lam = max(2, min(popsize or default_popsize(n + pad), budget))
-    opts = {"bounds": [0.0, 1.0], "seed": seed % (2**31 - 2) + 1, "popsize": lam, "verbose": -9,
-            "maxfevals": budget, "tolfun": 0.0, "tolflatfitness": 10**9}
+    # the stream cma drew from the global generator seeded so (never 0, which cma takes as "random"):
+    # the same fits as before, whatever else the process draws
+    rng = np.random.RandomState(seed % (2**31 - 2) + 1)
+    opts = {"bounds": [0.0, 1.0], "seed": math.nan, "randn": rng.randn,
+            "popsize": lam, "verbose": -9, "maxfevals": budget, "tolfun": 0.0, "tolflatfitness": 10**9}
     es = cma.CMAEvolutionStrategy(np.append(x0, 0.5) if pad else x0, sigma0, opts)
     result = FitResult(x0.copy(), math.inf if start_value is None else float(start_value))
     done, it = 0, 0
