@@ -6,7 +6,9 @@ the oracle.
    seed), gathered by `dyret archive build` (or --archive FILE: reuse one);
 2. the course --course (default A:3,B:3,C:2,E:3; E from benchmarks/heldout_surfaces.toml, softer
    and slipperier than B) walked by `dyret course --baselines` for each of --seeds seeds;
-3. prints each seed's comparison line, then their mean as the same line
+3. prints each seed's comparison line, then the walks' mean stabilities (and in how many seeds the
+   adaptive walk was as stable as each baseline or more: the issue's ratios are "at the same or
+   better mean stability"), then the mean as the same line
    `vs_apriori=X vs_hindsight=Y vs_oracle=Z delay_m=D`, and writes benchmarks/out/bench_course.json.
 The issue's targets: vs_apriori > 1.05, vs_oracle >= 0.9, delay_m within one window.
 
@@ -28,6 +30,11 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 SURFACES = HERE / "heldout_surfaces.toml"
 KEYS = ("vs_apriori", "vs_hindsight", "vs_oracle", "delay_m")
+WALKS = ("adaptive", "apriori", "hindsight", "oracle")
+
+
+def _stability(r: dict, walk: str) -> float:
+    return (r["singles"][r["hindsight_pick"]] if walk == "hindsight" else r[walk])["stability"]
 
 
 def dyret(*args) -> str:
@@ -70,11 +77,16 @@ def main() -> int:
             print(f"seed {seed}: {text.strip().splitlines()[-1]}")
             results.append(json.loads((out / "comparison.json").read_text()))
     mean = {k: float(np.mean([r[k] for r in results])) for k in KEYS}
+    stability = {n: float(np.mean([_stability(r, n) for r in results])) for n in WALKS}
+    at_least = {n: sum(bool(r["stability_at_least"][n]) for r in results) for n in WALKS[1:]}
     window_m = float(np.mean([r["window_m"] for r in results]))
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps({"course": a.course, "seeds": seeds, "quick": a.quick, "mean": mean,
+                                       "stability": stability, "stability_at_least": at_least,
                                        "window_m": window_m, "runs": results}, indent=1) + "\n")
     print(f"mean over {seeds} seeds ({time.time() - t0:.0f} s; a window is {window_m:.2f} m):", file=sys.stderr)
+    print("mean stability: " + ", ".join(f"{n} {stability[n]:.3f}" for n in WALKS) + "; the adaptive walk as stable "
+          "or more in " + ", ".join(f"{at_least[n]}/{seeds} against {n}" for n in WALKS[1:]))
     print(" ".join(f"{k}={mean[k]:.3f}" for k in KEYS))
     return 0
 

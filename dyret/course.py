@@ -10,7 +10,9 @@ preference's pick on A), by every surface's pick alone (the best of them in hind
 oracle that switches at the true boundaries to the true surface's pick (on a surface the archive
 never saw: the pick that walked that segment fastest alone). The last line says
 `vs_apriori=X vs_hindsight=Y vs_oracle=Z delay_m=D` (course speed over each baseline's; the mean
-distance from a boundary to the switch), also in DIR/comparison.json.
+distance from a boundary to the switch), also in DIR/comparison.json; the line before it gives the
+walks' mean stabilities and names the baselines the adaptive walk is less stable than (a ratio
+against one of those is not "at the same or better stability").
 
 --agent ID (optimizer_agent.course_bus): the same decisions on an agent on the bus (the robot, or
 any agent) walking a manual gait, from its own telemetry; new legs are driven standing
@@ -165,6 +167,7 @@ def run(args) -> int:
         _record(out, segments, walks, switches)
     if args.baselines:
         c = comparison
+        print(_stability_line(c))
         print(f"vs_apriori={c['vs_apriori']:.3f} vs_hindsight={c['vs_hindsight']:.3f} "
               f"vs_oracle={c['vs_oracle']:.3f} delay_m={c['delay_m']:.3f}")
     if args.agent and adaptive.status != "finished":  # stopped, timed out, or the agent stopped by itself
@@ -315,6 +318,19 @@ class _Walker:
         }
         walks = {"apriori": apriori, "oracle": oracle} | {f"single_{s}": w for s, w in singles.items()}
         return comparison, walks
+
+
+def _stability_line(c: dict) -> str:
+    """The walks' mean stabilities and whether the adaptive walk's is the same or better than each
+    baseline's: the speed ratios hold at the same or better stability only where it is."""
+    at = c["stability_at_least"]
+    h = c["hindsight_pick"]
+    of = {"apriori": c["apriori"], "hindsight": c["singles"][h], "oracle": c["oracle"]}
+    worse = [n for n in of if not at[n]]
+    return (f"stability: adaptive {c['adaptive']['stability']:.3f}, "
+            + ", ".join(f"{n} {w['stability']:.3f}" for n, w in of.items())
+            + ("; the adaptive walk is as stable or more than every baseline" if not worse else
+               f"; the adaptive walk is less stable than {', '.join(worse)} (its ratio there is not at the same stability)"))
 
 
 def _course_speed(w) -> float:

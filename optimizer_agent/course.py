@@ -14,8 +14,10 @@ of walking told (its terrain descriptor, common.terrain), and nothing else.
   measured there (the anchor: its own bias cancels). Before it has an anchor, the first
   CALIBRATION steady windows that confirm the believed surface calibrate out what a window differs
   from an archived evaluation by. Farther than `unknown_distance` from every surface is "unknown".
-  Hysteresis: the believed surface changes only to one nearer by `margin` (relative), or to one
-  sensed nearest two windows in a row. On an unknown floor the picks of the `tries` nearest
+  Hysteresis: on a steady window the believed surface changes only to one nearer by `margin`
+  (relative), or to one sensed nearest two windows in a row, or at once when the believed surface
+  fits the window far worse than it fitted the windows that confirmed it (SUSPECT); while the legs
+  change, to the surface the evidence of the windows since points at (summed relative leads). On an unknown floor the picks of the `tries` nearest
   surfaces walk a window each and the best measured (speed at >= min_stability) is kept while the
   floor stays unknown; it counts as left after LEAVE_UNKNOWN windows well inside the threshold
   (another individual walking an unknown floor may well look like a known one for a window). What
@@ -56,6 +58,14 @@ LEAVE_UNKNOWN = 2  # consecutive windows well inside the threshold before an unk
 # ten times as much as the other features do (measured on the simulated course: std ~1.1 feature
 # units against ~0.15), so it counts a tenth.
 WINDOW_WEIGHTS = np.array([1.0, 1.0, 0.1, 1.0] + [1.0] * (2 * len(terrain.BANDS_HZ)))
+# A change of floor shows first as the believed surface fitting worse than it did: in a steady
+# window the believed one SUSPECT times as far as its median on the windows that confirmed it. If
+# another surface is nearest, it is believed at once (no second window, no margin); if the believed
+# one is still nearest but another is nearly as near (within the margin), that other is: a walker
+# may see two floors alike (A's pick sees C and D much as A), and a floor it fits far worse than it
+# did is not the one it was.
+SUSPECT = 2.0
+SUSPECT_AFTER = 3  # confirmed windows before the believed surface's own fit counts
 ANCHOR_WINDOWS = 3  # the anchor: the mean of the walker's first steady windows that confirmed the believed floor
 
 
@@ -157,6 +167,8 @@ class Chooser:
     _residuals: list = field(default_factory=list)  # features: window - expected, on confirmed windows
     _last_sensed: str = ""  # the known surface the window before sensed
     _anchor: list = field(default_factory=list)  # features of the walker's steady windows confirming the belief
+    _evidence: dict = field(default_factory=dict)  # surface -> the evidence against the belief (_decide)
+    _fit: list = field(default_factory=list)  # the believed surface's distance on the windows that confirmed it
 
     def __post_init__(self):
         self.believed = self.first
@@ -181,10 +193,12 @@ class Chooser:
                 self._residuals.append(f - expected_features(walker, self.table[nearest]))
             if len(self._anchor) < ANCHOR_WINDOWS:  # then frozen: one that followed the floor would never see it change
                 self._anchor.append(f)
+            self._fit.append(dist)
         walking_before, believed_before = self.walking, self.believed
         decision = self._decide(sensed, dist, rank, speed, stability, steady)
         if (self.walking, self.believed) != (walking_before, believed_before):
             self._anchor = []  # another walker or another floor: anchored anew
+            self._fit = []
         return decision
 
     def _decide(self, sensed: str, dist: float, rank: list, speed: float, stability: float,
@@ -217,8 +231,24 @@ class Chooser:
         current = dict(rank).get(self.believed)
         why = "keep"
         again, self._last_sensed = self._last_sensed == sensed, sensed
-        if sensed != self.believed and (again or current is None or dist < (1.0 - self.margin) * current):
-            self.believed, why = sensed, "switch"
+        suspect = (steady and current is not None and len(self._fit) >= SUSPECT_AFTER
+                   and current > SUSPECT * float(np.median(self._fit)))
+        if steady or current is None:
+            self._evidence = {}
+            if sensed != self.believed and (again or suspect or current is None or dist < (1.0 - self.margin) * current):
+                self.believed, why = sensed, "switch"
+            elif suspect and len(rank) > 1 and current > (1.0 - self.margin) * rank[1][1]:
+                self.believed, why = rank[1][0], "switch: the belief fits far worse"
+        else:
+            # legs changing (the walker is between two morphologies): one window is noisy, so the
+            # evidence against the belief accumulates instead of two windows in a row deciding: per
+            # surface, how much nearer than the believed one it was (relative), never below 0
+            for s, d in rank:
+                if s != self.believed:
+                    self._evidence[s] = max(0.0, self._evidence.get(s, 0.0) + (current - d) / max(current, 1e-9))
+            lead = max(self._evidence, key=self._evidence.get) if self._evidence else ""
+            if lead and self._evidence[lead] >= self.margin:
+                self.believed, why, self._evidence = lead, "switch", {}
         best = self._best_on(self.believed)
         if best != self.walking and why == "keep":
             why = "the best measured here"

@@ -43,6 +43,12 @@ def test_course_end_to_end_with_baselines(archive, tmp_path):
     assert last.startswith("vs_apriori=") and " vs_hindsight=" in last and " vs_oracle=" in last and " delay_m=" in last
     comparison = json.loads((out / "comparison.json").read_text())
     assert f"vs_apriori={comparison['vs_apriori']:.3f}" in last
+    # the line before names the baselines the adaptive walk is less stable than, as comparison.json says
+    stability = p.stdout.strip().splitlines()[-2]
+    assert stability.startswith(f"stability: adaptive {comparison['adaptive']['stability']:.3f}, ")
+    less = [n for n, ok in comparison["stability_at_least"].items() if not ok]
+    assert ("as stable or more than every baseline" in stability) == (not less)
+    assert all(n in stability.split("less stable than")[-1] for n in less)
     assert comparison["adaptive"]["status"] == "finished" and comparison["adaptive"]["distance_m"] >= 3.6
     assert set(comparison["singles"]) == {"A", "B"} and comparison["hindsight_pick"] in ("A", "B")
     timeline = json.loads((out / "timeline.json").read_text())

@@ -118,3 +118,42 @@ def test_prefer_cot_picks_the_lowest_cost_of_transport_among_those_that_have_one
     plain = [Entry("r", "e1", "A", "sim", "ok", 12, -0.3, {}, None)]  # an archive from before the energy
     with pytest.raises(ArchiveError, match="use --prefer speed or stability"):
         choose(plain, "cot", None, "A")
+
+
+def test_a_floor_that_fits_the_belief_much_worse_switches_in_one_steady_window():
+    """Once A has confirmed itself (its distance small), a steady window nearer B, though by less
+    than the margin and only once, switches at once: A fits it far worse than it did. While the
+    legs change (not steady) the same window keeps A: a second window or the margin decides."""
+    for steady, believed in ((True, "B"), (False, "A")):
+        c = Chooser(TABLE, "A", unknown_distance=10.0)
+        for x in (0.5, -0.5, 0.5, 0.0):
+            assert c.step(desc(x), 10, -0.1).believed == "A"
+        d = c.step(desc(8.0), 10, -0.1, steady=steady)  # A 1.6 units away, B 1.4: within the margin
+        assert (d.sensed, d.believed) == ("B", believed)
+
+
+
+def test_a_belief_that_fits_far_worse_gives_way_to_a_surface_nearly_as_near():
+    """A stays nearest, but the window is 4 times as far from A as A's confirming windows were and B
+    is within the margin: the floor is not A any more, B is believed. Far from B (a window only a
+    little off A, B 2 units away) A stays."""
+    table = dict(TABLE, B=Pick("B", "B:run/e1", {"i": 1}, 11.0, -0.1, desc(5.0), desc(5.0)))  # B 1 unit from A
+    for x, believed in ((2.4, "B"), (1.0, "A")):
+        c = Chooser(table, "A", unknown_distance=10.0)
+        for y in (0.5, -0.5, 0.5, 0.0):
+            assert c.step(desc(y), 10, -0.1).believed == "A"
+        d = c.step(desc(x), 10, -0.1)
+        assert (d.sensed, d.believed) == ("A", believed)
+
+
+def test_while_the_legs_change_the_evidence_of_several_windows_decides():
+    """With the legs changing, B a little nearer than A (less than the margin) in one window keeps A,
+    and so does a second window nearer A again (the evidence of noise cancels); B a little nearer
+    in windows enough for their leads to add up to the margin is believed."""
+    c = Chooser(TABLE, "A", unknown_distance=10.0)
+    assert c.step(desc(0.0), 10, -0.1).believed == "A"
+    assert c.step(desc(8.0), 10, -0.1, steady=False).believed == "A"  # B leads by 1.4 against 1.6: 0.125
+    assert c.step(desc(2.0), 10, -0.1, steady=False).believed == "A"  # A nearer: B's evidence falls to 0
+    assert c.step(desc(8.0), 10, -0.1, steady=False).believed == "A"  # 0.125
+    assert c.step(desc(8.0), 10, -0.1, steady=False).believed == "A"  # 0.25
+    assert c.step(desc(8.0), 10, -0.1, steady=False).believed == "B"  # 0.375 >= 0.3
