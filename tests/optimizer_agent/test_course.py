@@ -132,17 +132,16 @@ def test_a_floor_that_fits_the_belief_much_worse_switches_in_one_steady_window()
         assert (d.sensed, d.believed) == ("B", believed)
 
 
-
 def test_a_belief_that_fits_far_worse_gives_way_to_a_surface_nearly_as_near():
-    """A stays nearest, but the window is 4 times as far from A as A's confirming windows were and B
-    is within the margin: the floor is not A any more, B is believed. Far from B (a window only a
-    little off A, B 2 units away) A stays."""
-    table = dict(TABLE, B=Pick("B", "B:run/e1", {"i": 1}, 11.0, -0.1, desc(5.0), desc(5.0)))  # B 1 unit from A
-    for x, believed in ((2.4, "B"), (1.0, "A")):
+    """A window 2.4 mm deep: A stays nearest, but it is 4 times as far from A as A's confirming
+    windows were. With B 1 unit from A (within the margin of the window) the floor is not A any
+    more: B is believed. With B 3 units away (TABLE) nothing else is nearly as near: A stays."""
+    near = dict(TABLE, B=Pick("B", "B:run/e1", {"i": 1}, 11.0, -0.1, desc(5.0), desc(5.0)))
+    for table, believed in ((near, "B"), (TABLE, "A")):
         c = Chooser(table, "A", unknown_distance=10.0)
         for y in (0.5, -0.5, 0.5, 0.0):
             assert c.step(desc(y), 10, -0.1).believed == "A"
-        d = c.step(desc(x), 10, -0.1)
+        d = c.step(desc(2.4), 10, -0.1)
         assert (d.sensed, d.believed) == ("A", believed)
 
 
