@@ -19,8 +19,9 @@ of walking told (its terrain descriptor, common.terrain), and nothing else.
   fits the window far worse than it fitted the windows that confirmed it (SUSPECT); while the legs
   change, to the surface the evidence of the windows since points at (summed relative leads, the
   margin of it). On an unknown floor the picks of the `tries` nearest surfaces walk a window each
-  and the best measured (speed at >= min_stability) is kept while the floor stays unknown; it counts as left after LEAVE_UNKNOWN windows well inside the threshold
-  (another individual walking an unknown floor may well look like a known one for a window). What
+  and the best measured (speed at >= min_stability) is kept while the floor stays unknown; it
+  counts as left after LEAVE_UNKNOWN windows well inside the threshold (another individual walking
+  an unknown floor may well look like a known one for a window). What
   is measured is kept on known floors too: once a surface's pick has walked a steady window there,
   the individual that measured fastest there walks it.
 Pure: numpy and the archive's data, no bus and no simulation.
