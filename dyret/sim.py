@@ -19,6 +19,7 @@ from common.edge.evaluator_edge import EvaluatorEdge
 from common.edge.lifetime import StopSignals, child_environment
 from common.messages import EvaluationLimits
 from common.run_defaults import DISTANCE_M, DURATION_S
+from common.walk import PROGRESS_PERIOD_S
 from dyret.command import BadInput, load_parameters
 from sim_agent.surfaces import SurfaceError, get_surface, load_surfaces
 
@@ -226,7 +227,10 @@ def _agent(table, args, config) -> int:
     stop = StopSignals()
     with session:
         try:
-            edge = EvaluatorEdge(session, core, queue_depth=max(args.queue_depth, args.threads - 1))
+            # state and progress settle over a walk's progress period: a simulated posing phase or
+            # walk shorter than that costs no message of its own (the result says it all)
+            edge = EvaluatorEdge(session, core, queue_depth=max(args.queue_depth, args.threads - 1),
+                                 state_settle_s=PROGRESS_PERIOD_S, progress_settle_s=PROGRESS_PERIOD_S)
         except ValueError as e:
             return _fail(str(e))
         edge.start()
