@@ -227,10 +227,10 @@ def _agent(table, args, config) -> int:
     stop = StopSignals()
     with session:
         try:
-            # state and progress settle over a walk's progress period: a simulated posing phase or
-            # walk shorter than that costs no message of its own (the result says it all)
+            # a simulated posing phase or walk shorter than a walk's progress period costs no
+            # message of its own (the result says it all); a longer walk still reports every period
             edge = EvaluatorEdge(session, core, queue_depth=max(args.queue_depth, args.threads - 1),
-                                 state_settle_s=PROGRESS_PERIOD_S, progress_settle_s=PROGRESS_PERIOD_S)
+                                 state_settle_s=PROGRESS_PERIOD_S, progress_interval_s=0.8 * PROGRESS_PERIOD_S)
         except ValueError as e:
             return _fail(str(e))
         edge.start()

@@ -103,14 +103,10 @@ KEEP_RESULTS = 64
 # A change of state is published this long after it, as the state is then: the changes in
 # between go out as one message (e.g. a simulated evaluation's short posing phase).
 STATE_SETTLE_S = 0.01
-# Progress reports go out at once by default (a robot's phases are its operator's cues). With
-# `progress_settle_s` an evaluation's first report goes out at once (it has started), the later ones
-# that long after they are reported, the latest then, and none once the evaluation's result is out.
-# Each message costs every process on its way more CPU than building it: a simulation agent settles
-# its reports and its state over a walk's progress period (`progress_settle_s`, `state_settle_s`),
-# so that its short phases and short walks cost no messages of their own.
-_PROGRESS, _PROGRESS_NOW = object(), object()  # in the outbox: a report to put when settled, or now
-
+# Each message costs every process on its way more CPU than building it. A robot's phases last
+# seconds and are its operator's cues: every report and change goes out. A simulation agent's
+# posing phase and short walks last milliseconds: it sends at most one progress report per
+# `progress_interval_s` (an evaluation's first at once) and settles its state over `state_settle_s`.
 
 class EvaluatorEdge:
     """The bus side of an evaluating agent (see the module docstring).
@@ -121,16 +117,15 @@ class EvaluatorEdge:
     rejected as busy. A robot keeps N = 0: every evaluation needs its operator and start pose.
     `info` tells the optimizer N. A `cmd/stop` naming an `eval_id` stops only that evaluation (a
     queued one is dropped and forgotten); one without stops the running evaluation and drops the
-    queue. State changes and progress reports settle before they go out (`state_settle_s`,
-    `progress_settle_s`: the latest then; no report after its evaluation's result). Telemetry from
-    the core is queued (bounded, oldest dropped and counted) and published by its own thread, so the
+    queue. State changes settle before they go out (`state_settle_s`), and an evaluation sends at
+    most one progress report per `progress_interval_s`. Telemetry from the core is queued (bounded, oldest dropped and counted) and published by its own thread, so the
     core never waits for the network; a stream nobody subscribes to (zenoh's matching status of its
     publisher) is neither queued nor sent, and `watched` tells the core so.
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
                  telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0,
-                 state_settle_s: float | None = None, progress_settle_s: float = 0.0):
+                 state_settle_s: float | None = None, progress_interval_s: float = 0.0):
         self.session = session
         self.core = core
         self.agent_id = keys.check_slug(core.agent_id, "agent id")
@@ -139,7 +134,7 @@ class EvaluatorEdge:
             raise ValueError(f"queue depth {queue_depth} is outside 0..{m.MAX_QUEUE_DEPTH}")
         self.queue_depth = queue_depth
         self.state_settle_s = state_settle_s  # None: STATE_SETTLE_S, read when used
-        self.progress_settle_s = progress_settle_s
+        self.progress_interval_s = progress_interval_s
         self._lock = threading.Lock()
         self._known: OrderedDict[str, str] = OrderedDict()  # eval_id -> accepted|running|done|acknowledged
         self._results: OrderedDict[str, m.EvaluationResult] = OrderedDict()
@@ -148,10 +143,8 @@ class EvaluatorEdge:
         self._abort = threading.Event()
         self._closing = threading.Event()
         self._jobs: queue.Queue[m.EvaluationRequest | None] = queue.Queue()
-        # results to put: (key, result, the request's traces mode); _PROGRESS: a report to settle
-        self._outbox: queue.Queue = queue.Queue()
-        self._progress: tuple[str, m.EvaluationProgress] | None = None  # the latest report not yet put
-        self._progress_of = ""  # the evaluation that reported last
+        # results to put: (key, result, the request's traces mode)
+        self._outbox: queue.Queue[tuple[str, m.EvaluationResult, str] | None] = queue.Queue()
         self._telemetry: queue.Queue[tuple[str, m.Message] | None] = queue.Queue(maxsize=telemetry_queue)
         self._state_event = threading.Event()
         self.counters = {"telemetry_dropped": 0, "telemetry_out_of_range": 0, "bad_requests": 0,
@@ -436,17 +429,19 @@ class EvaluatorEdge:
         with self._lock:
             self._known[eid] = "running"
 
+        reported = [-math.inf]  # monotonic time of this evaluation's last report
+
         def progress(phase: str, elapsed_s: float, distance_m: float) -> None:
-            report = m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase, elapsed_s=elapsed_s,
-                                          distance_m=distance_m, parameters=request.parameters)
-            if not self.progress_settle_s:
-                self._put_progress((key, report))
-                return
-            with self._lock:
-                started = self._progress_of != eid
-                waiting, self._progress, self._progress_of = self._progress is not None, (key, report), eid
-            if started or not waiting:  # the results thread puts it (the latest report then)
-                self._outbox.put(_PROGRESS_NOW if started else _PROGRESS)
+            now = time.monotonic()
+            if now - reported[0] < self.progress_interval_s:
+                return  # the next report or the result says more
+            reported[0] = now
+            try:
+                put(self.session, key, m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase,
+                                                            elapsed_s=elapsed_s, distance_m=distance_m,
+                                                            parameters=request.parameters))
+            except Exception:  # noqa: BLE001 - progress is best effort
+                log.debug("progress publish failed", exc_info=True)
 
         started = time.time()
         try:
@@ -487,48 +482,13 @@ class EvaluatorEdge:
                 self._known[old] = "acknowledged"
 
     def _publish_results(self) -> None:
-        """Put results and progress, in the order they happened (one thread for both: a report is
-        never put after its evaluation's result)."""
-        settled_at = None  # monotonic time at which the waiting progress report goes out
-        while True:
-            try:
-                item = self._outbox.get(timeout=None if settled_at is None else max(0.0, settled_at - time.monotonic()))
-            except queue.Empty:
-                settled_at = None
-                self._put_progress(self._settled_progress())
-                continue
-            if item is None:
-                return
-            if item is _PROGRESS_NOW:
-                settled_at = None
-                self._put_progress(self._settled_progress())
-                continue
-            if item is _PROGRESS:
-                settled_at = time.monotonic() + self.progress_settle_s
-                continue
+        while (item := self._outbox.get()) is not None:
             key, result, traces_mode = item
-            with self._lock:  # the result says more than any report of its evaluation not yet put
-                if self._progress is not None and self._progress[1].eval_id == result.eval_id:
-                    self._progress, settled_at = None, None
             self._keep(result, traces_mode)
             try:
                 put(self.session, key, result)
             except Exception:  # noqa: BLE001 - the result stays queryable
                 log.warning("result publish failed for %s; it stays queryable", result.eval_id, exc_info=True)
-
-    def _settled_progress(self) -> tuple[str, m.EvaluationProgress] | None:
-        """The latest progress report waiting, if its evaluation still runs here (taken)."""
-        with self._lock:
-            pending, self._progress = self._progress, None
-            return pending if pending is not None and self._known.get(pending[1].eval_id) == "running" else None
-
-    def _put_progress(self, report: tuple[str, m.EvaluationProgress] | None) -> None:
-        if report is None:
-            return
-        try:
-            put(self.session, *report)
-        except Exception:  # noqa: BLE001 - progress is best effort
-            log.debug("progress publish failed", exc_info=True)
 
     # --- telemetry and state ------------------------------------------------------------------
     def watched(self, stream: str) -> bool:

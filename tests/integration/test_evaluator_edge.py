@@ -504,10 +504,9 @@ def test_only_the_newest_unacknowledged_results_are_kept(bus, monkeypatch):
 
 
 @pytest.mark.slow
-def test_settled_progress_sends_each_evaluations_first_report_and_none_after_its_result(bus):
-    # a settle far longer than these walks take: whatever follows the first report waits, and the
-    # result, which says more, takes its place (as a simulation agent's short walks do)
-    edge = EvaluatorEdge(bus.session, SimCore("edge-p", "A"), queue_depth=1, progress_settle_s=30.0).start()
+def test_an_evaluation_sends_at_most_one_progress_report_per_interval_its_first_at_once(bus):
+    # an interval far longer than these walks take: each sends its first report, then its result
+    edge = EvaluatorEdge(bus.session, SimCore("edge-p", "A"), queue_depth=1, progress_interval_s=60.0).start()
     try:
         client = bus.connect()
         seen: list[m.Message] = []
