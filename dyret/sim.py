@@ -227,8 +227,9 @@ def _agent(table, args, config) -> int:
     stop = StopSignals()
     with session:
         try:
-            # a simulated posing phase or walk shorter than a walk's progress period costs no
-            # message of its own (the result says it all); a longer walk still reports every period
+            # an evaluation's first progress report at once, then at most one per 0.8 of the walk's
+            # progress period (its periodic reports all go out), and state changes settled over it:
+            # a short simulated walk costs one report and no state of its own (the result says it all)
             edge = EvaluatorEdge(session, core, queue_depth=max(args.queue_depth, args.threads - 1),
                                  state_settle_s=PROGRESS_PERIOD_S, progress_interval_s=0.8 * PROGRESS_PERIOD_S)
         except ValueError as e:

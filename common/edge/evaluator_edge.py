@@ -105,8 +105,9 @@ KEEP_RESULTS = 64
 STATE_SETTLE_S = 0.01
 # Each message costs every process on its way more CPU than building it. A robot's phases last
 # seconds and are its operator's cues: every report and change goes out. A simulation agent's
-# posing phase and short walks last milliseconds: it sends at most one progress report per
+# phases and short walks last milliseconds: it sends at most one progress report per
 # `progress_interval_s` (an evaluation's first at once) and settles its state over `state_settle_s`.
+
 
 class EvaluatorEdge:
     """The bus side of an evaluating agent (see the module docstring).
@@ -118,9 +119,10 @@ class EvaluatorEdge:
     `info` tells the optimizer N. A `cmd/stop` naming an `eval_id` stops only that evaluation (a
     queued one is dropped and forgotten); one without stops the running evaluation and drops the
     queue. State changes settle before they go out (`state_settle_s`), and an evaluation sends at
-    most one progress report per `progress_interval_s`. Telemetry from the core is queued (bounded, oldest dropped and counted) and published by its own thread, so the
-    core never waits for the network; a stream nobody subscribes to (zenoh's matching status of its
-    publisher) is neither queued nor sent, and `watched` tells the core so.
+    most one progress report per `progress_interval_s`. Telemetry from the core is queued (bounded,
+    oldest dropped and counted) and published by its own thread, so the core never waits for the
+    network; a stream nobody subscribes to (zenoh's matching status of its publisher) is neither
+    queued nor sent, and `watched` tells the core so.
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
