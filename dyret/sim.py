@@ -19,7 +19,6 @@ from common.edge.evaluator_edge import EvaluatorEdge
 from common.edge.lifetime import StopSignals, child_environment
 from common.messages import EvaluationLimits
 from common.run_defaults import DISTANCE_M, DURATION_S
-from common.walk import PROGRESS_PERIOD_S
 from dyret.command import BadInput, load_parameters
 from sim_agent.surfaces import SurfaceError, get_surface, load_surfaces
 
@@ -227,11 +226,7 @@ def _agent(table, args, config) -> int:
     stop = StopSignals()
     with session:
         try:
-            # an evaluation's first progress report at once, then at most one per 0.8 of the walk's
-            # progress period (its periodic reports all go out), and state changes settled over it:
-            # a short simulated walk costs one report and no state of its own (the result says it all)
-            edge = EvaluatorEdge(session, core, queue_depth=max(args.queue_depth, args.threads - 1),
-                                 state_settle_s=PROGRESS_PERIOD_S, progress_interval_s=0.8 * PROGRESS_PERIOD_S)
+            edge = EvaluatorEdge(session, core, queue_depth=max(args.queue_depth, args.threads - 1))
         except ValueError as e:
             return _fail(str(e))
         edge.start()

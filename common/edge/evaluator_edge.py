@@ -103,10 +103,6 @@ KEEP_RESULTS = 64
 # A change of state is published this long after it, as the state is then: the changes in
 # between go out as one message (e.g. a simulated evaluation's short posing phase).
 STATE_SETTLE_S = 0.01
-# Each message costs every process on its way more CPU than building it. A robot's phases last
-# seconds and are its operator's cues: every report and change goes out. A simulation agent's
-# phases and short walks last milliseconds: it sends at most one progress report per
-# `progress_interval_s` (an evaluation's first at once) and settles its state over `state_settle_s`.
 
 
 class EvaluatorEdge:
@@ -118,16 +114,13 @@ class EvaluatorEdge:
     rejected as busy. A robot keeps N = 0: every evaluation needs its operator and start pose.
     `info` tells the optimizer N. A `cmd/stop` naming an `eval_id` stops only that evaluation (a
     queued one is dropped and forgotten); one without stops the running evaluation and drops the
-    queue. State changes settle before they go out (`state_settle_s`), and an evaluation sends at
-    most one progress report per `progress_interval_s`. Telemetry from the core is queued (bounded,
-    oldest dropped and counted) and published by its own thread, so the core never waits for the
-    network; a stream nobody subscribes to (zenoh's matching status of its publisher) is neither
-    queued nor sent, and `watched` tells the core so.
+    queue. Telemetry from the core is queued (bounded, oldest dropped and counted) and published by
+    its own thread, so the core never waits for the network; a stream nobody subscribes to (zenoh's
+    matching status of its publisher) is neither queued nor sent, and `watched` tells the core so.
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
-                 telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0,
-                 state_settle_s: float | None = None, progress_interval_s: float = 0.0):
+                 telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0):
         self.session = session
         self.core = core
         self.agent_id = keys.check_slug(core.agent_id, "agent id")
@@ -135,8 +128,6 @@ class EvaluatorEdge:
         if not 0 <= queue_depth <= m.MAX_QUEUE_DEPTH:
             raise ValueError(f"queue depth {queue_depth} is outside 0..{m.MAX_QUEUE_DEPTH}")
         self.queue_depth = queue_depth
-        self.state_settle_s = state_settle_s  # None: STATE_SETTLE_S, read when used
-        self.progress_interval_s = progress_interval_s
         self._lock = threading.Lock()
         self._known: OrderedDict[str, str] = OrderedDict()  # eval_id -> accepted|running|done|acknowledged
         self._results: OrderedDict[str, m.EvaluationResult] = OrderedDict()
@@ -431,13 +422,7 @@ class EvaluatorEdge:
         with self._lock:
             self._known[eid] = "running"
 
-        reported = [-math.inf]  # monotonic time of this evaluation's last report
-
         def progress(phase: str, elapsed_s: float, distance_m: float) -> None:
-            now = time.monotonic()
-            if now - reported[0] < self.progress_interval_s:
-                return  # the next report or the result says more
-            reported[0] = now
             try:
                 put(self.session, key, m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase,
                                                             elapsed_s=elapsed_s, distance_m=distance_m,
@@ -507,9 +492,10 @@ class EvaluatorEdge:
 
     def _publish_telemetry(self) -> None:
         while not self._closing.is_set():
-            # no timeout: a wake a second costs each idle agent more than its state does; close()
-            # wakes it (with None, or, the queue being full, with the item it takes next)
-            item = self._telemetry.get()
+            try:
+                item = self._telemetry.get(timeout=1.0)  # close() wakes it sooner
+            except queue.Empty:
+                continue
             if item is None:
                 return
             stream, message = item
@@ -535,7 +521,7 @@ class EvaluatorEdge:
         next_periodic = 0.0
         while True:
             if self._state_event.wait(self.state_period_s):
-                self._closing.wait(STATE_SETTLE_S if self.state_settle_s is None else self.state_settle_s)
+                self._closing.wait(STATE_SETTLE_S)
             self._state_event.clear()
             if self._closing.is_set():
                 return
@@ -568,10 +554,6 @@ def _make_in_range(result: m.EvaluationResult) -> None:
     and the optimizer's arithmetic can use: traces and foot paths with non-finite or out-of-range
     samples are dropped, and fitness numbers out of their range (a simulation blow-up, a sensor fault) make
     the evaluation invalid, with the reason said, rather than a result nobody can decode."""
-    if m.out_of_range(result) is None:  # the common case, in one pass
-        if result.status == INVALID:
-            result.speed_m_per_min, result.stability = 0.0, STABILITY_FLOOR
-        return
     traces, result.traces = result.traces, None  # checked once, on their own (most of the work)
     if traces is not None and (error := m.out_of_range(traces)):
         traces = None

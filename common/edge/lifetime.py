@@ -15,7 +15,6 @@ PARENT_ENV = "DYRET_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
 _PR_SET_NAME = 15
 OS_THREAD_NAME_MAX = 15  # characters the kernel keeps of a thread's name
-WAKE_CAP_S = 30.0  # StopSignals.wait sleeps at most this long at a time
 
 
 def child_environment() -> dict[str, str]:
@@ -114,9 +113,8 @@ class StopSignals:
             if remaining is not None and remaining <= 0:
                 return False
             # a signal interrupts select (the handler runs, writes the pipe, select is retried
-            # and returns), and a wake stays in the pipe until read, so none is lost; the cap only
-            # bounds the damage of one that were (a wake a second cost 32 idle agents about 3 ms of CPU a second)
-            select.select([self._wake_r], [], [], WAKE_CAP_S if remaining is None else min(WAKE_CAP_S, remaining))
+            # and returns); a long cap keeps a lost wake from ever hanging the loop
+            select.select([self._wake_r], [], [], 1.0 if remaining is None else min(1.0, remaining))
             try:
                 os.read(self._wake_r, 512)
             except OSError:  # nothing to read (woken by the timeout)

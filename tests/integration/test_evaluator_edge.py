@@ -501,37 +501,3 @@ def test_only_the_newest_unacknowledged_results_are_kept(bus, monkeypatch):
         assert edge.counters["evaluations"] == 3
     finally:
         edge.close()
-
-
-@pytest.mark.slow
-def test_an_evaluation_sends_at_most_one_progress_report_per_interval_its_first_at_once(bus):
-    # an interval far longer than these walks take: each sends its first report, then its result
-    edge = EvaluatorEdge(bus.session, SimCore("edge-p", "A"), queue_depth=1, progress_interval_s=60.0).start()
-    try:
-        client = bus.connect()
-        seen: list[m.Message] = []
-        sub = client.declare_subscriber(f"{keys.agent('edge-p')}/eval/*", lambda s: seen.append(
-            m.decode_one_of((m.EvaluationProgress, m.EvaluationResult), s.payload)))
-        wait_until(lambda: list(client.liveliness().get(keys.agent("edge-p"), timeout=1.0)))
-        for eid in ("p-1", "p-2"):
-            rep = request(client, keys.eval_submit("edge-p"), _request(eid, limits=m.EvaluationLimits(duration_s=2.0)),
-                          m.SubmitReply)
-            assert rep.accepted, rep.reason
-        wait_until(lambda: any(isinstance(x, m.EvaluationResult) and x.eval_id == "p-2" for x in seen))
-        sub.undeclare()
-        for eid in ("p-1", "p-2"):
-            mine = [x for x in seen if x.eval_id == eid]
-            assert [type(x) for x in mine] == [m.EvaluationProgress, m.EvaluationResult], mine
-            assert mine[0].phase in ("reconfiguring", "posing") and mine[0].parameters == mid_parameters()
-            assert mine[1].status == "ok"
-    finally:
-        edge.close()
-
-
-@pytest.mark.slow
-def test_closing_ends_every_thread_of_the_edge(bus):
-    edge = EvaluatorEdge(bus.session, SimCore("edge-c", "A")).start()
-    threads = [t for t in threading.enumerate() if t.name.startswith("edge-c-")]
-    assert {t.name for t in threads} == {f"edge-c-{n}" for n in ("eval", "results", "telemetry", "state")}
-    edge.close()
-    assert [t.name for t in threads if t.is_alive()] == []  # the telemetry thread waits without a timeout
