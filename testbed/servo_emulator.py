@@ -32,7 +32,7 @@ HEAT_C_PER_A2_S = 0.004  # at stall current (~5 A) the steady rise is ~60 C
 class EmulatedServo:
     """One servo: its control-table memory, thermal state and injected faults."""
 
-    def __init__(self, servo_id: int, model: ct.ServoModel, supply_v: float = 12.0) -> None:
+    def __init__(self, servo_id: int, model: ct.ServoModel, supply_v: float = hw.SUPPLY_V) -> None:
         self.id = servo_id
         self.model = model
         self.memory = bytearray(MEMORY_SIZE)
@@ -393,7 +393,7 @@ class ServoBusEmulator:
                         self.servos[i].temperature_c = AMBIENT_C + 5.0  # injected heat gone at once
                     self.servos[i].forced_temperature_c = None
                     self.servos[i].injected_errors = 0
-                    self.servos[i].supply_v = 12.0
+                    self.servos[i].supply_v = hw.SUPPLY_V
             else:
                 raise unknown_fault("servo", fault, FAULTS)
             return {"fault": fault, "ids": chosen}
