@@ -4,13 +4,13 @@ archive that `dyret adapt` and `dyret course` choose from."""
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
 
 from common.edge.bus import free_tcp_port, loopback_options, open_session
 from tests.procs import run_dyret
+from tests.waiting import wait_until
 
 TINY_EVOLVE = ("--population", "4", "--generations", "1", "--agents", "1", "--no-rrd", "--no-report",
                "--duration", "2")
@@ -28,7 +28,9 @@ class Bus:
     def connect(self):
         s = open_session(loopback_options(connect_ports=(self.port,)))
         self._extra.append(s)
-        time.sleep(0.3)  # let the link come up before declarations are relied on
+        # the link is up on both sides before declarations are relied on
+        wait_until(lambda: s.zid() in set(self.session.info.peers_zid()) and self.session.zid() in set(s.info.peers_zid()),
+                   10.0, what="the new session's link to the listening one")
         return s
 
     def close(self):
