@@ -33,7 +33,7 @@ from common.messages import EvaluationLimits, Traces
 from common.walk import CONTROL_HZ, MAX_GOAL_STEP_RAD, TICK_S, Outcome, Reading, Stop
 
 from . import diagnostics, model, sensors
-from .model import MM, N_SENSORS, N_SERVOS, SENSOR_POS, TIMESTEP_S, SimModel
+from .model import MM, N_SENSORS, N_SERVOS, SENSOR_POS, SENSOR_QUAT, TIMESTEP_S, SimModel
 from .randomize import Instance, Randomization, instantiate
 
 STEPS_PER_SAMPLE = int(round(1.0 / (sensors.SAMPLE_HZ * TIMESTEP_S)))  # 5
@@ -235,8 +235,8 @@ def tilt_cosine(quat: np.ndarray) -> float:
 def tilt_cosines(quat: np.ndarray, exact_below: float) -> np.ndarray:
     """tilt_cosine of quaternions (n, 4): in numpy (a few ulp off MuJoCo's compiled arithmetic),
     and exactly where the value is below exact_below (where a stop rule may decide on it)."""
-    q = quat / np.linalg.norm(quat, axis=1)[:, None]
-    out = q[:, 0] * q[:, 0] - q[:, 1] * q[:, 1] - q[:, 2] * q[:, 2] + q[:, 3] * q[:, 3]
+    w2, x2, y2, z2 = (quat * quat).T
+    out = (w2 - x2 - y2 + z2) / (w2 + x2 + y2 + z2)  # the z-z of the normalized quaternion's matrix
     for j in np.flatnonzero(out < exact_below):
         out[j] = tilt_cosine(quat[j])
     return out
@@ -280,8 +280,12 @@ class SimBody:
         self._latency = instance.latency_steps if instance is not None else 0
         # the tilts computed exactly: near the fall limit and beyond (1e-6: far more than the ulps)
         self._exact_below = math.cos(math.radians(config.fitness.fall_tilt_deg)) + 1e-6
-        self._state = self._sens = np.empty((0, 0))
-        self._state_buf = self._sens_buf = np.empty(0)
+        self._nstate = mujoco.mj_stateSize(sim.model, FULL)
+        self._state0 = np.empty((1, self._nstate))  # a run's start state (kept: a warning replays the run)
+        # the columns of a full-physics state that hold the links' angles (servo hinge, then its play)
+        self._angle_cols = STATE_QPOS + np.asarray(sim.servo_qpos)
+        self._play_cols = STATE_QPOS + np.asarray(sim.play_qpos, dtype=int)
+        self._state = self._ctrl = np.empty((0, 0))
         self._roller = rollout.Rollout(nthread=0)  # on the calling thread (batch threads run several bodies)
 
     def reconfigure(self, gait: Gait) -> Stop | None:
@@ -340,45 +344,41 @@ class SimBody:
     def play(self, k0: int, goals: np.ndarray) -> walk.Played:
         """Ticks k0.. with goals (n, 12) as one rollout: the controls the tick schedule sets, step
         by step; the sensor rows every STEPS_PER_SAMPLE steps; after each tick the planar position
-        of its last sample, the tilt from the kinematics of the state before its last step (what
-        xmat holds after mj_step) and the joint angles of its end state."""
+        and the tilt of its last sample (the framequat sensor is the trunk's orientation, normalized
+        as mj_kinematics does: the tilt xmat holds after mj_step) and the joint angles of its end
+        state."""
         m, d = self.sim.model, self.data
         n, per = len(goals), PER_TICK_STEPS
+        nstep = n * per
         ctrl0 = d.ctrl.copy()
-        ctrl = np.empty((n, per, m.nu))
-        ctrl[:] = ctrl0
+        ctrl, self._state, sens = _run_buffers(m, nstep, self._nstate)
+        self._ctrl = ctrl
+        c = ctrl.reshape(n, per, m.nu)
+        c[:, :, N_SERVOS:] = ctrl0[N_SERVOS:]
         lat = self._latency
-        ctrl[:, lat:, :N_SERVOS] = goals[:, None, :]
+        c[:, lat:, :N_SERVOS] = goals[:, None, :]
         if lat:
-            ctrl[0, :lat, :N_SERVOS] = ctrl0[:N_SERVOS]
-            ctrl[1:, :lat, :N_SERVOS] = goals[:-1, None, :]
-        nstate, nstep = mujoco.mj_stateSize(m, FULL), n * per
-        state0 = np.empty((1, nstate))
+            c[0, :lat, :N_SERVOS] = ctrl0[:N_SERVOS]
+            c[1:, :lat, :N_SERVOS] = goals[:-1, None, :]
+        state0 = self._state0
         mujoco.mj_getState(m, d, state0[0], FULL)
         warm0 = d.qacc_warmstart[None].copy()
-        self._ctrl = ctrl = ctrl.reshape(nstep, m.nu)
-        if len(self._state_buf) < nstep * nstate:  # the outputs reused run after run (contiguous views)
-            self._state_buf = np.empty(nstep * nstate)
-            self._sens_buf = np.empty(nstep * m.nsensordata)
-        self._state = self._state_buf[:nstep * nstate].reshape(1, nstep, nstate)
-        self._sens = self._sens_buf[:nstep * m.nsensordata].reshape(1, nstep, m.nsensordata)
         # the shapes are right by construction: skip the wrapper's checks and copies
         self._roller.rollout([m], [d], state0, ctrl[None], control_spec=CTRL, skip_checks=True, nstep=nstep,
-                             initial_warmstart=warm0, state=self._state, sensordata=self._sens)
+                             initial_warmstart=warm0, state=self._state, sensordata=sens)
         if d.warning.number.any():  # the rollout stopped stepping: this run tick by tick
-            return self._tick_run(state0[0], warm0[0], ctrl0, goals)
-        state, sens = self._state[0], self._sens[0]
+            return self._tick_run(state0[0].copy(), warm0[0], ctrl0, goals)
         i = self.i
-        self.raw[i + 1:i + 1 + 2 * n] = sens[STEPS_PER_SAMPLE - 1::STEPS_PER_SAMPLE]
+        self.raw[i + 1:i + 1 + 2 * n] = sens[0, STEPS_PER_SAMPLE - 1::STEPS_PER_SAMPLE]
         self.i = i + 2 * n
-        ends = sens[per - 1::per]
-        qpos = state[:, STATE_QPOS:STATE_QPOS + m.nq]
-        before_last = qpos[per - 2::per]
-        angles = qpos[per - 1::per][:, self.sim.servo_qpos]
-        if len(self.sim.play_qpos):
-            angles = angles + qpos[per - 1::per][:, self.sim.play_qpos]
+        ends = self.raw[i + 2:i + 2 + 2 * n:2]
+        end_states = self._state[0, per - 1::per]
+        angles = end_states[:, self._angle_cols]
+        if len(self._play_cols):
+            angles += end_states[:, self._play_cols]
         self._i0, self._n = i, n
-        return walk.Played(ends[:, POS_X], ends[:, POS_Y], tilt_cosines(before_last[:, 3:7], self._exact_below), angles)
+        return walk.Played(ends[:, POS_X], ends[:, POS_Y], tilt_cosines(ends[:, SENSOR_QUAT], self._exact_below),
+                           angles)
 
     def _tick_run(self, state0: np.ndarray, warm0: np.ndarray, ctrl0: np.ndarray, goals: np.ndarray) -> walk.Played:
         """A run tick by tick (advance) from its start state: where a rollout cannot follow mj_step."""
@@ -445,6 +445,19 @@ def _scratch_data(m: mujoco.MjModel) -> mujoco.MjData:
     if kept is None or kept[0] is not m:
         _scratch.data = kept = (m, mujoco.MjData(m))
     return kept[1]
+
+
+def _run_buffers(m: mujoco.MjModel, nstep: int, nstate: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """This thread's controls (nstep, nu), states (1, nstep, nstate) and sensor rows (1, nstep,
+    nsensordata) of a run, contiguous: one buffer kept run after run and evaluation after evaluation
+    (a body reads its run before the thread's next run), so the rollout writes to mapped memory,
+    not to fresh pages."""
+    a, b = nstep * m.nu, nstep * (m.nu + nstate)
+    size = b + nstep * m.nsensordata
+    buf = getattr(_scratch, "runs", None)
+    if buf is None or len(buf) < size:
+        _scratch.runs = buf = np.empty(size)
+    return buf[:a].reshape(nstep, m.nu), buf[a:b].reshape(1, nstep, nstate), buf[b:size].reshape(1, nstep, -1)
 
 
 def evaluate(
