@@ -6,6 +6,7 @@ drawn from the same seed, the randomization of the real robot's repeat-to-repeat
 (docs/sim.md "Randomization"): friction, contact stiffness and damping, masses, servo gains, plus a servo
 latency, a start-pose error and a sensor-noise level for the runner to apply. The same seed,
 individual and surface give the same draws. A payload (kg) can be added at the body centre.
+A `ModelCopy` lets one thread's evaluations overwrite one copy instead of copying the model each time.
 """
 
 from __future__ import annotations
@@ -64,27 +65,74 @@ class Instance:
     drawn: dict[str, float]  # what was drawn (recorded with the result's surface parameters)
 
 
+# The model fields an instantiation sets (mj_setConst derives more from them: ModelCopy finds those).
+RANDOMIZED_FIELDS = ("hfield_data", "pair_friction", "pair_solref", "body_mass", "body_inertia",
+                     "actuator_gainprm", "actuator_biasprm")
+
+
+def _array_fields(m: mujoco.MjModel) -> list[str]:
+    return [n for n in dir(m) if not n.startswith("_") and isinstance(getattr(m, n), np.ndarray)]
+
+
+class ModelCopy:
+    """A copy of sim's model for instantiations to overwrite one after another (one thread's
+    evaluations of sim), instead of copying the model each time: each restores from sim's model
+    what an instantiation changes, the randomized fields and the fields mj_setConst derives from
+    them (found once, here, by perturbing them all in a probe copy)."""
+
+    def __init__(self, sim: SimModel):
+        base = sim.model
+        probe = copy.copy(base)
+        rng = np.random.default_rng(0)
+        for name in RANDOMIZED_FIELDS:
+            getattr(probe, name)[...] *= rng.uniform(1.01, 1.1, getattr(probe, name).shape)
+        mujoco.mj_setConst(probe, mujoco.MjData(probe))
+        derived = [n for n in _array_fields(base) if n not in RANDOMIZED_FIELDS
+                   and not np.array_equal(getattr(base, n), getattr(probe, n), equal_nan=True)]
+        self.base = sim
+        self.sim = replace(sim, model=copy.copy(base))
+        self.fields = RANDOMIZED_FIELDS + tuple(derived)
+        # the contact pairs with the texture (base pairs are the others): fixed by the model
+        self.texture_pairs = _texture_pairs(sim)
+
+    def restore(self) -> mujoco.MjModel:
+        """The copy with every field an instantiation changes as sim's model has it."""
+        m, base = self.sim.model, self.base.model
+        for name in self.fields:
+            getattr(m, name)[...] = getattr(base, name)
+        return m
+
+
+def _texture_pairs(sim: SimModel) -> np.ndarray:
+    return np.asarray(sim.model.pair_geom2 == sim.texture_geom, dtype=bool)
+
+
 def _factor(rng: np.random.Generator, spread: float, n: int | None = None):
     return 1.0 + rng.uniform(-spread, spread, n) if spread else (np.ones(n) if n else 1.0)
 
 
 def instantiate(sim: SimModel, seed: int, randomization: Randomization = Randomization(),
                 noise: sensors.SensorNoise = sensors.SensorNoise(), payload_kg: float = 0.0,
-                scratch: mujoco.MjData | None = None) -> Instance:
+                scratch: mujoco.MjData | None = None, into: ModelCopy | None = None) -> Instance:
     """The physics of the evaluation with this seed (the draws are in a fixed order: changing one
     spread to 0 leaves the others' draws as they were). scratch: an MjData of sim's model to use as
     mj_setConst's workspace (its state is overwritten; the evaluation resets it anyway), saving the
-    allocation of a new one per evaluation."""
+    allocation of a new one per evaluation. into: a ModelCopy of sim to overwrite (the instance
+    of an earlier call with it is gone) rather than a new copy of the model."""
     if not (math.isfinite(payload_kg) and 0 <= payload_kg <= 20):
         raise ValueError(f"payload must be 0..20 kg, got {payload_kg!r}")
     r = randomization
     rng = np.random.default_rng([seed, RNG_STREAM])
-    m = copy.copy(sim.model)
+    if into is not None:
+        if into.base is not sim:
+            raise ValueError("into is a ModelCopy of another model")
+        m, texture_pairs = into.restore(), into.texture_pairs
+    else:
+        m, texture_pairs = copy.copy(sim.model), _texture_pairs(sim)
     if sim.texture_hfield >= 0:
         adr = m.hfield_adr[sim.texture_hfield]
         data = texture_elevation(sim.surface, seed).ravel()
         m.hfield_data[adr:adr + len(data)] = data
-    texture_pairs = np.array([m.pair_geom2[i] == sim.texture_geom for i in range(m.npair)], dtype=bool)
     f_friction = _factor(rng, r.friction, 2)
     f_stiff = _factor(rng, r.contact_stiffness, 2)
     f_damp = _factor(rng, r.contact_damping, 2)
@@ -115,4 +163,4 @@ def instantiate(sim: SimModel, seed: int, randomization: Randomization = Randomi
         "randomized_latency_s": latency * TIMESTEP_S, "randomized_sensor_noise": f_noise,
         "payload_kg": float(payload_kg),
     }
-    return Instance(replace(sim, model=m), latency, offset, scaled, drawn)
+    return Instance(into.sim if into is not None else replace(sim, model=m), latency, offset, scaled, drawn)

@@ -34,7 +34,7 @@ from common.walk import CONTROL_HZ, MAX_GOAL_STEP_RAD, TICK_S, Outcome, Reading,
 
 from . import diagnostics, model, sensors
 from .model import MM, N_SENSORS, N_SERVOS, SENSOR_POS, SENSOR_QUAT, TIMESTEP_S, SimModel
-from .randomize import Instance, Randomization, instantiate
+from .randomize import Instance, ModelCopy, Randomization, instantiate
 
 STEPS_PER_SAMPLE = int(round(1.0 / (sensors.SAMPLE_HZ * TIMESTEP_S)))  # 5
 SAMPLES_PER_TICK = int(round(sensors.SAMPLE_HZ / CONTROL_HZ))  # 2
@@ -436,15 +436,22 @@ class SimBody:
 
 
 _scratch = threading.local()
+KEPT_MODELS = 4  # the models a thread keeps memory for (a calibration's evaluations go round the surfaces)
 
 
-def _scratch_data(m: mujoco.MjModel) -> mujoco.MjData:
-    """An MjData of m kept for this thread's next evaluation of m (an evaluation resets it from
-    scratch: mj_resetData), so a walk does not allocate and free the arena each time."""
-    kept = getattr(_scratch, "data", None)
-    if kept is None or kept[0] is not m:
-        _scratch.data = kept = (m, mujoco.MjData(m))
-    return kept[1]
+def _kept(sim: SimModel) -> tuple[mujoco.MjData, ModelCopy]:
+    """An MjData of sim's model and a ModelCopy of sim kept for this thread's next evaluation of
+    sim (an evaluation resets the data from scratch, mj_resetData, and its instantiation restores
+    the copy), so a walk neither allocates the data's arena nor copies the model each time."""
+    kept = getattr(_scratch, "kept", None)
+    if kept is None:
+        _scratch.kept = kept = {}
+    entry = kept.get(id(sim))
+    if entry is None or entry[0] is not sim:
+        if len(kept) >= KEPT_MODELS:
+            del kept[next(iter(kept))]  # the first kept
+        entry = kept[id(sim)] = (sim, mujoco.MjData(sim.model), ModelCopy(sim))
+    return entry[1], entry[2]
 
 
 def _run_buffers(m: mujoco.MjModel, nstep: int, nstate: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -487,8 +494,9 @@ def evaluate(
         raise ValueError(f"data was made for another model ({data.qpos.shape[0]} qpos, the model with "
                          f"{config.backlash_deg:g} deg of backlash has {sim.model.nq}): make it with "
                          f"mujoco.MjData(model.build(surface, backlash_deg).model)")
-    d = data if data is not None else _scratch_data(sim.model)
-    inst = instantiate(sim, seed, config.randomization, config.noise, config.payload_kg, scratch=d)
+    kept_data, copy_ = _kept(sim)
+    d = data if data is not None else kept_data
+    inst = instantiate(sim, seed, config.randomization, config.noise, config.payload_kg, scratch=d, into=copy_)
     body = SimBody(sim, d, np.random.default_rng(seed), config, from_lengths_mm, should_abort, with_traces, inst)
     tick = None if on_tick is None else (lambda k, t: on_tick(d, k, t))
     out = walk.evaluate(body, parameters, limits or EvaluationLimits(), config.fitness,

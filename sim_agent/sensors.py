@@ -50,23 +50,31 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of quaternions (n, 4), w first."""
     aw, ax, ay, az = a.T
     bw, bx, by, bz = b.T
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[:, 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[:, 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[:, 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
+def _norms(v: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(v, axis=1, keepdims=True) of rows (n, k), without its dispatch."""
+    return np.sqrt(np.add.reduce(v * v, axis=1, keepdims=True))
 
 
 def _perturb(q: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
     if std == 0.0:
         return q.copy()
     half = rng.normal(0.0, std, (len(q), 3)) / 2  # rotation vector / 2
-    angle = np.linalg.norm(half, axis=1, keepdims=True)
-    dq = np.hstack([np.cos(angle), np.sinc(angle / np.pi) * half])
+    angle = _norms(half)
+    dq = np.empty((len(q), 4))
+    dq[:, :1] = np.cos(angle)  # computed contiguous, as a SIMD loop may round otherwise than a strided one
+    np.multiply(np.sinc(angle / np.pi), half, out=dq[:, 1:])
     out = quat_multiply(q, dq)
-    out /= np.linalg.norm(out, axis=1, keepdims=True)
-    return out * np.where(out[:, :1] < 0, -1.0, 1.0)  # one hemisphere, w >= 0
+    out /= _norms(out)
+    out[out[:, 0] < 0] *= -1.0  # one hemisphere, w >= 0
+    return out
 
 
 @dataclass
@@ -100,7 +108,9 @@ def make_traces(raw: np.ndarray, noise: SensorNoise, rng: np.random.Generator) -
     imu_quat = _perturb(quat, noise.orientation_std, rng)
     pos = raw[:, SENSOR_POS] + (rng.normal(0.0, noise.mocap_pos_std, (n, 3)) if noise.mocap_pos_std else 0.0)
     pose_quat = _perturb(quat, noise.mocap_orientation_std, rng)
-    keep = np.ones(n, dtype=bool)
+    pose_t = t
     if noise.mocap_dropout > 0 and n > 2:
+        keep = np.ones(n, dtype=bool)
         keep[1:-1] = rng.random(n - 2) >= noise.mocap_dropout
-    return SensorTraces(t, imu_quat, acc, gyro, t[keep], pos[keep], pose_quat[keep], t, servo_power_w(raw))
+        pose_t, pos, pose_quat = t[keep], pos[keep], pose_quat[keep]
+    return SensorTraces(t, imu_quat, acc, gyro, pose_t, pos, pose_quat, t, servo_power_w(raw))
