@@ -70,9 +70,11 @@ def commanded(gait: Gait) -> Commanded:
     return Commanded(float(speed), float(gait.ground_height_mm))
 
 
-def band_rms(signal: np.ndarray, rate_hz: float, bands: Sequence[tuple[float, float]] = BANDS_HZ) -> list[float]:
+def band_rms(signal: np.ndarray, rate_hz: float, bands: Sequence[tuple[float, float]] = BANDS_HZ,
+             groups: Sequence[slice] | None = None) -> list[float] | list[list[float]]:
     """RMS of each band's part of signal (n, k), summed over the k axes (Parseval on the real FFT
-    of the mean-removed signal)."""
+    of the mean-removed signal). With groups (slices of the k axes): a list per group, summed over
+    its axes, from one FFT of all of them."""
     x = np.asarray(signal, dtype=float)
     x = x.reshape(len(x), -1) - x.reshape(len(x), -1).mean(axis=0)
     n = len(x)
@@ -82,12 +84,13 @@ def band_rms(signal: np.ndarray, rate_hz: float, bands: Sequence[tuple[float, fl
     weight[0] = 1.0
     if n % 2 == 0:
         weight[-1] = 1.0
-    power = (spec * weight[:, None]).sum(axis=1) / (n * n)  # mean square per bin, summed over axes
+    weighted = spec * weight[:, None]
+    sels = [(freqs >= lo) & (freqs < hi) if hi < rate_hz / 2 else (freqs >= lo) for lo, hi in bands]
     out = []
-    for lo, hi in bands:
-        sel = (freqs >= lo) & (freqs < hi) if hi < rate_hz / 2 else (freqs >= lo)
-        out.append(float(math.sqrt(max(0.0, power[sel].sum()))))
-    return out
+    for g in [slice(None)] if groups is None else groups:
+        power = weighted[:, g].sum(axis=1) / (n * n)  # mean square per bin, summed over the axes
+        out.append([float(math.sqrt(max(0.0, power[sel].sum()))) for sel in sels])
+    return out[0] if groups is None else out
 
 
 def _tilts_deg(quat: np.ndarray) -> np.ndarray:
@@ -122,8 +125,11 @@ def describe(traces: Traced, command: Commanded) -> m.TerrainDescriptor | None:
     ratio = achieved / command.speed_m_s if command.speed_m_s > 0 else 0.0
     tilt = _tilts_deg(np.asarray(traces.imu_quat, dtype=float).reshape(-1, 4))
     tilt_rms = float(np.sqrt(((tilt - tilt.mean(axis=0)) ** 2).sum(axis=1).mean()))
-    acc = band_rms(np.asarray(traces.imu_acc, dtype=float), rate)
-    gyro = band_rms(np.asarray(traces.imu_gyro, dtype=float), rate)
+    imu_acc, imu_gyro = np.asarray(traces.imu_acc, dtype=float), np.asarray(traces.imu_gyro, dtype=float)
+    if imu_acc.shape == imu_gyro.shape == (len(imu_acc), 3):  # one FFT for both
+        acc, gyro = band_rms(np.hstack([imu_acc, imu_gyro]), rate, groups=(slice(0, 3), slice(3, 6)))
+    else:
+        acc, gyro = band_rms(imu_acc, rate), band_rms(imu_gyro, rate)
     values = [sinkage, float(height_mm.std()), ratio, tilt_rms, *acc, *gyro]
     if not all(math.isfinite(v) for v in values):
         return None
