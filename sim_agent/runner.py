@@ -111,7 +111,7 @@ def reset(sim: SimModel, data: mujoco.MjData, gait: Gait, start_angles: np.ndarr
     them onto it while settling)."""
     mujoco.mj_resetData(sim.model, data)
     ef, et = lengths_mm if lengths_mm is not None else (gait.femur_length, gait.tibia_length)
-    ext = np.tile([ef * MM, et * MM], 4)
+    ext = np.array([ef * MM, et * MM] * 4)
     data.qpos[sim.ext_qpos] = ext
     data.qpos[sim.servo_qpos] = start_angles if pose_error_rad is None else start_angles + pose_error_rad
     data.ctrl[:N_SERVOS] = start_angles
