@@ -398,15 +398,16 @@ def walk(body: Body, goals: np.ndarray, rule: StopRule, fitness: FitnessConfig, 
 
 # Ticks per run a PlayingBody plays: the first run, then runs that end short of the tick where the
 # distance is predicted to be reached (the walk so far is slower than its steady pace: it starts
-# from standing, so a prediction runs late), a tenth of the way and AIM_SHORT_TICKS more, down to
-# single ticks: a tick played past the stop is wasted physics, a run costs a Python round trip of
-# a fraction of a tick (measured on 48 walks of random genomes on A-D: 0.4 ticks wasted per walk
-# for 1.6 more runs, where aiming at the predicted tick wasted 3.8). Within these bounds and no
-# longer than the walk so far (a fall wastes at most the rest of its run, and falls come early; a
-# run is also when an interruption is noticed and progress reported).
+# from standing, so the prediction runs late), a tenth of the way and AIM_SHORT_TICKS more, and,
+# within NEAR_TICKS of it, runs to the predicted tick. A tick played past the stop is wasted physics;
+# a run costs a round trip of about a tick or two (Python, and caches the rollout leaves cold): on
+# 48 walks of random genomes on A-D this plays 0.8 ticks past the stop per walk in 5.8 runs, where
+# runs to just past the predicted tick played 3.8 in 5.1. Within these bounds and no longer than
+# the walk so far (a fall wastes at most the rest of its run, and falls come early; a run is also
+# when an interruption is noticed and progress reported).
 FIRST_RUN_TICKS = 50
-MIN_RUN_TICKS, MAX_RUN_TICKS = 2, 150
-AIM_SHORT, AIM_SHORT_TICKS = 0.1, 2
+MIN_RUN_TICKS, MAX_RUN_TICKS = 1, 150
+AIM_SHORT, AIM_SHORT_TICKS, NEAR_TICKS = 0.1, 1, 6
 
 
 def _play(body: PlayingBody, goals: np.ndarray, x0: float, y0: float, dist2: float, cos_fall: float,
@@ -446,8 +447,8 @@ def _play(body: PlayingBody, goals: np.ndarray, x0: float, y0: float, dist2: flo
         walked = math.hypot(qx, qy)
         if walked > 0:
             ahead = (rule.distance_m - walked) / (walked / k1)
-            short = math.floor(ahead * (1.0 - AIM_SHORT)) - AIM_SHORT_TICKS
-            run = int(min(MAX_RUN_TICKS, max(FIRST_RUN_TICKS, k1), max(MIN_RUN_TICKS, short)))
+            aim = math.floor(ahead * (1.0 - AIM_SHORT)) - AIM_SHORT_TICKS if ahead > NEAR_TICKS else math.ceil(ahead)
+            run = int(min(MAX_RUN_TICKS, max(FIRST_RUN_TICKS, k1), max(MIN_RUN_TICKS, aim)))
         k0 = k1
     return "duration", None, n / rate_hz, qx, qy
 
