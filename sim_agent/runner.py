@@ -233,12 +233,15 @@ def tilt_cosine(quat: np.ndarray) -> float:
 
 
 def tilt_cosines(quat: np.ndarray, exact_below: float) -> np.ndarray:
-    """tilt_cosine of quaternions (n, 4): in numpy (a few ulp off MuJoCo's compiled arithmetic),
-    and exactly where the value is below exact_below (where a stop rule may decide on it)."""
-    w2, x2, y2, z2 = (quat * quat).T
-    out = (w2 - x2 - y2 + z2) / (w2 + x2 + y2 + z2)  # the z-z of the normalized quaternion's matrix
-    for j in np.flatnonzero(out < exact_below):
-        out[j] = tilt_cosine(quat[j])
+    """tilt_cosine of unit quaternions (n, 4) (normalized by MuJoCo: the framequat sensor's): in
+    numpy as 1 - 2 (x^2 + y^2) (a few ulp off MuJoCo's compiled arithmetic), and exactly where the
+    value is below exact_below (where a stop rule may decide on it). Few numpy calls: right after
+    a rollout each of them starts with cold caches."""
+    x, y = quat[:, 1], quat[:, 2]
+    out = 1.0 - 2.0 * (x * x + y * y)
+    if out.min() < exact_below:
+        for j in np.flatnonzero(out < exact_below):
+            out[j] = tilt_cosine(quat[j])
     return out
 
 
@@ -286,6 +289,7 @@ class SimBody:
         self._angle_cols = STATE_QPOS + np.asarray(sim.servo_qpos)
         self._play_cols = STATE_QPOS + np.asarray(sim.play_qpos, dtype=int)
         self._state = self._ctrl = np.empty((0, 0))
+        self._warnings = data.warning.number  # a view: a warning stops a rollout early
         self._roller = rollout.Rollout(nthread=0)  # on the calling thread (batch threads run several bodies)
 
     def reconfigure(self, gait: Gait) -> Stop | None:
@@ -366,7 +370,7 @@ class SimBody:
         # the shapes are right by construction: skip the wrapper's checks and copies
         self._roller.rollout([m], [d], state0, ctrl[None], control_spec=CTRL, skip_checks=True, nstep=nstep,
                              initial_warmstart=warm0, state=self._state, sensordata=sens)
-        if d.warning.number.any():  # the rollout stopped stepping: this run tick by tick
+        if self._warnings.any():  # the rollout stopped stepping: this run tick by tick
             return self._tick_run(state0[0].copy(), warm0[0], ctrl0, goals)
         i = self.i
         self.raw[i + 1:i + 1 + 2 * n] = sens[0, STEPS_PER_SAMPLE - 1::STEPS_PER_SAMPLE]

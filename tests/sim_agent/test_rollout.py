@@ -80,17 +80,23 @@ def test_the_rollout_is_used_only_where_it_is_exact(sims, mid):
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.floats(-2, 2, allow_nan=False), min_size=4, max_size=4).filter(
     lambda q: sum(x * x for x in q) > 1e-6))
-def test_tilt_cosines_are_mujocos_xmat_bit_for_bit_below_the_limit_and_close_above(sims, q):
+def test_tilt_cosines_of_the_framequat_sensor_are_mujocos_xmat_bit_for_bit_below_the_limit_and_close_above(sims, q):
+    """A rolled-out run takes its tilts from the framequat sensor rows: the trunk's quaternion as
+    mj_kinematics normalizes it, bit for bit, so tilt_cosine of it is xmat's z-z."""
     sim = sims["A"]
     d = mujoco.MjData(sim.model)
     for quat in (np.array(q), np.array(q) / np.linalg.norm(q)):
         d.qpos[3:7] = quat
-        mujoco.mj_kinematics(sim.model, d)
+        mujoco.mj_forward(sim.model, d)
         xmat_zz = d.xmat[sim.trunk_body, 8]
-        assert runner.tilt_cosine(quat) == xmat_zz
-        exact = runner.tilt_cosines(quat[None], exact_below=2.0)[0]  # 2: all exact
+        sensed = d.sensordata[model.SENSOR_QUAT].copy()
+        normalized = quat.copy()
+        mujoco.mju_normalize4(normalized)
+        assert sensed.tolist() == normalized.tolist()
+        assert runner.tilt_cosine(quat) == runner.tilt_cosine(sensed) == xmat_zz
+        exact = runner.tilt_cosines(sensed[None], exact_below=2.0)[0]  # 2: all exact
         assert exact == xmat_zz
-        approx = runner.tilt_cosines(quat[None], exact_below=-2.0)[0]
+        approx = runner.tilt_cosines(sensed[None], exact_below=-2.0)[0]
         assert abs(approx - xmat_zz) < 1e-12
 
 
