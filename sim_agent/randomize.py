@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, fields, replace
+from functools import lru_cache
 
 import mujoco
 import numpy as np
@@ -70,8 +71,11 @@ RANDOMIZED_FIELDS = ("hfield_data", "pair_friction", "pair_solref", "body_mass",
                      "actuator_gainprm", "actuator_biasprm")
 
 
-def _array_fields(m: mujoco.MjModel) -> list[str]:
-    return [n for n in dir(m) if not n.startswith("_") and isinstance(getattr(m, n), np.ndarray)]
+@lru_cache(maxsize=1)
+def _array_fields() -> tuple[str, ...]:
+    """The names of an MjModel's arrays (the same for every model)."""
+    m = mujoco.MjModel.from_xml_string("<mujoco/>")
+    return tuple(n for n in dir(m) if not n.startswith("_") and isinstance(getattr(m, n), np.ndarray))
 
 
 class ModelCopy:
@@ -87,8 +91,8 @@ class ModelCopy:
         for name in RANDOMIZED_FIELDS:
             getattr(probe, name)[...] *= rng.uniform(1.01, 1.1, getattr(probe, name).shape)
         mujoco.mj_setConst(probe, mujoco.MjData(probe))
-        derived = [n for n in _array_fields(base) if n not in RANDOMIZED_FIELDS
-                   and not np.array_equal(getattr(base, n), getattr(probe, n), equal_nan=True)]
+        derived = [n for n in _array_fields() if n not in RANDOMIZED_FIELDS
+                   and getattr(base, n).tobytes() != getattr(probe, n).tobytes()]
         self.base = sim
         self.sim = replace(sim, model=copy.copy(base))
         self.fields = RANDOMIZED_FIELDS + tuple(derived)
