@@ -19,7 +19,11 @@ P3 scaling: throughput of os.cpu_count() evaluating processes / (cpu_count x one
 P8: resident and peak memory of a `dyret sim` agent process after --rss-evals evaluations submitted
    over a real zenoh session (target <= 300 MB).
 
-Usage: python benchmarks/bench_sim.py [--surface A] [--repeats 5] [--evals 6] [--quick]
+With --cpu-time, P1 and P2 time the calling thread's CPU time (time.thread_time) instead of wall
+time: the evaluation and the raw loops all run on that thread, so on a machine loaded by others the
+waits for a core are left out (the caches they share are not).
+
+Usage: python benchmarks/bench_sim.py [--surface A] [--repeats 5] [--evals 6] [--quick] [--cpu-time]
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import argparse
 import multiprocessing as mp
 import os
 import time
+from typing import Callable
 
 
 def _one_eval(surface: str, seed: int):
@@ -38,7 +43,7 @@ def _one_eval(surface: str, seed: int):
     return runner.evaluate(sim, mid_parameters(), seed=seed)
 
 
-def p1_p2(surface: str, repeats: int) -> tuple[float, float, float, float, float]:
+def p1_p2(surface: str, repeats: int, clock: Callable[[], float] = time.perf_counter) -> tuple[float, float, float, float, float]:
     import mujoco
     import numpy as np
 
@@ -60,38 +65,38 @@ def p1_p2(surface: str, repeats: int) -> tuple[float, float, float, float, float
 
     def raw(r: int) -> float:
         runner.reset(sim, d, gait, start, np.random.default_rng(r))
-        t = time.perf_counter()
+        t = clock()
         mujoco.mj_step(m, d, nstep=settle)
         for k in range(n_ticks):
             d.ctrl[:12] = goals[k]
             mujoco.mj_step(m, d, nstep=per_tick)
-        return time.perf_counter() - t
+        return clock() - t
 
     def own_walk() -> float:
         """The evaluation's walk as runner.evaluate steps it, as plain mj_step calls."""
         om = inst.sim.model
         od = mujoco.MjData(om)
         runner.reset(inst.sim, od, gait, start, np.random.default_rng(0), pose_error_rad=inst.start_offset_rad)
-        t = time.perf_counter()
+        t = clock()
         mujoco.mj_step(om, od, nstep=settle)
         for k in range(n_ticks):
             if lat:
                 mujoco.mj_step(om, od, nstep=lat)
             od.ctrl[:12] = goals[k]
             mujoco.mj_step(om, od, nstep=per_tick - lat)
-        return time.perf_counter() - t
+        return clock() - t
 
     best_eval = best_raw = best_own = best_stand = float("inf")
     for r in range(repeats):  # interleaved, so background load hits both sides alike
-        t = time.perf_counter()
+        t = clock()
         _one_eval(surface, 0)
-        best_eval = min(best_eval, time.perf_counter() - t)
+        best_eval = min(best_eval, clock() - t)
         best_raw = min(best_raw, raw(r))
         best_own = min(best_own, own_walk())
         runner.reset(sim, d, gait, start, np.random.default_rng(r))
-        t = time.perf_counter()
+        t = clock()
         mujoco.mj_step(m, d, nstep=steps)
-        best_stand = min(best_stand, time.perf_counter() - t)
+        best_stand = min(best_stand, clock() - t)
     print(f"raw mj_step of the robot standing for the same {steps} steps: {best_stand * 1e3:.1f} ms")
     sim_s = steps * model.TIMESTEP_S
     return best_eval / best_raw, sim_s / best_eval, best_eval, best_raw, best_eval / best_own
@@ -197,10 +202,13 @@ def main() -> None:
     ap.add_argument("--evals", type=int, default=6, help="evaluations per process for P3")
     ap.add_argument("--rss-evals", type=int, default=20, help="evaluations of the agent whose memory P8 reads")
     ap.add_argument("--quick", action="store_true", help="a smoke-test size (seconds): one repeat, one evaluation per process, 2 for P8")
+    ap.add_argument("--cpu-time", action="store_true", help="P1 and P2 in this thread's CPU time, not wall time")
     a = ap.parse_args()
     if a.quick:
         a.repeats, a.evals, a.rss_evals = 1, 1, 2
-    ratio, rtf, t_eval, t_raw, own_ratio = p1_p2(a.surface, a.repeats)
+    ratio, rtf, t_eval, t_raw, own_ratio = p1_p2(a.surface, a.repeats, time.thread_time if a.cpu_time else time.perf_counter)
+    if a.cpu_time:
+        print("P1 and P2 in CPU time of this thread")
     print(f"P1: evaluation {t_eval * 1e3:.1f} ms vs raw mj_step {t_raw * 1e3:.1f} ms ({own_ratio:.3f} against raw "
           f"mj_step of the evaluation's own walk: its model, start and latency)")
     print(f"P2: {rtf:.0f}x real time on one core")

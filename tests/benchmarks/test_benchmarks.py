@@ -23,7 +23,7 @@ RUNS = {
     "bench_bus.py": (["--quick"], "errors: ", SLOW),
     "bench_store.py": (["--quick"], "kb_per_eval_reduced=", SLOW),
     "bench_robot.py": (["--quick"], "`dyret robot --emulate` agent process RSS: ", SLOW),
-    "bench_sim.py": (["--quick"], "overhead_ratio=", SLOW),
+    "bench_sim.py": (["--quick", "--cpu-time"], "overhead_ratio=", SLOW),
     "bench_telemetry.py": (["--quick"], "P6: ", SLOW),
     "bench_evolve.py": (["--quick", "--objectives", "speed,stability,cot"], "wall_ratio=", SLOW),
     "bench_scale.py": (["--quick"], "overhead_ms_at_32=", SLOW),
