@@ -43,7 +43,8 @@ def _one_eval(surface: str, seed: int):
     return runner.evaluate(sim, mid_parameters(), seed=seed)
 
 
-def p1_p2(surface: str, repeats: int, clock: Callable[[], float] = time.perf_counter) -> tuple[float, float, float, float, float]:
+def p1_p2(surface: str, repeats: int,
+          clock: Callable[[], float] = time.perf_counter) -> tuple[float, float, float, float, float]:
     import mujoco
     import numpy as np
 
@@ -206,7 +207,8 @@ def main() -> None:
     a = ap.parse_args()
     if a.quick:
         a.repeats, a.evals, a.rss_evals = 1, 1, 2
-    ratio, rtf, t_eval, t_raw, own_ratio = p1_p2(a.surface, a.repeats, time.thread_time if a.cpu_time else time.perf_counter)
+    clock = time.thread_time if a.cpu_time else time.perf_counter
+    ratio, rtf, t_eval, t_raw, own_ratio = p1_p2(a.surface, a.repeats, clock)
     if a.cpu_time:
         print("P1 and P2 in CPU time of this thread")
     print(f"P1: evaluation {t_eval * 1e3:.1f} ms vs raw mj_step {t_raw * 1e3:.1f} ms ({own_ratio:.3f} against raw "

@@ -14,7 +14,8 @@ SEQUENCE = [(0, Randomization(), 0.0), (1, Randomization(), 2.0), (2, randomize.
 
 
 def model_fields(m):
-    arrays = {n: getattr(m, n).copy() for n in dir(m) if not n.startswith("_") and isinstance(getattr(m, n), np.ndarray)}
+    arrays = {n: getattr(m, n).copy() for n in dir(m)
+              if not n.startswith("_") and isinstance(getattr(m, n), np.ndarray)}
     stat = {n: np.copy(getattr(m.stat, n)) for n in dir(m.stat) if not n.startswith("_")}
     return arrays, stat
 
