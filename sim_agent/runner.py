@@ -239,7 +239,7 @@ def tilt_cosines(quat: np.ndarray, exact_below: float) -> np.ndarray:
     a rollout each of them starts with cold caches."""
     x, y = quat[:, 1], quat[:, 2]
     out = 1.0 - 2.0 * (x * x + y * y)
-    if out.min() < exact_below:
+    if out.min(initial=np.inf) < exact_below:  # (an empty run has none)
         for j in np.flatnonzero(out < exact_below):
             out[j] = tilt_cosine(quat[j])
     return out
