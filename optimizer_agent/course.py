@@ -24,6 +24,15 @@ of walking told (its terrain descriptor, common.terrain), and nothing else.
   an unknown floor may well look like a known one for a window). What
   is measured is kept on known floors too: once a surface's pick has walked a steady window there,
   the individual that measured fastest there walks it.
+- Stability (keep_stability, the default): adaptation buys speed, never at the stability the
+  user's baseline gives. The a-priori individual (the first surface's pick, what walks first) is
+  the reference: on a floor, an individual is kept only if its measured stability there is the
+  same as the a-priori individual's there or better; where the a-priori individual has not walked,
+  its mean over the floors it walked stands in (the archived stabilities, of evaluations from
+  standing, do not carry to walking on). An individual is not tried on a floor where it is
+  expected less stable: by what it measured there, or else by how it measured against the
+  a-priori individual on the floors both walked. If no individual measured there is stable
+  enough, the a-priori individual walks (it is, by definition).
 Pure: numpy and the archive's data, no bus and no simulation.
 """
 
@@ -67,6 +76,8 @@ WINDOW_WEIGHTS = np.array([1.0, 1.0, 0.1, 1.0] + [1.0] * (2 * len(terrain.BANDS_
 # did is not the one it was.
 SUSPECT = 2.0
 SUSPECT_AFTER = 3  # confirmed windows before the believed surface's own fit counts
+# means of equal stabilities differ in their last bits: "the same" is within this
+STABILITY_ROUNDING = 1e-9
 ANCHOR_WINDOWS = 3  # the anchor: the mean of the walker's first steady windows that confirmed the believed floor
 
 
@@ -159,6 +170,7 @@ class Chooser:
     unknown_distance: float = UNKNOWN_DISTANCE
     margin: float = MARGIN
     tries: int = TRIES
+    keep_stability: bool = True  # never keep an individual less stable than the a-priori one (module doc)
     believed: str = ""
     walking: str = ""  # pick key walking
     _trial: list = field(default_factory=list)  # pick keys still to try on the unknown floor
@@ -170,10 +182,12 @@ class Chooser:
     _anchor: list = field(default_factory=list)  # features of the walker's steady windows confirming the belief
     _evidence: dict = field(default_factory=dict)  # surface -> the evidence against the belief (_decide)
     _fit: list = field(default_factory=list)  # the believed surface's distance on the windows that confirmed it
+    _stability: dict = field(default_factory=dict)  # (floor, pick key) -> stabilities measured (floor: _floor())
+    _stretch: int = 0  # unknown floors met so far (each its own floor for the stabilities)
 
     def __post_init__(self):
         self.believed = self.first
-        self.walking = self.table[self.first].key
+        self.walking = self.apriori = self.table[self.first].key
         self._by_key = {p.key: p for p in self.table.values()}
 
     def step(self, descriptor: m.TerrainDescriptor | None, speed: float, stability: float,
@@ -207,13 +221,13 @@ class Chooser:
         if sensed == UNKNOWN:
             if self.believed != UNKNOWN:  # a new unknown floor: try the nearest surfaces' picks
                 self.believed = UNKNOWN
+                self._stretch += 1
                 self._measured = {}
                 self._trial = [self.table[s].key for s, _ in rank[: self.tries]]
                 if self.walking in self._trial:  # already walking one of them: it is measured now
                     self._trial.remove(self.walking)
                     self._trial.insert(0, self.walking)
-            self._measured.setdefault(self.walking, []).append((speed, stability))
-            self._trial = [k for k in self._trial if k not in self._measured]
+            self._measure_unknown(speed, stability)
             if self._trial:
                 self.walking = self._trial[0]
                 return Decision(sensed, dist, self.believed, self.walking, "unknown floor: trying")
@@ -222,13 +236,17 @@ class Chooser:
         if self.believed == UNKNOWN:  # leaving an unknown floor: LEAVE_UNKNOWN windows well inside the threshold
             self._known_streak = self._known_streak + 1 if dist < (1.0 - self.margin) * self.unknown_distance else 0
             if self._known_streak < LEAVE_UNKNOWN:
-                self._measured.setdefault(self.walking, []).append((speed, stability))
-                self._trial = [k for k in self._trial if k not in self._measured]
+                self._measure_unknown(speed, stability)
                 self.walking = self._trial[0] if self._trial else self._best()
                 return Decision(sensed, dist, self.believed, self.walking, "unknown floor: not left yet")
         self._known_streak = 0
         if steady:
             self._on_known.setdefault(sensed, {}).setdefault(self.walking, []).append((speed, stability))
+        # every window counts for stability: it is what the walk gets, and after a switch the legs
+        # change for most of it; a window walked while they change is sensed less surely, so it is
+        # filed under the floor believed
+        floor = sensed if steady or self.believed == UNKNOWN else self.believed
+        self._stability.setdefault((floor, self.walking), []).append(stability)
         current = dict(rank).get(self.believed)
         why = "keep"
         again, self._last_sensed = self._last_sensed == sensed, sensed
@@ -259,21 +277,70 @@ class Chooser:
     def pick_of(self, key: str) -> Pick:
         return self._by_key[key]
 
+    def _measure_unknown(self, speed: float, stability: float) -> None:
+        """A window walked on the unknown floor: measured, and the picks still to try on it (less
+        those expected less stable than the a-priori individual there)."""
+        self._measured.setdefault(self.walking, []).append((speed, stability))
+        self._stability.setdefault((self._floor(), self.walking), []).append(stability)
+        self._trial = [k for k in self._trial if k not in self._measured and self._stable_enough(k, self._floor())]
+
+    def _floor(self, surface: str | None = None) -> str:
+        """The floor the stabilities are filed under: a known surface, or this unknown stretch."""
+        surface = surface or self.believed
+        return f"{UNKNOWN}#{self._stretch}" if surface == UNKNOWN else surface
+
+    def reference_stability(self, floor: str) -> float | None:
+        """What the a-priori individual gives on floor: measured there, else its mean over every
+        floor it walked (None before it has walked a window)."""
+        here = self._stability.get((floor, self.apriori))
+        if here:
+            return float(np.mean(here))
+        everywhere = [x for (_, k), v in self._stability.items() if k == self.apriori for x in v]
+        return float(np.mean(everywhere)) if everywhere else None
+
+    def expected_stability(self, key: str, floor: str) -> float | None:
+        """key's stability on floor: measured there, else the reference moved by how key measured
+        against the a-priori individual on the floors both walked (None: nothing to go by)."""
+        here = self._stability.get((floor, key))
+        if here:
+            return float(np.mean(here))
+        ref = self.reference_stability(floor)
+        both = [f for (f, k) in self._stability if k == key and (f, self.apriori) in self._stability]
+        if ref is None or not both:
+            return None
+        return ref + float(np.mean([np.mean(self._stability[(f, key)]) - np.mean(self._stability[(f, self.apriori)])
+                                    for f in both]))
+
+    def _stable_enough(self, key: str, floor: str) -> bool:
+        """keep_stability: key's expected stability on floor is at least the reference's (or nothing
+        tells yet: worth a try)."""
+        if not self.keep_stability or key == self.apriori:
+            return True
+        got, ref = self.expected_stability(key, floor), self.reference_stability(floor)
+        return got is None or ref is None or got >= ref - STABILITY_ROUNDING
+
     def _best_on(self, surface: str) -> str:
-        """The surface's pick until it has walked a steady window there; then the best measured
-        there (speed at >= min_stability) of every individual that walked it."""
+        """The surface's pick until it has walked a steady window there (unless it is expected less
+        stable than the a-priori individual there); then the best measured there of every
+        individual that walked it."""
         measured = self._on_known.get(surface, {})
         own = self.table[surface].key
-        if own not in measured:
+        if own not in measured and self._stable_enough(own, surface):
             return own
-        return self._best_of(measured)
+        return self._best_of(measured, surface)
 
     def _best(self) -> str:
-        return self._best_of(self._measured)
+        return self._best_of(self._measured, self._floor(UNKNOWN))
 
-    def _best_of(self, measured: Mapping[str, list]) -> str:
+    def _best_of(self, measured: Mapping[str, list], floor: str) -> str:
+        """The fastest measured (at >= min_stability; with keep_stability at least as stable as the
+        a-priori individual there, which walks if none is)."""
         means = {k: tuple(np.mean(v, axis=0)) for k, v in measured.items()}
         ok = {k: v for k, v in means.items() if self.min_stability is None or v[1] >= self.min_stability}
+        if self.keep_stability:
+            ok = {k: v for k, v in ok.items() if self._stable_enough(k, floor)}
+            if not ok:
+                return self.apriori
         pool = ok or means
         return max(pool, key=lambda k: (pool[k][0], pool[k][1]))
 

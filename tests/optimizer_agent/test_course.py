@@ -156,3 +156,49 @@ def test_while_the_legs_change_the_evidence_of_several_windows_decides():
     assert c.step(desc(8.0), 10, -0.1, steady=False).believed == "A"  # 0.125
     assert c.step(desc(8.0), 10, -0.1, steady=False).believed == "A"  # 0.25
     assert c.step(desc(8.0), 10, -0.1, steady=False).believed == "B"  # 0.375 >= 0.3
+
+
+def test_an_individual_less_stable_than_the_apriori_one_is_not_kept():
+    """A's pick (the a-priori individual) walks A and the first window of B at -0.1; B's pick,
+    tried on B, walks faster at -0.2, its legs still changing (what the walk gets counts): A's
+    pick walks on. Back on B later, B's pick is not tried again (it measured less stable there).
+    With keep_stability off, speed alone decides: B's pick walks until a steady window says."""
+    for keep, on_b in ((True, "A:run/e0"), (False, "B:run/e1")):
+        c = Chooser(TABLE, "A", unknown_distance=10.0, keep_stability=keep)
+        assert c.step(desc(0.0), 10, -0.1).walk == "A:run/e0"
+        assert c.step(desc(15.0), 11, -0.1).walk == "B:run/e1"  # B: its pick is tried
+        d = c.step(desc(15.0), 12, -0.2, steady=False)
+        assert (d.believed, d.walk) == ("B", on_b)
+    assert c.reference_stability("B") == pytest.approx(-0.1) and c.expected_stability("B:run/e1", "B") == pytest.approx(-0.2)
+    c = Chooser(TABLE, "A", unknown_distance=10.0)
+    for x, speed, stability in ((0.0, 10, -0.1), (15.0, 11, -0.1), (15.0, 12, -0.2), (15.0, 11, -0.1)):
+        c.step(desc(x), speed, stability)
+    assert c.step(desc(0.0), 10, -0.1).walk == "A:run/e0"  # A again
+    assert c.step(desc(15.0), 11, -0.1).walk == "A:run/e0"  # B again: not B's pick
+
+
+def test_a_faster_individual_as_stable_is_kept_and_the_reference_stands_in_where_the_apriori_one_never_walked():
+    """B's pick measures faster and more stable on B than A's pick: kept. On C only B's pick walked
+    (it came in walking): the reference there is A's pick's mean elsewhere (-0.1), so C's pick,
+    faster at -0.15, is not kept, and B's pick (-0.09) is."""
+    c = Chooser(TABLE, "A", unknown_distance=10.0)
+    c.step(desc(0.0), 10, -0.1)
+    assert c.step(desc(15.0), 11, -0.1).walk == "B:run/e1"
+    assert c.step(desc(15.0), 12, -0.05).walk == "B:run/e1"
+    assert c.step(desc(30.0), 11.5, -0.09).walk == "C:run/e2"  # C: its pick is tried
+    assert c.reference_stability("C") == pytest.approx(-0.1)
+    d = c.step(desc(30.0), 13, -0.15)
+    assert (d.believed, d.walk) == ("C", "B:run/e1")
+
+
+def test_on_an_unknown_floor_an_individual_expected_less_stable_is_not_tried():
+    """B's pick measured 0.1 less stable than A's pick on B: on an unknown floor it is expected
+    0.1 less stable there too, and of the nearest picks only A's (walking) and C's are tried."""
+    c = Chooser(TABLE, "A", unknown_distance=1.0, tries=3)
+    for x, speed, stability in ((0.0, 10, -0.1), (15.0, 11, -0.1), (15.0, 12, -0.2)):
+        c.step(desc(x), speed, stability)
+    assert c.walking == "A:run/e0"
+    far = desc(7.5, tilt=6.0)
+    walked = [c.step(far, speed, -0.1).walk for speed in (8.0, 9.0, 8.5, 9.0)]
+    assert walked == ["C:run/e2", "C:run/e2", "C:run/e2", "C:run/e2"]
+    assert c.expected_stability("B:run/e1", "unknown#1") == pytest.approx(-0.2)
