@@ -167,7 +167,7 @@ def run(args) -> int:
         walks[f"hindsight ({comparison['hindsight_pick']})"] = baseline_walks[
             f"single_{comparison['hindsight_pick']}"].rows
         write_text(out / "comparison.json", json.dumps(comparison, indent=2, sort_keys=True) + "\n")
-    from studies.course import course_figure
+    from studies.course import course_figure, stability_line
 
     switches = [{"t_s": s.t_s, "y_m": s.y_m, "individual": s.individual} for s in adaptive.switches]
     where = f"agent {args.agent}" if args.agent else f"seed {args.seed}"
@@ -177,7 +177,7 @@ def run(args) -> int:
         _record(out, segments, walks, switches)
     if args.baselines:
         c = comparison
-        print(_stability_line(c))
+        print(stability_line(c))
         print(f"vs_apriori={c['vs_apriori']:.3f} vs_hindsight={c['vs_hindsight']:.3f} "
               f"vs_oracle={c['vs_oracle']:.3f} delay_m={c['delay_m']:.3f}")
     if args.agent and adaptive.status != "finished":  # stopped, timed out, or the agent stopped by itself
@@ -328,19 +328,6 @@ class _Walker:
         }
         walks = {"apriori": apriori, "oracle": oracle} | {f"single_{s}": w for s, w in singles.items()}
         return comparison, walks
-
-
-def _stability_line(c: dict) -> str:
-    """The walks' mean stabilities and whether the adaptive walk's is the same or better than each
-    baseline's: the speed ratios hold at the same or better stability only where it is."""
-    at = c["stability_at_least"]
-    h = c["hindsight_pick"]
-    of = {"apriori": c["apriori"], "hindsight": c["singles"][h], "oracle": c["oracle"]}
-    worse = [n for n in of if not at[n]]
-    return (f"stability: adaptive {c['adaptive']['stability']:.3f}, "
-            + ", ".join(f"{n} {w['stability']:.3f}" for n, w in of.items())
-            + ("; the adaptive walk is as stable or more than every baseline" if not worse else
-               f"; the adaptive walk is less stable than {', '.join(worse)} (its ratio there is not at the same stability)"))
 
 
 def _course_speed(w) -> float:

@@ -51,6 +51,19 @@ def course_figure(segments: Sequence[Segment], walks: Mapping[str, Sequence[Mapp
     return out
 
 
+def stability_line(c: dict) -> str:
+    """The walks' mean stabilities and whether the adaptive walk's is the same or better than each
+    baseline's: the speed ratios hold at the same or better stability only where it is."""
+    at = c["stability_at_least"]
+    h = c["hindsight_pick"]
+    of = {"apriori": c["apriori"], "hindsight": c["singles"][h], "oracle": c["oracle"]}
+    worse = [n for n in of if not at[n]]
+    return (f"stability: adaptive {c['adaptive']['stability']:.3f}, "
+            + ", ".join(f"{n} {w['stability']:.3f}" for n, w in of.items())
+            + ("; the adaptive walk is as stable or more than every baseline" if not worse else
+               f"; the adaptive walk is less stable than {', '.join(worse)} (its ratio there is not at the same stability)"))
+
+
 # --- `dyret report DIR` on a course's run directory ------------------------------------------
 @dataclass
 class CourseReport:
@@ -102,6 +115,8 @@ def course_report(course_dir, out_dir=None) -> CourseReport:
         lines.append(f"| {name} | {s.get('status', '?')} | {s.get('distance_m', 0):.2f} | {s.get('duration_s', 0):.1f} | "
                      f"{s.get('speed_m_per_min', 0):.2f} | {s.get('stability', 0):.3f} | {s.get('switches', 0)} |")
     if comparison:
+        if "stability_at_least" in comparison:  # comparisons from before it lack it
+            lines += ["", stability_line(comparison)]
         lines += ["", f"vs_apriori={comparison['vs_apriori']:.3f} vs_hindsight={comparison['vs_hindsight']:.3f} "
                       f"vs_oracle={comparison['vs_oracle']:.3f} delay_m={comparison['delay_m']:.3f} "
                       f"(a window is {comparison.get('window_m', 0):.2f} m)"]
