@@ -14,9 +14,9 @@ distance from a boundary to the switch), also in DIR/comparison.json; the line b
 walks' mean stabilities and names the baselines the adaptive walk is less stable than (a ratio
 against one of those is not "at the same or better stability").
 
-Stability: adaptation buys speed without giving up stability. The a-priori individual is the
-baseline: on each floor an individual is kept only if it measures there as stable as the a-priori
-individual does (or, where that one has not walked, as it does on average) or more
+Stability: adaptation is to buy speed without giving up stability. The a-priori individual is
+the baseline: on each floor an individual is kept only if it measures there as stable as the
+a-priori individual does (or, where that one has not walked, as it does on average) or more
 (optimizer_agent.course); --any-stability lets speed alone decide.
 
 --agent ID (optimizer_agent.course_bus): the same decisions on an agent on the bus (the robot, or

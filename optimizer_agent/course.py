@@ -24,15 +24,16 @@ of walking told (its terrain descriptor, common.terrain), and nothing else.
   an unknown floor may well look like a known one for a window). What
   is measured is kept on known floors too: once a surface's pick has walked a steady window there,
   the individual that measured fastest there walks it.
-- Stability (keep_stability, the default): adaptation buys speed, never at the stability the
-  user's baseline gives. The a-priori individual (the first surface's pick, what walks first) is
-  the reference: on a floor, an individual is kept only if its measured stability there is the
-  same as the a-priori individual's there or better; where the a-priori individual has not walked,
-  its mean over the floors it walked stands in (the archived stabilities, of evaluations from
-  standing, do not carry to walking on). An individual is not tried on a floor where it is
-  expected less stable: by what it measured there, or else by how it measured against the
-  a-priori individual on the floors both walked. If no individual measured there is stable
-  enough, the a-priori individual walks (it is, by definition).
+- Stability (keep_stability, the default): adaptation is to buy speed, not to pay for it with the
+  stability the user's baseline gives. The a-priori individual (the first surface's pick, what
+  walks first) is the reference: on a floor, an individual is kept only if its measured stability
+  there is the same as the a-priori individual's there or better; where the a-priori individual
+  has not walked, its mean over the floors it walked stands in (the archived stabilities, of
+  evaluations from standing, do not carry to walking on). Every window counts, steady or not (what
+  the walk gets). An individual is not tried on a floor where it is expected less stable: by what
+  it measured there, or else by how it measured against the a-priori individual on the floors both
+  walked. If no individual measured there is stable enough, the a-priori individual walks (it is,
+  by definition). A try still walks a window before it is known: what finding out costs.
 Pure: numpy and the archive's data, no bus and no simulation.
 """
 
@@ -171,6 +172,7 @@ class Chooser:
     margin: float = MARGIN
     tries: int = TRIES
     keep_stability: bool = True  # never keep an individual less stable than the a-priori one (module doc)
+    apriori: str = field(init=False, default="")  # the a-priori individual's key: the stability reference
     believed: str = ""
     walking: str = ""  # pick key walking
     _trial: list = field(default_factory=list)  # pick keys still to try on the unknown floor
