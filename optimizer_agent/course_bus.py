@@ -32,7 +32,7 @@ from common.edge.bus import RemoteError, request
 from common.errors import UserError
 from common.fitness import FitnessConfig, evaluate_fitness
 from common.gait import Gait, gait_for
-from common.status import WALKING
+from common.status import UNAVAILABLE_STATES, WALKING
 
 LENGTH_TOLERANCE_MM = 1.0  # every actuator within this of its target: the legs are there (the robot's own)
 LEGS_TIMEOUT_S = 120.0  # a change of legs that takes longer is a fault
@@ -43,6 +43,15 @@ SENDER = "course"
 
 class CourseBusError(UserError):
     """The agent refused a command, did not answer, or stopped: one line, what happened."""
+
+
+class _AgentStopped(Exception):
+    """The agent refused a command of the walk under way because it stopped by itself (an e-stop,
+    a fault): the walk ends with what was walked, as when its state says so first."""
+
+    def __init__(self, status: str):
+        super().__init__(status)
+        self.status = status
 
 
 @dataclass
@@ -175,12 +184,15 @@ def walk_course_on(session, agent_id: str, individuals: Mapping[str, Mapping[str
     (module doc). marked(): how many boundaries the operator has marked so far (-1: none given)."""
     tel = _Telemetry(session, agent_id)
     walk = BusWalk("timeout", 0.0, 0.0)
+    started = False  # the first gait taken: from then on a refusal in a safety state ends the walk
 
     def command(name: str, message) -> None:
         try:
             reply = request(session, keys.command(agent_id, name), message, m.CommandReply, timeout_s)
         except (TimeoutError, RemoteError, m.MessageError) as e:
             raise CourseBusError(f"agent {agent_id} did not take {name}: {e}") from None
+        if not reply.ok and started and reply.state in UNAVAILABLE_STATES:
+            raise _AgentStopped(reply.state + (f" ({reply.error})" if reply.error else ""))
         if not reply.ok:
             raise CourseBusError(f"agent {agent_id} refused {name}: {reply.error} (state {reply.state or '?'})")
 
@@ -219,6 +231,7 @@ def walk_course_on(session, agent_id: str, individuals: Mapping[str, Mapping[str
         gait: Gait = gait_for(params)
         p0 = tel.position()  # distances are from where the walk starts
         send_gait(params)
+        started = True
         start_wall = time.time()
         t_mono0 = time.monotonic()
         gait_t0 = t_last = renewed = 0.0  # walk time the gait was sent, last looked, renewed
@@ -279,11 +292,13 @@ def walk_course_on(session, agent_id: str, individuals: Mapping[str, Mapping[str
                 gait_t0 = renewed = t_last = time.monotonic() - t_mono0
                 blocks = []
                 blk = (gait_t0, y, switch.reconfigure_s == 0.0)
-        walk.duration_s, walk.distance_m = time.monotonic() - t_mono0, y
-        return walk
+    except _AgentStopped as e:  # a refused renewal or switch told it before its state did
+        walk.status = e.status
     finally:
         try:
             command("stop", m.SimpleCommand(sender=SENDER, reason=f"course: {walk.status}"))
-        except CourseBusError:
+        except (CourseBusError, _AgentStopped):
             pass  # the agent is gone or already stopped: its watchdog stops any walk anyway
         tel.close()
+    walk.duration_s, walk.distance_m = time.monotonic() - t_mono0, y
+    return walk
