@@ -5,7 +5,8 @@ the oracle.
 1. the archive: one `dyret evolve` run per surface A-D (--population x --generations, each its own
    seed), gathered by `dyret archive build` (or --archive FILE: reuse one);
 2. the course --course (default A:3,B:3,C:2,E:3; E from benchmarks/heldout_surfaces.toml, softer
-   and slipperier than B) walked by `dyret course --baselines` for each of --seeds seeds;
+   and slipperier than B) walked by `dyret course --baselines` for each of --seeds seeds (its
+   default: an individual is kept on a floor only if as stable there as the a-priori one);
 3. prints each seed's comparison line, then the walks' mean stabilities (and in how many seeds the
    adaptive walk was as stable as each baseline or more: the issue's ratios are "at the same or
    better mean stability"), then the mean as the same line
