@@ -56,8 +56,8 @@ from common.output_file import write_text
 from common.parameters import PARAMETER_SPACE_ID
 from dyret.adapt_store import agent_identity, check_agent_id
 from optimizer_agent.archive import Archive
-from optimizer_agent.course import (PREFERENCES, UNKNOWN, UNKNOWN_DISTANCE, Chooser, Learned, learned_rows, picks,
-                                    switch_delay_m)
+from optimizer_agent.course import (PREFERENCES, UNKNOWN, UNKNOWN_DISTANCE, Chooser, Learned, first_surface,
+                                    learned_rows, picks, switch_delay_m)
 
 EXAMPLES = """examples:
   dyret archive build runs/exp1 --out archive.sqlite
@@ -69,7 +69,6 @@ EXAMPLES = """examples:
 """
 
 WINDOW_MIN_S, WINDOW_MAX_S = 0.5, 30.0
-FIRST_SURFACE = "A"  # what a user runs without adaptation: the pick on the hard floor
 
 
 def configure(parser):
@@ -137,7 +136,7 @@ def run(args) -> int:
         if not archive.surfaces():
             raise UserError(f"--archive {args.archive} is empty; build it from runs with `dyret archive build`", 2)
         table_picks = picks(archive, args.prefer, args.min_stability)
-    first = FIRST_SURFACE if FIRST_SURFACE in table_picks else sorted(table_picks)[0]
+    first = first_surface(table_picks)
     max_s = args.max_s or course_length(segments) * 60.0 + 30.0  # as slow as 1 m/min, plus the settling
     learned: list[Learned] = []
     chooser = Chooser(table_picks, first, args.min_stability, args.unknown_distance or UNKNOWN_DISTANCE,

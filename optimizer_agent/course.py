@@ -54,6 +54,7 @@ from common.status import OK
 from .archive import Archive, ArchiveError
 
 PREFERENCES = ("speed", "stability", "cot")
+FIRST_SURFACE = "A"  # what a user runs without adaptation: the pick on the hard floor
 UNKNOWN = "unknown"
 UNKNOWN_DISTANCE = 2.5  # feature units (common.terrain): farther from every surface = an unknown floor
 MARGIN = 0.3  # a new surface must be this much (relative) nearer than the believed one
@@ -127,6 +128,11 @@ def picks(archive: Archive, prefer: str = "speed", min_stability: float | None =
         raise ArchiveError(f"{archive.path}: no surface with a front and terrain descriptors; build the archive "
                            "from runs that recorded them (`dyret archive build RUN_DIR... --out FILE`)", 2)
     return out
+
+
+def first_surface(table: Mapping[str, Pick]) -> str:
+    """The surface whose pick walks first and is the a-priori individual: FIRST_SURFACE if archived."""
+    return FIRST_SURFACE if FIRST_SURFACE in table else sorted(table)[0]
 
 
 def expected_features(walking: Pick, surface: Pick) -> np.ndarray:

@@ -19,7 +19,7 @@ SLOW = pytest.mark.slow  # processes, emulators, agents or evolutions: seconds t
 RUNS = {
     "bench_gait.py": (["--quick"], "tick_us=", ()),
     "bench_batch.py": (["--quick"], "batch_ratio=", SLOW),
-    "bench_course.py": (["--quick", "--seeds", "1", "--course", "A:1,E:1"], "vs_apriori=", SLOW),
+    "bench_course.py": (["--quick", "--seeds", "1", "--course", "A:1,E:1", "--bound"], "vs_apriori=", SLOW),
     "bench_bus.py": (["--quick"], "errors: ", SLOW),
     "bench_store.py": (["--quick"], "kb_per_eval_reduced=", SLOW),
     "bench_robot.py": (["--quick"], "`dyret robot --emulate` agent process RSS: ", SLOW),
@@ -59,5 +59,7 @@ def test_benchmark_runs_at_its_smoke_size(script, tmp_path):
     assert p.returncode == 0, out[-2000:] + err[-3000:]
     lines = out.strip().splitlines()
     assert lines and lines[-1].startswith(last), out[-2000:]
+    if script == "bench_course.py":  # --bound: what switching among the front members allows, as ratios
+        assert any(line.startswith("bound (seed 0, ") and " at most " in line for line in lines), out[-2000:]
     if script == "bench_adapt.py":  # --proposal-times: the surrogate's batches replayed as stored
         assert any(line.startswith("proposal_ms_median=") and line.endswith("same=True") for line in lines), out[-2000:]
