@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linprog
 
-from common.course import parse_course
+from common.course import course_length, parse_course
 from optimizer_agent.archive import Archive
 from optimizer_agent.course import first_surface, picks
 from sim_agent.course import build_course, walk_course
@@ -91,8 +91,10 @@ def bound(archive_path: Path, course: str, window_s: float, seed: int = 0) -> di
     figures = {}
     for key in members:
         walk = walk_course(world, members, key, lambda w: (None, {}), window_s=window_s, seed=seed,
-                           max_s=sum(s.length_m for s in segments) * 60.0 + 30.0)
+                           max_s=course_length(segments) * 60.0 + 30.0)  # as slow as 1 m/min, as dyret course
         figures[key] = segment_figures(walk, len(segments))
+    if figures[apriori] is None:
+        raise SystemExit(f"bench_course: the a-priori individual {apriori} did not cross {course}: no bound")
     keys = [k for k, f in figures.items() if f is not None]
     lengths = np.array([s.length_m for s in segments])
     # t[i, k]: min on segment i walked by k; the mean stability is time-weighted
