@@ -19,7 +19,7 @@ boundaries with no cost and every segment's figures known (a linear program over
 each segment each walks), at a mean stability at least the a-priori walk's and at any; printed as
 a ratio to the a-priori walk (its per-segment figures taken the same way).
 
-Usage: python benchmarks/bench_course.py [--quick] [--seeds 3] [--archive FILE] [--course SPEC] [--bound]
+Usage: python benchmarks/bench_course.py [--quick] [--seeds 3] [--archive FILE] [--course SPEC] [--bound] [--keep-stability]
 """
 
 from __future__ import annotations
@@ -121,6 +121,7 @@ def main() -> int:
     ap.add_argument("--archive", default=None, help="reuse this archive instead of building one")
     ap.add_argument("--course", default="A:3,B:3,C:2,E:3")
     ap.add_argument("--window-s", type=float, default=2.0)
+    ap.add_argument("--keep-stability", action="store_true", help="walk the courses with dyret course --keep-stability")
     ap.add_argument("--bound", action="store_true", help="also what switching among all front members allows")
     ap.add_argument("--out", default=str(HERE / "out" / "bench_course.json"))
     a = ap.parse_args()
@@ -135,7 +136,8 @@ def main() -> int:
         for seed in range(seeds):
             out = root / f"course-{seed}"
             text = dyret("course", "--course", a.course, "--surfaces-config", SURFACES, "--archive", archive,
-                         "--window-s", a.window_s, "--seed", seed, "--baselines", "--out", out)
+                         "--window-s", a.window_s, "--seed", seed, "--baselines", "--out", out,
+                         *(["--keep-stability"] if a.keep_stability else []))
             print(f"seed {seed}: {text.strip().splitlines()[-1]}")
             results.append(json.loads((out / "comparison.json").read_text()))
         limit = bound(archive, a.course, a.window_s) if a.bound else None

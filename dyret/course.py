@@ -14,10 +14,11 @@ distance from a boundary to the switch), also in DIR/comparison.json; the line b
 walks' mean stabilities and names the baselines the adaptive walk is less stable than (a ratio
 against one of those is not "at the same or better stability").
 
-Stability: adaptation is to buy speed without giving up stability. The a-priori individual is
-the baseline: on each floor an individual is kept only if it measures there as stable as the
+Stability: by default the preference alone decides (with --prefer speed the adaptive walk may be
+less stable than the a-priori one; the line before the last says so). With --keep-stability the
+a-priori individual is the baseline: on each floor an individual is kept only if it measures there as stable as the
 a-priori individual does (or, where that one has not walked, as it does on average) or more
-(optimizer_agent.course); --any-stability lets speed alone decide.
+(optimizer_agent.course).
 
 --agent ID (optimizer_agent.course_bus): the same decisions on an agent on the bus (the robot, or
 any agent) walking a manual gait, from its own telemetry; new legs are driven standing
@@ -83,10 +84,11 @@ def configure(parser):
                    help="which member of a surface's front walks (cot: the lowest cost of transport)")
     g.add_argument("--min-stability", type=float, default=None, metavar="S",
                    help="with --prefer speed: the fastest member at least this stable (archived stability)")
-    g.add_argument("--any-stability", action="store_true",
-                   help="let adaptation trade stability for speed; by default an individual is kept on a floor "
-                        "only if it measures there as stable as the a-priori individual (the first surface's "
-                        "pick, which walks first) or more, and is not tried where it is expected less stable")
+    g.add_argument("--keep-stability", action="store_true",
+                   help="never trade stability for speed: an individual is kept on a floor only if it measures "
+                        "there as stable as the a-priori individual (the first surface's pick, which walks first) "
+                        "or more, and is not tried where it is expected less stable (default: the preference "
+                        "alone decides)")
     g.add_argument("--window-s", type=float, default=2.0, metavar="W",
                    help="s of walking per decision (whole gait periods as near this as they come)")
     g.add_argument("--unknown-distance", type=float, default=None, metavar="D",
@@ -140,7 +142,7 @@ def run(args) -> int:
     max_s = args.max_s or course_length(segments) * 60.0 + 30.0  # as slow as 1 m/min, plus the settling
     learned: list[Learned] = []
     chooser = Chooser(table_picks, first, args.min_stability, args.unknown_distance or UNKNOWN_DISTANCE,
-                      keep_stability=not args.any_stability)
+                      keep_stability=args.keep_stability)
     decide = _decider(chooser, learned, out.name)
     if args.agent:
         adaptive, kind = _walk_on_agent(args, table_picks, first, decide, segments, max_s, out)
@@ -314,7 +316,7 @@ class _Walker:
 
         comparison = {
             "course": format_course(self.world.segments), "seed": self.args.seed, "prefer": self.args.prefer,
-            "window_s": self.args.window_s, "keep_stability": not self.args.any_stability,
+            "window_s": self.args.window_s, "keep_stability": self.args.keep_stability,
             "adaptive": _summary(adaptive), "apriori": _summary(apriori), "oracle": _summary(oracle),
             "hindsight_pick": hindsight, "singles": {s: _summary(w) for s, w in singles.items()},
             "vs_apriori": vs(apriori), "vs_hindsight": vs(singles[hindsight]), "vs_oracle": vs(oracle),

@@ -24,8 +24,8 @@ of walking told (its terrain descriptor, common.terrain), and nothing else.
   an unknown floor may well look like a known one for a window). What
   is measured is kept on known floors too: once a surface's pick has walked a steady window there,
   the individual that measured fastest there walks it.
-- Stability (keep_stability, the default): adaptation is to buy speed, not to pay for it with the
-  stability the user's baseline gives. The a-priori individual (the first surface's pick, what
+- Stability (keep_stability, `dyret course --keep-stability`; off by default: the preference alone
+  decides): adaptation is to buy speed, not to pay for it with the stability the user's baseline gives. The a-priori individual (the first surface's pick, what
   walks first) is the reference: on a floor, an individual is kept only if its measured stability
   there is the same as the a-priori individual's there or better; where the a-priori individual
   has not walked, its mean over the floors it walked stands in (the archived stabilities, of
@@ -177,7 +177,7 @@ class Chooser:
     unknown_distance: float = UNKNOWN_DISTANCE
     margin: float = MARGIN
     tries: int = TRIES
-    keep_stability: bool = True  # never keep an individual less stable than the a-priori one (module doc)
+    keep_stability: bool = False  # never keep an individual less stable than the a-priori one (module doc)
     apriori: str = field(init=False, default="")  # the a-priori individual's key: the stability reference
     believed: str = ""
     walking: str = ""  # pick key walking

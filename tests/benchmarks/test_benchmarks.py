@@ -19,7 +19,7 @@ SLOW = pytest.mark.slow  # processes, emulators, agents or evolutions: seconds t
 RUNS = {
     "bench_gait.py": (["--quick"], "tick_us=", ()),
     "bench_batch.py": (["--quick"], "batch_ratio=", SLOW),
-    "bench_course.py": (["--quick", "--seeds", "1", "--course", "A:1,E:1", "--bound"], "vs_apriori=", SLOW),
+    "bench_course.py": (["--quick", "--seeds", "1", "--course", "A:1,E:1", "--bound", "--keep-stability"], "vs_apriori=", SLOW),
     "bench_bus.py": (["--quick"], "errors: ", SLOW),
     "bench_store.py": (["--quick"], "kb_per_eval_reduced=", SLOW),
     "bench_robot.py": (["--quick"], "`dyret robot --emulate` agent process RSS: ", SLOW),

@@ -49,8 +49,8 @@ def test_course_end_to_end_with_baselines(archive, tmp_path):
     less = [n for n, ok in comparison["stability_at_least"].items() if not ok]
     assert ("as stable or more than every baseline" in stability) == (not less)
     assert all(n in stability.split("less stable than")[-1] for n in less)
-    # by default adaptation keeps the a-priori individual's stability (--any-stability: speed alone)
-    assert comparison["keep_stability"] is True
+    # by default the preference alone decides (--keep-stability: never less stable than the a-priori pick)
+    assert comparison["keep_stability"] is False
     assert comparison["adaptive"]["status"] == "finished" and comparison["adaptive"]["distance_m"] >= 3.6
     assert set(comparison["singles"]) == {"A", "B"} and comparison["hindsight_pick"] in ("A", "B")
     timeline = json.loads((out / "timeline.json").read_text())

@@ -170,7 +170,7 @@ def test_an_individual_less_stable_than_the_apriori_one_is_not_kept():
         d = c.step(desc(15.0), 12, -0.2, steady=False)
         assert (d.believed, d.walk) == ("B", on_b)
     assert c.reference_stability("B") == pytest.approx(-0.1) and c.expected_stability("B:run/e1", "B") == pytest.approx(-0.2)
-    c = Chooser(TABLE, "A", unknown_distance=10.0)
+    c = Chooser(TABLE, "A", unknown_distance=10.0, keep_stability=True)
     for x, speed, stability in ((0.0, 10, -0.1), (15.0, 11, -0.1), (15.0, 12, -0.2), (15.0, 11, -0.1)):
         c.step(desc(x), speed, stability)
     assert c.step(desc(0.0), 10, -0.1).walk == "A:run/e0"  # A again
@@ -181,7 +181,7 @@ def test_a_faster_individual_as_stable_is_kept_and_the_reference_stands_in_where
     """B's pick measures faster and more stable on B than A's pick: kept. On C only B's pick walked
     (it came in walking): the reference there is A's pick's mean elsewhere (-0.1), so C's pick,
     faster at -0.15, is not kept, and B's pick (-0.09) is."""
-    c = Chooser(TABLE, "A", unknown_distance=10.0)
+    c = Chooser(TABLE, "A", unknown_distance=10.0, keep_stability=True)
     c.step(desc(0.0), 10, -0.1)
     assert c.step(desc(15.0), 11, -0.1).walk == "B:run/e1"
     assert c.step(desc(15.0), 12, -0.05).walk == "B:run/e1"
@@ -194,7 +194,7 @@ def test_a_faster_individual_as_stable_is_kept_and_the_reference_stands_in_where
 def test_on_an_unknown_floor_an_individual_expected_less_stable_is_not_tried():
     """B's pick measured 0.1 less stable than A's pick on B: on an unknown floor it is expected
     0.1 less stable there too, and of the nearest picks only A's (walking) and C's are tried."""
-    c = Chooser(TABLE, "A", unknown_distance=1.0, tries=3)
+    c = Chooser(TABLE, "A", unknown_distance=1.0, tries=3, keep_stability=True)
     for x, speed, stability in ((0.0, 10, -0.1), (15.0, 11, -0.1), (15.0, 12, -0.2)):
         c.step(desc(x), speed, stability)
     assert c.walking == "A:run/e0"
