@@ -14,6 +14,12 @@ distance from a boundary to the switch), also in DIR/comparison.json; the line b
 walks' mean stabilities and names the baselines the adaptive walk is less stable than (a ratio
 against one of those is not "at the same or better stability").
 
+Stability: by default the preference alone decides (with --prefer speed the adaptive walk may be
+less stable than the a-priori one; the line before the last says so). With --keep-stability the
+a-priori individual is the baseline: on each floor an individual is kept only if it measures there as stable as the
+a-priori individual does (or, where that one has not walked, as it does on average) or more
+(optimizer_agent.course).
+
 --agent ID (optimizer_agent.course_bus): the same decisions on an agent on the bus (the robot, or
 any agent) walking a manual gait, from its own telemetry; new legs are driven standing
 (cmd/morphology) and the walk goes on once they are there. The course spec is the log's only (its
@@ -51,8 +57,8 @@ from common.output_file import write_text
 from common.parameters import PARAMETER_SPACE_ID
 from dyret.adapt_store import agent_identity, check_agent_id
 from optimizer_agent.archive import Archive
-from optimizer_agent.course import (PREFERENCES, UNKNOWN, UNKNOWN_DISTANCE, Chooser, Learned, learned_rows, picks,
-                                    switch_delay_m)
+from optimizer_agent.course import (PREFERENCES, UNKNOWN, UNKNOWN_DISTANCE, Chooser, Learned, first_surface,
+                                    learned_rows, picks, switch_delay_m)
 
 EXAMPLES = """examples:
   dyret archive build runs/exp1 --out archive.sqlite
@@ -64,7 +70,6 @@ EXAMPLES = """examples:
 """
 
 WINDOW_MIN_S, WINDOW_MAX_S = 0.5, 30.0
-FIRST_SURFACE = "A"  # what a user runs without adaptation: the pick on the hard floor
 
 
 def configure(parser):
@@ -78,7 +83,12 @@ def configure(parser):
     g.add_argument("--prefer", choices=list(PREFERENCES), default="speed",
                    help="which member of a surface's front walks (cot: the lowest cost of transport)")
     g.add_argument("--min-stability", type=float, default=None, metavar="S",
-                   help="with --prefer speed: the fastest member at least this stable")
+                   help="with --prefer speed: the fastest member at least this stable (archived stability)")
+    g.add_argument("--keep-stability", action="store_true",
+                   help="never trade stability for speed: an individual is kept on a floor only if it measures "
+                        "there as stable as the a-priori individual (the first surface's pick, which walks first) "
+                        "or more, and is not tried where it is expected less stable (default: the preference "
+                        "alone decides)")
     g.add_argument("--window-s", type=float, default=2.0, metavar="W",
                    help="s of walking per decision (whole gait periods as near this as they come)")
     g.add_argument("--unknown-distance", type=float, default=None, metavar="D",
@@ -128,10 +138,11 @@ def run(args) -> int:
         if not archive.surfaces():
             raise UserError(f"--archive {args.archive} is empty; build it from runs with `dyret archive build`", 2)
         table_picks = picks(archive, args.prefer, args.min_stability)
-    first = FIRST_SURFACE if FIRST_SURFACE in table_picks else sorted(table_picks)[0]
+    first = first_surface(table_picks)
     max_s = args.max_s or course_length(segments) * 60.0 + 30.0  # as slow as 1 m/min, plus the settling
     learned: list[Learned] = []
-    chooser = Chooser(table_picks, first, args.min_stability, args.unknown_distance or UNKNOWN_DISTANCE)
+    chooser = Chooser(table_picks, first, args.min_stability, args.unknown_distance or UNKNOWN_DISTANCE,
+                      keep_stability=args.keep_stability)
     decide = _decider(chooser, learned, out.name)
     if args.agent:
         adaptive, kind = _walk_on_agent(args, table_picks, first, decide, segments, max_s, out)
@@ -157,7 +168,7 @@ def run(args) -> int:
         walks[f"hindsight ({comparison['hindsight_pick']})"] = baseline_walks[
             f"single_{comparison['hindsight_pick']}"].rows
         write_text(out / "comparison.json", json.dumps(comparison, indent=2, sort_keys=True) + "\n")
-    from studies.course import course_figure
+    from studies.course import course_figure, stability_line
 
     switches = [{"t_s": s.t_s, "y_m": s.y_m, "individual": s.individual} for s in adaptive.switches]
     where = f"agent {args.agent}" if args.agent else f"seed {args.seed}"
@@ -167,7 +178,7 @@ def run(args) -> int:
         _record(out, segments, walks, switches)
     if args.baselines:
         c = comparison
-        print(_stability_line(c))
+        print(stability_line(c))
         print(f"vs_apriori={c['vs_apriori']:.3f} vs_hindsight={c['vs_hindsight']:.3f} "
               f"vs_oracle={c['vs_oracle']:.3f} delay_m={c['delay_m']:.3f}")
     if args.agent and adaptive.status != "finished":  # stopped, timed out, or the agent stopped by itself
@@ -305,7 +316,7 @@ class _Walker:
 
         comparison = {
             "course": format_course(self.world.segments), "seed": self.args.seed, "prefer": self.args.prefer,
-            "window_s": self.args.window_s,
+            "window_s": self.args.window_s, "keep_stability": self.args.keep_stability,
             "adaptive": _summary(adaptive), "apriori": _summary(apriori), "oracle": _summary(oracle),
             "hindsight_pick": hindsight, "singles": {s: _summary(w) for s, w in singles.items()},
             "vs_apriori": vs(apriori), "vs_hindsight": vs(singles[hindsight]), "vs_oracle": vs(oracle),
@@ -318,19 +329,6 @@ class _Walker:
         }
         walks = {"apriori": apriori, "oracle": oracle} | {f"single_{s}": w for s, w in singles.items()}
         return comparison, walks
-
-
-def _stability_line(c: dict) -> str:
-    """The walks' mean stabilities and whether the adaptive walk's is the same or better than each
-    baseline's: the speed ratios hold at the same or better stability only where it is."""
-    at = c["stability_at_least"]
-    h = c["hindsight_pick"]
-    of = {"apriori": c["apriori"], "hindsight": c["singles"][h], "oracle": c["oracle"]}
-    worse = [n for n in of if not at[n]]
-    return (f"stability: adaptive {c['adaptive']['stability']:.3f}, "
-            + ", ".join(f"{n} {w['stability']:.3f}" for n, w in of.items())
-            + ("; the adaptive walk is as stable or more than every baseline" if not worse else
-               f"; the adaptive walk is less stable than {', '.join(worse)} (its ratio there is not at the same stability)"))
 
 
 def _course_speed(w) -> float:
