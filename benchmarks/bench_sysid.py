@@ -8,19 +8,30 @@ make the simulation predict individuals it never saw?
    --walks / 8 generations), in a process tree of its own, as a lab's run on its floor.
 3. `dyret calibrate --from-runs RUN --surface truth --start C` with its default free parameters.
 4. Held-out individuals (a seeded Latin hypercube, in no observed run) walked --heldout-seeds times
-   each on the truth, and the same number of times (other seeds, the same for both) on the fit and
-   on the start surface. Per individual the prediction error of studies.calibration.prediction
-   compares the means of its walks on the two sides; the error is the mean over the individuals.
-   The means of 8 walks still differ by the walks' scatter: the truth itself, walked with the
-   other seeds, scores about half the start's error. So the bench prints that floor too, and the
-   noise-corrected figure: the RMS over the individuals of prediction.bias_squared (the squared
-   difference of the means less what the scatter alone gives; about 0 for the truth itself).
+   each on the truth, and the same number of times (other seeds, the same for both) on the fit, on
+   the start surface and on the truth again (its own floor).
+
+The figure, `prediction_error_ratio`, is the error of the simulation's expected outcome of each
+held-out individual against the truth's, the fit's over the start's: per individual
+studies.calibration.prediction.bias_squared (per term of the prediction error, the squared
+difference of the two sides' mean walks less what the walks' scatter alone gives it), and over the
+individuals its RMS (prediction.rms_bias). Why not the raw error of the means (the mean over the
+individuals of prediction.walk_error of the means' residuals, also printed): two sets of 8 walks
+of the same individual on the same floor differ by about half of what a wrong floor adds, so the
+truth itself scored 0.515 of the start's raw error, a floor no fit can go under, and halving it
+takes four times the walks. What a simulation can predict of an individual is its expected
+outcome, and its walks' scatter about it is the same on every floor; the noise-corrected figure
+estimates that error without the scatter (about 0 for the truth itself), so P12's 0.3 is within a
+fit's reach. Beside it the bench prints its floor, the truth itself scored the same way
+(prediction.signed_rms_bias over the start's: how far the estimate strays either side of 0 from
+the scatter alone), and a 90% interval of the ratio from resampling the individuals. The held-out
+individuals and seeds are fixed by --seed alone, before any result.
 
 Prints the truth, the recovery error of each perturbed parameter (|fitted - truth| / |start - truth|
-in the fit's own scale: log for stiffnesses), the calibration's own k-fold figure, the held-out
-errors with the truth's own floor, the noise-corrected `bias_ratio=`, and last
-`prediction_error_ratio=X walks=N` (held-out error of the fit over the start's; P12: <= 0.3 with
-64 walks). --quick: a few seconds' smoke run (8 walks of 2 s, a 2-candidate fit), figures meaningless.
+in the fit's own scale: log for stiffnesses), the calibration's own k-fold figure, the raw held-out
+errors with the truth's own raw floor, the noise-corrected errors with their floor, and last
+`prediction_error_ratio=X walks=N` (P12: <= 0.3 with 64 walks). --quick: a few seconds' smoke run
+(8 walks of 2 s, a 2-candidate fit), figures meaningless.
 """
 
 from __future__ import annotations
@@ -88,16 +99,19 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="the truth's perturbation, the run's and the fit's seed")
     ap.add_argument("--truth-base", default="D")
     ap.add_argument("--start", default="C", help="the built-in surface the fit starts from")
-    ap.add_argument("--budget", type=int, default=30, help="CMA-ES candidates per fold")
+    ap.add_argument("--budget", type=int, default=40, help="CMA-ES candidates per fold (calibrate's own default)")
     ap.add_argument("--repeats", type=int, default=1, help="replays of each observed walk per candidate")
     ap.add_argument("--folds", type=int, default=3)
     ap.add_argument("--heldout", type=int, default=16, help="held-out individuals")
-    ap.add_argument("--heldout-seeds", type=int, default=8, help="walks of each held-out individual on each surface")
+    ap.add_argument("--heldout-seeds", type=int, default=16,
+                    help="walks of each held-out individual on each surface (at least 2)")
     ap.add_argument("--duration", type=float, default=DURATION_S, help="each walk's time limit (s)")
     ap.add_argument("--agents", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--keep", metavar="DIR", default=None, help="keep the run, the fit and its report here")
     ap.add_argument("--quick", action="store_true", help="a smoke run of a few seconds (figures meaningless)")
     a = ap.parse_args()
+    if a.heldout_seeds < 2:
+        ap.error("--heldout-seeds must be >= 2 (the noise-corrected error needs each side's scatter)")
     free = None
     if a.quick:
         a.walks, a.budget, a.folds, a.heldout, a.heldout_seeds, a.duration = 8, 2, 2, 2, 2, 2.0
@@ -135,10 +149,10 @@ def main() -> None:
             on_fit = walks_on(ev, fitted, individuals, pred_seeds, 1.0, a.duration)
             on_start = walks_on(ev, start, individuals, pred_seeds, 1.0, a.duration)
             on_truth = walks_on(ev, truth, individuals, pred_seeds, 1.0, a.duration)
+        sides = {"fit": on_fit, "start": on_start, "truth": on_truth}
         err = {k: prediction.mean_error([prediction.walk_error(prediction.mean_residuals(o, p)) for o, p in zip(obs, side)])
-               for k, side in (("fit", on_fit), ("start", on_start), ("truth", on_truth))}
-        bias = {k: prediction.rms_bias([prediction.bias_squared(o, p) for o, p in zip(obs, side)]) if a.heldout_seeds > 1
-                else math.nan for k, side in (("fit", on_fit), ("start", on_start), ("truth", on_truth))}
+               for k, side in sides.items()}
+        b2 = {k: np.array([prediction.bias_squared(o, p) for o, p in zip(obs, side)]) for k, side in sides.items()}
         t_end = time.perf_counter()
 
     print(f"truth: {a.truth_base} perturbed (seed {a.seed}): " + ", ".join(
@@ -159,11 +173,20 @@ def main() -> None:
         left = abs(g(f) - g(t)) / abs(g(s0) - g(t)) if g(s0) != g(t) else math.nan
         print(f"  {k}: truth {t:.4g}, start {s0:.4g}, fitted {f:.4g}, remaining {left:.2f}"
               f"{'' if k in scales else ' (not free)'}")
-    print(f"held-out prediction error: start {err['start']:.3f}, fit {err['fit']:.3f}; the truth itself "
-          f"{err['truth']:.3f} (the walks' scatter: a perfect fit's ratio {err['truth'] / err['start']:.3f})")
-    print(f"noise-corrected (RMS bias): start {bias['start']:.3f}, fit {bias['fit']:.3f}, the truth itself "
-          f"{bias['truth']:.3f}: bias_ratio={bias['fit'] / bias['start']:.3f}")
-    print(f"prediction_error_ratio={err['fit'] / err['start']:.3f} walks={n_walks}")
+    print(f"raw held-out error (means of {a.heldout_seeds} walks a side): start {err['start']:.3f}, fit "
+          f"{err['fit']:.3f} (ratio {err['fit'] / err['start']:.3f}); the truth itself {err['truth']:.3f} "
+          f"(the walks' scatter: a perfect fit's raw ratio {err['truth'] / err['start']:.3f})")
+    start_bias = max(prediction.rms_bias(b2["start"]), 1e-12)  # 0 only in a smoke run's few walks
+    ratio = prediction.rms_bias(b2["fit"]) / start_bias
+    floor = prediction.signed_rms_bias(b2["truth"]) / start_bias
+    rng = np.random.default_rng([12, a.seed])
+    picks = rng.integers(0, a.heldout, size=(2000, a.heldout))  # the individuals resampled
+    boot = [prediction.rms_bias(b2["fit"][k]) / max(prediction.rms_bias(b2["start"][k]), 1e-12) for k in picks]
+    lo, hi = np.nanpercentile(boot, [5, 95])
+    print(f"held-out error of the expected outcome (RMS bias over {a.heldout} individuals): start {start_bias:.3f}, "
+          f"fit {prediction.rms_bias(b2['fit']):.3f}, the truth itself {prediction.signed_rms_bias(b2['truth']):+.3f}; "
+          f"ratio {ratio:.3f} (90% over the individuals {lo:.3f}-{hi:.3f}), floor (the truth itself) {floor:+.3f}")
+    print(f"prediction_error_ratio={ratio:.3f} walks={n_walks} floor={floor:+.3f}")
 
 
 if __name__ == "__main__":

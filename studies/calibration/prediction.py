@@ -105,6 +105,15 @@ def rms_bias(squared: Sequence[float]) -> float:
     return float(math.sqrt(max(0.0, float(np.mean(squared))))) if len(squared) else math.nan
 
 
+def signed_rms_bias(squared: Sequence[float]) -> float:
+    """rms_bias with the mean's sign kept (-sqrt(-mean) where it came out below 0): for a floor
+    with no bias, how far the estimate strays either side of 0 from the walks' scatter alone."""
+    if not len(squared):
+        return math.nan
+    m = float(np.mean(squared))
+    return math.copysign(math.sqrt(abs(m)), m)
+
+
 def walk_error(res: dict[str, float]) -> float:
     return float(math.sqrt(sum(v * v for v in res.values())))
 
