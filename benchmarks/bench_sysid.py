@@ -173,6 +173,10 @@ def main() -> None:
         left = abs(g(f) - g(t)) / abs(g(s0) - g(t)) if g(s0) != g(t) else math.nan
         print(f"  {k}: truth {t:.4g}, start {s0:.4g}, fitted {f:.4g}, remaining {left:.2f}"
               f"{'' if k in scales else ' (not free)'}")
+    fixed = [f.name for f in dataclasses.fields(truth) if isinstance(getattr(truth, f.name), (int, float))
+             and f.name not in scales and f.name not in PERTURBATION and getattr(truth, f.name) != getattr(start, f.name)]
+    print("fields not free in which the truth and the start differ (what the free ones can only make up for): "
+          + (", ".join(f"{k} {getattr(truth, k):.4g} (start {getattr(start, k):.4g})" for k in fixed) or "none"))
     print(f"raw held-out error (means of {a.heldout_seeds} walks a side): start {err['start']:.3f}, fit "
           f"{err['fit']:.3f} (ratio {err['fit'] / err['start']:.3f}); the truth itself {err['truth']:.3f} "
           f"(the walks' scatter: a perfect fit's raw ratio {err['truth'] / err['start']:.3f})")

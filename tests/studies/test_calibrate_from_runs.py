@@ -198,5 +198,31 @@ def test_the_noise_corrected_bias_against_a_hand_calculation():
     assert prediction.bias_squared(obs, obs) == pytest.approx(-2 * 1.0)
     assert prediction.rms_bias([prediction.bias_squared(obs, obs)]) == 0.0
     assert prediction.rms_bias([3.0, 5.0]) == pytest.approx(2.0)
+    assert prediction.signed_rms_bias([-3.0, -5.0]) == pytest.approx(-2.0)  # the floor's stray below 0, kept
+    assert prediction.signed_rms_bias([3.0, 5.0]) == pytest.approx(2.0)
     with pytest.raises(ValueError):
         prediction.bias_squared(obs[:1], rep)
+
+
+def test_the_noise_corrected_bias_is_the_error_of_the_expected_outcome_whatever_the_scatter():
+    # many individuals, 8 walks a side drawn about the same expected outcome (the floor itself) and
+    # about one off by 0.3 m/min and 0.02 stability: the scatter (sd 1 m/min, 0.05) is large against
+    # the offset, yet the mean bias_squared comes out near 0 and near the offset's own squared error
+    rng = np.random.default_rng(7)
+
+    def walks(n, speed, stability):
+        return [prediction.Replay("ok", float(v), float(s)) for v, s in
+                zip(rng.normal(speed, 1.0, n), rng.normal(stability, 0.05, n))]
+
+    same, off, raw = [], [], []
+    for _ in range(500):
+        speed, stability = rng.uniform(2, 8), rng.uniform(-0.3, -0.1)
+        obs = walks(8, speed, stability)
+        same.append(prediction.bias_squared(obs, walks(8, speed, stability)))
+        shifted = walks(8, speed + 0.3, stability + 0.02)
+        off.append(prediction.bias_squared(obs, shifted))
+        raw.append(prediction.walk_error(prediction.mean_residuals(obs, shifted)))
+    expected = 0.3 ** 2 + (0.02 / prediction.STABILITY_SCALE) ** 2  # 0.25
+    assert abs(np.mean(same)) < 0.07  # about 3 standard errors
+    assert np.mean(off) == pytest.approx(expected, abs=0.08)
+    assert np.mean(raw) > 1.3 * math.sqrt(expected)  # the raw error of the means: mostly the scatter
