@@ -17,12 +17,12 @@ studies.calibration.prediction.bias_squared (per term of the prediction error, t
 difference of the two sides' mean walks less what the walks' scatter alone gives it), and over the
 individuals its RMS (prediction.rms_bias). Why not the raw error of the means (the mean over the
 individuals of prediction.walk_error of the means' residuals, also printed): two sets of 8 walks
-of the same individual on the same floor differ by about half of what a wrong floor adds, so the
-truth itself scored 0.515 of the start's raw error, a floor no fit can go under, and halving it
-takes four times the walks. What a simulation can predict of an individual is its expected
-outcome, and its walks' scatter about it is the same on every floor; the noise-corrected figure
-estimates that error without the scatter (about 0 for the truth itself), so P12's 0.3 is within a
-fit's reach. Beside it the bench prints its floor, the truth itself scored the same way
+of the same individual on the same floor differ by about half of what a wrong floor adds (the
+truth itself scored 0.515 of the start's raw error with 8 walks a side), a floor no fit can go
+under, and halving it takes four times the walks. What a simulation can predict of an individual
+is its expected outcome, not the luck of one walk; the noise-corrected figure estimates the error
+of that expectation with each side's scatter taken out (about 0 for the truth itself), so P12's
+0.3 is within a fit's reach. Beside it the bench prints its floor, the truth itself scored the same way
 (prediction.signed_rms_bias over the start's: how far the estimate strays either side of 0 from
 the scatter alone), and a 90% interval of the ratio from resampling the individuals. The held-out
 individuals and seeds are fixed by --seed alone, before any result.
@@ -183,7 +183,7 @@ def main() -> None:
     start_bias = max(prediction.rms_bias(b2["start"]), 1e-12)  # 0 only in a smoke run's few walks
     ratio = prediction.rms_bias(b2["fit"]) / start_bias
     floor = prediction.signed_rms_bias(b2["truth"]) / start_bias
-    rng = np.random.default_rng([12, a.seed])
+    rng = np.random.default_rng([12, a.seed, 1])  # a stream of its own, not the perturbation's
     picks = rng.integers(0, a.heldout, size=(2000, a.heldout))  # the individuals resampled
     boot = [prediction.rms_bias(b2["fit"][k]) / max(prediction.rms_bias(b2["start"][k]), 1e-12) for k in picks]
     lo, hi = np.nanpercentile(boot, [5, 95])
