@@ -53,6 +53,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from common.run_defaults import DURATION_S  # noqa: E402
+from optimizer_agent.store import RunStore  # noqa: E402
 from sim_agent import batch, overrides  # noqa: E402
 from sim_agent.surfaces import BUILTIN, load_surfaces  # noqa: E402
 from studies.calibration import prediction  # noqa: E402
@@ -87,6 +88,11 @@ def dyret(*args: str, quiet: bool = True) -> None:
         raise SystemExit(f"dyret {args[0]} failed ({r.returncode}): {(r.stderr or '')[-2000:]}")
 
 
+def run_finished(run_dir: Path) -> bool:
+    with RunStore.open(run_dir, readonly=True) as store:
+        return store.finished
+
+
 def walks_on(ev, surface, individuals, seeds, distance_m, duration_s):
     res = ev.run([batch.Task(surface, p, seeds, distance_m, duration_s) for p in individuals])
     return [[prediction.Replay(x.status, x.speed_m_per_min, x.stability, x.terrain, x.foot_error_mm) for x in r]
@@ -108,8 +114,14 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=DURATION_S, help="each walk's time limit (s)")
     ap.add_argument("--agents", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--keep", metavar="DIR", default=None, help="keep the run, the fit and its report here")
+    ap.add_argument("--resume", action="store_true",
+                    help="with --keep DIR of a bench killed or done: a finished observed run and a finished fit "
+                         "taken as they are, an unfinished one continued (evolve --resume, calibrate --resume), "
+                         "then the held-out walks")
     ap.add_argument("--quick", action="store_true", help="a smoke run of a few seconds (figures meaningless)")
     a = ap.parse_args()
+    if a.resume and not a.keep:
+        ap.error("--resume needs --keep DIR (where the killed bench kept its run and fit)")
     if a.heldout_seeds < 2:
         ap.error("--heldout-seeds must be >= 2 (the noise-corrected error needs each side's scatter)")
     free = None
@@ -128,15 +140,21 @@ def main() -> None:
         truth_toml.write_text(overrides.surfaces_toml({TRUTH: truth}, [TRUTH], "the hidden truth of bench_sysid.py",
                                                       bases={TRUTH: a.truth_base}))
         run_dir, fit_toml = work / "observed", work / "fit.toml"
+        journal = work / "fit-progress.jsonl"  # the calibration's, until it finishes
         t_run = time.perf_counter()
-        dyret("evolve", "--surfaces-config", str(truth_toml), "--surface", TRUTH, "--population", str(population),
-              "--generations", str(generations), "--seed", str(a.seed), "--agents", str(a.agents),
-              "--duration", repr(a.duration), "--no-rrd", "--no-report", "--out", str(run_dir))
+        if not (a.resume and run_dir.exists()):
+            dyret("evolve", "--surfaces-config", str(truth_toml), "--surface", TRUTH, "--population",
+                  str(population), "--generations", str(generations), "--seed", str(a.seed), "--agents",
+                  str(a.agents), "--duration", repr(a.duration), "--no-rrd", "--no-report", "--out", str(run_dir))
+        elif not run_finished(run_dir):
+            dyret("evolve", "--resume", str(run_dir), "--agents", str(a.agents), "--no-rrd", "--no-report")
         t_fit = time.perf_counter()
-        cal = ["calibrate", "--from-runs", str(run_dir), "--surface", TRUTH, "--start", a.start, "--out", str(fit_toml),
-               "--budget", str(a.budget), "--repeats", str(a.repeats), "--folds", str(a.folds), "--seed", str(a.seed),
-               "--agents", str(a.agents), "--force"]
-        dyret(*cal, *(["--free", free] if free else []), quiet=a.quick)
+        if not (a.resume and fit_toml.exists() and not journal.exists()):
+            cal = ["calibrate", "--from-runs", str(run_dir), "--surface", TRUTH, "--start", a.start, "--out",
+                   str(fit_toml), "--budget", str(a.budget), "--repeats", str(a.repeats), "--folds", str(a.folds),
+                   "--seed", str(a.seed), "--agents", str(a.agents),
+                   "--resume" if a.resume and journal.exists() else "--force"]
+            dyret(*cal, *(["--free", free] if free else []), quiet=a.quick)
         t_held = time.perf_counter()
         fitted = load_surfaces(fit_toml)[TRUTH]
         report = json.loads((work / "fit-report.json").read_text())

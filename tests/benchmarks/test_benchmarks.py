@@ -36,17 +36,12 @@ def test_every_benchmark_script_has_a_smoke_run():
     assert sorted(p.name for p in BENCHMARKS.glob("*.py")) == sorted(RUNS)
 
 
-@pytest.mark.parametrize("script", [pytest.param(s, marks=RUNS[s][2]) for s in RUNS])
-def test_benchmark_runs_at_its_smoke_size(script, tmp_path):
-    args, last, _ = RUNS[script]
-    if script == "bench_adapt.py":
-        args = [*args, "--out", str(tmp_path / "adapt.json"), "--work", str(tmp_path / "work")]
-    if script == "bench_course.py":
-        args = [*args, "--out", str(tmp_path / "course.json")]
+def _run(script: str, args: list[str], cwd) -> list[str]:
+    """The bench's output lines, after it exited 0."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "NO_COLOR": "1"}
     # a session of its own, so that a bench that overruns is stopped with every process it started
     p = subprocess.Popen([sys.executable, str(BENCHMARKS / script), *args], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, cwd=tmp_path, env=env, start_new_session=True)
+                         stderr=subprocess.PIPE, text=True, cwd=cwd, env=env, start_new_session=True)
     try:
         out, err = p.communicate(timeout=280)
     except subprocess.TimeoutExpired:
@@ -57,7 +52,22 @@ def test_benchmark_runs_at_its_smoke_size(script, tmp_path):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
     assert p.returncode == 0, out[-2000:] + err[-3000:]
-    lines = out.strip().splitlines()
-    assert lines and lines[-1].startswith(last), out[-2000:]
+    return out.strip().splitlines()
+
+
+@pytest.mark.parametrize("script", [pytest.param(s, marks=RUNS[s][2]) for s in RUNS])
+def test_benchmark_runs_at_its_smoke_size(script, tmp_path):
+    args, last, _ = RUNS[script]
+    if script == "bench_adapt.py":
+        args = [*args, "--out", str(tmp_path / "adapt.json"), "--work", str(tmp_path / "work")]
+    if script == "bench_course.py":
+        args = [*args, "--out", str(tmp_path / "course.json")]
+    if script == "bench_sysid.py":
+        args = [*args, "--keep", str(tmp_path / "keep")]
+    lines = _run(script, args, tmp_path)
+    assert lines and lines[-1].startswith(last), "\n".join(lines[-20:])
     if script == "bench_adapt.py":  # --proposal-times: the surrogate's batches replayed as stored
-        assert any(line.startswith("proposal_ms_median=") and line.endswith("same=True") for line in lines), out[-2000:]
+        assert any(line.startswith("proposal_ms_median=") and line.endswith("same=True") for line in lines), \
+            "\n".join(lines[-20:])
+    if script == "bench_sysid.py":  # --resume: the kept run and fit taken as they are, judged again alike
+        assert _run(script, [*args, "--resume"], tmp_path)[-1] == lines[-1]
