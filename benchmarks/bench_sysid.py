@@ -21,8 +21,9 @@ of the same individual on the same floor differ by about half of what a wrong fl
 truth itself scored 0.515 of the start's raw error with 8 walks a side), a floor no fit can go
 under, and halving it takes four times the walks. What a simulation can predict of an individual
 is its expected outcome, not the luck of one walk; the noise-corrected figure estimates the error
-of that expectation with each side's scatter taken out (about 0 for the truth itself), so P12's
-0.3 is within a fit's reach. Beside it the bench prints its floor, the truth itself scored the same way
+of that expectation with each side's scatter taken out (0 for the truth itself in expectation),
+so P12's 0.3 is within a fit's reach; what is left of the scatter is the estimate's own, which
+shrinks with more individuals and walks (16 x 16: the truth itself scored -0.32). Beside it the bench prints its floor, the truth itself scored the same way
 (prediction.signed_rms_bias over the start's: how far the estimate strays either side of 0 from
 the scatter alone), and a 90% interval of the ratio from resampling the individuals. The held-out
 individuals and seeds are fixed by --seed alone, before any result.
