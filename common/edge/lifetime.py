@@ -15,6 +15,11 @@ PARENT_ENV = "DYRET_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
 _PR_SET_NAME = 15
 OS_THREAD_NAME_MAX = 15  # characters the kernel keeps of a thread's name
+# StopSignals.wait in the main thread sleeps at most this long at a time (a signal or set() wakes
+# it through the pipe); elsewhere at most POLL_CAP_S. A wake a second cost 32 idle agents about
+# 3 ms of CPU a second.
+WAKE_CAP_S = 30.0
+POLL_CAP_S = 1.0
 
 
 def child_environment() -> dict[str, str]:
@@ -108,18 +113,31 @@ class StopSignals:
     def wait(self, timeout: float | None = None) -> bool:
         """Sleep until a stop is requested or timeout seconds pass; True if a stop was requested."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not self.is_set():
-            remaining = None if deadline is None else deadline - time.monotonic()
-            if remaining is not None and remaining <= 0:
-                return False
-            # a signal interrupts select (the handler runs, writes the pipe, select is retried
-            # and returns); a long cap keeps a lost wake from ever hanging the loop
-            select.select([self._wake_r], [], [], 1.0 if remaining is None else min(1.0, remaining))
-            try:
-                os.read(self._wake_r, 512)
-            except OSError:  # nothing to read (woken by the timeout)
-                pass
-        return True
+        # In the main thread the pipe is the interpreter's signal wakeup fd while we wait: a signal
+        # that the kernel delivers to another thread (zenoh's) interrupts only that thread's system
+        # call, and Python runs the handler in the main thread only once it is awake, so the pipe
+        # written by C at the signal is what wakes the select at once.
+        try:
+            previous_fd = signal.set_wakeup_fd(self._wake_w, warn_on_full_buffer=False)
+            cap = WAKE_CAP_S
+        except ValueError:  # not the main thread: the handler's write (main thread) wakes us
+            previous_fd, cap = None, POLL_CAP_S
+        try:
+            while not self.is_set():
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
+                    return False
+                # a wake stays in the pipe until read, so none is lost; the cap only bounds the
+                # damage of one that were
+                select.select([self._wake_r], [], [], cap if remaining is None else min(cap, remaining))
+                try:
+                    os.read(self._wake_r, 512)
+                except OSError:  # nothing to read (woken by the timeout)
+                    pass
+            return True
+        finally:
+            if previous_fd is not None:
+                signal.set_wakeup_fd(previous_fd)
 
     def restore(self) -> None:
         """Put back the handlers that were installed before."""

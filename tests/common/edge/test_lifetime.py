@@ -41,6 +41,29 @@ def test_sigterm_ends_the_wait_and_names_the_signal():
     assert out.strip() == f"stopped by {int(signal.SIGTERM)}"
 
 
+# A main loop that waits without a timeout while the kernel delivers SIGTERM to another thread
+# (as it may to one of zenoh's): only the signal wakeup fd wakes the main thread before its cap.
+_OTHER_THREAD = textwrap.dedent("""
+    import signal, threading, time
+    from common.edge.lifetime import StopSignals
+    stop = StopSignals()
+    sleeper = threading.Thread(target=time.sleep, args=(60,), daemon=True)
+    sleeper.start()
+    print("ready", flush=True)
+    threading.Timer(0.2, signal.pthread_kill, (sleeper.ident, signal.SIGTERM)).start()
+    stop.wait()
+    print("stopped by", stop.signum, flush=True)
+""")
+
+
+def test_a_signal_delivered_to_another_thread_wakes_the_wait_at_once():
+    p = subprocess.Popen([sys.executable, "-c", _OTHER_THREAD], stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "ready"
+    out, _ = p.communicate(timeout=10)  # the main thread's wait sleeps up to 30 s between wakes
+    assert p.returncode == 0
+    assert out.strip() == f"stopped by {int(signal.SIGTERM)}"
+
+
 @pytest.mark.slow
 def test_a_storm_of_signals_never_hangs_the_main_thread():
     """Signals arriving while the main thread is inside the wait, many times over: the process
