@@ -492,10 +492,9 @@ class EvaluatorEdge:
 
     def _publish_telemetry(self) -> None:
         while not self._closing.is_set():
-            try:
-                item = self._telemetry.get(timeout=1.0)  # close() wakes it sooner
-            except queue.Empty:
-                continue
+            # no timeout: a wake a second cost each idle agent more than its state does; close()
+            # wakes it (with None or, the queue being full, with the item it takes next)
+            item = self._telemetry.get()
             if item is None:
                 return
             stream, message = item
@@ -554,6 +553,10 @@ def _make_in_range(result: m.EvaluationResult) -> None:
     and the optimizer's arithmetic can use: traces and foot paths with non-finite or out-of-range
     samples are dropped, and fitness numbers out of their range (a simulation blow-up, a sensor fault) make
     the evaluation invalid, with the reason said, rather than a result nobody can decode."""
+    if m.out_of_range(result) is None:  # the common case, in one pass
+        if result.status == INVALID:
+            result.speed_m_per_min, result.stability = 0.0, STABILITY_FLOOR
+        return
     traces, result.traces = result.traces, None  # checked once, on their own (most of the work)
     if traces is not None and (error := m.out_of_range(traces)):
         traces = None

@@ -501,3 +501,12 @@ def test_only_the_newest_unacknowledged_results_are_kept(bus, monkeypatch):
         assert edge.counters["evaluations"] == 3
     finally:
         edge.close()
+
+
+@pytest.mark.slow
+def test_closing_ends_every_thread_of_the_edge(bus):
+    edge = EvaluatorEdge(bus.session, SimCore("edge-c", "A")).start()
+    threads = [t for t in threading.enumerate() if t.name.startswith("edge-c-")]
+    assert {t.name for t in threads} == {f"edge-c-{n}" for n in ("eval", "results", "telemetry", "state")}
+    edge.close()
+    assert [t.name for t in threads if t.is_alive()] == []  # the telemetry thread waits without a timeout
