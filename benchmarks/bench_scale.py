@@ -158,6 +158,25 @@ def _cpu_parts(optimizer_pid: int, loop_tid: int, routers: list[int], agents: li
     return parts
 
 
+def _thread_kind(name: str, agent_prefix: str) -> str:
+    """A thread's kernel name without what tells one agent or worker from another (its agent id,
+    a worker's number): the rows of the verbose per-thread table."""
+    if name.startswith(agent_prefix):  # "<prefix>-<n>-eval" -> "-eval"
+        name = name[len(agent_prefix):].lstrip("0123456789")
+    return name.rstrip("0123456789-") or name
+
+
+def _cpu_by_thread(optimizer_pid: int, routers: list[int], agents: list[int], agent_prefix: str) -> dict[str, float]:
+    """CPU seconds so far of each kind of thread (_thread_kind), by process role."""
+    out: dict[str, float] = {}
+    for role, pids in (("optimizer", [optimizer_pid]), ("router", routers), ("agent", agents)):
+        for pid in pids:
+            for _, name, cpu in _threads(pid):
+                key = f"{role} {_thread_kind(name, agent_prefix)}"
+                out[key] = out.get(key, 0.0) + cpu
+    return out
+
+
 def _cpu_times() -> list[int]:
     """The machine's CPU time so far by kind (/proc/stat: user, nice, system, idle, iowait, irq,
     softirq, steal), in ticks."""
@@ -228,6 +247,7 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
         agents = [fleet.pid, *_children(fleet.pid)]
         loop = threading.get_native_id()  # the dispatcher's loop runs on this thread
         parts0, machine0 = _cpu_parts(os.getpid(), loop, routers, agents), _cpu_times()
+        threads0 = _cpu_by_thread(os.getpid(), routers, agents, f"b{tag}-")
         t0 = time.perf_counter()
         if prof:
             prof.enable()
@@ -236,6 +256,7 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
             prof.disable()
         wall = time.perf_counter() - t0
         parts1, machine = _cpu_parts(os.getpid(), loop, routers, agents), _cpu_times()
+        threads1 = _cpu_by_thread(os.getpid(), routers, agents, f"b{tag}-")
         machine = [b - a for a, b in zip(machine0, machine)]
     finally:
         dispatcher.close()
@@ -248,6 +269,7 @@ def measure(count: int, agent_endpoint: str, optimizer_endpoint: str, duration_s
            "idle_share": machine[3] / max(1, sum(machine)), "steal_share": machine[7] / max(1, sum(machine)),
            "cpu_s": sum(parts1.values()) - sum(parts0.values()),
            "cpu_parts_ms": {k: (parts1[k] - parts0[k]) * 1e3 / len(results) for k in PARTS},
+           "cpu_threads_ms": {k: (v - threads0.get(k, 0.0)) * 1e3 / len(results) for k, v in threads1.items()},
            "counters": dict(dispatcher.counters)}
     if prof:
         s = io.StringIO()
@@ -320,6 +342,8 @@ def print_table(rows: list[dict], cpu1: float, solo: list[dict], duration_s: flo
               f"{r['steal_share'] * 100:>8.1f}", flush=True)
         if verbose:
             print("   dispatcher counters:", r["counters"])
+            top = sorted(r["cpu_threads_ms"].items(), key=lambda kv: -kv[1])
+            print("   CPU ms per evaluation by thread:", ", ".join(f"{k} {v:.2f}" for k, v in top if v >= 0.01))
         if "profile" in r:
             print(r["profile"])
     # Where the CPU goes: what P9's overhead is made of, against what the target allows
@@ -349,7 +373,8 @@ def main() -> int:
                     help="simulated seconds per evaluation of the second table (the default walk)")
     ap.add_argument("--long-per-agent", type=int, default=3, help="timed evaluations per agent of the second table")
     ap.add_argument("--no-linked", action="store_true", help="skip the two linked routers")
-    ap.add_argument("-v", "--verbose", action="store_true", help="print the dispatcher's counters for each count")
+    ap.add_argument("-v", "--verbose", action="store_true",
+                    help="print the dispatcher's counters and the CPU per kind of thread for each count")
     ap.add_argument("--profile", action="store_true", help="print a profile of the dispatcher at the largest count")
     ap.add_argument("--agent-args", default="", help="extra `dyret sim` options, e.g. '--telemetry-every 25'")
     ap.add_argument("--quick", action="store_true", help="a smoke-test size (seconds): 2 agents behind one router, "

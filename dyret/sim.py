@@ -15,7 +15,7 @@ import msgspec
 
 from common import keys
 from common.edge.bus import add_bus_arguments, open_session, options_from_args
-from common.edge.evaluator_edge import EvaluatorEdge
+from common.edge.evaluator_edge import SIM_PROGRESS_INTERVAL_S, EvaluatorEdge
 from common.edge.lifetime import StopSignals, child_environment
 from common.messages import EvaluationLimits
 from common.run_defaults import DISTANCE_M, DURATION_S
@@ -226,7 +226,8 @@ def _agent(table, args, config) -> int:
     stop = StopSignals()
     with session:
         try:
-            edge = EvaluatorEdge(session, core, queue_depth=max(args.queue_depth, args.threads - 1))
+            edge = EvaluatorEdge(session, core, queue_depth=max(args.queue_depth, args.threads - 1),
+                                 progress_interval_s=SIM_PROGRESS_INTERVAL_S)
         except ValueError as e:
             return _fail(str(e))
         edge.start()

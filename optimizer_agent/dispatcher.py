@@ -95,6 +95,20 @@ class AgentEntry:
     refused: str = ""  # why it gets no more work: it sent a result its job or its traces contradict
 
 
+def _news_from_state(agent: AgentEntry, eval_id: str | None) -> None:
+    """An agent's state naming the evaluation it runs is news of that job and of the jobs queued
+    behind it there (accepted, not started: no result of theirs can have been lost), so they need
+    no poll; the jobs before it have ended there and hear of their results, or are polled."""
+    if eval_id is None:
+        return
+    now = time.monotonic()
+    found = False
+    for job in agent.jobs:
+        found = found or job.eval_id == eval_id
+        if found and not job.submitting:
+            job.last_progress = now
+
+
 @dataclass
 class DispatchControl:
     """What the operator can change while a batch runs (set from other threads)."""
@@ -308,6 +322,7 @@ class Dispatcher:
                 agent = self.agents[aid]
                 changed = changed or agent.state != payload.state
                 agent.state, agent.state_detail = payload.state, payload.detail
+                _news_from_state(agent, payload.eval_id)
             elif kind == "alive":  # a poll found the job still running
                 job = inflight.get(payload)
                 if job is not None:
@@ -615,9 +630,9 @@ class Dispatcher:
         if aid is None:
             return
         try:
-            self.session.get(keys.eval_result(aid, eval_id), direct_callback(lambda reply: None),
-                             payload=m.encode(m.ResultQuery(ack=True, reply_result=False)), encoding=m.ENCODING_JSON,
-                             timeout=self.query_timeout_s)
+            # no handler kept: zenoh drops the reply in its own thread, with no Python call per ack
+            self.session.get(keys.eval_result(aid, eval_id), encoding=m.ENCODING_JSON, timeout=self.query_timeout_s,
+                             payload=m.encode(m.ResultQuery(ack=True, reply_result=False)))
         except Exception:  # noqa: BLE001
             log.info("could not acknowledge %s on %s (it keeps the result; harmless)", eval_id, aid)
 

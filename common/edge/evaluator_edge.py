@@ -103,6 +103,11 @@ KEEP_RESULTS = 64
 # A change of state is published this long after it, as the state is then: the changes in
 # between go out as one message (e.g. a simulated evaluation's short posing phase).
 STATE_SETTLE_S = 0.01
+# A simulation agent's repeated progress reports of one phase (the ticks while walking) go out at
+# most once per this: at 32 agents on two cores a walk takes 16 times its CPU time in wall time,
+# and ticks at the walk's wall-clock period were most of its messages. A new phase always goes out
+# at once, and a tick held back goes out before the result.
+SIM_PROGRESS_INTERVAL_S = 1.0
 
 
 class EvaluatorEdge:
@@ -114,13 +119,15 @@ class EvaluatorEdge:
     rejected as busy. A robot keeps N = 0: every evaluation needs its operator and start pose.
     `info` tells the optimizer N. A `cmd/stop` naming an `eval_id` stops only that evaluation (a
     queued one is dropped and forgotten); one without stops the running evaluation and drops the
-    queue. Telemetry from the core is queued (bounded, oldest dropped and counted) and published by
+    queue. A progress report of a new phase goes out at once; with `progress_interval_s` a repeat
+    of the same phase goes out at most once per that interval, the latest held back then, and
+    before the result if still held. Telemetry from the core is queued (bounded, oldest dropped and counted) and published by
     its own thread, so the core never waits for the network; a stream nobody subscribes to (zenoh's
     matching status of its publisher) is neither queued nor sent, and `watched` tells the core so.
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
-                 telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0):
+                 telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0, progress_interval_s: float = 0.0):
         self.session = session
         self.core = core
         self.agent_id = keys.check_slug(core.agent_id, "agent id")
@@ -128,6 +135,7 @@ class EvaluatorEdge:
         if not 0 <= queue_depth <= m.MAX_QUEUE_DEPTH:
             raise ValueError(f"queue depth {queue_depth} is outside 0..{m.MAX_QUEUE_DEPTH}")
         self.queue_depth = queue_depth
+        self.progress_interval_s = progress_interval_s
         self._lock = threading.Lock()
         self._known: OrderedDict[str, str] = OrderedDict()  # eval_id -> accepted|running|done|acknowledged
         self._results: OrderedDict[str, m.EvaluationResult] = OrderedDict()
@@ -422,13 +430,25 @@ class EvaluatorEdge:
         with self._lock:
             self._known[eid] = "running"
 
-        def progress(phase: str, elapsed_s: float, distance_m: float) -> None:
+        last = ["", -math.inf]  # the phase last sent, and when (monotonic)
+        held: list[m.EvaluationProgress] = []  # a repeat not sent yet (the latest)
+
+        def send(report: m.EvaluationProgress) -> None:
+            held.clear()
             try:
-                put(self.session, key, m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase,
-                                                            elapsed_s=elapsed_s, distance_m=distance_m,
-                                                            parameters=request.parameters))
+                put(self.session, key, report)
             except Exception:  # noqa: BLE001 - progress is best effort
                 log.debug("progress publish failed", exc_info=True)
+
+        def progress(phase: str, elapsed_s: float, distance_m: float) -> None:
+            report = m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase, elapsed_s=elapsed_s,
+                                          distance_m=distance_m, parameters=request.parameters)
+            now = time.monotonic()
+            if phase == last[0] and now - last[1] < self.progress_interval_s:
+                held[:] = [report]  # a repeat of the phase: the next one or the end sends the latest
+                return
+            last[:] = [phase, now]
+            send(report)
 
         started = time.time()
         try:
@@ -446,6 +466,8 @@ class EvaluatorEdge:
                 reason=f"agent error: {type(e).__name__}: {e}", started_at=started,
                 compute_s=time.time() - started, parameters=request.parameters)
         result.sender = self.agent_id
+        if held:  # the last report before the result
+            send(held[0])
         with self._lock:
             # the next queued request becomes current at once, so a submit arriving now queues
             # behind it instead of jumping ahead

@@ -510,3 +510,51 @@ def test_closing_ends_every_thread_of_the_edge(bus):
     assert {t.name for t in threads} == {f"edge-c-{n}" for n in ("eval", "results", "telemetry", "state")}
     edge.close()
     assert [t.name for t in threads if t.is_alive()] == []  # the telemetry thread waits without a timeout
+
+
+class _RepeatingCore(SimCore):
+    """A SimCore whose walks repeat every `walking` report twice more (later elapsed times): the
+    ticks a long walk sends, without its wall time."""
+
+    def evaluate(self, request, progress, should_abort):
+        def repeating(phase, elapsed_s, distance_m):
+            progress(phase, elapsed_s, distance_m)
+            if phase == "walking":
+                progress(phase, elapsed_s + 0.1, distance_m)
+                progress(phase, elapsed_s + 0.2, distance_m)
+        return super().evaluate(request, repeating, should_abort)
+
+
+def _reports(bus, agent_id: str, **edge_options) -> list[m.Message]:
+    """What a subscriber hears of one 1 s evaluation on an edge around a _RepeatingCore."""
+    edge = EvaluatorEdge(bus.session, _RepeatingCore(agent_id, "A"), **edge_options).start()
+    try:
+        client = bus.connect()
+        seen: list[m.Message] = []
+        sub = client.declare_subscriber(f"{keys.agent(agent_id)}/eval/*", lambda s: seen.append(
+            m.decode_one_of((m.EvaluationProgress, m.EvaluationResult), s.payload)))
+        wait_until(lambda: list(client.liveliness().get(keys.agent(agent_id), timeout=1.0)))
+        rep = request(client, keys.eval_submit(agent_id), _request("p-1", limits=m.EvaluationLimits(duration_s=1.0)),
+                      m.SubmitReply)
+        assert rep.accepted, rep.reason
+        wait_until(lambda: any(isinstance(x, m.EvaluationResult) for x in seen))
+        sub.undeclare()
+        return seen
+    finally:
+        edge.close()
+
+
+@pytest.mark.slow
+def test_every_phase_goes_out_at_once_and_repeats_of_one_phase_at_most_once_per_interval(bus):
+    # the robot's edge (no interval): every report
+    every = _reports(bus, "edge-r")
+    phases = [x.phase for x in every[:-1]]
+    assert phases[:4] == ["posing", "walking", "walking", "walking"] and set(phases[4:]) <= {"walking"}
+    assert isinstance(every[-1], m.EvaluationResult)
+    # a simulation agent's: each phase's first report at once, the latest repeat held back until the result
+    held = _reports(bus, "edge-p", progress_interval_s=60.0)
+    assert [type(x) for x in held] == [m.EvaluationProgress] * 3 + [m.EvaluationResult], held
+    posing, walking, last = held[:3]
+    assert (posing.phase, walking.phase, last.phase) == ("posing", "walking", "walking")
+    assert last.elapsed_s >= walking.elapsed_s + 0.2 - 1e-9  # the last report before the result
+    assert walking.parameters == mid_parameters() and held[-1].status == "ok"
