@@ -105,8 +105,8 @@ KEEP_RESULTS = 64
 STATE_SETTLE_S = 0.01
 # A simulation agent's repeated progress reports of one phase (the ticks while walking) go out at
 # most once per this: at 32 agents on two cores a walk takes 16 times its CPU time in wall time,
-# and ticks at the walk's wall-clock period were most of its messages. A new phase always goes out
-# at once, and a tick held back goes out before the result.
+# and every tick at the walk's wall-clock period costs each process on its way. A new phase always
+# goes out at once, and a tick held back goes out before the result.
 SIM_PROGRESS_INTERVAL_S = 1.0
 
 
