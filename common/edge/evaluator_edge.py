@@ -120,10 +120,11 @@ class EvaluatorEdge:
     `info` tells the optimizer N. A `cmd/stop` naming an `eval_id` stops only that evaluation (a
     queued one is dropped and forgotten); one without stops the running evaluation and drops the
     queue. A progress report of a new phase goes out at once; with `progress_interval_s` a repeat
-    of the same phase goes out at most once per that interval, the latest held back then, and
-    before the result if still held. Telemetry from the core is queued (bounded, oldest dropped and counted) and published by
-    its own thread, so the core never waits for the network; a stream nobody subscribes to (zenoh's
-    matching status of its publisher) is neither queued nor sent, and `watched` tells the core so.
+    of the same phase goes out at most once per that interval (the latest then), and one held back
+    goes out just before the result. Telemetry from the core is queued (bounded, oldest dropped and
+    counted) and published by its own thread, so the core never waits for the network; a stream
+    nobody subscribes to (zenoh's matching status of its publisher) is neither queued nor sent, and
+    `watched` tells the core so.
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
