@@ -33,7 +33,9 @@ A second table says where the CPU goes, in ms per evaluation and as a share of t
 evaluating CPU: the agents' evaluation threads; their edge's own threads (results, telemetry,
 state); their other threads (zenoh's, and the queries and callbacks run on them); the routers; the
 dispatcher's loop (this thread); this process's other threads (zenoh's, and the subscribers run on
-them). A throughput of 0.9 of the ideal leaves at most 11% beside the evaluation.
+them). A throughput of 0.9 of the ideal leaves at most 11% beside the evaluation. With -v, each
+count also prints the CPU per evaluation of each kind of thread, by process role and the name the
+kernel knows it by (e.g. "agent -state", "router rx", "optimizer python").
 All of that twice: the counts with short walks (--duration, 1 s: dispatch costs show), then
 --long-counts (32) with the walks a user runs (--long-duration, the default 10 s limit), where P9 is
 judged (throughput at least 0.9 of the cores' ideal). The fixed CPU beside each evaluation (extra

@@ -26,7 +26,7 @@ RUNS = {
     "bench_sim.py": (["--quick"], "overhead_ratio=", SLOW),
     "bench_telemetry.py": (["--quick"], "P6: ", SLOW),
     "bench_evolve.py": (["--quick", "--objectives", "speed,stability,cot"], "wall_ratio=", SLOW),
-    "bench_scale.py": (["--quick"], "overhead_ms_at_32=", SLOW),
+    "bench_scale.py": (["--quick", "-v"], "overhead_ms_at_32=", SLOW),  # -v: the CPU per kind of thread too
     "bench_sysid.py": (["--quick"], "prediction_error_ratio=", SLOW),
     "bench_adapt.py": (["--quick", "--agents", "1", "--proposal-times"], "adapt_ratio_mean=", SLOW),
 }
