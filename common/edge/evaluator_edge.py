@@ -106,7 +106,9 @@ STATE_SETTLE_S = 0.01
 # A simulation agent's repeated progress reports of one phase (the ticks while walking) go out at
 # most once per this: at 32 agents on two cores a walk takes 16 times its CPU time in wall time,
 # and every tick at the walk's wall-clock period costs each process on its way. A new phase always
-# goes out at once, and a tick held back goes out before the result.
+# goes out at once. The ticks in between are dropped, not sent later: a tick sent next to the end
+# of its walk could reach a viewer after the next evaluation's state (other subscribers, other
+# threads) and open that walk again there.
 SIM_PROGRESS_INTERVAL_S = 1.0
 
 
@@ -120,8 +122,8 @@ class EvaluatorEdge:
     `info` tells the optimizer N. A `cmd/stop` naming an `eval_id` stops only that evaluation (a
     queued one is dropped and forgotten); one without stops the running evaluation and drops the
     queue. A progress report of a new phase goes out at once; with `progress_interval_s` a repeat
-    of the same phase goes out at most once per that interval (the latest then), and one held back
-    goes out just before the result. Telemetry from the core is queued (bounded, oldest dropped and
+    of the same phase goes out at most once per that interval (those in between are dropped: the
+    next one, or the result, says more). Telemetry from the core is queued (bounded, oldest dropped and
     counted) and published by its own thread, so the core never waits for the network; a stream
     nobody subscribes to (zenoh's matching status of its publisher) is neither queued nor sent, and
     `watched` tells the core so.
@@ -432,24 +434,18 @@ class EvaluatorEdge:
             self._known[eid] = "running"
 
         last = ["", -math.inf]  # the phase last sent, and when (monotonic)
-        held: list[m.EvaluationProgress] = []  # a repeat not sent yet (the latest)
-
-        def send(report: m.EvaluationProgress) -> None:
-            held.clear()
-            try:
-                put(self.session, key, report)
-            except Exception:  # noqa: BLE001 - progress is best effort
-                log.debug("progress publish failed", exc_info=True)
 
         def progress(phase: str, elapsed_s: float, distance_m: float) -> None:
-            report = m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase, elapsed_s=elapsed_s,
-                                          distance_m=distance_m, parameters=request.parameters)
             now = time.monotonic()
             if phase == last[0] and now - last[1] < self.progress_interval_s:
-                held[:] = [report]  # a repeat of the phase: the next one or the end sends the latest
-                return
+                return  # a repeat of the phase: a later one, or the result, says more
             last[:] = [phase, now]
-            send(report)
+            try:
+                put(self.session, key, m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase,
+                                                            elapsed_s=elapsed_s, distance_m=distance_m,
+                                                            parameters=request.parameters))
+            except Exception:  # noqa: BLE001 - progress is best effort
+                log.debug("progress publish failed", exc_info=True)
 
         started = time.time()
         try:
@@ -467,8 +463,6 @@ class EvaluatorEdge:
                 reason=f"agent error: {type(e).__name__}: {e}", started_at=started,
                 compute_s=time.time() - started, parameters=request.parameters)
         result.sender = self.agent_id
-        if held:  # the last report before the result
-            send(held[0])
         with self._lock:
             # the next queued request becomes current at once, so a submit arriving now queues
             # behind it instead of jumping ahead

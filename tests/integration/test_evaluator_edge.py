@@ -545,16 +545,15 @@ def _reports(bus, agent_id: str, **edge_options) -> list[m.Message]:
 
 
 @pytest.mark.slow
-def test_every_phase_goes_out_at_once_and_repeats_of_one_phase_at_most_once_per_interval(bus):
+def test_every_phase_goes_out_at_once_and_a_repeat_of_one_phase_at_most_once_per_interval(bus):
     # the robot's edge (no interval): every report
     every = _reports(bus, "edge-r")
     phases = [x.phase for x in every[:-1]]
     assert phases[:4] == ["posing", "walking", "walking", "walking"] and set(phases[4:]) <= {"walking"}
     assert isinstance(every[-1], m.EvaluationResult)
-    # a simulation agent's: each phase's first report at once, the latest repeat held back until the result
-    held = _reports(bus, "edge-p", progress_interval_s=60.0)
-    assert [type(x) for x in held] == [m.EvaluationProgress] * 3 + [m.EvaluationResult], held
-    posing, walking, last = held[:3]
-    assert (posing.phase, walking.phase, last.phase) == ("posing", "walking", "walking")
-    assert last.elapsed_s >= walking.elapsed_s + 0.2 - 1e-9  # the last report before the result
-    assert walking.parameters == mid_parameters() and held[-1].status == "ok"
+    # a simulation agent's: each phase's first report at once, its repeats within the interval dropped
+    limited = _reports(bus, "edge-p", progress_interval_s=60.0)
+    assert [type(x) for x in limited] == [m.EvaluationProgress] * 2 + [m.EvaluationResult], limited
+    posing, walking, result = limited
+    assert (posing.phase, walking.phase, walking.elapsed_s) == ("posing", "walking", 0.0)
+    assert walking.parameters == mid_parameters() and result.status == "ok"
