@@ -123,10 +123,10 @@ class EvaluatorEdge:
     queued one is dropped and forgotten); one without stops the running evaluation and drops the
     queue. A progress report of a new phase goes out at once; with `progress_interval_s` a repeat
     of the same phase goes out at most once per that interval (those in between are dropped: the
-    next one, or the result, says more). Telemetry from the core is queued (bounded, oldest dropped and
-    counted) and published by its own thread, so the core never waits for the network; a stream
-    nobody subscribes to (zenoh's matching status of its publisher) is neither queued nor sent, and
-    `watched` tells the core so.
+    next one, or the result, says more). Telemetry from the core is queued (bounded, oldest
+    dropped and counted) and published by its own thread, so the core never waits for the network;
+    a stream nobody subscribes to (zenoh's matching status of its publisher) is neither queued nor
+    sent, and `watched` tells the core so.
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
