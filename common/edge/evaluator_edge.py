@@ -103,6 +103,13 @@ KEEP_RESULTS = 64
 # A change of state is published this long after it, as the state is then: the changes in
 # between go out as one message (e.g. a simulated evaluation's short posing phase).
 STATE_SETTLE_S = 0.01
+# A simulation agent's repeated progress reports of one phase (the ticks while walking) go out at
+# most once per this: at 32 agents on two cores a walk takes 16 times its CPU time in wall time,
+# and every tick at the walk's wall-clock period costs each process on its way. A new phase always
+# goes out at once. The ticks in between are dropped, not sent later: a tick sent next to the end
+# of its walk could reach a viewer after the next evaluation's state (other subscribers, other
+# threads) and open that walk again there.
+SIM_PROGRESS_INTERVAL_S = 1.0
 
 
 class EvaluatorEdge:
@@ -114,13 +121,16 @@ class EvaluatorEdge:
     rejected as busy. A robot keeps N = 0: every evaluation needs its operator and start pose.
     `info` tells the optimizer N. A `cmd/stop` naming an `eval_id` stops only that evaluation (a
     queued one is dropped and forgotten); one without stops the running evaluation and drops the
-    queue. Telemetry from the core is queued (bounded, oldest dropped and counted) and published by
-    its own thread, so the core never waits for the network; a stream nobody subscribes to (zenoh's
-    matching status of its publisher) is neither queued nor sent, and `watched` tells the core so.
+    queue. A progress report of a new phase goes out at once; with `progress_interval_s` a repeat
+    of the same phase goes out at most once per that interval (those in between are dropped: the
+    next one, or the result, says more). Telemetry from the core is queued (bounded, oldest
+    dropped and counted) and published by its own thread, so the core never waits for the network;
+    a stream nobody subscribes to (zenoh's matching status of its publisher) is neither queued nor
+    sent, and `watched` tells the core so.
     """
 
     def __init__(self, session: zenoh.Session, core: EvaluatorCore, *, state_period_s: float = 1.0,
-                 telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0):
+                 telemetry_queue: int = TELEMETRY_QUEUE, queue_depth: int = 0, progress_interval_s: float = 0.0):
         self.session = session
         self.core = core
         self.agent_id = keys.check_slug(core.agent_id, "agent id")
@@ -128,6 +138,7 @@ class EvaluatorEdge:
         if not 0 <= queue_depth <= m.MAX_QUEUE_DEPTH:
             raise ValueError(f"queue depth {queue_depth} is outside 0..{m.MAX_QUEUE_DEPTH}")
         self.queue_depth = queue_depth
+        self.progress_interval_s = progress_interval_s
         self._lock = threading.Lock()
         self._known: OrderedDict[str, str] = OrderedDict()  # eval_id -> accepted|running|done|acknowledged
         self._results: OrderedDict[str, m.EvaluationResult] = OrderedDict()
@@ -422,7 +433,13 @@ class EvaluatorEdge:
         with self._lock:
             self._known[eid] = "running"
 
+        last = ["", -math.inf]  # the phase last sent, and when (monotonic)
+
         def progress(phase: str, elapsed_s: float, distance_m: float) -> None:
+            now = time.monotonic()
+            if phase == last[0] and now - last[1] < self.progress_interval_s:
+                return  # a repeat of the phase: a later one, or the result, says more
+            last[:] = [phase, now]
             try:
                 put(self.session, key, m.EvaluationProgress(sender=self.agent_id, eval_id=eid, phase=phase,
                                                             elapsed_s=elapsed_s, distance_m=distance_m,
@@ -492,10 +509,9 @@ class EvaluatorEdge:
 
     def _publish_telemetry(self) -> None:
         while not self._closing.is_set():
-            try:
-                item = self._telemetry.get(timeout=1.0)  # close() wakes it sooner
-            except queue.Empty:
-                continue
+            # no timeout: a wake a second cost each idle agent more than its state does; close()
+            # wakes it (with None or, the queue being full, with the item it takes next)
+            item = self._telemetry.get()
             if item is None:
                 return
             stream, message = item
@@ -554,6 +570,10 @@ def _make_in_range(result: m.EvaluationResult) -> None:
     and the optimizer's arithmetic can use: traces and foot paths with non-finite or out-of-range
     samples are dropped, and fitness numbers out of their range (a simulation blow-up, a sensor fault) make
     the evaluation invalid, with the reason said, rather than a result nobody can decode."""
+    if m.out_of_range(result) is None:  # the common case, in one pass
+        if result.status == INVALID:
+            result.speed_m_per_min, result.stability = 0.0, STABILITY_FLOOR
+        return
     traces, result.traces = result.traces, None  # checked once, on their own (most of the work)
     if traces is not None and (error := m.out_of_range(traces)):
         traces = None
