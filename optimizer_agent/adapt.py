@@ -11,9 +11,16 @@ The budget (real evaluations) is spent in batches of `batch` (one "generation" e
 3. the surrogate: every later batch is proposed by optimizer_agent.surrogate from everything
    walked here (Gaussian processes, hypervolume improvement of the UCB, pymoo candidates).
 
+The GPs' hyperparameters are carried from batch to batch (P7: optimising them from scratch was
+most of a batch's CPU): each surrogate batch's are found by one local search from the last
+batch's (from the kernel's initial values at the first).
+
 Everything it asks is a function of its configuration, the archive and the results told, so a
 run is resumed by replaying its stored generations (`restore`): no opaque state is kept, and the
-state saved after each batch is plain data (its generation) for the store's bookkeeping.
+state saved after each batch is plain data (its generation) for the store's bookkeeping. The
+carried hyperparameters too are a function of the walks told: a resumed run fits the batches it
+replays in turn as the uninterrupted run did (a few ms each), so it proposes what that run
+proposes, whatever state it resumes from (nothing of them is stored).
 """
 
 from __future__ import annotations
@@ -139,6 +146,9 @@ class Adaptation:
         self.Y = np.zeros((0, len(self.objectives)))  # one column per objective, in its own units
         self._asked: list[np.ndarray] | None = None
         self.ranking: list[tuple[str, float]] | None = None
+        self._rows = [0]  # walks told before each generation
+        self._thetas = None  # the last surrogate's GP hyperparameters, one per objective
+        self._chain = 0  # the next generation whose surrogate is still to be fitted (_surrogate)
 
     @property
     def done(self) -> bool:
@@ -189,11 +199,30 @@ class Adaptation:
             return self._fill(self._unused(genomes)[:slots])
         if len(self.X) < 2:
             return self._fill([])
+        return list(self._surrogate(g).propose(n, seed=c.seed * 1000 + g))
+
+    def _surrogate(self, g: int) -> Surrogate:
+        """The surrogate of generation g from the walks told before it, its GPs' hyperparameters
+        optimised from the last surrogate batch's (carried): the surrogate batches before g that
+        were not asked here (a resumed run adopted them) are fitted first, as the uninterrupted
+        run fitted them."""
+        for h in range(self._chain, g):
+            self._fit(h)
+        return self._fit(g)
+
+    def _fit(self, g: int) -> Surrogate | None:
+        """Generation g's surrogate (None outside the surrogate phase or on fewer than 2 walks),
+        its kernels kept for the next."""
+        self._chain = g + 1
+        n = self._rows[g]
+        if self.phase(g) != "surrogate" or n < 2:
+            return None
         sign = np.asarray(obj.signs(self.objectives))  # the surrogate maximises every column
-        s = Surrogate(self.X, self.Y * sign, seed=c.seed + g, kappa=c.kappa,
+        s = Surrogate(self.X[:n], self.Y[:n] * sign, kappa=self.config.kappa,
                       reference=sign * np.asarray(obj.reference(self.objectives)),
-                      upper=sign * np.asarray(obj.best(self.objectives)))
-        return list(s.propose(n, seed=c.seed * 1000 + g))
+                      upper=sign * np.asarray(obj.best(self.objectives)), thetas=self._thetas)
+        self._thetas = s.thetas
+        return s
 
     def asked(self) -> list[np.ndarray] | None:
         return None if self._asked is None else [x.copy() for x in self._asked]
@@ -211,6 +240,7 @@ class Adaptation:
             raise AdaptError(f"tell: expected {len(self._asked)} finite ({obj.text(self.objectives)}) results, "
                              f"got {len(G)}")
         self.X, self.Y = np.vstack([self.X, G]), np.vstack([self.Y, O])
+        self._rows.append(len(self.X))
         self._asked = None
         self.generation += 1
 

@@ -34,53 +34,160 @@ values (a second, random start never found a better likelihood on adaptation dat
 
 from __future__ import annotations
 
-import warnings
+import math
+from dataclasses import dataclass
 
 import moocore
 import numpy as np
-from pymoo.operators.crossover.sbx import cross_sbx
-from pymoo.operators.mutation.pm import mut_pm
-from pymoo.operators.survival.rank_and_crowding.metrics import calc_crowding_distance
-from scipy.linalg import solve_triangular
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+from scipy.linalg import cho_solve, cholesky
+from scipy.linalg.lapack import dpotrf, dpotrs, dtrtrs
+from scipy.optimize import minimize
+from scipy.spatial.distance import cdist
 from threadpoolctl import ThreadpoolController
 
 from common.fitness import HYPERVOLUME_REFERENCE, OBJECTIVE_UPPER, non_dominated
 
 KAPPA = 1.0  # UCB = mean + KAPPA * std
 CANDIDATE_POPULATION = 128  # NSGA-II on the surrogate
-CANDIDATE_GENERATIONS = 10
+CANDIDATE_GENERATIONS = 4
 LOCAL_CANDIDATES = 400  # perturbations of the front's genomes
 LOCAL_SIGMA = 0.08  # genome units
 MIN_DISTANCE = 1e-3  # genome units: a candidate this close to an evaluated genome is not proposed
+# L-BFGS-B's stopping rule for the hyperparameters: the likelihood still changing by a millionth
+# of itself, or its gradient under 1e-3 (scikit-learn's defaults ask for 2e-9 and 1e-5: a third
+# more evaluations for hyperparameters no different at the batch's precision)
+FIT_OPTIONS = {"ftol": 1e-6, "gtol": 1e-3}
+INITIAL_HYPERPARAMETERS = (1.0, 0.5, 1e-2)  # constant, length scale, noise (targets normalised)
+HYPERPARAMETER_BOUNDS = ((1e-3, 1e3), (1e-2, 1e2), (1e-6, 1e0))
 
 # Found once (inspecting the loaded libraries costs ~10 ms); limiting through it costs ~0.4 ms.
 _THREADS = ThreadpoolController()
 
 
-def fit(X: np.ndarray, y: np.ndarray, seed: int) -> GaussianProcessRegressor:
-    """A GP of y over genomes X (n, d) in [0, 1]^d: one length scale per gene once there are 3
-    points per gene, one for all before (fewer points cannot tell 18 length scales apart)."""
-    d = X.shape[1]
-    scales = np.full(d, 0.5) if len(X) >= 3 * d else 0.5
-    kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(scales, (1e-2, 1e2), nu=2.5) \
-        + WhiteKernel(1e-2, (1e-6, 1e0))
-    gp = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=0, random_state=seed)
-    with warnings.catch_warnings(), _THREADS.limit(limits=1):
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        gp.fit(X, y)
-    return gp
+def per_gene(n: int, d: int) -> bool:
+    """Whether n points over d genes get one length scale per gene: from 3 points per gene (fewer
+    cannot tell 18 length scales apart; before, one for all)."""
+    return n >= 3 * d
+
+
+def initial_theta(d: int, n: int, start: np.ndarray | None = None) -> np.ndarray:
+    """The GP's hyperparameters for n points over d genes as theta (log constant, log length
+    scale(s), log noise; scikit-learn's kernel.theta of ConstantKernel * Matern(nu=2.5) +
+    WhiteKernel): start's (the last batch's; its one length scale spread over the genes when they
+    now get one each) or the initial ones."""
+    theta = np.log(INITIAL_HYPERPARAMETERS) if start is None else np.asarray(start, float)
+    if per_gene(n, d) and len(theta) == 3:
+        theta = np.concatenate([theta[:1], np.full(d, theta[1]), theta[2:]])
+    return theta
+
+
+def theta_bounds(theta: np.ndarray) -> np.ndarray:
+    """(len(theta), 2) log bounds of each hyperparameter (HYPERPARAMETER_BOUNDS)."""
+    (c, s, w) = np.log(HYPERPARAMETER_BOUNDS)
+    return np.array([c] + [s] * (len(theta) - 2) + [w])
+
+
+@dataclass(frozen=True)
+class GP:
+    """A GP conditioned on its data: its hyperparameters theta, the genomes X and X over the
+    length scales (Z), the targets' mean and scale (normalised targets, scikit-learn's
+    normalize_y), the Cholesky factor L of the kernel matrix and alpha = K^-1 y."""
+    theta: np.ndarray
+    X: np.ndarray
+    Z: np.ndarray
+    y_mean: float
+    y_std: float
+    L: np.ndarray
+    alpha: np.ndarray
+    constant: float  # exp(theta): the hyperparameters themselves
+    scale: np.ndarray
+    noise: float
+
+
+def fit(X: np.ndarray, y: np.ndarray, start: np.ndarray | None = None) -> GP:
+    """A GP of y over genomes X (n, d) in [0, 1]^d, its hyperparameters those of the largest
+    marginal likelihood found by one local search (L-BFGS-B in the log bounds, as scikit-learn's
+    GaussianProcessRegressor.fit) from start's (initial_theta: the last batch's, carried) or the
+    initial ones."""
+    X, y = np.asarray(X, float), np.asarray(y, float)
+    theta = initial_theta(X.shape[1], len(X), start)
+    yn = normalised(y)
+
+    def cost(t):
+        value, grad = log_marginal_likelihood(t, X, yn)
+        return -value, -grad
+
+    r = minimize(cost, theta, method="L-BFGS-B", jac=True, bounds=theta_bounds(theta), options=FIT_OPTIONS)
+    return condition(r.x, X, y)
+
+
+def normalised(y: np.ndarray) -> np.ndarray:
+    """The targets as scikit-learn's normalize_y makes them: zero mean, unit scale (a constant
+    target's scale 1)."""
+    std = np.std(y)
+    return (y - np.mean(y)) / (1.0 if std == 0.0 else std)
+
+
+def matern(Z1: np.ndarray, Z2: np.ndarray) -> np.ndarray:
+    """The Matern-5/2 correlation of points already over their length scales, as scikit-learn's
+    Matern computes it."""
+    r = cdist(Z1, Z2, metric="euclidean") * math.sqrt(5)
+    return (1.0 + r + r**2 / 3.0) * np.exp(-r)
+
+
+def condition(theta: np.ndarray, X: np.ndarray, y: np.ndarray) -> GP:
+    """The GP at hyperparameters theta conditioned on y at X: scikit-learn's normalize_y fit
+    without an optimizer, the same operations (its jitter 1e-10 on the diagonal)."""
+    X, y = np.asarray(X, float), np.asarray(y, float)
+    std = np.std(y)
+    constant, scale, noise = np.exp(theta[0]), np.exp(theta[1:-1]), np.exp(theta[-1])
+    Z = X / scale
+    K = constant * matern(Z, Z)
+    K[np.diag_indices_from(K)] += noise
+    K[np.diag_indices_from(K)] += 1e-10
+    L = cholesky(K, lower=True, check_finite=False)
+    alpha = cho_solve((L, True), normalised(y), check_finite=False)
+    return GP(theta, X, Z, float(np.mean(y)), 1.0 if std == 0.0 else float(std), L, alpha,
+              float(constant), scale, float(noise))
+
+
+def log_marginal_likelihood(theta: np.ndarray, X: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray]:
+    """(log marginal likelihood, its gradient in theta) of the normalised targets y at X under the
+    kernel at theta, with scikit-learn's jitter 1e-10: GaussianProcessRegressor's
+    log_marginal_likelihood and its formulas, at a third of its cost (its kernel objects are most
+    of an evaluation at these sizes; a fit makes 10-30). A kernel matrix that is not positive
+    definite gives -inf and a zero gradient, as there."""
+    c, scale, noise = np.exp(theta[0]), np.exp(theta[1:-1]), np.exp(theta[-1])
+    n = len(X)
+    Z = X / scale
+    D = None if len(scale) == 1 else (Z[:, None, :] - Z[None, :, :]) ** 2  # (n, n, d): per gene
+    r2 = cdist(Z, Z, "sqeuclidean") if D is None else D.sum(axis=2)
+    r = np.sqrt(5.0 * r2)
+    e = np.exp(-r)
+    cM = c * ((1.0 + r + r**2 / 3.0) * e)
+    K = cM.copy()
+    K.flat[:: n + 1] += noise + 1e-10
+    # LAPACK directly: scipy.linalg's checks were half of an evaluation at these sizes
+    L, info = dpotrf(K, lower=1, clean=1)
+    if info != 0:
+        return -np.inf, np.zeros_like(theta)
+    alpha, _ = dpotrs(L, y, lower=1)
+    inv, _ = dpotrs(L, np.eye(n), lower=1)  # K^-1
+    value = -0.5 * y @ alpha - np.log(np.diag(L)).sum() - 0.5 * n * math.log(2 * math.pi)
+    A = np.outer(alpha, alpha) - inv
+    dscale = c * (5.0 / 3.0) * (1.0 + r) * e  # d K / d log length scale, over the squared difference
+    grad_scale = [0.5 * np.sum(A * dscale * r2)] if D is None else 0.5 * np.einsum("ab,ab,abk->k", A, dscale, D)
+    return float(value), np.concatenate([[0.5 * np.sum(A * cM)], grad_scale, [0.5 * noise * np.trace(A)]])
 
 
 class Surrogate:
     """GPs of the k objectives over the evaluated genomes X (n, d) with objectives Y (n, k), every
     column maximised, in the box reference .. upper (k values each; default for k = 2: the run's
-    (speed, stability) box)."""
+    (speed, stability) box). thetas: one per objective, the hyperparameters the fits start from
+    (the last batch's `thetas`), or None for the initial ones."""
 
-    def __init__(self, X: np.ndarray, Y: np.ndarray, seed: int = 0, kappa: float = KAPPA,
-                 reference=None, upper=None):
+    def __init__(self, X: np.ndarray, Y: np.ndarray, kappa: float = KAPPA, reference=None, upper=None,
+                 thetas: list[np.ndarray] | None = None):
         self.X, self.Y = np.asarray(X, float), np.asarray(Y, float)
         k = self.Y.shape[1] if self.Y.ndim == 2 else 0
         if k < 2 or len(self.Y) != len(self.X):
@@ -93,8 +200,17 @@ class Surrogate:
         if self.reference.shape != (k,) or self.upper.shape != (k,) or not (self.upper > self.reference).all():
             raise ValueError(f"the objective box must be {k} values each, upper above reference")
         self.kappa = kappa
-        self.models = [fit(self.X, self.Y[:, j], seed + j) for j in range(k)]
+        if thetas is not None and len(thetas) != k:
+            raise ValueError(f"{k} objectives need {k} hyperparameter starts, got {len(thetas)}")
+        starts = [None] * k if thetas is None else thetas
+        with _THREADS.limit(limits=1):
+            self.models = [fit(self.X, self.Y[:, j], starts[j]) for j in range(k)]
         self.front = self.Y[non_dominated(self.Y)]
+
+    @property
+    def thetas(self) -> list[np.ndarray]:
+        """The fitted hyperparameters (initial_theta's form), one per objective."""
+        return [gp.theta for gp in self.models]
 
     @property
     def k(self) -> int:
@@ -102,13 +218,16 @@ class Surrogate:
 
     def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(mean (n, k), std (n, k)) at genomes X (n, d)."""
-        X = np.atleast_2d(np.asarray(X, float))
         with _THREADS.limit(limits=1):
-            out = [posterior(gp, X) for gp in self.models]
+            return self._predict(X)
+
+    def _predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        X = np.atleast_2d(np.asarray(X, float))
+        out = [posterior(gp, X) for gp in self.models]
         return np.column_stack([o[0] for o in out]), np.column_stack([o[1] for o in out])
 
     def ucb(self, X: np.ndarray) -> np.ndarray:
-        mu, sd = self.predict(X)
+        mu, sd = self._predict(X)
         return self.clip(mu + self.kappa * sd)
 
     def clip(self, P: np.ndarray) -> np.ndarray:
@@ -139,10 +258,14 @@ class Surrogate:
 
     def propose(self, n: int, seed: int) -> np.ndarray:
         """A batch of n genomes: greedy by acquisition over the candidates, kriging believer."""
+        with _THREADS.limit(limits=1):
+            return self._propose(n, seed)
+
+    def _propose(self, n: int, seed: int) -> np.ndarray:
         C = self.candidates(seed)
-        far = np.min(np.linalg.norm(C[:, None, :] - self.X[None], axis=2), axis=1) > MIN_DISTANCE
+        far = cdist(C, self.X).min(axis=1) > MIN_DISTANCE
         C = C[far] if far.any() else C
-        mu, sd = self.predict(C)
+        mu, sd = self._predict(C)
         ucb = self.clip(mu + self.kappa * sd)
         front = self.front.copy()
         chosen: list[int] = []
@@ -161,41 +284,40 @@ class Surrogate:
         return out
 
 
-def posterior(gp: GaussianProcessRegressor, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """gp.predict(X, return_std=True) of a fitted GP (normalize_y) from its Cholesky factor, without
-    scikit-learn's input checks (most of a small prediction's time, and the inner search predicts
-    thousands of times): the same operations in the same order, so the same values."""
-    K = gp.kernel_(X, gp.X_train_)
-    mean = gp._y_train_std * (K @ gp.alpha_) + gp._y_train_mean
-    V = solve_triangular(gp.L_, K.T, lower=True, check_finite=False)
-    var = gp.kernel_.diag(X).copy()
+def posterior(gp: GP, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mean, std) of gp at genomes X: scikit-learn's predict(X, return_std=True) from the
+    Cholesky factor, the same operations in the same order (the constant times the Matern, the
+    white noise zero off the data), so the same values, without its checks and kernel objects
+    (most of a small prediction's time, and the inner search predicts thousands of times)."""
+    K = gp.constant * matern(X / gp.scale, gp.Z)
+    mean = gp.y_std * (K @ gp.alpha) + gp.y_mean
+    V, _ = dtrtrs(gp.L, K.T, lower=1)  # LAPACK directly (scipy.linalg's checks: a third of a call)
+    var = np.full(len(X), gp.constant) + np.full(len(X), gp.noise)
     var -= np.einsum("ij,ji->i", V.T, V)
     var[var < 0] = 0.0  # rounding; scikit-learn does the same
-    return mean, np.sqrt(var * gp._y_train_std**2)
+    return mean, np.sqrt(var * gp.y_std**2)
 
 
 def inner_nsga2(f, start: np.ndarray, generations: int, rng: np.random.Generator) -> np.ndarray:
     """The last population of NSGA-II maximising f (genomes (m, d) in [0, 1]^d -> objectives
-    (m, k)) from the population start: binary tournaments on rank then crowding distance, pymoo's
-    SBX (eta 15, 0.9 of the matings, half the genes) and polynomial mutation (eta 20, one gene in
-    d), the merged parents and children truncated by rank then crowding (moocore's ranks, pymoo's
-    crowding distance). The loop is written here on whole arrays because pymoo's driver keeps an
-    object per individual: ~5 ms a generation of bookkeeping, 20 times the surrogate's own cost."""
+    (m, k)) from the population start: binary tournaments on rank then crowding distance, SBX
+    (eta 15, 0.9 of the matings, half the genes) and polynomial mutation (eta 20, one gene in d),
+    pymoo's operators (sbx, polynomial_mutation), the merged parents and children truncated by
+    rank then crowding (moocore's ranks, pymoo's crowding distance). The loop is written here on
+    whole arrays because pymoo's driver keeps an object per individual: ~5 ms a generation of
+    bookkeeping, 20 times the surrogate's own cost."""
     P, F = start, f(start)
     rank, crowd = _rank_crowding(F)
-    m, d = len(P) // 2, P.shape[1]
-    xl, xu = np.zeros(d), np.ones(d)
+    m = len(P) // 2
     for _ in range(generations):
         a, b = rng.integers(0, len(P), (2, 2 * m))
         coin = rng.random(2 * m) < 0.5
         a_wins = (rank[a] < rank[b]) | ((rank[a] == rank[b]) & ((crowd[a] > crowd[b]) | ((crowd[a] == crowd[b]) & coin)))
         parents = P[np.where(a_wins, a, b).reshape(2, m)]
-        kids = cross_sbx(parents, xl, xu, np.full((m, 1), 15.0), np.full((m, 1), 0.5), np.full((m, 1), 0.5),
-                         random_state=rng)
+        kids = sbx(parents, rng)
         copied = rng.random(m) >= 0.9  # matings without crossover: the parents' copies
         kids[:, copied] = parents[:, copied]
-        kids = mut_pm(kids.reshape(-1, d), xl, xu, np.full(2 * m, 20.0), np.full(2 * m, 1.0 / d), False,
-                      random_state=rng)
+        kids = polynomial_mutation(kids.reshape(-1, P.shape[1]), rng)
         P, F = np.vstack([P, kids]), np.vstack([F, f(kids)])
         rank, crowd = _rank_crowding(F)
         keep = np.lexsort((-crowd, rank))[:len(start)]
@@ -203,15 +325,85 @@ def inner_nsga2(f, start: np.ndarray, generations: int, rng: np.random.Generator
     return P
 
 
+SBX_ETA, PM_ETA = 15.0, 20.0
+
+
+def sbx(X: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """pymoo's cross_sbx(X, 0, 1, eta 15, prob_var 0.5, prob_bin 0.5) on parents X (2, m, d) in the
+    unit box: the same draws from rng in the same order and the same operations, so the same
+    children, without its per-call bound and parameter arrays (half of a generation's time)."""
+    cross = rng.random(X.shape[1:]) < 0.5
+    cross &= ~(np.abs(X[0] - X[1]) <= 1.0e-14)
+    p1, p2 = X[0][cross], X[1][cross]
+    sm = p1 < p2
+    y1, y2 = np.where(sm, p1, p2), np.where(sm, p2, p1)
+    rand = rng.random(len(p1))
+    delta = y2 - y1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c1 = 0.5 * ((y1 + y2) - _betaq(1.0 + (2.0 * y1 / delta), rand) * delta)
+        c2 = 0.5 * ((y1 + y2) + _betaq(1.0 + (2.0 * (1.0 - y2) / delta), rand) * delta)
+    child1, child2 = np.where(sm, c1, c2), np.where(sm, c2, c1)
+    b = np.bitwise_xor(rng.random(len(p1)) < 0.5, p1 > p2)
+    child1, child2 = np.where(b, child2, child1), np.where(b, child1, child2)
+    Q = X.copy()
+    Q[0, cross], Q[1, cross] = child1, child2
+    return np.clip(Q, 0.0, 1.0)
+
+
+def _betaq(beta: np.ndarray, rand: np.ndarray) -> np.ndarray:
+    alpha = 2.0 - np.power(beta, -(SBX_ETA + 1.0))
+    return np.where(rand <= 1.0 / alpha, np.power(rand * alpha, 1.0 / (SBX_ETA + 1.0)),
+                    np.power(1.0 / (2.0 - rand * alpha), 1.0 / (SBX_ETA + 1.0)))
+
+
+def polynomial_mutation(X: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """pymoo's mut_pm(X, 0, 1, eta 20, prob 1/d, at_least_once False) on X (n, d) in the unit box:
+    the same draws and operations, so the same genomes."""
+    mut = rng.random(X.shape) < 1.0 / X.shape[1]
+    x = X[mut]
+    rand = rng.random(x.shape)
+    power = 1.0 / (PM_ETA + 1.0)
+    with np.errstate(invalid="ignore"):
+        low = np.power(2.0 * rand + (1.0 - 2.0 * rand) * np.power(1.0 - x, PM_ETA + 1.0), power) - 1.0
+        high = 1.0 - np.power(2.0 * (1.0 - rand) + 2.0 * (rand - 0.5) * np.power(x, PM_ETA + 1.0), power)
+    out = X.copy()
+    out[mut] = np.clip(x + np.where(rand <= 0.5, low, high), 0.0, 1.0)
+    return out
+
+
 def _rank_crowding(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(non-domination rank from 1, crowding distance within its front) of each row of F, maximised."""
+    """(non-domination rank from 1, crowding distance within its front) of each row of F, maximised:
+    pymoo's calc_crowding_distance of each front (of more than 2 points; inf for smaller ones)
+    with the same operations in the same order, all fronts at once (a call per front cost 1.5 ms
+    a generation: most of the inner search)."""
     rank = moocore.pareto_rank(F, maximise=True)
-    crowd = np.full(len(F), np.inf)
-    for r in np.unique(rank):
-        i = np.flatnonzero(rank == r)
-        if len(i) > 2:
-            crowd[i] = calc_crowding_distance(-F[i])
-    return rank, crowd
+    return rank, crowding(-F, rank)
+
+
+def crowding(F: np.ndarray, rank: np.ndarray) -> np.ndarray:
+    """calc_crowding_distance(F[rank == r]) for every front r in one pass: each objective sorted
+    within the fronts (stable, as pymoo's mergesort), a point's gaps to its neighbours in its front
+    (inf past either end) over the front's range (a zero range counts nothing), summed over the
+    objectives, over k; fronts of at most 2 points inf."""
+    n, k = F.shape
+    terms = np.empty((n, k))
+    for j in range(k):
+        order = np.lexsort((F[:, j], rank))
+        v, r = F[order, j], rank[order]
+        start = np.flatnonzero(np.concatenate([[True], r[1:] != r[:-1]]))
+        size = np.diff(np.append(start, n))
+        norm = np.repeat(np.maximum.reduceat(v, start) - np.minimum.reduceat(v, start), size)
+        norm[norm == 0] = np.nan
+        same = r[1:] == r[:-1]
+        gap = np.where(same, v[1:] - v[:-1], np.inf)
+        to_last, to_next = np.concatenate([[np.inf], gap]) / norm, np.append(gap, np.inf) / norm
+        to_last[np.isnan(to_last)] = 0.0
+        to_next[np.isnan(to_next)] = 0.0
+        terms[order, j] = to_last + to_next
+    out = np.sum(terms, axis=1) / k
+    small = np.bincount(rank)[rank] <= 2
+    out[small] = np.inf
+    return out
 
 
 def _counting(front: np.ndarray, reference: np.ndarray, upper: np.ndarray) -> np.ndarray:

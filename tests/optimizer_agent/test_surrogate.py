@@ -16,7 +16,11 @@ from hypothesis import strategies as st  # noqa: E402
 
 from common.fitness import HYPERVOLUME_REFERENCE, OBJECTIVE_UPPER, hypervolume_2d  # noqa: E402
 from optimizer_agent.adapt import AdaptConfig, AdaptError, Adaptation, ArchiveSeeds  # noqa: E402
-from optimizer_agent.surrogate import Surrogate, fit, gain_2d, gain_exact, inner_nsga2, posterior  # noqa: E402
+from sklearn.gaussian_process import GaussianProcessRegressor  # noqa: E402
+from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel  # noqa: E402
+
+from optimizer_agent.surrogate import (Surrogate, fit, gain_2d, gain_exact, inner_nsga2,  # noqa: E402
+                                       log_marginal_likelihood, normalised, posterior)
 
 D = 18
 
@@ -37,8 +41,8 @@ def hv(Y):
 def test_proposals_are_in_the_box_new_and_reproducible():
     rng = np.random.default_rng(0)
     X = rng.random((10, D))
-    s = Surrogate(X, objectives(X), seed=1)
-    a, b = s.propose(4, seed=3), Surrogate(X, objectives(X), seed=1).propose(4, seed=3)
+    s = Surrogate(X, objectives(X))
+    a, b = s.propose(4, seed=3), Surrogate(X, objectives(X)).propose(4, seed=3)
     assert a.shape == (4, D) and np.all((a >= 0) & (a <= 1))
     assert np.array_equal(a, b)
     assert len({x.tobytes() for x in a}) == 4
@@ -64,14 +68,46 @@ def test_bad_settings_are_refused(bad):
         AdaptConfig(**bad)
 
 
-def test_the_posterior_is_scikit_learns_prediction_bit_for_bit():
+@pytest.mark.parametrize("n", [12, 3 * D])  # one length scale; one per gene
+def test_the_gp_is_scikit_learns_bit_for_bit(n):
+    """The factor, alpha and prediction at the fitted hyperparameters, and the fit's likelihood,
+    against scikit-learn's GaussianProcessRegressor (normalize_y) with the same kernel; a constant
+    target among them."""
     rng = np.random.default_rng(2)
-    X = rng.random((12, D))
-    gp = fit(X, objectives(X)[:, 1], seed=4)
-    C = rng.random((200, D))
-    mean, std = gp.predict(C, return_std=True)
-    ours = posterior(gp, C)
-    assert np.array_equal(ours[0], mean) and np.array_equal(ours[1], std)
+    X, C = rng.random((n, D)), rng.random((200, D))
+    for y in (objectives(X)[:, 1], objectives(X)[:, 0], np.full(n, 3.0)):
+        ours = fit(X, y)
+        kernel = (ConstantKernel(1.0, (1e-3, 1e3)) * Matern(np.exp(ours.theta[1:-1]), (1e-2, 1e2), nu=2.5)
+                  + WhiteKernel(1.0, (1e-6, 1e0))).clone_with_theta(ours.theta)
+        theirs = GaussianProcessRegressor(kernel, normalize_y=True, optimizer=None).fit(X, y)
+        mean, std = theirs.predict(C, return_std=True)
+        assert np.array_equal(ours.L, theirs.L_) and np.array_equal(ours.alpha, theirs.alpha_)
+        assert np.array_equal(posterior(ours, C)[0], mean) and np.array_equal(posterior(ours, C)[1], std)
+        best = GaussianProcessRegressor(initial_kernel(n), normalize_y=True).fit(X, y)  # scikit-learn's own fit
+        assert theirs.log_marginal_likelihood_value_ >= best.log_marginal_likelihood_value_ - 1e-3 * abs(
+            best.log_marginal_likelihood_value_)
+
+
+def initial_kernel(n):
+    """scikit-learn's kernel at the initial hyperparameters, as the surrogate's fit starts."""
+    scale = np.full(D, 0.5) if n >= 3 * D else 0.5
+    return ConstantKernel(1.0, (1e-3, 1e3)) * Matern(scale, (1e-2, 1e2), nu=2.5) + WhiteKernel(1e-2, (1e-6, 1e0))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 40), st.integers(0, 2**32 - 1))
+def test_the_likelihood_and_its_gradient_are_scikit_learns(n, seed):
+    """log_marginal_likelihood against GaussianProcessRegressor.log_marginal_likelihood at random
+    hyperparameters in the bounds, one length scale and one per gene."""
+    rng = np.random.default_rng(seed)
+    X = rng.random((n, D))
+    y = normalised(objectives(X)[:, int(rng.integers(0, 2))] + rng.normal(0, 0.1, n))
+    for kernel in (initial_kernel(n), initial_kernel(3 * D)):
+        theta = rng.uniform(kernel.bounds[:, 0], kernel.bounds[:, 1])
+        gp = GaussianProcessRegressor(kernel, optimizer=None).fit(X, y)
+        want, want_grad = gp.log_marginal_likelihood(theta, eval_gradient=True)
+        got, grad = log_marginal_likelihood(theta, X, y)
+        assert np.isclose(got, want, rtol=1e-8, atol=1e-8) and np.allclose(grad, want_grad, rtol=1e-6, atol=1e-6)
 
 
 POINTS_2D = st.lists(st.tuples(st.floats(-3.0, 25.0, allow_nan=False), st.floats(-1.5, 0.2, allow_nan=False)),
@@ -107,12 +143,12 @@ def test_three_objectives_give_k_columns_and_reproducible_new_proposals():
     X = np.random.default_rng(0).random((10, D))
     Y = three_objectives(X)
     box = dict(reference=[0.0, -1.0, -15.0], upper=[OBJECTIVE_UPPER[0], OBJECTIVE_UPPER[1], 0.0])
-    s = Surrogate(X, Y, seed=1, **box)
+    s = Surrogate(X, Y, **box)
     mean, std = s.predict(X[:3])
     assert mean.shape == std.shape == (3, 3) and s.k == 3 and s.front.shape[1] == 3
     a = s.propose(4, seed=3)
     assert a.shape == (4, D) and np.all((a >= 0) & (a <= 1))
-    assert np.array_equal(a, Surrogate(X, Y, seed=1, **box).propose(4, seed=3))
+    assert np.array_equal(a, Surrogate(X, Y, **box).propose(4, seed=3))
     assert not ({x.tobytes() for x in a} & {x.tobytes() for x in X})
     with pytest.raises(ValueError, match="need their box"):
         Surrogate(X, Y)
