@@ -7,9 +7,12 @@ caller (cost of transport as -cot), with its `reference` (the worst value that s
 the box defaults to the run's (common.fitness HYPERVOLUME_REFERENCE .. OBJECTIVE_UPPER), so the
 two-objective API is unchanged.
 
-A Gaussian process per objective (scikit-learn's GaussianProcessRegressor: a constant times a
-Matern-5/2 kernel with one length scale per gene, plus white noise, the targets normalised) over
-the genomes in [0, 1]^18. The acquisition is the hypervolume improvement of the optimistic point:
+A Gaussian process per objective (a constant times a Matern-5/2 kernel, one length scale for all
+genes or, from 3 walks per gene, one per gene, plus white noise, the targets normalised: the model
+of scikit-learn's GaussianProcessRegressor, computed here, see Speed) over the genomes in
+[0, 1]^18; its hyperparameters those of the largest marginal likelihood found by one local search
+(L-BFGS-B) from the caller's start: `dyret adapt` carries each batch's to the next
+(optimizer_agent.adapt). The acquisition is the hypervolume improvement of the optimistic point:
 for a candidate x, the point UCB(x) = mean(x) + kappa * std(x) per objective, and its gain
 HV(front + UCB(x)) - HV(front) over the front found so far (bounded by the objective box). It is a
 simple, well-founded upper-confidence form of expected hypervolume improvement: zero where the
@@ -23,13 +26,19 @@ gives a spread of optimistic genomes, and beside them Gaussian perturbations of 
 is picked greedily by acquisition, each pick's predicted mean added to the front before the next
 ("kriging believer"), so that a batch spreads along the front instead of piling onto one point.
 
-Speed (P7; a batch cost 1-2.5 s of CPU on a loaded machine, now under 0.1 s, over half of it the
-GPs' hyperparameter fits): the matrices are tiny (n is a few dozen walks), so BLAS threads only
-contend with the walks for the cores, and every fit and prediction runs on one thread; the
-predictions come from the fitted Cholesky factor (posterior), the inner NSGA-II runs on whole
-arrays, 128 x 10 (pymoo's driver at 48 x 25 cost twice the rest; on adaptation data this finds
-batches of as high an acquisition), and the hyperparameters start once, at the kernel's initial
-values (a second, random start never found a better likelihood on adaptation data).
+Speed (P7: a batch's CPU, 1-2.5 s at first, then 69 ms, over half of it scikit-learn fitting the
+hyperparameters from scratch): the matrices are tiny (n is a few dozen walks), so the cost is
+per call, not per flop. The hyperparameters start from the last batch's (one local search of ~10
+likelihood evaluations instead of ~20 from the initial values). The GP is computed here with
+scikit-learn's formulas and operations (its kernel objects cost 0.6 ms a likelihood evaluation,
+three times the arithmetic; LAPACK is called directly), checked against GaussianProcessRegressor
+bit for bit (factor, weights, prediction) and to 1e-8 (likelihood, gradient). BLAS threads only
+contend with the walks for the cores, so everything runs on one thread. The inner NSGA-II runs on
+whole arrays (pymoo's driver at 48 x 25 cost twice the rest) with pymoo's SBX and polynomial
+mutation written on the unit box (the same draws and values as pymoo's functions, a third of
+their time) and the crowding of all fronts at once; CANDIDATE_GENERATIONS is the trade of the
+rest: each generation costs ~1 ms, and on adaptation data 10 reach a batch's UCB gain ~15% above
+4's.
 """
 
 from __future__ import annotations
