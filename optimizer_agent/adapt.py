@@ -212,7 +212,7 @@ class Adaptation:
 
     def _fit(self, g: int) -> Surrogate | None:
         """Generation g's surrogate (None outside the surrogate phase or on fewer than 2 walks),
-        its kernels kept for the next."""
+        its hyperparameters kept for the next."""
         self._chain = g + 1
         n = self._rows[g]
         if self.phase(g) != "surrogate" or n < 2:
