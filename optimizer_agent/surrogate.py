@@ -36,9 +36,10 @@ bit for bit (factor, weights, prediction) and to 1e-8 (likelihood, gradient). BL
 contend with the walks for the cores, so everything runs on one thread. The inner NSGA-II runs on
 whole arrays (pymoo's driver at 48 x 25 cost twice the rest) with pymoo's SBX and polynomial
 mutation written on the unit box (the same draws and values as pymoo's functions, a third of
-their time) and the crowding of all fronts at once; CANDIDATE_GENERATIONS is the trade of the
+their time) and the crowding of all fronts at once. CANDIDATE_GENERATIONS is the trade of the
 rest: each generation costs ~1 ms, and on adaptation data 10 reach a batch's UCB gain ~15% above
-4's.
+4's; over the family of unseen floors (benchmarks/bench_adapt.py) 4 still hold P11 (0.986 mean,
+0.941 lowest floor; 10: 1.019 / 0.946) at 11 ms a batch (10: 17 ms).
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ from common.fitness import HYPERVOLUME_REFERENCE, OBJECTIVE_UPPER, non_dominated
 
 KAPPA = 1.0  # UCB = mean + KAPPA * std
 CANDIDATE_POPULATION = 128  # NSGA-II on the surrogate
-CANDIDATE_GENERATIONS = 4
+CANDIDATE_GENERATIONS = 4  # ~1 ms each (see Speed)
 LOCAL_CANDIDATES = 400  # perturbations of the front's genomes
 LOCAL_SIGMA = 0.08  # genome units
 MIN_DISTANCE = 1e-3  # genome units: a candidate this close to an evaluated genome is not proposed
