@@ -70,7 +70,7 @@ def configure(parser):
 
 
 def run(args) -> int:
-    # pymoo, scipy and scikit-learn (the optimizer extra) load only when the adaptation runs:
+    # pymoo and scipy (the optimizer extra) load only when the adaptation runs:
     # `dyret adapt --help` works without them
     from optimizer_agent.adapt import ArchiveSeeds, restore
 

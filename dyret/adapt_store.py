@@ -48,7 +48,7 @@ def agent_identity(session, agent_id: str, wait_s: float = AGENT_INFO_WAIT_S) ->
 def open_adapt_store(args):
     """The run store of an adaptation: resumed (its settings and saved states checked: plain data,
     a damaged one is refused before anything starts) or created (never overwriting a run)."""
-    # pymoo, scipy and scikit-learn (the optimizer extra) load only here: `dyret probe-terrain`, which
+    # pymoo and scipy (the optimizer extra) load only here: `dyret probe-terrain`, which
     # shares agent_identity, runs without them
     from optimizer_agent.adapt import STATE_FORMAT, AdaptConfig, AdaptError, AdaptState
 
