@@ -41,6 +41,8 @@ DEFAULT_FREE = DOCS / "free-parameters.toml"
 EXAMPLES = f"""examples:
   dyret calibrate --out calibrated.toml                 # the paper's table, the default free parameters
   dyret calibrate --from experiments/exp1 --individuals 12 --repeats 4 --budget 200 --out calibrated.toml
+  dyret calibrate --from experiments/exp1 --budget 300 --patience 5 --cma-seed 1 --out restart1.toml
+      # to convergence (at most 1% better in 5 generations), a restart on the same individuals and walks
   dyret calibrate --free "B.friction=0.6:1.4,B.solref_timeconst=0.01:0.1:log" --budget 8 --individuals 2 \\
       --repeats 1 --duration 2 --out /tmp/quick.toml      # a quick look
   dyret sim --evaluate mid --surface B --surfaces-config calibrated.toml   # use the result
@@ -50,7 +52,8 @@ EXAMPLES = f"""examples:
 Defaults: --observations {DEFAULT_OBSERVATIONS.relative_to(DOCS.parents[1]) if DOCS.exists() else DEFAULT_OBSERVATIONS.name},
 --free {DEFAULT_FREE.relative_to(DOCS.parents[1]) if DOCS.exists() else DEFAULT_FREE.name} (docs/calibration/README.md explains both).
 Cost: (budget + 1) candidates x individuals x surfaces x repeats walks (+ 4 x individuals x 2 for
-the screening without --from), about 0.1 s each on one core.
+the screening without --from), about 0.1 s each on one core. Interrupted or killed, it continues
+with the same command and --resume (its walks so far are in OUT_STEM-progress.jsonl).
 Experiment 1's H1 outcome is the validation, never a target: check it afterwards with
 `dyret experiment exp1` on the calibrated surfaces.
 
@@ -99,6 +102,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default 4 + 3 ln n)")
     parser.add_argument("--sigma0", type=float, default=0.25, help="CMA-ES initial step, in the unit cube of the bounds")
     parser.add_argument("--force", action="store_true", help="overwrite OUT and its reports")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue an interrupted calibration with the same options (its walks so far are in "
+                             "OUT_STEM-progress.jsonl)")
+    parser.add_argument("--cma-seed", type=int, default=None, metavar="S",
+                        help="CMA-ES's own seed (default: --seed): restarts of one fit on the same individuals and "
+                             "walks differ only in it")
+    parser.add_argument("--patience", type=int, default=0, metavar="G",
+                        help="stop once the best objective has improved by at most --tolerance (relative) in the "
+                             "last G generations (default 0: run to --budget or cma's own termination)")
+    parser.add_argument("--tolerance", type=float, default=0.01,
+                        help="the relative improvement --patience asks for")
     g = parser.add_argument_group("fitting a floor to the walks of runs")
     g.add_argument("--from-runs", nargs="+", metavar="RUN_DIR", default=None,
                    help="the observations: the counting walks of these runs, on one floor")
@@ -107,9 +121,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
                    help="the built-in surface (or one of --surfaces-config) the fit starts from")
     g.add_argument("--folds", type=int, default=3, metavar="K",
                    help="fits, each holding out a fold of the individuals (the report's before/after and spread)")
-    g.add_argument("--resume", action="store_true",
-                   help="continue an interrupted calibration with the same options (its replays are in "
-                        "OUT_STEM-progress.jsonl)")
 
 
 def _check(args) -> None:
@@ -124,6 +135,12 @@ def _check(args) -> None:
         raise UserError(f"--popsize must be >= 2, got {args.popsize}", 2)
     if not 0 < args.sigma0 <= 1:
         raise UserError(f"--sigma0 must be in (0, 1], got {args.sigma0}", 2)
+    if args.cma_seed is not None and args.cma_seed < 0:
+        raise UserError(f"--cma-seed must be >= 0, got {args.cma_seed}", 2)
+    if args.patience < 0:
+        raise UserError(f"--patience must be >= 0, got {args.patience}", 2)
+    if not 0 <= args.tolerance < 1:
+        raise UserError(f"--tolerance must be in [0, 1), got {args.tolerance}", 2)
 
 
 def outputs(out: Path) -> tuple[Path, Path, Path]:
@@ -133,6 +150,24 @@ def outputs(out: Path) -> tuple[Path, Path, Path]:
 def progress_file(out: Path) -> Path:
     """Where a --from-runs calibration journals its replays until it has written OUT."""
     return out.with_name(out.stem + "-progress.jsonl")
+
+
+def _journal(args, out: Path, command: str):
+    """The journal of this calibration's walks beside OUT: a new one, or with --resume the
+    interrupted one (refused if it is of other options); one left by an interrupted run is refused
+    without --resume or --force."""
+    from .calibration_from_runs import Journal, JournalError
+
+    path = progress_file(out)
+    if path.exists() and not (args.resume or args.force):
+        raise UserError(f"{path} exists: an interrupted calibration; continue it with --resume (the same "
+                        f"options) or start again with --force", 2)
+    try:
+        return Journal(path, command, args.resume)
+    except JournalError as e:
+        raise UserError(str(e), 2) from None
+    except OSError as e:
+        raise UserError(f"cannot write {path}: {e.strerror}", 2) from None
 
 
 def _writable(args) -> tuple[Path, Path, Path]:
@@ -151,9 +186,10 @@ def run(args) -> int:
     from sim_agent import overrides, runner
 
     if args.from_runs is not None:
+        if args.cma_seed is not None or args.patience:
+            raise UserError("--cma-seed and --patience are options of the fit to the paper's observations; "
+                            "leave them out with --from-runs", 2)
         return run_from_runs(args)
-    if args.resume:
-        raise UserError("--resume continues a --from-runs calibration; give --from-runs with the same options", 2)
     if args.surface is not None or args.start is not None:
         raise UserError("--surface and --start name the fitted floor of --from-runs RUN_DIR ...; "
                         "give --from-runs, or leave them out", 2)
@@ -185,15 +221,22 @@ def run(args) -> int:
     console = Console(stderr=True)
     workers = args.agents or os.cpu_count() or 1
     calib = Calibration(observations, free, table, config, surfaces, limits, args.individuals, args.repeats,
-                        args.seed, workers, args.source)
+                        args.seed, workers, args.source, args.cma_seed, args.patience, args.tolerance)
     command = "dyret calibrate " + " ".join(shlex.quote(a) for a in _argv(args))
+    journal = _journal(args, out, command)
     try:
-        report, toml = calib.run(start, args.budget, args.popsize, args.sigma0, command, console)
+        report, toml = calib.run(start, args.budget, args.popsize, args.sigma0, command, console, journal)
     except CalibrationError as e:
+        journal.close(done=not args.resume)  # a fresh journal of a refused fit holds nothing worth keeping
         raise UserError(str(e), 2) from None
+    except KeyboardInterrupt:
+        journal.close(done=False)
+        console.print(f"\ninterrupted; continue with: {command} --resume")
+        return 130
 
     write_text(files[0], toml)
     write(report, files[1], files[2])
+    journal.close(done=True)
     best = report["best"]
     console.print(f"objective {report['start']['total']:.4g} at the start, {best['total']:.4g} fitted "
                   f"({report['simulations']} walks); wrote {files[0]}, {files[1]}, {files[2]}")
@@ -209,6 +252,10 @@ def _argv(args) -> list[str]:
          "--distance", repr(args.distance), "--duration", repr(args.duration), "--sigma0", repr(args.sigma0)]
     if args.popsize:
         a += ["--popsize", str(args.popsize)]
+    if args.cma_seed is not None:
+        a += ["--cma-seed", str(args.cma_seed)]
+    if args.patience:
+        a += ["--patience", str(args.patience), "--tolerance", repr(args.tolerance)]
     if args.source:
         a += ["--from", args.source]
     if args.surfaces_config:
@@ -222,7 +269,7 @@ def run_from_runs(args) -> int:
     from sim_agent import overrides, runner
     from studies.calibration.walks import load_runs
 
-    from .calibration_from_runs import MIN_WALKS_PER_FREE, Journal, JournalError, RunsCalibration
+    from .calibration_from_runs import MIN_WALKS_PER_FREE, RunsCalibration
 
     args.budget = RUNS_BUDGET if args.budget is None else args.budget
     args.repeats = RUNS_REPEATS if args.repeats is None else args.repeats
@@ -233,10 +280,6 @@ def run_from_runs(args) -> int:
     if args.folds < 2:
         raise UserError(f"--folds must be >= 2, got {args.folds}", 2)
     files = _writable(args)
-    journal_path = progress_file(files[0])
-    if journal_path.exists() and not (args.resume or args.force):
-        raise UserError(f"{journal_path} exists: an interrupted calibration; continue it with --resume (the same "
-                        f"options) or start again with --force", 2)
     try:
         known = load_surfaces(args.surfaces_config)
         if args.start not in known:
@@ -268,12 +311,7 @@ def run_from_runs(args) -> int:
     calib = RunsCalibration(observed, free, table, config, args.surface, args.start, args.repeats, args.seed,
                             args.folds, workers)
     command = "dyret calibrate " + " ".join(shlex.quote(a) for a in _argv_runs(args))
-    try:
-        journal = Journal(journal_path, command, args.resume)
-    except JournalError as e:
-        raise UserError(str(e), 2) from None
-    except OSError as e:
-        raise UserError(f"cannot write {journal_path}: {e.strerror}", 2) from None
+    journal = _journal(args, files[0], command)
     try:
         report, toml = calib.run(args.budget, args.popsize, args.sigma0, command, console, journal)
     except KeyboardInterrupt:

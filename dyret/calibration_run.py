@@ -1,6 +1,8 @@
 """One calibration, composed: the fixed individuals, the candidates' Experiment-2-style walks on
 sim_agent.batch, their objective (studies.calibration.objective) and CMA-ES, with a rich
-progress bar; returns the fit report and the surfaces config text (dyret/calibrate.py writes them)."""
+progress bar; returns the fit report and the surfaces config text (dyret/calibrate.py writes them).
+Resumable as --from-runs is: every batch of walks goes through a Journal beside OUT, and the same
+deterministic fit run again takes from it the walks it already holds."""
 
 from __future__ import annotations
 
@@ -20,7 +22,19 @@ from studies.experiments.exp2 import evaluation_seed
 from sim_agent import batch, overrides
 from sim_agent.surfaces import SurfaceError
 
-SCREEN_SURFACES = ("A", "B")  # the training surfaces: where a screened individual must walk
+from .calibration_from_runs import Journal
+
+SCREEN_SURFACES = ("A", "B")
+
+
+class _Journalled:
+    """An evaluator whose walks go through the journal (those it holds are not walked again)."""
+
+    def __init__(self, journal: Journal, ev: batch.Evaluator):
+        self.journal, self.ev = journal, ev
+
+    def run(self, tasks):
+        return self.journal.run(self.ev, tasks)  # the training surfaces: where a screened individual must walk
 
 
 @dataclass
@@ -36,6 +50,9 @@ class Calibration:
     seed: int
     workers: int
     source: str | None
+    cma_seed: int | None = None  # CMA-ES's own seed (None: `seed`): restarts on the same individuals and walks
+    patience: int = 0
+    tolerance: float = 0.01
 
     def _tasks(self, table, config, individuals, surfaces, repeats) -> list[batch.Task]:
         return [batch.Task(table[s], ind["parameters"],
@@ -52,7 +69,7 @@ class Calibration:
                                  "speed": res.speed_m_per_min, "stability": res.stability})
         return rows
 
-    def _individuals(self, ev: batch.Evaluator, progress: Progress) -> list[dict]:
+    def _individuals(self, ev, progress: Progress) -> list[dict]:
         if self.source:
             return indmod.from_experiment1(self.source, self.k, self.seed)
         screen = [s for s in SCREEN_SURFACES if s in self.table] or list(self.surfaces[:1])
@@ -71,12 +88,14 @@ class Calibration:
 
         return indmod.screened(self.k, self.seed, mean_speed)
 
-    def run(self, start: dict, budget: int, popsize: int | None, sigma0: float, command: str, console):
+    def run(self, start: dict, budget: int, popsize: int | None, sigma0: float, command: str, console,
+            journal: Journal):
         t0 = time.perf_counter()
         walks = [0]
-        with batch.Evaluator(self.workers) as ev, Progress(
+        with batch.Evaluator(self.workers) as pool, Progress(
                 TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[note]}"),
                 TimeElapsedColumn(), console=console, transient=False) as progress:
+            ev = _Journalled(journal, pool)
             inds = self._individuals(ev, progress)
 
             def evaluate(points_values: Sequence[dict]) -> list[objective.Score]:
@@ -117,8 +136,9 @@ class Calibration:
 
             best_seen = [start_score.total]
             x0 = freemod.unit(self.free, start)
-            fit = cmaes(batch_objective, x0, budget, self.seed, sigma0=sigma0, popsize=popsize,
-                        start_value=start_score.total)
+            fit = cmaes(batch_objective, x0, budget, self.seed if self.cma_seed is None else self.cma_seed,
+                        sigma0=sigma0, popsize=popsize, start_value=start_score.total, patience=self.patience,
+                        tolerance=self.tolerance)
         if fit.best < start_score.total:
             best_vals = freemod.values(self.free, fit.best_unit)
             best_score = scores[tuple(np.round(fit.best_unit, 15))]
@@ -126,7 +146,10 @@ class Calibration:
             best_vals, best_score = dict(start), start_score
         table, config = overrides.apply(best_vals, self.table, self.config)
         report = self._report(start, start_score, best_vals, best_score, fit, inds, command, walks[0])
-        report["timing"] = {"wall_s": time.perf_counter() - t0, "workers": self.workers}
+        report["timing"] = {"wall_s": time.perf_counter() - t0, "workers": self.workers,
+                            # an individual's walks on one surface taken from the journal: those a resumed fit
+                            # had walked, and those of a candidate that left that surface as one before it
+                            "tasks_from_journal": journal.reused}
         header = (f"Surfaces calibrated by `dyret calibrate` (objective {start_score.total:.6g} -> "
                   f"{best_score.total:.6g}).\nReproduce: {command}\n"
                   "Load with --surfaces-config FILE (dyret sim, dyret experiment ...).")
@@ -147,6 +170,8 @@ class Calibration:
                                          s.threshold_m_per_min, "weight": s.weight, "note": s.note} for s in o.speeds]},
             "surfaces": list(self.surfaces),
             "options": {"individuals": self.k, "repeats": self.repeats, "seed": self.seed, "from": self.source,
+                        "cma_seed": self.seed if self.cma_seed is None else self.cma_seed,
+                        "patience": self.patience, "tolerance": self.tolerance,
                         "distance_m": self.limits.distance_m, "duration_s": self.limits.duration_s},
             "free": [{"name": f.name, "low": f.low, "high": f.high, "scale": f.scale, "note": f.note,
                       "start": start[f.name], "fitted": best_vals[f.name],

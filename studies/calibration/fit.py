@@ -37,12 +37,27 @@ def default_popsize(n: int) -> int:
     return 4 + int(3 * math.log(max(n, 2)))
 
 
+def stalled(bests: Sequence[float], patience: int, tolerance: float) -> bool:
+    """Whether the best so far (one value per generation) has improved by at most `tolerance`
+    (relative to the best `patience` generations ago) in the last `patience` generations."""
+    if patience < 1 or len(bests) <= patience:
+        return False
+    before, now = bests[-1 - patience], bests[-1]
+    if not math.isfinite(before):
+        return False
+    return before - now <= tolerance * abs(before)
+
+
 def cmaes(objective: Callable[[Sequence[np.ndarray]], Sequence[float]], x0: Sequence[float], budget: int,
           seed: int, *, sigma0: float = 0.25, popsize: int | None = None, start_value: float | None = None,
+          patience: int = 0, tolerance: float = 0.01,
           on_iteration: Callable[[Iteration], None] | None = None) -> FitResult:
     """Minimise objective (a batch of unit-cube points -> their values) from x0 with at most
     `budget` evaluations. One free parameter is searched with a second, ignored coordinate (cma
-    needs two). start_value: the objective at x0 if known (the best until something beats it)."""
+    needs two). start_value: the objective at x0 if known (the best until something beats it).
+    patience > 0: also stop once the best has improved by at most `tolerance` (relative) over the
+    last `patience` generations (the start value counts as generation 0); cma's own termination
+    criteria (other than tolfun and flat fitness, switched off) stop it too."""
     x0 = np.clip(np.asarray(x0, dtype=float), 0.0, 1.0)
     n = len(x0)
     pad = n == 1
@@ -55,6 +70,7 @@ def cmaes(objective: Callable[[Sequence[np.ndarray]], Sequence[float]], x0: Sequ
     es = cma.CMAEvolutionStrategy(np.append(x0, 0.5) if pad else x0, sigma0, opts)
     result = FitResult(x0.copy(), math.inf if start_value is None else float(start_value))
     done, it = 0, 0
+    bests = [result.best]
     while done < budget:
         xs = es.ask()
         xs = xs[: budget - done]
@@ -74,9 +90,14 @@ def cmaes(objective: Callable[[Sequence[np.ndarray]], Sequence[float]], x0: Sequ
         result.history.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
+        bests.append(result.best)
+        if stalled(bests, patience, tolerance):
+            result.stop = (f"converged (the best improved by at most {tolerance:g} relative "
+                           f"in the last {patience} generations)")
+            break
         stop = {k: v for k, v in es.stop().items() if k != "maxfevals"}
         if stop:
-            result.stop = ", ".join(stop)
+            result.stop = "cma: " + ", ".join(stop)
             break
     result.stop = result.stop or "budget"
     return result

@@ -5,6 +5,7 @@ and nothing written; the shipped observations and free-parameter spec parse and 
 
 import json
 import os
+import signal
 import subprocess
 import sys
 
@@ -16,11 +17,14 @@ import pytest
 from dyret.cli import main as dyret
 from studies.calibration import objective
 from studies.calibration.errors import CalibrationError
+from studies.calibration.fit import cmaes, stalled
 from studies.calibration.free import load_free
 from studies.calibration.observations import load_observations, parse_observations
 from studies.experiments import stats
 from sim_agent import overrides, runner
 from sim_agent.surfaces import BUILTIN, load_surfaces
+from tests.procs import Procs
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = ROOT / "docs" / "calibration"
@@ -185,3 +189,93 @@ def test_a_fit_is_the_same_whatever_else_draws_from_numpys_global_generator():
     disturbed = cmaes(drawing, [0.5] * 3, 30, seed=4)
     assert [(list(p), f) for p, f in quiet.candidates] == [(list(p), f) for p, f in disturbed.candidates]
     assert cmaes(sphere, [0.5] * 3, 30, seed=5).best != quiet.best  # the seed still matters
+
+
+@pytest.mark.parametrize("bests, patience, tolerance, expect", [
+    ([10.0, 9.0, 8.95, 8.92, 8.9], 3, 0.01, False),  # 9.0 -> 8.9 in the last 3 generations: 1.1%
+    ([10.0, 9.0, 8.95, 8.92, 8.9], 3, 0.02, True),
+    ([10.0, 9.0, 8.95, 8.92, 8.9], 4, 0.01, False),  # 10 -> 8.9 in the last 4: 11%
+    ([10.0, 9.0, 8.95], 3, 0.5, False),  # fewer generations than the patience: never
+    ([float("inf"), 5.0, 5.0, 5.0], 3, 0.01, False),  # no start value: no stall measured from it
+    ([float("inf"), 5.0, 5.0, 5.0, 5.0], 3, 0.01, True),
+    ([4.0, 4.0, 4.0], 2, 0.0, True),  # tolerance 0: stalls only when nothing improved at all
+    ([4.0, 4.0, 3.99], 2, 0.0, False),
+    ([4.0, 4.0, 4.0], 0, 0.5, False),  # patience 0: off
+])
+def test_a_fit_has_stalled_when_its_best_improved_by_at_most_the_tolerance(bests, patience, tolerance, expect):
+    assert stalled(bests, patience, tolerance) is expect
+
+
+def test_the_convergence_stop_ends_a_fit_whose_best_no_longer_improves():
+    """A floor at 0.05 the best reaches and cannot pass: with a patience the fit stops soon after
+    (the report says why), without one it uses the whole budget."""
+    def floored(points):
+        return [max(0.05, float(np.sum((np.asarray(p) - 0.3) ** 2))) for p in points]
+
+    fit = cmaes(floored, [0.5] * 3, 600, seed=2, popsize=6, start_value=floored([[0.5] * 3])[0],
+                patience=4, tolerance=0.01)
+    assert fit.stop.startswith("converged") and "4 generations" in fit.stop
+    assert len(fit.candidates) < 600 and fit.best == 0.05
+    bests = [h.best for h in fit.history]
+    assert bests[-5] - bests[-1] <= 0.01 * bests[-5]  # stalled over the last 4 generations ...
+    assert not any(stalled(bests[:i], 4, 0.01) for i in range(1, len(bests)))  # ... and not before
+    assert cmaes(floored, [0.5] * 3, 120, seed=2, popsize=6).stop == "budget"
+
+
+def test_restarts_differ_in_cmas_seed_only(tmp_path, capsys):
+    """--cma-seed and --patience belong to the fit to the paper's observations; bad values and
+    a --resume with nothing to continue are refused with one line, nothing written."""
+    out = tmp_path / "s.toml"
+    for extra, expect in [(["--patience", "-1"], "--patience must be >= 0"),
+                          (["--tolerance", "1.5"], "--tolerance must be in [0, 1)"),
+                          (["--cma-seed", "-2"], "--cma-seed must be >= 0"),
+                          (["--resume"], "no interrupted calibration to continue"),
+                          (["--from-runs", str(tmp_path), "--patience", "3"], "--cma-seed and --patience are options")]:
+        assert dyret(["calibrate", *TINY, *extra, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert expect in err and len(err.strip().splitlines()) == 1, err
+        assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_a_killed_fit_resumes_to_the_result_of_an_uninterrupted_one_and_a_restart_differs(tmp_path):
+    """A calibration killed (SIGKILL) after its first generation, then run again with --resume,
+    writes what an uninterrupted one writes; --cma-seed changes the fit, not its individuals or walks."""
+    opts = ["--budget", "12", "--popsize", "4", "--patience", "5", "--cma-seed", "7"]
+    ref = tmp_path / "ref" / "s.toml"
+    ref.parent.mkdir()
+    r = _calibrate(ref, *opts, "--agents", "1")
+    assert r.returncode == 0, r.stderr
+
+    out = tmp_path / "run" / "s.toml"
+    out.parent.mkdir()
+    journal = out.with_name("s-progress.jsonl")
+    procs = Procs(tmp_path / "logs")
+    try:
+        p = procs.dyret("calibrate", "calibrate", *TINY, *opts, "--agents", "1", "--out", out.name, cwd=out.parent)
+        lines = lambda: len(journal.read_text().splitlines()) if journal.exists() else 0  # noqa: E731
+        # 1 head + 8 tasks of the start point + 4 candidates x 8 tasks (2 individuals x 4 surfaces)
+        wait_until(lambda: lines() >= 41 or p.poll() is not None, 240, what="the first generation journalled")
+        assert p.poll() is None, procs.log("calibrate")
+        assert procs.kill(p, signal.SIGKILL) == -signal.SIGKILL
+    finally:
+        procs.close()
+    assert not out.exists() and journal.exists()
+    again = _calibrate(out, *opts, "--agents", "1")
+    assert again.returncode == 2 and "--resume" in again.stderr  # an interrupted fit is not overwritten
+    resumed = _calibrate(out, *opts, "--agents", "1", "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert out.read_text() == ref.read_text() and not journal.exists()
+    rep, rep_ref = (json.loads(f.with_name("s-report.json").read_text()) for f in (out, ref))
+    # (a candidate that changes only D's friction walks A-C as the one before: those come from the journal too)
+    assert rep.pop("timing")["tasks_from_journal"] >= rep_ref.pop("timing")["tasks_from_journal"] + 40
+    assert rep == rep_ref and rep["options"]["cma_seed"] == 7 and rep["options"]["patience"] == 5
+
+    other = tmp_path / "other" / "s.toml"
+    other.parent.mkdir()
+    r = _calibrate(other, *opts[:-1], "8", "--agents", "1")
+    assert r.returncode == 0, r.stderr
+    rep_other = json.loads(other.with_name("s-report.json").read_text())
+    assert rep_other["individuals"] == rep["individuals"] and rep_other["start"] == rep["start"]
+    assert rep_other["candidates"] != rep["candidates"]
