@@ -20,6 +20,7 @@ import hashlib
 import json
 import math
 import os
+import shlex
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +45,23 @@ class JournalError(ValueError):
     """A journal that cannot be resumed (missing, of another calibration, unreadable)."""
 
 
+# Options that decide only when the fit stops, never which walks it makes (each walk is journalled
+# under a hash of its task): a resume may change them, e.g. to end a long fit at the candidates it has.
+STOPPING_OPTIONS = ("--budget", "--patience", "--tolerance")
+
+
+def walks_key(command: str) -> list[str]:
+    """The command without its stopping options: what a resumed calibration must match."""
+    words, out = shlex.split(command), []
+    it = iter(words)
+    for w in it:
+        if w in STOPPING_OPTIONS:
+            next(it, None)
+        else:
+            out.append(w)
+    return out
+
+
 class Journal:
     """The replays of one calibration, appended as JSON lines to PATH (the first line: the command
     they belong to), flushed to disk batch by batch."""
@@ -60,7 +78,7 @@ class Journal:
                 head = json.loads(lines[0]) if lines else {}
             except json.JSONDecodeError:
                 head = {}
-            if head.get("command") != command:
+            if not isinstance(head.get("command"), str) or walks_key(head["command"]) != walks_key(command):
                 raise JournalError(f"--resume: {self.path} is of another calibration "
                                    f"({head.get('command', 'unreadable')!r}); give the same options")
             for n, line in enumerate(lines[1:], 2):

@@ -241,7 +241,9 @@ def test_restarts_differ_in_cmas_seed_only(tmp_path, capsys):
 @pytest.mark.timeout(900)
 def test_a_killed_fit_resumes_to_the_result_of_an_uninterrupted_one_and_a_restart_differs(tmp_path):
     """A calibration killed (SIGKILL) after its first generation, then run again with --resume,
-    writes what an uninterrupted one writes; --cma-seed changes the fit, not its individuals or walks."""
+    writes what an uninterrupted one writes; resumed with a smaller --budget it ends on the walks it
+    has; resumed with other walks' options it is refused; --cma-seed changes the fit, not its
+    individuals or walks."""
     opts = ["--budget", "12", "--popsize", "4", "--patience", "5", "--cma-seed", "7"]
     ref = tmp_path / "ref" / "s.toml"
     ref.parent.mkdir()
@@ -262,8 +264,20 @@ def test_a_killed_fit_resumes_to_the_result_of_an_uninterrupted_one_and_a_restar
     finally:
         procs.close()
     assert not out.exists() and journal.exists()
+    # a resume may stop the fit sooner (--budget, --patience): the same walks, ended at its first generation
+    short = tmp_path / "short" / "s.toml"
+    short.parent.mkdir()
+    short.with_name("s-progress.jsonl").write_bytes(journal.read_bytes())
+    r = _calibrate(short, "--budget", "4", *opts[2:], "--agents", "1", "--resume")
+    assert r.returncode == 0, r.stderr
+    rep_short = json.loads(short.with_name("s-report.json").read_text())
+    # nothing walked again: the screening's 8 genomes on A and B, then 5 candidates x 2 individuals x 4 surfaces
+    assert rep_short["stop"] == "budget" and rep_short["timing"]["tasks_from_journal"] == 16 + 5 * 8
+    assert rep_short["candidates"] == json.loads(ref.with_name("s-report.json").read_text())["candidates"][:4]
     again = _calibrate(out, *opts, "--agents", "1")
     assert again.returncode == 2 and "--resume" in again.stderr  # an interrupted fit is not overwritten
+    other_walks = _calibrate(out, *opts, "--repeats", "2", "--agents", "1", "--resume")
+    assert other_walks.returncode == 2 and "is of another calibration" in other_walks.stderr
     resumed = _calibrate(out, *opts, "--agents", "1", "--resume")
     assert resumed.returncode == 0, resumed.stderr
     assert out.read_text() == ref.read_text() and not journal.exists()
