@@ -104,7 +104,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite OUT and its reports")
     parser.add_argument("--resume", action="store_true",
                         help="continue an interrupted calibration with the same options (its walks so far are in "
-                             "OUT_STEM-progress.jsonl; --budget, --patience and --tolerance may change)")
+                             "OUT_STEM-progress.jsonl; --budget, --patience, --tolerance and --out may change)")
     parser.add_argument("--cma-seed", type=int, default=None, metavar="S",
                         help="CMA-ES's own seed (default: --seed): restarts of one fit on the same individuals and "
                              "walks differ only in it")

@@ -45,17 +45,18 @@ class JournalError(ValueError):
     """A journal that cannot be resumed (missing, of another calibration, unreadable)."""
 
 
-# Options that decide only when the fit stops, never which walks it makes (each walk is journalled
-# under a hash of its task): a resume may change them, e.g. to end a long fit at the candidates it has.
-STOPPING_OPTIONS = ("--budget", "--patience", "--tolerance")
+# Options that decide only when the fit stops or where it writes, never which walks it makes (each
+# walk is journalled under a hash of its task): a resume may change them, e.g. to end a long fit at
+# the candidates it has, or to finish a copy of its journal elsewhere.
+FREE_ON_RESUME = ("--budget", "--patience", "--tolerance", "--out")
 
 
 def walks_key(command: str) -> list[str]:
-    """The command without its stopping options: what a resumed calibration must match."""
+    """The command without the options a resume may change: what a resumed calibration must match."""
     words, out = shlex.split(command), []
     it = iter(words)
     for w in it:
-        if w in STOPPING_OPTIONS:
+        if w in FREE_ON_RESUME:
             next(it, None)
         else:
             out.append(w)
