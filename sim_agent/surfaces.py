@@ -182,24 +182,25 @@ class Surface:
 # (a soft base sinks a few mm standing, in proportion to the load; knots at centimetre scale); the
 # fields marked "calibrated" are the fit of docs/calibration/surfaces-calibrated.toml (report beside
 # it), made against the paper's Experiment 2 distance matrix and speed observations only (never
-# Experiment 1's H1 outcome) and reproduced, from the hand-set table, by
-#   dyret calibrate --budget 40 --individuals 8 --repeats 2 --seed 0 --out docs/calibration/surfaces-calibrated.toml
-# (CMA-ES, 41 candidates x 8 Latin-hypercube individuals x 4 surfaces x 2 repeats; values to 6 digits).
+# Experiment 1's H1 outcome): the best of the restarts in docs/calibration/README.md, from the
+# previous calibrated table, on 8 Pareto-optimal individuals of an Experiment 1 on that table, by
+#   dyret calibrate --from runs/exp1-start --individuals 8 --repeats 2 --budget 50 --patience 4 --cma-seed 1 ...
+# (CMA-ES, 51 candidates x 8 individuals x 4 surfaces x 2 repeats; values to 6 digits).
 _SOFT = dict(hardness="soft", contact_impedance=0.9, pile_depth=0.01)
 _COARSE = dict(texture="coarse", knot_spacing=0.07, knot_radius_min=0.015, knot_radius_max=0.03,
                knot_height_min=0.004)
 BUILTIN: dict[str, Surface] = {
     "A": Surface("A", "hard, fine, high friction carpet (concrete)",
-                 friction=1.33978),  # calibrated
+                 friction=1.48060),  # calibrated
     "B": Surface("B", "soft, fine pile carpet (sand): feet sink in, in proportion to the load",
-                 contact_stiffness=1709.35, contact_damping=203.453, friction=0.874832,  # calibrated
-                 pile_drag=0.00635033, **_SOFT),  # calibrated (the fit all but removed the pile drag)
+                 contact_stiffness=2823.00, contact_damping=292.636, friction=1.38253,  # calibrated
+                 pile_drag=2.72636, **_SOFT),  # calibrated
     "C": Surface("C", "hard carpet with large knots (hard-packed soil): seeded height field", texture_seed=3,
-                 knot_height_max=0.0112729, **_COARSE),  # calibrated
+                 knot_height_max=0.0130530, **_COARSE),  # calibrated
     "D": Surface("D", "soft carpet with harder strands in many directions (grass): soft base, seeded knots "
                       "harder than the base with direction-dependent friction", texture_seed=4, friction=1.0,
                  friction_cross=0.7, texture_depth=0.015, texture_friction=1.3, texture_friction_cross=0.6,
-                 contact_stiffness=2767.90, contact_damping=68.0757, knot_height_max=0.00659518,  # calibrated
+                 contact_stiffness=3759.86, contact_damping=80.7134, knot_height_max=0.00453192,  # calibrated
                  pile_drag=3.0, **_SOFT, **_COARSE),
 }
 
