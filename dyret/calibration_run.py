@@ -24,7 +24,7 @@ from sim_agent.surfaces import SurfaceError
 
 from .calibration_from_runs import Journal
 
-SCREEN_SURFACES = ("A", "B")
+SCREEN_SURFACES = ("A", "B")  # the training surfaces: where a screened individual must walk
 
 
 class _Journalled:
@@ -34,7 +34,7 @@ class _Journalled:
         self.journal, self.ev = journal, ev
 
     def run(self, tasks):
-        return self.journal.run(self.ev, tasks)  # the training surfaces: where a screened individual must walk
+        return self.journal.run(self.ev, tasks)
 
 
 @dataclass

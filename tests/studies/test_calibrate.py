@@ -222,7 +222,7 @@ def test_the_convergence_stop_ends_a_fit_whose_best_no_longer_improves():
     assert cmaes(floored, [0.5] * 3, 120, seed=2, popsize=6).stop == "budget"
 
 
-def test_restarts_differ_in_cmas_seed_only(tmp_path, capsys):
+def test_bad_fit_options_are_refused_with_one_line(tmp_path, capsys):
     """--cma-seed and --patience belong to the fit to the paper's observations; bad values and
     a --resume with nothing to continue are refused with one line, nothing written."""
     out = tmp_path / "s.toml"
