@@ -45,7 +45,7 @@ against T1, the extra CPU per evaluation, the busy time, T1, and the CPU beside 
 share of it, all of the short walks; then throughput_ratio_at_32_10s, overhead_ms_at_32_10s and
 extra_cpu_ms_at_32_10s of the long ones.
 Usage: python benchmarks/bench_scale.py [--counts 1,2,4,8,16,32] [--duration 1.0] [--per-agent 16]
-       [--long-counts 32] [--long-duration 10] [--long-per-agent 3] [--no-linked] [--profile] [-v] [--quick]
+       [--long-counts 32] [--long-duration 10] [--long-per-agent 10] [--no-linked] [--profile] [-v] [--quick]
 """
 
 from __future__ import annotations
@@ -373,7 +373,9 @@ def main() -> int:
     ap.add_argument("--long-counts", default="32", help="the counts of the second table, with long walks")
     ap.add_argument("--long-duration", type=float, default=m.EvaluationLimits().duration_s,
                     help="simulated seconds per evaluation of the second table (the default walk)")
-    ap.add_argument("--long-per-agent", type=int, default=3, help="timed evaluations per agent of the second table")
+    ap.add_argument("--long-per-agent", type=int, default=10,
+                    help="timed evaluations per agent of the second table (3 left a steady window of about 3 s "
+                         "at 32 agents: mostly its edges)")
     ap.add_argument("--no-linked", action="store_true", help="skip the two linked routers")
     ap.add_argument("-v", "--verbose", action="store_true",
                     help="print the dispatcher's counters and the CPU per kind of thread for each count")
