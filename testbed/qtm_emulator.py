@@ -46,6 +46,7 @@ class _Client:
         self.version = MAX_VERSION
         self.period_s: float | None = None  # streaming period, None = not streaming
         self.next_send = 0.0
+        self.last_frame = -1  # the last frame number streamed to this client
         self.closed = False
 
     def send(self, data: bytes) -> bool:
@@ -241,6 +242,12 @@ class QtmEmulator(Served):
         if client.period_s is None or now < client.next_send:
             return
         client.next_send = max(client.next_send + client.period_s, now)
+        # a loop that catches up after a stall (a loaded machine) would stream one camera frame
+        # twice: QTM streams each frame once, in order
+        frame = self._frame(now)
+        if frame <= client.last_frame:
+            return
+        client.last_frame = frame
         if now >= self.dropout_until:
             client.send(self.frame_packet(now))
 

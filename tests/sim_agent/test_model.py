@@ -86,11 +86,12 @@ def test_stands_still_for_5_s_without_a_gait(sims, mid, surface, morph):
 
 def test_feet_sink_deeper_on_soft_surfaces_in_proportion_to_the_load(sims, mid):
     sink = {s: runner.foot_sinkage_m(sims[s], runner.stand(sims[s], mid, 2.0)).mean() for s in "ABCD"}
-    # the calibrated D base is stiffer than the hand-set one (docs/calibration): about 1.4 mm standing
+    # the calibrated B and D (docs/calibration) are stiffer than the hand-set ones: about 1.4 and
+    # 1.0 mm standing, still over 10 times what the hard surfaces give
     for soft in "BD":
         for hard in "AC":
             assert sink[soft] > 0.001 and sink[soft] > 5 * sink[hard], sink
-    assert 0.0015 <= sink["B"] <= 0.01, sink  # a few mm standing (force-space compliance)
+    assert 0.001 <= sink["B"] <= 0.01, sink  # a millimetre or more standing (force-space compliance)
     assert sink["A"] < 0.0005, sink
     # docs/sim.md, the surfaces: load-proportional sinkage: twice the mass, about twice the sinkage.
     heavy = randomize.instantiate(sims["B"], 0, randomize.OFF, payload_kg=geo.total_mass_kg()).sim
