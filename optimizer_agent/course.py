@@ -13,7 +13,11 @@ of walking told (its terrain descriptor, common.terrain), and nothing else.
   windows that confirmed the believed surface, the surfaces are expected relative to what it
   measured there (the anchor: its own bias cancels). Before it has an anchor, the first
   CALIBRATION steady windows that confirm the believed surface calibrate out what a window differs
-  from an archived evaluation by. Farther than `unknown_distance` from every surface is "unknown".
+  from an archived evaluation by. The walk's first window (from standing, as an archived evaluation
+  is) neither calibrates nor anchors, and until the first walker is anchored the first surface is
+  held against a window not yet where another surface is (nearer it by less than (1 - margin) of
+  the two surfaces' spacing in the archive, `spacings`). Farther than `unknown_distance` from every
+  surface is "unknown".
   Hysteresis: on a steady window the believed surface changes only to one nearer by `margin`
   (relative), or to one sensed nearest two windows in a row, or at once when the believed surface
   fits the window far worse than it fitted the windows that confirmed it (SUSPECT); while the legs
@@ -81,6 +85,14 @@ SUSPECT_AFTER = 3  # confirmed windows before the believed surface's own fit cou
 # means of equal stabilities differ in their last bits: "the same" is within this
 STABILITY_ROUNDING = 1e-9
 ANCHOR_WINDOWS = 3  # the anchor: the mean of the walker's first steady windows that confirmed the believed floor
+# The walk's first window starts from standing, as an archived evaluation does, and steady walking
+# differs from it by more than the archive's surfaces differ from each other (on the built-in A-D:
+# ~1.5 feature units against 0.57-0.86 between references): calibrated or anchored on it, the first
+# walker sees its own floor as another (A's pick on A as D) and switches on the first metre, to legs
+# that take longer to reach than the rest of the course. So that window neither calibrates nor
+# anchors, and until the first walker has its anchor the first surface is held against a window
+# that is not yet where another surface is (by the archive's own spacing of the two: `spacings`).
+FROM_STANDING = 1  # windows at the walk's start that include its start from standing
 
 
 @dataclass(frozen=True)
@@ -160,6 +172,13 @@ def ranking(descriptor: m.TerrainDescriptor, walking: Pick, table: Mapping[str, 
     return sorted(out, key=lambda t: (t[1], t[0]))
 
 
+def spacings(table: Mapping[str, Pick]) -> dict[tuple[str, str], float]:
+    """(a, b) -> the weighted distance (WINDOW_WEIGHTS) between the two surfaces' references: how
+    far apart the archive itself sees them."""
+    f = {s: terrain.features(p.reference) for s, p in table.items()}
+    return {(a, b): float(np.linalg.norm((f[a] - f[b]) * WINDOW_WEIGHTS)) for a in f for b in f}
+
+
 @dataclass
 class Decision:
     sensed: str  # a surface, UNKNOWN, or "" (no descriptor: the window said nothing)
@@ -192,11 +211,14 @@ class Chooser:
     _fit: list = field(default_factory=list)  # the believed surface's distance on the windows that confirmed it
     _stability: dict = field(default_factory=dict)  # (floor, pick key) -> stabilities measured (floor: _floor())
     _stretch: int = 0  # unknown floors met so far (each its own floor for the stabilities)
+    _windows: int = 0  # windows with a descriptor so far
+    _holding: bool = True  # the first surface held until the first walker is anchored (FROM_STANDING)
 
     def __post_init__(self):
         self.believed = self.first
         self.walking = self.apriori = self.table[self.first].key
         self._by_key = {p.key: p for p in self.table.values()}
+        self._spacing = spacings(self.table)
 
     def step(self, descriptor: m.TerrainDescriptor | None, speed: float, stability: float,
              steady: bool = True) -> Decision:
@@ -211,14 +233,22 @@ class Chooser:
         rank = ranking(descriptor, walker, self.table, offset, anchor)
         nearest, dist = rank[0]
         sensed = nearest if dist <= self.unknown_distance else UNKNOWN
-        if steady and sensed == self.believed != UNKNOWN:  # confirmed
+        self._windows += 1
+        if self._holding and steady and sensed not in (UNKNOWN, self.believed):
+            held = dict(rank)[self.believed]
+            if held - dist < (1.0 - self.margin) * self._spacing[(self.believed, sensed)]:
+                sensed, dist = self.believed, held  # not where the other surface is: the walker's bias is not known yet
+        # the windows from standing are not what steady walking looks like: they confirm nothing
+        if steady and self._windows > FROM_STANDING and sensed == self.believed != UNKNOWN:  # confirmed
             if len(self._residuals) < CALIBRATION:
-                self._residuals.append(f - expected_features(walker, self.table[nearest]))
+                self._residuals.append(f - expected_features(walker, self.table[sensed]))
             if len(self._anchor) < ANCHOR_WINDOWS:  # then frozen: one that followed the floor would never see it change
                 self._anchor.append(f)
             self._fit.append(dist)
         walking_before, believed_before = self.walking, self.believed
         decision = self._decide(sensed, dist, rank, speed, stability, steady)
+        if len(self._anchor) >= ANCHOR_WINDOWS or (self.walking, self.believed) != (walking_before, believed_before):
+            self._holding = False
         if (self.walking, self.believed) != (walking_before, believed_before):
             self._anchor = []  # another walker or another floor: anchored anew
             self._fit = []

@@ -55,6 +55,19 @@ def test_a_walker_s_own_bias_cancels_against_its_anchor():
     assert c.step(desc(6.0 + 15.0), 10, -0.1).sensed == "B"  # a real change of 15 mm: B
 
 
+def test_the_first_walker_holds_its_floor_until_anchored_on_steady_windows():
+    """The first window starts from standing (as an archived evaluation does); steady walking then
+    measures 9 mm deeper: 1.2 units from B's expectation, 1.8 from A's, but short of where B is
+    (3 units from A, the archive's own spacing): A is held until the walker is anchored on it,
+    and then a change of 15 mm from there is B."""
+    c = Chooser(TABLE, "A", unknown_distance=10.0)
+    assert c.step(desc(0.0), 10, -0.1).believed == "A"
+    for _ in range(3):
+        assert c.step(desc(9.0), 10, -0.1).believed == "A"
+    d = c.step(desc(9.0 + 15.0), 10, -0.1)
+    assert (d.sensed, d.believed, d.walk) == ("B", "B", "B:run/e1")
+
+
 def test_an_unknown_floor_tries_the_nearest_picks_and_keeps_the_best_measured():
     c = Chooser(TABLE, "A", unknown_distance=1.0, tries=2)
     far = desc(7.5, tilt=6.0)  # between A and B, far from both
