@@ -32,7 +32,11 @@ SMALL_FIT = ["--surface", "T", "--start", "A", "--free", FREE, "--budget", "6", 
 
 
 def _evolve(out: Path, surfaces: Path | None, surface: str, seed: int) -> None:
+    # The run id is fixed: the fit's replay seeds and folds derive from the walks' ids, which hold
+    # it (a new random id each time made the 6-candidate fit below end anywhere between 0.15 and
+    # 1.1 of the start's log error, five ids tried).
     extra = ["--surfaces-config", str(surfaces)] if surfaces else []
+    extra += ["--run-id", f"twin-{out.name}"]
     r = subprocess.run([sys.executable, "-m", "dyret.cli", "evolve", *extra, "--surface", surface, "--population", "4",
                         "--generations", "3", "--duration", "3", "--seed", str(seed), "--agents", "1", "--no-rrd",
                         "--no-report", "--out", str(out)], capture_output=True, text=True, timeout=300,
